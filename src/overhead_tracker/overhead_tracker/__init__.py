@@ -1,0 +1,1 @@
+"""overhead_tracker: overhead cameras to arena poses and velocities of every robot."""

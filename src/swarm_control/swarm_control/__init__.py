@@ -1,0 +1,1 @@
+"""swarm_control: the swarm model, leader paths, the controller node, the offline simulator."""

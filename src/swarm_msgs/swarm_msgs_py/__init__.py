@@ -1,0 +1,1 @@
+"""Helpers for swarmnet's interfaces: array conversion, validation and named QoS profiles."""

@@ -1,0 +1,92 @@
+"""Conversion between ``swarm_msgs/CommandArray`` and numpy arrays.
+
+Pure module (the message class is imported lazily by ``to_msg``). Velocities are in the
+arena frame, m/s; headings in radians counter-clockwise from the arena's +x axis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+
+class MalformedCommandArray(ValueError):
+    """A command array that cannot be applied; ``field`` names the offending field."""
+
+    def __init__(self, field: str, problem: str) -> None:
+        super().__init__(f'CommandArray.{field}: {problem}')
+        self.field = field
+        self.problem = problem
+
+
+@dataclass(frozen=True)
+class SiteCommands:
+    """Desired arena-frame velocities for some of a site's robots.
+
+    Attributes:
+        site: The site whose robots are commanded.
+        stamp_ns: When the commands were computed, nanoseconds of the site clock.
+        frame_id: Arena frame of the velocities.
+        ids: Robot ids, shape (N,), unique.
+        velocities: Desired velocities, shape (N, 2), m/s.
+
+    """
+
+    site: str
+    stamp_ns: int
+    frame_id: str
+    ids: npt.NDArray[np.int32]
+    velocities: npt.NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        """Check shapes, finiteness and uniqueness; raise MalformedCommandArray if wrong."""
+        n = self.ids.shape[0]
+        if self.ids.ndim != 1 or self.velocities.shape != (n, 2):
+            raise MalformedCommandArray(
+                'commands',
+                f'{self.velocities.shape} velocities for ids of shape {self.ids.shape}')
+        bad = ~np.isfinite(self.velocities).all(axis=1)
+        if bad.any():
+            raise MalformedCommandArray(
+                'commands', f'non-finite velocity for ids {self.ids[bad].tolist()}')
+        unique, counts = np.unique(self.ids, return_counts=True)
+        if (counts > 1).any():
+            raise MalformedCommandArray('commands', f'duplicate ids {unique[counts > 1].tolist()}')
+
+    @property
+    def speeds(self) -> npt.NDArray[np.float64]:
+        """Commanded speeds |v|, m/s."""
+        return np.hypot(self.velocities[:, 0], self.velocities[:, 1])
+
+    @property
+    def headings(self) -> npt.NDArray[np.float64]:
+        """Commanded headings atan2(vy, vx), rad."""
+        return np.arctan2(self.velocities[:, 1], self.velocities[:, 0])
+
+
+def from_msg(msg: Any) -> SiteCommands:
+    """Convert a received CommandArray; raise MalformedCommandArray if it is invalid."""
+    stamp = msg.header.stamp
+    ids = np.array([command.id for command in msg.commands], dtype=np.int32)
+    velocities = np.array([(command.vx, command.vy) for command in msg.commands],
+                          dtype=np.float64).reshape(-1, 2)
+    return SiteCommands(site=msg.site, stamp_ns=stamp.sec * 1_000_000_000 + stamp.nanosec,
+                        frame_id=msg.header.frame_id, ids=ids, velocities=velocities)
+
+
+def to_msg(commands: SiteCommands) -> Any:
+    """Build a ``swarm_msgs/CommandArray``; speed and heading are derived from (vx, vy)."""
+    from swarm_msgs.msg import CommandArray, RobotCommand
+    msg = CommandArray()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(commands.stamp_ns, 1_000_000_000)
+    msg.header.frame_id = commands.frame_id
+    msg.site = commands.site
+    msg.commands = [
+        RobotCommand(id=int(robot_id), vx=float(v[0]), vy=float(v[1]),
+                     speed=float(speed), heading=float(heading))
+        for robot_id, v, speed, heading in zip(
+            commands.ids, commands.velocities, commands.speeds, commands.headings)]
+    return msg

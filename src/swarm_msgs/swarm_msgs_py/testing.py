@@ -1,0 +1,59 @@
+"""Helpers for launch-free node tests: an isolated rclpy context and bounded waits.
+
+Every wait is a condition with a deadline; nothing here sleeps for a fixed time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+import contextlib
+import os
+import time
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import Executor, SingleThreadedExecutor
+
+# DDS discovery takes about 2 s here; a wait that involves discovery should allow several.
+DISCOVERY_TIMEOUT_S = 15.0
+
+
+def test_domain_id(offset: int = 0) -> int:
+    """Return the ROS domain for tests: ``ROS_DOMAIN_ID`` (CI sets its own) plus ``offset``."""
+    base = int(os.environ.get('ROS_DOMAIN_ID', '0'))
+    domain = base + offset
+    if not 0 <= domain <= 232:
+        raise ValueError(f'test domain {domain} is outside 0..232 (ROS_DOMAIN_ID={base})')
+    return domain
+
+
+@contextlib.contextmanager
+def ros_context(domain_id: int | None = None) -> Iterator[Context]:
+    """Yield a fresh, initialised rclpy context on ``domain_id``; shut it down afterwards."""
+    context = Context()
+    rclpy.init(context=context, domain_id=test_domain_id() if domain_id is None else domain_id)
+    try:
+        yield context
+    finally:
+        context.try_shutdown()
+
+
+@contextlib.contextmanager
+def executor_for(context: Context) -> Iterator[SingleThreadedExecutor]:
+    """Yield a single-threaded executor bound to ``context``; shut it down afterwards."""
+    executor = SingleThreadedExecutor(context=context)
+    try:
+        yield executor
+    finally:
+        executor.shutdown()
+
+
+def spin_until(executor: Executor, condition: Callable[[], bool], timeout_s: float,
+               what: str) -> None:
+    """Spin ``executor`` until ``condition()`` holds; raise TimeoutError naming ``what``."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise TimeoutError(f'timed out after {timeout_s:.1f} s waiting for {what}')
+        executor.spin_once(timeout_sec=min(0.05, remaining))
