@@ -11,7 +11,7 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 
 # Tests pick their domains relative to ROS_DOMAIN_ID; never share domain 0 by accident.
-export ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-57}
+export ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-80}
 export ROS_LOG_DIR=${ROS_LOG_DIR:-$root/log/ros}
 export PYTHONDONTWRITEBYTECODE=1
 
