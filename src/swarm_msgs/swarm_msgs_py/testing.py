@@ -27,6 +27,10 @@ def test_domain_id(offset: int = 0) -> int:
     return domain
 
 
+# Imported into test modules; its name must not make pytest collect it as a test.
+test_domain_id.__test__ = False  # type: ignore[attr-defined]
+
+
 @contextlib.contextmanager
 def ros_context(domain_id: int | None = None) -> Iterator[Context]:
     """Yield a fresh, initialised rclpy context on ``domain_id``; shut it down afterwards."""
