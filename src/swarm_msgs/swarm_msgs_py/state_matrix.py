@@ -18,6 +18,8 @@ import numpy.typing as npt
 
 NO_LEADER = -1
 
+_INT32 = np.iinfo(np.int32)
+
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int32]
 
@@ -102,6 +104,20 @@ class SiteStates:
             raise MalformedStateMatrix('site', 'is empty')
         if self.seq < 0:
             raise MalformedStateMatrix('seq', f'is negative ({self.seq})')
+        # One reduction per array on the hot path; the per-field search only on failure.
+        if not (np.isfinite(self.positions).all() and np.isfinite(self.velocities).all()
+                and np.isfinite(self.theta).all()):
+            self._raise_first_non_finite()
+        if n > 1:
+            ordered = np.sort(self.ids)
+            repeated = ordered[1:][ordered[1:] == ordered[:-1]]
+            if repeated.size:
+                raise MalformedStateMatrix('ids', f'duplicate ids {np.unique(repeated).tolist()}')
+        if self.leader_id != NO_LEADER and not (self.ids == self.leader_id).any():
+            raise MalformedStateMatrix(
+                'leader_id', f'{self.leader_id} is not one of the ids {self.ids.tolist()}')
+
+    def _raise_first_non_finite(self) -> None:
         for field, column in (('x', self.positions[:, 0]), ('y', self.positions[:, 1]),
                               ('vx', self.velocities[:, 0]), ('vy', self.velocities[:, 1]),
                               ('theta', self.theta)):
@@ -110,13 +126,6 @@ class SiteStates:
                 index = int(np.flatnonzero(bad)[0])
                 raise MalformedStateMatrix(
                     field, f'is not finite ({column[index]}) for robot id {self.ids[index]}')
-        unique, counts = np.unique(self.ids, return_counts=True)
-        if (counts > 1).any():
-            raise MalformedStateMatrix(
-                'ids', f'duplicate ids {unique[counts > 1].tolist()}')
-        if self.leader_id != NO_LEADER and self.leader_id not in unique:
-            raise MalformedStateMatrix(
-                'leader_id', f'{self.leader_id} is not one of the ids {self.ids.tolist()}')
 
     @property
     def count(self) -> int:
@@ -135,27 +144,27 @@ class SiteStates:
                      ids: Any, x: Any, y: Any, vx: Any, vy: Any, theta: Any,
                      leader_id: int = NO_LEADER) -> SiteStates:
         """Build from per-field sequences of equal length, naming the first field that is off."""
-        columns = {'x': x, 'y': y, 'vx': vx, 'vy': vy, 'theta': theta}
-        ids_array = np.asarray(ids, dtype=np.int64)
+        ids_array = np.asarray(ids)
         if ids_array.ndim != 1:
             raise MalformedStateMatrix(
                 'ids', f'must be one-dimensional, got shape {ids_array.shape}')
-        if ((ids_array < np.iinfo(np.int32).min) | (ids_array > np.iinfo(np.int32).max)).any():
-            raise MalformedStateMatrix('ids', 'values do not fit int32')
+        if ids_array.dtype != np.int32:
+            wide = ids_array.astype(np.int64)
+            if ((wide < _INT32.min) | (wide > _INT32.max)).any():
+                raise MalformedStateMatrix('ids', 'values do not fit int32')
+            ids_array = wide.astype(np.int32)
         n = ids_array.shape[0]
-        arrays: dict[str, FloatArray] = {}
-        for field, values in columns.items():
+        block = np.empty((5, n), dtype=np.float64)
+        for row, (field, values) in enumerate(
+                (('x', x), ('y', y), ('vx', vx), ('vy', vy), ('theta', theta))):
             column = np.asarray(values, dtype=np.float64)
             if column.shape != (n,):
-                raise MalformedStateMatrix(
-                    field, f'has {column.size} values for {n} ids')
-            arrays[field] = column
+                raise MalformedStateMatrix(field, f'has {column.size} values for {n} ids')
+            block[row] = column
         return cls(
             site=site, seq=int(seq), stamp_ns=int(stamp_ns), frame_id=frame_id,
-            leader_id=int(leader_id), ids=ids_array.astype(np.int32),
-            positions=np.column_stack((arrays['x'], arrays['y'])),
-            velocities=np.column_stack((arrays['vx'], arrays['vy'])),
-            theta=arrays['theta'])
+            leader_id=int(leader_id), ids=ids_array,
+            positions=block[0:2].T, velocities=block[2:4].T, theta=block[4])
 
 
 def from_msg(msg: StateMatrixLike) -> SiteStates:

@@ -5,7 +5,7 @@ Every wait is a condition with a deadline; nothing here sleeps for a fixed time.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 import contextlib
 import os
 import time
@@ -52,12 +52,28 @@ def executor_for(context: Context) -> Iterator[SingleThreadedExecutor]:
         executor.shutdown()
 
 
-def spin_until(executor: Executor, condition: Callable[[], bool], timeout_s: float,
-               what: str) -> None:
-    """Spin ``executor`` until ``condition()`` holds; raise TimeoutError naming ``what``."""
+def spin_until(executors: Executor | Sequence[Executor], condition: Callable[[], bool],
+               timeout_s: float, what: str, every: Callable[[], None] | None = None) -> None:
+    """Spin until ``condition()`` holds; raise TimeoutError naming ``what`` at the deadline.
+
+    Args:
+        executors: One executor, or several (e.g. one per context) spun in turn.
+        condition: Checked before every round of spinning.
+        timeout_s: The deadline, s from now.
+        what: What is awaited, for the error message.
+        every: Called after every round (e.g. to publish again), if given.
+
+    """
+    group = [executors] if isinstance(executors, Executor) else list(executors)
+    # Each executor may block for its share of a short round, so one slow graph cannot
+    # starve the others.
+    slice_s = 0.05 / len(group)
     deadline = time.monotonic() + timeout_s
     while not condition():
         remaining = deadline - time.monotonic()
         if remaining <= 0:
             raise TimeoutError(f'timed out after {timeout_s:.1f} s waiting for {what}')
-        executor.spin_once(timeout_sec=min(0.05, remaining))
+        for executor in group:
+            executor.spin_once(timeout_sec=min(slice_s, remaining))
+        if every is not None:
+            every()
