@@ -27,6 +27,9 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
+            'controller = swarm_control.controller_node:main',
+            'leader = swarm_control.leader_node:main',
+            'simulate = swarm_control.simulate:main',
         ],
     },
 )

@@ -1,0 +1,329 @@
+"""The per-site swarm controller node (executable ``controller``).
+
+Subscribes to ``states`` (this site's robots) and ``remote/states`` (other sites' robots as the
+bridge republishes them), merges them by (site, id), leaves out matrices older than
+``stale_timeout_s``, steps the paper's model at ``rate_hz`` and publishes ``commands`` for this
+site's followers only (never the leader). Publishes ``controller/status`` at 1 Hz and
+``swarm/markers`` at ``markers_rate_hz``. The math lives in ``swarm_control.control``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from geometry_msgs.msg import Point
+from rcl_interfaces.msg import SetParametersResult
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from swarm_control import control, model, ros_params, units
+from swarm_msgs.msg import CommandArray, ControllerStatus, StateMatrix
+from swarm_msgs_py import commands as command_arrays
+from swarm_msgs_py import qos
+from swarm_msgs_py import state_matrix
+from visualization_msgs.msg import Marker, MarkerArray
+
+_LIVE_SETTINGS = (*control.GAIN_NAMES, 'length_scale_m', 'time_scale_s', 'max_speed_mps',
+                  'max_turn_rate_rps', 'arena_min', 'arena_max', 'arena_margin_m',
+                  'integrator', 'cutoff', 'stale_timeout_s', 'extrapolate_states')
+# Marker colours (RGB) per site, as in the paper's figures; other sites get the next ones.
+_SITE_RGB = {'ucla': (0.1, 0.3, 1.0), 'uc': (1.0, 0.15, 0.1)}
+_EXTRA_RGB = ((0.1, 0.7, 0.2), (1.0, 0.6, 0.0), (0.6, 0.2, 0.8), (0.5, 0.3, 0.1))
+_ROBOT_DIAMETER_M = 0.06
+
+
+class ControllerNode(Node):
+    """Steps the swarm model over local and remote robots and commands the local followers."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Declare the parameters, create the subscriptions, publishers and timers."""
+        super().__init__('controller', **kwargs)
+        self._site = ros_params.declare_string(
+            self, 'site', 'ucla', 'This site, as in StateMatrix.site of the local states',
+            read_only=True)
+        if not self._site:
+            raise ValueError('parameter site must not be empty')
+        rate_hz = ros_params.declare_float(
+            self, 'rate_hz', 20.0, 'Model steps (and command messages) per second, Hz',
+            1.0, 200.0, read_only=True)
+        markers_rate_hz = ros_params.declare_float(
+            self, 'markers_rate_hz', 5.0, 'swarm/markers messages per second, Hz', 0.1, 50.0,
+            read_only=True)
+        self._declare_live_settings()
+        self._config = control.ControllerConfig.from_values(self._live_values({}))
+        self._period_s = 1.0 / rate_hz
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+        self._book = control.StateBook(self._site)
+        self._limiter = control.TurnLimiter()
+        self._steps = 0
+        self._skipped_steps = 0
+        self._rejected = 0
+        self._stale_reported: set[str] = set()
+        self._leader_known: bool | None = None
+        self._waiting_reported = False
+        self._last_swarm: control.MergedSwarm | None = None
+
+        self._commands_pub = self.create_publisher(
+            CommandArray, 'commands', qos.COMMAND_QOS)
+        self._status_pub = self.create_publisher(
+            ControllerStatus, 'controller/status', qos.STATUS_QOS)
+        self._markers_pub = self.create_publisher(MarkerArray, 'swarm/markers', qos.STATUS_QOS)
+        self.create_subscription(StateMatrix, 'states', self._on_local_states, qos.STATE_QOS)
+        self.create_subscription(
+            StateMatrix, 'remote/states', self._on_remote_states, qos.STATE_QOS)
+        self.create_timer(self._period_s, self._step)
+        self.create_timer(1.0, self._publish_status)
+        self.create_timer(1.0 / markers_rate_hz, self._publish_markers)
+        self.get_logger().info(
+            f'controller of site {self._site}: {rate_hz:g} Hz, '
+            f'{self._config.scale.length_scale_m:g} m and {self._config.scale.time_scale_s:g} s '
+            f'per model unit, {self._config.integrator}')
+
+    # Parameters -------------------------------------------------------------------------
+
+    def _declare_live_settings(self) -> None:
+        defaults = model.MorseParams()
+        gain_help = {
+            'C0': 'velocity alignment gain, 1/model time',
+            'Cl': 'leader attraction gain, 1/model time^2',
+            'Cr': 'Morse repulsion strength, model length^2/time^2',
+            'Ca': 'Morse attraction strength, model length^2/time^2',
+            'lr': 'Morse repulsion length, model length',
+            'la': 'Morse attraction length, model length',
+            'alpha': 'self-propulsion gain, 1/model time',
+            'beta': 'nonlinear friction gain, model time/length^2'}
+        for name in control.GAIN_NAMES:
+            low = 1e-6 if name in ('lr', 'la') else 0.0
+            ros_params.declare_float(self, name, getattr(defaults, name),
+                                     f'Model gain {name}: {gain_help[name]}', low, 1e4)
+        ros_params.declare_float(self, 'length_scale_m', units.DEFAULT_LENGTH_SCALE_M,
+                                 'Arena metres per model length unit', 1e-4, 100.0)
+        ros_params.declare_float(self, 'time_scale_s', units.DEFAULT_TIME_SCALE_S,
+                                 'Seconds per model time unit', 1e-3, 100.0)
+        ros_params.declare_float(self, 'stale_timeout_s', 0.5,
+                                 'States older than this (header stamp vs node clock) are left '
+                                 'out, s', 0.01, 60.0)
+        ros_params.declare_float(self, 'max_speed_mps', 0.3,
+                                 'Largest commanded speed, m/s', 0.001, 10.0)
+        ros_params.declare_float(self, 'max_turn_rate_rps', 3.0,
+                                 'Largest heading change of a command per second relative to '
+                                 "the robot's heading, rad/s", 0.01, 1000.0)
+        ros_params.declare_floats(self, 'arena_min', [0.0, 0.0],
+                                  'Lower-left corner [x, y] of the allowed area, arena frame, m')
+        ros_params.declare_floats(self, 'arena_max', [3.0, 3.0],
+                                  'Upper-right corner [x, y] of the allowed area, arena frame, m')
+        ros_params.declare_float(self, 'arena_margin_m', 0.1,
+                                 'Within this distance of a wall, velocity toward it is '
+                                 'removed, m', 0.0, 10.0)
+        ros_params.declare_string(self, 'integrator', 'rk4',
+                                  'Model integrator over one control period: rk4 or '
+                                  'semi_implicit')
+        ros_params.declare_bool(self, 'extrapolate_states', True,
+                                'Predict every state to now at its measured velocity '
+                                '(x + v age), compensating tracker and link delay')
+        ros_params.declare_float(self, 'cutoff', 0.0,
+                                 'Morse interaction cutoff, model length units; 0 = all pairs',
+                                 0.0, 1e6)
+
+    def _live_values(self, changes: dict[str, Any]) -> dict[str, Any]:
+        values = {name: self.get_parameter(name).value for name in _LIVE_SETTINGS}
+        values.update(changes)
+        return values
+
+    def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        changes = {p.name: p.value for p in parameters if p.name in _LIVE_SETTINGS}
+        if not changes:
+            return SetParametersResult(successful=True)
+        try:
+            control.ControllerConfig.from_values(self._live_values(changes))
+        except (control.ControlError, TypeError, ValueError) as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters: list[Parameter]) -> None:
+        if any(p.name in _LIVE_SETTINGS for p in parameters):
+            self._config = control.ControllerConfig.from_values(self._live_values({}))
+            self.get_logger().info(
+                'settings changed: ' + ', '.join(f'{p.name}={p.value}' for p in parameters))
+
+    # Inputs -----------------------------------------------------------------------------
+
+    def _convert(self, msg: StateMatrix, topic: str) -> state_matrix.SiteStates | None:
+        try:
+            return state_matrix.from_msg(msg)
+        except state_matrix.MalformedStateMatrix as error:
+            self._rejected += 1
+            self.get_logger().error(f'rejected a matrix on {topic} from site {msg.site!r}: '
+                                    f'{error}', throttle_duration_sec=5.0)
+            return None
+
+    def _on_local_states(self, msg: StateMatrix) -> None:
+        states = self._convert(msg, 'states')
+        if states is None:
+            return
+        if states.site != self._site:
+            self._rejected += 1
+            self.get_logger().error(
+                f'rejected a matrix on states: its site is {states.site!r}, this controller '
+                f'is for site {self._site!r} (check the namespaces and the site parameters)',
+                throttle_duration_sec=5.0)
+            return
+        self._book.update_local(states)
+
+    def _on_remote_states(self, msg: StateMatrix) -> None:
+        states = self._convert(msg, 'remote/states')
+        if states is None:
+            return
+        if states.site == self._site:
+            self._rejected += 1
+            self.get_logger().error(
+                f'rejected a matrix on remote/states that claims this site {self._site!r}',
+                throttle_duration_sec=5.0)
+            return
+        self._book.update_remote(states)
+
+    # Control ----------------------------------------------------------------------------
+
+    def _step(self) -> None:
+        now_ns = self.get_clock().now().nanoseconds
+        config = self._config
+        swarm = self._book.merge(now_ns, config.stale_timeout_s,
+                                 extrapolate=config.extrapolate)
+        self._report_staleness(self._book.stale_ages, config.stale_timeout_s)
+        self._last_swarm = swarm
+        if swarm is None:
+            self._skipped_steps += 1
+            if not self._waiting_reported and self._site not in self._book.stale_ages:
+                self.get_logger().warning(
+                    f'no states of site {self._site} received yet on states: not commanding')
+                self._waiting_reported = True
+            return
+        self._report_leader(swarm.leader_index is not None)
+        result = control.follower_commands(
+            swarm, config.params, config.scale, self._period_s, config.limits,
+            method=config.integrator, cutoff=config.cutoff, limiter=self._limiter,
+            now_s=now_ns * 1e-9)
+        try:
+            message = command_arrays.to_msg(command_arrays.SiteCommands(
+                site=self._site, stamp_ns=now_ns, frame_id=swarm.frame_id, ids=result.ids,
+                velocities=result.velocities))
+        except command_arrays.MalformedCommandArray as error:
+            self._skipped_steps += 1
+            self.get_logger().error(f'model produced unusable commands, not sent: {error}',
+                                    throttle_duration_sec=5.0)
+            return
+        self._commands_pub.publish(message)
+        self._steps += 1
+
+    def _report_staleness(self, stale: dict[str, float], timeout_s: float) -> None:
+        for site in sorted(set(stale) - self._stale_reported):
+            self.get_logger().warning(
+                f'states of site {site} are {stale[site]:.2f} s old (> {timeout_s:g} s): '
+                'left out until fresh ones arrive')
+        for site in sorted(self._stale_reported - set(stale)):
+            self.get_logger().info(f'states of site {site} are fresh again')
+        self._stale_reported = set(stale)
+
+    def _report_leader(self, known: bool) -> None:
+        if known == self._leader_known:
+            return
+        if known:
+            self.get_logger().info('leader state known: followers track the leader')
+        else:
+            self.get_logger().warning(
+                'no fresh leader state: followers flock without the leader term')
+        self._leader_known = known
+
+    # Outputs ----------------------------------------------------------------------------
+
+    def _publish_status(self) -> None:
+        msg = ControllerStatus()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = self._last_swarm.frame_id if self._last_swarm else 'arena'
+        msg.site = self._site
+        swarm = self._last_swarm
+        msg.local_robots = swarm.local_count if swarm else 0
+        msg.remote_robots = swarm.remote_count if swarm else 0
+        msg.leader_known = bool(swarm is not None and swarm.leader_index is not None)
+        stale = self._book.stale_ages
+        msg.stale_sites = sorted(stale)
+        msg.stale_ages = [float(stale[site]) for site in msg.stale_sites]
+        msg.steps = self._steps
+        msg.skipped_steps = self._skipped_steps
+        self._status_pub.publish(msg)
+
+    def _publish_markers(self) -> None:
+        swarm = self._last_swarm
+        if swarm is None:
+            return
+        stamp = self.get_clock().now().to_msg()
+        markers = [Marker(action=Marker.DELETEALL)]
+        palette = _site_palette(swarm.sites)
+        for index, (site, robot_id) in enumerate(zip(swarm.sites, swarm.ids)):
+            x, y = (float(v) for v in swarm.positions[index])
+            vx, vy = (float(v) for v in swarm.velocities[index])
+            rgb = (0.0, 0.0, 0.0) if index == swarm.leader_index else palette[site]
+            frame_id = swarm.frame_id
+            if index == swarm.leader_index:
+                cross = _marker(Marker.LINE_LIST, 'leader', index, stamp, frame_id, rgb)
+                cross.scale.x = 0.02
+                half = _ROBOT_DIAMETER_M
+                cross.points = [Point(x=x - half, y=y - half), Point(x=x + half, y=y + half),
+                                Point(x=x - half, y=y + half), Point(x=x + half, y=y - half)]
+                markers.append(cross)
+            else:
+                sphere = _marker(Marker.SPHERE, f'robots/{site}', index, stamp, frame_id, rgb)
+                sphere.pose.position.x, sphere.pose.position.y = x, y
+                sphere.scale.x = sphere.scale.y = sphere.scale.z = _ROBOT_DIAMETER_M
+                markers.append(sphere)
+            label = _marker(Marker.TEXT_VIEW_FACING, 'labels', index, stamp, frame_id, rgb)
+            label.pose.position.x, label.pose.position.y = x, y + _ROBOT_DIAMETER_M
+            label.pose.position.z = 0.05
+            label.scale.z = 0.05
+            label.text = f'{site}/{int(robot_id)}'
+            markers.append(label)
+            arrow = _marker(Marker.ARROW, 'velocity', index, stamp, frame_id, rgb)
+            arrow.scale.x, arrow.scale.y, arrow.scale.z = 0.01, 0.02, 0.02
+            arrow.points = [Point(x=x, y=y), Point(x=x + vx, y=y + vy)]
+            markers.append(arrow)
+        self._markers_pub.publish(MarkerArray(markers=markers))
+
+
+def _marker(kind: int, namespace: str, index: int, stamp: Any, frame_id: str,
+            rgb: tuple[float, float, float]) -> Marker:
+    item = Marker(type=kind, action=Marker.ADD, ns=namespace, id=index)
+    item.header.stamp = stamp
+    item.header.frame_id = frame_id
+    item.pose.orientation.w = 1.0
+    item.color.r, item.color.g, item.color.b, item.color.a = (*rgb, 1.0)
+    return item
+
+
+def _site_palette(sites: tuple[str, ...]) -> dict[str, tuple[float, float, float]]:
+    extra = iter(_EXTRA_RGB)
+    palette: dict[str, tuple[float, float, float]] = {}
+    for site in dict.fromkeys(sites):
+        palette[site] = _SITE_RGB.get(site) or next(extra, (0.5, 0.5, 0.5))
+    return palette
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the controller node until shutdown."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ControllerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

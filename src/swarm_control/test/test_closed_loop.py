@@ -1,0 +1,91 @@
+"""The controller core in closed loop with delayed links reproduces the paper's behaviour."""
+
+import dataclasses
+import pathlib
+
+import numpy as np
+import pytest
+from swarm_control import closed_loop, metrics, scenario
+
+CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config'
+SETTLED_S = 30.0
+
+
+@pytest.fixture(scope='module')
+def spec():
+    loaded = scenario.load_scenario(CONFIG / 'experiment2_closed_loop.yaml')
+    assert loaded.closed_loop is not None and loaded.closed_loop.delay_s == 0.124
+    return loaded
+
+
+def settled_figures(run):
+    over_time = metrics.metrics_over_time(run.positions, run.velocities, run.leader_index)
+    settled = run.times >= SETTLED_S
+    leader_speed = over_time['leader_speed'][settled]
+    return {'spread': (over_time['speed_std'][settled] / leader_speed).max(),
+            'mean_ratio_min': (over_time['speed_mean'][settled] / leader_speed).min(),
+            'distance_max': over_time['leader_distance_max'][settled].max(),
+            'closest_pair': over_time['closest_pair'].min()}
+
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_paper_claims_hold_through_controllers_with_the_papers_delay(spec, seed):
+    run = closed_loop.run_closed_loop(dataclasses.replace(spec, seed=seed))
+    figures = settled_figures(run)
+    print(f'seed {seed}, 0.124 s delay, extrapolated: {figures}')
+    assert figures['spread'] < 0.05
+    assert figures['mean_ratio_min'] > 0.85
+    assert figures['distance_max'] < 1.2
+    assert figures['closest_pair'] > 0.04  # 0.8 model units, as test_paper_claims
+    speeds = np.hypot(*run.velocities[1:].transpose(2, 0, 1))
+    assert speeds.max() <= spec.closed_loop.limits.max_speed_mps + 1e-9
+    inside = ((run.positions >= 0.0) & (run.positions <= 3.0)).all()
+    assert inside
+
+
+def test_without_extrapolation_the_delay_degrades_the_swarm(spec):
+    with_prediction = settled_figures(closed_loop.run_closed_loop(spec))
+    without = settled_figures(closed_loop.run_closed_loop(
+        spec, dataclasses.replace(spec.closed_loop, extrapolate=False)))
+    print(f'speed spread with prediction {with_prediction["spread"]:.4f}, '
+          f'without {without["spread"]:.4f}')
+    assert without['spread'] > 3 * with_prediction['spread']
+    assert without['mean_ratio_min'] < with_prediction['mean_ratio_min']
+
+
+@pytest.mark.parametrize(('edit', 'match'), [
+    ({'delay_s': -0.1}, 'delay_s must be >= 0'),
+    ({'jitter_s': 0.1}, "unknown keys \\['jitter_s'\\]"),
+    ({'max_speed_mps': 0.0}, 'max_speed_mps must be finite and > 0'),
+])
+def test_bad_closed_loop_settings(edit, match):
+    import yaml
+    data = yaml.safe_load((CONFIG / 'experiment2_closed_loop.yaml').read_text())
+    data['closed_loop'].update(edit)
+    with pytest.raises(scenario.ScenarioError, match=match):
+        scenario.parse_scenario(data)
+
+
+def test_unicycles_that_turn_briskly_follow_like_ideal_robots(spec):
+    settings = dataclasses.replace(spec.closed_loop, robot='unicycle', robot_heading_gain=20.0,
+                                   robot_max_turn_rate_rps=20.0)
+    figures = settled_figures(closed_loop.run_closed_loop(spec, settings))
+    print(f'unicycles, heading gain 20/s: {figures}')
+    assert figures['spread'] < 0.05
+    assert figures['mean_ratio_min'] > 0.9
+    assert figures['distance_max'] < 1.2
+    assert figures['closest_pair'] > 0.04
+
+
+def test_sluggish_heading_loops_make_the_swarm_lag(spec):
+    # A robot that turns toward its command slowly converts part of every command into lost
+    # speed; with the paper's weak leader pull the swarm then falls behind (README).
+    ratios = []
+    for gain in (3.0, 10.0, 20.0):
+        settings = dataclasses.replace(spec.closed_loop, robot='unicycle',
+                                       robot_heading_gain=gain,
+                                       robot_max_turn_rate_rps=max(3.0, gain))
+        ratios.append(settled_figures(closed_loop.run_closed_loop(spec, settings))
+                      ['mean_ratio_min'])
+    print(f'mean speed / leader speed at heading gains 3, 10, 20 /s: {ratios}')
+    assert ratios[0] < 0.6 < ratios[1] < ratios[2]

@@ -1,0 +1,109 @@
+"""The leader node on a live graph: latched path, reference, commands for the leader only."""
+
+from __future__ import annotations
+
+import math
+
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path
+import numpy as np
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from swarm_control import paths
+from swarm_control.leader_node import LeaderNode
+from swarm_msgs.msg import CommandArray, StateMatrix
+from swarm_msgs_py import qos
+from swarm_msgs_py.testing import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
+                                   test_domain_id)
+
+DOMAIN_OFFSET = 4
+PARAMETERS = [Parameter('site', value='ucla'), Parameter('leader_id', value=7),
+              Parameter('center', value=[1.5, 1.5]), Parameter('radius_m', value=1.0),
+              Parameter('speed_mps', value=0.2), Parameter('max_speed_mps', value=0.3),
+              Parameter('gain_per_s', value=1.0)]
+
+
+@pytest.fixture
+def graph(request):
+    namespace = f'/lead_{request.node.name[:24]}'
+    domain = test_domain_id(DOMAIN_OFFSET)
+    with ros_context(domain) as node_context, ros_context(domain) as probe_context, \
+            executor_for(node_context) as node_executor, \
+            executor_for(probe_context) as probe_executor:
+        leader = LeaderNode(context=node_context, namespace=namespace,
+                            parameter_overrides=PARAMETERS)
+        probe = rclpy.create_node('probe', context=probe_context, namespace=namespace)
+        node_executor.add_node(leader)
+        probe_executor.add_node(probe)
+        try:
+            yield leader, probe, [node_executor, probe_executor]
+        finally:
+            leader.destroy_node()
+            probe.destroy_node()
+
+
+def test_path_is_latched_for_late_subscribers_and_reference_is_on_it(graph):
+    leader, probe, executors = graph
+    latched: list[Path] = []
+    references: list[PoseStamped] = []
+    # The path was published when the node started, before this subscription existed.
+    probe.create_subscription(Path, 'leader/path', latched.append, qos.LATCHED_QOS)
+    probe.create_subscription(PoseStamped, 'leader/reference', references.append, qos.STATE_QOS)
+    spin_until(executors, lambda: latched and len(references) > 3, DISCOVERY_TIMEOUT_S,
+               'the latched path and references')
+    points = np.array([[p.pose.position.x, p.pose.position.y] for p in latched[0].poses])
+    assert points.shape == (200, 2)
+    np.testing.assert_allclose(np.hypot(*(points - 1.5).T), 1.0)
+    for reference in references:
+        position = np.array([reference.pose.position.x, reference.pose.position.y])
+        assert np.hypot(*(position - 1.5)) == pytest.approx(1.0)
+        assert reference.header.frame_id == 'arena'
+
+
+def test_commands_stop_without_a_state_and_steer_with_one(graph):
+    leader, probe, executors = graph
+    commands: list[CommandArray] = []
+    probe.create_subscription(CommandArray, 'commands', commands.append, qos.COMMAND_QOS)
+    spin_until(executors, lambda: len(commands) > 2, DISCOVERY_TIMEOUT_S, 'stop commands')
+    stop = commands[-1]
+    assert [c.id for c in stop.commands] == [7]
+    assert (stop.commands[0].vx, stop.commands[0].vy) == (0.0, 0.0)
+
+    publisher = probe.create_publisher(StateMatrix, 'states', qos.STATE_QOS)
+
+    def publish_state():
+        msg = StateMatrix(site='ucla', leader_id=7, ids=[3, 7], x=[0.5, 1.5], y=[0.5, 1.5],
+                          vx=[0.0, 0.0], vy=[0.0, 0.0], theta=[0.0, 0.0])
+        msg.header.stamp = probe.get_clock().now().to_msg()
+        publisher.publish(msg)
+
+    probe.create_timer(0.05, publish_state)
+    # Measured at the centre, 1 m from the path: the P correction saturates at max speed.
+    spin_until(executors, lambda: commands and math.hypot(commands[-1].commands[0].vx,
+                                                          commands[-1].commands[0].vy) > 0.29,
+               DISCOVERY_TIMEOUT_S, 'steering commands')
+    last = commands[-1]
+    assert [c.id for c in last.commands] == [7] and last.site == 'ucla'
+    assert last.commands[0].speed == pytest.approx(0.3)
+
+
+def test_path_changes_live_and_bad_paths_are_refused():
+    with ros_context(test_domain_id(DOMAIN_OFFSET)) as context:
+        leader = LeaderNode(context=context, namespace='/lead_params',
+                            parameter_overrides=PARAMETERS)
+        try:
+            refused = leader.set_parameters([Parameter('path', value='spiral')])[0]
+            assert not refused.successful and "unknown path 'spiral'" in refused.reason
+            refused = leader.set_parameters_atomically(
+                [Parameter('path', value='waypoints'), Parameter('waypoints', value=[1.0])])
+            assert not refused.successful and 'x, y pairs' in refused.reason
+            assert isinstance(leader._path, paths.CirclePath)
+            refused = leader.set_parameters([Parameter('leader_id', value=3)])[0]
+            assert not refused.successful
+            assert leader.set_parameters([Parameter('radius_m', value=0.5)])[0].successful
+            assert leader._path.radius == 0.5
+            assert leader.set_parameters([Parameter('path', value='hold')])[0].successful
+            np.testing.assert_allclose(leader._path.position(100.0), [1.5, 1.5])
+        finally:
+            leader.destroy_node()
