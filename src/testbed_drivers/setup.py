@@ -26,6 +26,10 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
+            'driver = testbed_drivers.driver_node:main',
+            'fleet_sim = testbed_drivers.fleet_sim_node:main',
+            'fake_microcar = testbed_drivers.fake_microcar:main',
+            'fake_player = testbed_drivers.fake_player:main',
         ],
     },
 )

@@ -1,0 +1,140 @@
+"""The fake devices' command lines, and the mixed experiment's site run as processes."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import re
+import select
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import rclpy
+from swarm_msgs.msg import CommandArray, RobotCommand, StateMatrix
+from swarm_msgs_py import qos
+from swarm_msgs_py.testing import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
+                                   test_domain_id)
+
+from testbed_drivers.registry import create_driver, DriverConfig
+
+from waiting import wait_for
+
+PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
+DOMAIN_OFFSET = 7
+
+
+class Running:
+    """A child process whose stdout lines are read with a deadline; stopped on exit."""
+
+    def __init__(self, *args: str, env: dict[str, str] | None = None) -> None:
+        self.process = subprocess.Popen(
+            [sys.executable, '-u', '-m', *args], cwd=PACKAGE_ROOT, env=env,
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        self.output = ''
+
+    def wait_line(self, pattern: str, timeout_s: float) -> re.Match[str]:
+        deadline = time.monotonic() + timeout_s
+        stdout = self.process.stdout.fileno()
+        while True:
+            match = re.search(pattern, self.output)
+            if match:
+                return match
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise TimeoutError(f'no line matching {pattern!r}; output:\n{self.output}')
+            readable, _, _ = select.select([stdout], [], [], remaining)
+            if readable:
+                chunk = os.read(stdout, 65536)
+                if not chunk:
+                    raise TimeoutError(
+                        f'process ended without {pattern!r}; output:\n{self.output}')
+                self.output += chunk.decode(errors='replace')
+
+    def stop(self) -> int:
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(timeout=5.0)
+        self.process.stdout.close()
+        return self.process.returncode
+
+
+@pytest.fixture
+def running():
+    children: list[Running] = []
+
+    def start(*args: str, env: dict[str, str] | None = None) -> Running:
+        child = Running(*args, env=env)
+        children.append(child)
+        return child
+
+    yield start
+    for child in reversed(children):
+        child.stop()
+
+
+@pytest.mark.parametrize('transport', ['pty', 'tcp'])
+def test_fake_microcar_prints_a_port_the_driver_can_use(running, transport):
+    fake = running('testbed_drivers.fake_microcar', '--robots', '4,5', '--transport',
+                   transport, '--poses', '0.5,0.5,0;1,1,1.5')
+    url = fake.wait_line(r'on port (\S+)', 10.0).group(1)
+    driver = create_driver('microcar', DriverConfig(robot_ids=(4, 5), port=url))
+    driver.connect()
+    try:
+        wait_for(lambda: set(driver.feedback()) == {4, 5}, 5.0, 'telemetry from the process')
+        assert driver.feedback()[5].theta == pytest.approx(1.5)
+    finally:
+        driver.close()
+    assert fake.stop() == 0
+
+
+def test_fake_player_prints_one_address_per_robot(running):
+    fake = running('testbed_drivers.fake_player', '--robots', '7,8', '--base-port', '0')
+    fake.wait_line(r'robot 8 at \S+', 10.0)
+    hosts = tuple(re.findall(r'robot \d+ at (\S+)', fake.output))
+    driver = create_driver('khepera3', DriverConfig(robot_ids=(7, 8), hosts=hosts))
+    driver.connect()
+    try:
+        wait_for(lambda: set(driver.feedback()) == {7, 8}, 5.0, 'odometry from the process')
+        assert driver.feedback()[8].x == pytest.approx(0.3)
+    finally:
+        driver.close()
+    assert fake.stop() == 0
+
+
+def test_fake_microcar_rejects_bad_arguments(running):
+    fake = running('testbed_drivers.fake_microcar', '--robots', '1,2', '--poses', '0,0,0')
+    fake.wait_line(r'1 poses for 2 robots', 10.0)
+    assert fake.process.wait(timeout=10.0) == 2
+
+
+def test_mixed_experiment_site_real_driver_path_publishes_states(running):
+    """Experiment 3's real side: fake firmware + driver executable, no tracker."""
+    fake = running('testbed_drivers.fake_microcar', '--robots', '1,2', '--poses',
+                   '0.5,0.5,0;1.0,0.5,0')
+    url = fake.wait_line(r'on port (\S+)', 10.0).group(1)
+    domain = test_domain_id(DOMAIN_OFFSET)
+    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain)}
+    running('testbed_drivers.driver_node', '--ros-args', '-r', '__ns:=/mixed', '-p',
+            'site:=ucla', '-p', 'driver:=microcar', '-p', 'robot_ids:=[1, 2]', '-p',
+            f'port:={url}', '-p', 'feedback_states:=true', '-p', 'leader_id:=1', env=env)
+    with ros_context(domain) as context, executor_for(context) as executor:
+        probe = rclpy.create_node('probe', context=context, namespace='/mixed')
+        states: list[StateMatrix] = []
+        probe.create_subscription(StateMatrix, 'states', states.append, qos.STATE_QOS)
+        commands = probe.create_publisher(CommandArray, 'commands', qos.COMMAND_QOS)
+        probe.create_timer(0.05, lambda: commands.publish(CommandArray(
+            site='ucla', commands=[RobotCommand(id=1, vx=0.2, vy=0.0)])))
+        executor.add_node(probe)
+        spin_until(executor, lambda: any(len(m.ids) == 2 and m.x[0] > 0.6 for m in states),
+                   DISCOVERY_TIMEOUT_S + 10, 'states showing car 1 driving east')
+        last = states[-1]
+        assert last.site == 'ucla' and last.leader_id == 1
+        assert last.x[1] == pytest.approx(1.0, abs=0.01)  # car 2 was never commanded
+        probe.destroy_node()

@@ -1,0 +1,174 @@
+"""The Khepera III Player client against the fake Player server."""
+
+import math
+import socket
+import struct
+
+import pytest
+
+from testbed_drivers import player_protocol as pp
+from testbed_drivers.fake_player import FakePlayerServer
+from testbed_drivers.kinematics import DifferentialLimits, Pose
+from testbed_drivers.registry import create_driver, DriverConfig
+
+from waiting import wait_for
+
+LIMITS = DifferentialLimits(axle_length_m=0.0888, max_wheel_speed_mps=0.2)
+
+
+def host_of(server):
+    return f'{server.address[0]}:{server.address[1]}'
+
+
+@pytest.fixture
+def pair():
+    servers = [FakePlayerServer(Pose(0.5, 0.5, 0.0), LIMITS).start(),
+               FakePlayerServer(Pose(1.0, 0.5, 1.0), LIMITS).start()]
+    driver = create_driver('khepera3', DriverConfig(
+        robot_ids=(11, 12), hosts=tuple(host_of(s) for s in servers), differential=LIMITS,
+        reconnect_period_s=0.05))
+    driver.connect()
+    wait_for(lambda: all(driver.link(k).connected for k in (11, 12)), 5.0, 'subscriptions')
+    yield servers, driver
+    driver.close()
+    for server in servers:
+        server.stop()
+
+
+def test_each_robot_gets_its_own_subscribed_connection(pair):
+    servers, driver = pair
+    assert [s.subscribers for s in servers] == [1, 1]
+    assert driver.connections[11].server_version == '3.0.2'
+
+
+def test_velocity_commands_drive_the_wheels(pair):
+    servers, driver = pair
+    left, right = driver.convert(11, 0.1, 0.02, 0.0)
+    driver.send({11: (left, right), 12: None})
+    wait_for(lambda: servers[0].commands >= 1 and servers[1].commands >= 1, 2.0, 'commands')
+    assert servers[0].target_wheels == pytest.approx((left, right))
+    assert servers[1].target_wheels == (0.0, 0.0)
+
+
+def test_wheel_limit_is_enforced_by_the_driver(pair):
+    servers, driver = pair
+    left, right = driver.convert(11, 2.0, 1.0, 0.0)
+    assert max(abs(left), abs(right)) == pytest.approx(0.2)
+    driver.send({11: (0.5, 0.25)})  # out-of-range actuation is clamped again on send
+    wait_for(lambda: servers[0].commands >= 1, 2.0, 'the command')
+    assert servers[0].target_wheels == pytest.approx((0.2, 0.1))
+
+
+def test_odometry_is_reported_as_feedback(pair):
+    servers, driver = pair
+    wait_for(lambda: set(driver.feedback()) == {11, 12}, 2.0, 'odometry of both robots')
+    report = driver.feedback()[12]
+    assert (report.x, report.y, report.theta) == pytest.approx((1.0, 0.5, 1.0))
+    driver.send({12: (0.1, 0.1)})
+    wait_for(lambda: driver.feedback()[12].x > 1.0, 3.0, 'odometry showing motion')
+    moving = driver.feedback()[12]
+    # Player's velocity is in the robot frame; the feedback is rotated into the odometry's.
+    assert math.atan2(moving.vy, moving.vx) == pytest.approx(moving.theta)
+
+
+def test_corrupt_stream_drops_the_connection_and_reconnects(pair):
+    servers, driver = pair
+    servers[0].inject(struct.pack('>IIIIIIdII', 0, 0, 4, 0, 42, 1, 0.0, 0, 0))
+    wait_for(lambda: driver.connections[11].connects >= 2, 5.0, 'the reconnection')
+    wait_for(lambda: driver.link(11).connected, 5.0, 'the new subscription')
+    driver.send({11: (0.05, 0.05)})
+    wait_for(lambda: servers[0].commands >= 1, 2.0, 'a command after reconnecting')
+    assert driver.link(12).connected and driver.connections[12].connects == 1
+
+
+def test_truncated_message_then_disconnect_is_reported_and_reconnected(pair):
+    servers, driver = pair
+    servers[0].inject(pp.Header(pp.DevAddr(), pp.MSGTYPE_DATA, pp.POSITION2D_DATA_STATE,
+                                size=52).pack() + b'\0' * 20)
+    servers[0].disconnect_clients()
+    connection = driver.connections[11]
+    wait_for(lambda: connection.connects >= 2 and driver.link(11).connected, 5.0,
+             'the reconnection')
+    # Unless a pushed message slipped in between (then it is a corrupt header), the reason
+    # names the truncation.
+    reason = connection.disconnects[0]
+    assert any(text in reason for text in ('mid-message (60 bytes', 'unknown message type',
+                                           'exceeds')), reason
+
+
+def test_server_vanishing_and_coming_back_on_the_same_port():
+    server = FakePlayerServer(Pose(0.0, 0.0, 0.0), LIMITS).start()
+    address = server.address
+    driver = create_driver('khepera3', DriverConfig(robot_ids=(5,), hosts=(host_of(server),),
+                                                    reconnect_period_s=0.05))
+    driver.connect()
+    try:
+        wait_for(lambda: driver.link(5).connected, 5.0, 'the subscription')
+        server.stop()
+        wait_for(lambda: not driver.link(5).connected, 5.0, 'the loss to be noticed')
+        assert 'Player' in driver.link(5).error
+        driver.send({5: (0.1, 0.1)})  # dead link: recorded, not raised
+        server = FakePlayerServer(Pose(0.0, 0.0, 0.0), LIMITS, listen=address).start()
+        wait_for(lambda: driver.link(5).connected, 5.0, 'the reconnection')
+        driver.send({5: (0.1, 0.1)})
+        wait_for(lambda: server.commands >= 1, 2.0, 'a command after reconnecting')
+    finally:
+        driver.close()
+        server.stop()
+
+
+def test_wrong_device_index_is_refused_and_reported():
+    server = FakePlayerServer(Pose(0.0, 0.0, 0.0), LIMITS, index=0).start()
+    driver = create_driver('khepera3', DriverConfig(
+        robot_ids=(5,), hosts=(host_of(server),), player_index=3, reconnect_period_s=0.05))
+    driver.connect()
+    try:
+        wait_for(lambda: 'refused' in driver.link(5).error, 5.0, 'the refusal')
+        assert not driver.link(5).connected and server.nacks >= 1
+    finally:
+        driver.close()
+        server.stop()
+
+
+def test_non_player_server_is_reported():
+    listener = socket.create_server(('127.0.0.1', 0))
+    port = listener.getsockname()[1]
+    driver = create_driver('khepera3', DriverConfig(
+        robot_ids=(5,), hosts=(f'127.0.0.1:{port}',), reconnect_period_s=0.05))
+    driver.connect()
+    try:
+        client, _ = listener.accept()
+        client.sendall(b'SSH-2.0-OpenSSH_9.2'.ljust(pp.BANNER_SIZE, b'\n'))
+        wait_for(lambda: 'not a Player banner' in driver.link(5).error, 5.0, 'the error')
+        client.close()
+    finally:
+        driver.close()
+        listener.close()
+
+
+def test_pull_mode_request_data_is_answered_with_data_then_synch():
+    server = FakePlayerServer(Pose(0.25, 0.0, 0.0), LIMITS).start()
+    try:
+        sock = socket.create_connection(server.address, timeout=2.0)
+        assert pp.parse_banner(sock.recv(pp.BANNER_SIZE, socket.MSG_WAITALL)) == '3.0.2'
+        request = pp.Header(pp.DevAddr(interf=pp.PLAYER_CODE), pp.MSGTYPE_REQ, 0)
+        # Pull mode first, so no pushed data can come between the replies.
+        for subtype, body in ((pp.PLAYER_REQ_DATAMODE, pp.pack_datamode(pp.DATAMODE_PULL)),
+                              (pp.PLAYER_REQ_DEV, pp.DeviceRequest(
+                                  pp.DevAddr(), pp.OPEN_MODE).pack()),
+                              (pp.PLAYER_REQ_DATA, b'')):
+            sock.sendall(pp.message(pp.Header(request.addr, pp.MSGTYPE_REQ, subtype), body))
+        reader = pp.MessageReader()
+        messages = []
+        while len(messages) < 5:
+            messages += reader.feed(sock.recv(4096))
+        kinds = [(h.msg_type, h.subtype) for h, _ in messages]
+        assert kinds == [(pp.MSGTYPE_RESP_ACK, pp.PLAYER_REQ_DATAMODE),
+                         (pp.MSGTYPE_RESP_ACK, pp.PLAYER_REQ_DEV),
+                         (pp.MSGTYPE_RESP_ACK, pp.PLAYER_REQ_DATA),
+                         (pp.MSGTYPE_DATA, pp.POSITION2D_DATA_STATE),
+                         (pp.MSGTYPE_SYNCH, pp.PLAYER_SYNCH_OK)]
+        assert pp.Position2dState.unpack(messages[3][1]).x == 0.25
+        sock.close()
+    finally:
+        server.stop()

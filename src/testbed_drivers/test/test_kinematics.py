@@ -1,0 +1,124 @@
+"""Command conversions, limits and integration of the shared kinematics."""
+
+import math
+
+import pytest
+
+from testbed_drivers.kinematics import (BicycleLimits, body_to_differential, clamp_wheels,
+                                        differential_to_body, DifferentialLimits,
+                                        HeadingTracking, KinematicsError, Pose, step_bicycle,
+                                        step_unicycle, to_bicycle, to_differential, to_unicycle,
+                                        UnicycleLimits, wrap_angle)
+
+CAR = BicycleLimits(wheelbase_m=0.1, max_speed_mps=0.3, max_steering_rad=0.5)
+KHEPERA = DifferentialLimits(axle_length_m=0.0888, max_wheel_speed_mps=0.3)
+TRACK = HeadingTracking(heading_gain=3.0)
+
+
+@pytest.mark.parametrize('angle, expected', [
+    (0.0, 0.0), (math.pi, math.pi), (-math.pi, math.pi), (3 * math.pi, math.pi),
+    (2 * math.pi + 0.1, 0.1), (-0.1, -0.1), (-2 * math.pi - 0.1, -0.1)])
+def test_wrap_angle_lands_in_half_open_interval(angle, expected):
+    assert wrap_angle(angle) == pytest.approx(expected)
+
+
+def test_bicycle_straight_ahead_has_no_steering():
+    assert to_bicycle(0.2, 0.0, 0.0, CAR, TRACK) == pytest.approx((0.2, 0.0))
+
+
+@pytest.mark.parametrize('vy, sign', [(0.05, 1.0), (-0.05, -1.0)])
+def test_bicycle_steers_towards_the_command(vy, sign):
+    speed, steering = to_bicycle(0.2, vy, 0.0, CAR, TRACK)
+    error = math.atan2(vy, 0.2)
+    assert speed == pytest.approx(math.hypot(0.2, vy) * math.cos(error))
+    assert steering == pytest.approx(math.atan(CAR.wheelbase_m * 3.0 * error / speed))
+    assert math.copysign(1.0, steering) == sign
+
+
+def test_bicycle_clamps_speed_and_steering_at_limits():
+    speed, steering = to_bicycle(5.0, 5.0, 0.0, CAR, TRACK)
+    assert speed == CAR.max_speed_mps
+    assert steering == CAR.max_steering_rad
+    speed, steering = to_bicycle(0.01, -5.0, 0.0, CAR, TRACK)
+    assert steering == -CAR.max_steering_rad
+
+
+def test_bicycle_does_not_reverse_unless_allowed():
+    speed, steering = to_bicycle(-0.2, 0.01, 0.0, CAR, TRACK)
+    assert speed == 0.0
+    assert steering == CAR.max_steering_rad
+    speed, steering = to_bicycle(-0.2, 0.0, 0.0, CAR, HeadingTracking(allow_reverse=True))
+    assert speed == pytest.approx(-0.2)
+    assert steering == pytest.approx(0.0)
+
+
+def test_zero_command_stops_every_conversion():
+    assert to_bicycle(0.0, 0.0, 1.0, CAR, TRACK) == (0.0, 0.0)
+    assert to_differential(0.0, 0.0, 1.0, KHEPERA, TRACK) == (0.0, 0.0)
+    assert to_unicycle(0.0, 0.0, 1.0, UnicycleLimits(), TRACK) == (0.0, 0.0)
+
+
+def test_differential_turns_left_with_right_wheel_faster():
+    left, right = to_differential(0.1, 0.05, 0.0, KHEPERA, TRACK)
+    assert right > left
+    forward, yaw_rate = differential_to_body(left, right, KHEPERA.axle_length_m)
+    error = math.atan2(0.05, 0.1)
+    assert forward == pytest.approx(math.hypot(0.1, 0.05) * math.cos(error))
+    assert yaw_rate == pytest.approx(3.0 * error)
+
+
+def test_differential_limit_scales_both_wheels_keeping_curvature():
+    left, right = to_differential(3.0, 1.0, 0.0, KHEPERA, TRACK)
+    assert max(abs(left), abs(right)) == pytest.approx(KHEPERA.max_wheel_speed_mps)
+    raw_forward, raw_turn = TRACK.speed_and_turn(3.0, 1.0, 0.0)
+    raw_left, raw_right = body_to_differential(raw_forward, raw_turn, KHEPERA.axle_length_m)
+    assert max(abs(raw_left), abs(raw_right)) > KHEPERA.max_wheel_speed_mps
+    assert left / right == pytest.approx(raw_left / raw_right)
+
+
+def test_clamp_wheels_leaves_speeds_within_the_limit_alone():
+    assert clamp_wheels(0.1, -0.2, 0.3) == (0.1, -0.2)
+    assert clamp_wheels(0.6, -0.3, 0.3) == pytest.approx((0.3, -0.15))
+
+
+def test_unicycle_integration_follows_a_circle_exactly():
+    pose = Pose(0.0, 0.0, 0.0)
+    for _ in range(100):
+        pose = step_unicycle(pose, 0.1, 0.5, 2 * math.pi / 0.5 / 100)
+    assert (pose.x, pose.y) == pytest.approx((0.0, 0.0), abs=1e-9)
+    quarter = step_unicycle(Pose(0.0, 0.0, 0.0), 0.1, 0.5, math.pi / 2 / 0.5)
+    assert (quarter.x, quarter.y, quarter.theta) == pytest.approx((0.2, 0.2, math.pi / 2))
+
+
+def test_bicycle_turning_radius_is_wheelbase_over_tan_steering():
+    steering = 0.4
+    radius = CAR.wheelbase_m / math.tan(steering)
+    half_turn_time = math.pi * radius / 0.2
+    pose = step_bicycle(Pose(0.0, 0.0, 0.0), 0.2, steering, CAR.wheelbase_m, half_turn_time)
+    assert (pose.x, pose.y) == pytest.approx((0.0, 2 * radius), abs=1e-9)
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'wheelbase_m': 0.0}, 'wheelbase_m'),
+    ({'max_speed_mps': -1.0}, 'max_speed_mps'),
+    ({'max_steering_rad': 1.6}, 'below pi/2'),
+    ({'max_accel_mps2': math.nan}, 'max_accel_mps2')])
+def test_bicycle_limits_reject_impossible_values(kwargs, match):
+    with pytest.raises(KinematicsError, match=match):
+        BicycleLimits(**kwargs)
+
+
+def test_other_limits_reject_impossible_values():
+    with pytest.raises(KinematicsError, match='axle_length_m'):
+        DifferentialLimits(axle_length_m=0.0)
+    with pytest.raises(KinematicsError, match='max_turn_rate_rps'):
+        UnicycleLimits(max_turn_rate_rps=-1.0)
+    with pytest.raises(KinematicsError, match='heading_gain'):
+        HeadingTracking(heading_gain=0.0)
+
+
+def test_unicycle_conversion_clamps_turn_rate():
+    limits = UnicycleLimits(max_speed_mps=0.3, max_turn_rate_rps=1.0)
+    forward, turn = to_unicycle(0.0, 1.0, 0.0, limits, TRACK)
+    assert forward == pytest.approx(0.0, abs=1e-12)
+    assert turn == 1.0

@@ -1,0 +1,270 @@
+"""Fake Player 3 servers for Khepera IIIs: one TCP server per simulated robot.
+
+Pure module (no ROS). Each server speaks the subset of ``player_protocol`` a Player server
+with a Khepera III position2d driver would: it sends the banner, grants
+``position2d:<index>`` subscriptions (other devices get RESP_NACK), acknowledges data-mode
+requests, answers PLAYER_PLAYER_REQ_DATA in pull mode, applies PLAYER_POSITION2D_CMD_VEL to a
+simulated differential-drive robot (wheel speeds clamped to the Khepera's limit; no watchdog:
+the last command holds until the next, the worst case the driver node's watchdog must cover),
+and pushes PLAYER_POSITION2D_DATA_STATE
+(odometry, started at the given arena pose) at ``data_hz``.
+
+``python -m testbed_drivers.fake_player`` (the ``fake_player`` executable) starts one server
+per robot on consecutive ports and prints each robot's ``host:port``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+import signal
+import socket
+import sys
+import threading
+import time
+
+from testbed_drivers import player_protocol as pp
+from testbed_drivers.fake_microcar import parse_ids, parse_poses
+from testbed_drivers.kinematics import (approach, body_to_differential, clamp_wheels,
+                                        differential_to_body, DifferentialLimits, Pose,
+                                        step_unicycle)
+
+
+class _Client:
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.reader = pp.MessageReader()
+        self.subscribed = False
+        self.mode = pp.DATAMODE_PUSH
+        self.lock = threading.Lock()
+
+    def send(self, data: bytes) -> bool:
+        try:
+            with self.lock:
+                self.sock.sendall(data)
+            return True
+        except OSError:
+            return False
+
+
+class FakePlayerServer:
+    """One simulated Khepera III behind a Player-protocol TCP server."""
+
+    def __init__(self, pose: Pose, limits: DifferentialLimits | None = None,
+                 listen: tuple[str, int] = ('127.0.0.1', 0), index: int = 0,
+                 rate_hz: float = 50.0, data_hz: float = 10.0) -> None:
+        """Bind the listener now (``address`` is known); ``start`` runs the robot."""
+        self.pose = pose
+        self.limits = limits or DifferentialLimits()
+        self.index = index
+        self.wheels = (0.0, 0.0)
+        self.target_wheels = (0.0, 0.0)
+        self.commands = 0
+        self.connections = 0
+        self.nacks = 0
+        self._period = 1.0 / rate_hz
+        self._data_period = 1.0 / data_hz
+        self._listener = socket.create_server(listen)
+        self.address: tuple[str, int] = self._listener.getsockname()[:2]
+        self._clients: list[_Client] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+
+    def start(self) -> FakePlayerServer:
+        """Start accepting clients and simulating; return self."""
+        for target, name in ((self._accept_loop, 'accept'), (self._sim_loop, 'sim')):
+            thread = threading.Thread(target=target, daemon=True, name=f'fake-player-{name}')
+            thread.start()
+            self._threads.append(thread)
+        return self
+
+    def stop(self) -> None:
+        """Close the listener and every client (the robot's server vanishes)."""
+        self._stop.set()
+        try:
+            self._listener.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self._listener.close()
+        with self._lock:
+            clients, self._clients = self._clients, []
+        for client in clients:
+            self._drop(client)
+        for thread in self._threads:
+            thread.join(timeout=2.0)
+
+    def inject(self, data: bytes) -> None:
+        """Send raw bytes to every connected client (corrupt messages in tests)."""
+        with self._lock:
+            clients = list(self._clients)
+        for client in clients:
+            client.send(data)
+
+    def disconnect_clients(self) -> None:
+        """Close every client connection, keep listening (a Player server restart)."""
+        with self._lock:
+            clients, self._clients = self._clients, []
+        for client in clients:
+            self._drop(client)
+
+    @property
+    def subscribers(self) -> int:
+        """Clients subscribed to the position2d device."""
+        with self._lock:
+            return sum(client.subscribed for client in self._clients)
+
+    def _drop(self, client: _Client) -> None:
+        try:
+            client.sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        client.sock.close()
+
+    def _accept_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                sock, _ = self._listener.accept()
+            except OSError:
+                return
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            client = _Client(sock)
+            with self._lock:
+                self._clients.append(client)
+                self.connections += 1
+            client.send(pp.make_banner())
+            threading.Thread(target=self._serve, args=(client,), daemon=True,
+                             name='fake-player-client').start()
+
+    def _serve(self, client: _Client) -> None:
+        try:
+            while not self._stop.is_set():
+                chunk = client.sock.recv(4096)
+                if not chunk:
+                    break
+                for header, body in client.reader.feed(chunk):
+                    self._dispatch(client, header, body)
+        except (OSError, pp.PlayerProtocolError):
+            pass
+        with self._lock:
+            if client in self._clients:
+                self._clients.remove(client)
+        self._drop(client)
+
+    def _reply(self, client: _Client, header: pp.Header, msg_type: int, body: bytes) -> None:
+        client.send(pp.message(pp.Header(header.addr, msg_type, header.subtype, time.time(),
+                                         header.seq), body))
+
+    def _my_addr(self) -> pp.DevAddr:
+        return pp.DevAddr(0x7F000001, self.address[1], pp.POSITION2D_CODE, self.index)
+
+    def _dispatch(self, client: _Client, header: pp.Header, body: bytes) -> None:
+        if header.msg_type == pp.MSGTYPE_REQ and header.addr.interf == pp.PLAYER_CODE:
+            if header.subtype == pp.PLAYER_REQ_DEV:
+                request = pp.DeviceRequest.unpack(body)
+                if (request.addr.interf, request.addr.index) != (pp.POSITION2D_CODE,
+                                                                 self.index):
+                    self.nacks += 1
+                    self._reply(client, header, pp.MSGTYPE_RESP_NACK, b'')
+                    return
+                client.subscribed = request.access == pp.OPEN_MODE
+                self._reply(client, header, pp.MSGTYPE_RESP_ACK, pp.DeviceRequest(
+                    self._my_addr(), request.access, b'khepera').pack())
+            elif header.subtype == pp.PLAYER_REQ_DATAMODE:
+                client.mode = pp.unpack_datamode(body)
+                self._reply(client, header, pp.MSGTYPE_RESP_ACK, b'')
+            elif header.subtype == pp.PLAYER_REQ_DATA:
+                self._reply(client, header, pp.MSGTYPE_RESP_ACK, b'')
+                self._send_data(client)
+                client.send(pp.message(pp.Header(pp.DevAddr(interf=pp.PLAYER_CODE),
+                                                 pp.MSGTYPE_SYNCH, pp.PLAYER_SYNCH_OK,
+                                                 time.time())))
+            else:
+                self.nacks += 1
+                self._reply(client, header, pp.MSGTYPE_RESP_NACK, b'')
+        elif (header.msg_type == pp.MSGTYPE_CMD and header.addr.interf == pp.POSITION2D_CODE
+              and header.subtype == pp.POSITION2D_CMD_VEL and client.subscribed):
+            command = pp.VelocityCommand.unpack(body)
+            left, right = body_to_differential(command.vx, command.va, self.limits.axle_length_m)
+            with self._lock:
+                self.target_wheels = (clamp_wheels(left, right, self.limits.max_wheel_speed_mps)
+                                      if command.state else (0.0, 0.0))
+                self.commands += 1
+        elif header.msg_type == pp.MSGTYPE_REQ:
+            self.nacks += 1
+            self._reply(client, header, pp.MSGTYPE_RESP_NACK, b'')
+
+    def _state(self) -> pp.Position2dState:
+        with self._lock:
+            forward, yaw_rate = differential_to_body(*self.wheels, self.limits.axle_length_m)
+            pose = self.pose
+        return pp.Position2dState(pose.x, pose.y, pose.theta, forward, 0.0, yaw_rate, 0)
+
+    def _send_data(self, client: _Client) -> None:
+        client.send(pp.message(pp.Header(self._my_addr(), pp.MSGTYPE_DATA,
+                                         pp.POSITION2D_DATA_STATE, time.time()),
+                               self._state().pack()))
+
+    def _sim_loop(self) -> None:
+        last = time.monotonic()
+        next_data = last
+        while not self._stop.wait(self._period):
+            now = time.monotonic()
+            dt, last = now - last, now
+            with self._lock:
+                rate = self.limits.max_accel_mps2
+                self.wheels = (approach(self.wheels[0], self.target_wheels[0], rate, dt),
+                               approach(self.wheels[1], self.target_wheels[1], rate, dt))
+                forward, yaw_rate = differential_to_body(*self.wheels,
+                                                         self.limits.axle_length_m)
+                self.pose = step_unicycle(self.pose, forward, yaw_rate, dt)
+                clients = [c for c in self._clients if c.subscribed and
+                           c.mode == pp.DATAMODE_PUSH]
+            if now >= next_data:
+                next_data = now + self._data_period
+                for client in clients:
+                    self._send_data(client)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run one fake Player server per robot until SIGINT/SIGTERM; print their addresses."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n', 1)[0])
+    parser.add_argument('--robots', default='0', help='robot ids, e.g. 1,2,3')
+    parser.add_argument('--host', default='127.0.0.1')
+    parser.add_argument('--base-port', type=int, default=pp.DEFAULT_PORT,
+                        help='first port; robot k listens on base-port + k (0: any free)')
+    parser.add_argument('--poses', default='', help="'x,y,theta;...' per robot (m, m, rad)")
+    parser.add_argument('--max-wheel-speed', type=float, default=0.3, help='m/s')
+    parser.add_argument('--axle-length', type=float, default=0.0888, help='m')
+    parser.add_argument('--data-hz', type=float, default=10.0)
+    args = parser.parse_args(argv)
+    ids = parse_ids(args.robots)
+    servers = []
+    try:
+        poses = parse_poses(args.poses, len(ids))
+        limits = DifferentialLimits(axle_length_m=args.axle_length,
+                                    max_wheel_speed_mps=args.max_wheel_speed)
+        for k, pose in enumerate(poses):
+            port = args.base_port + k if args.base_port else 0
+            servers.append(FakePlayerServer(pose, limits, (args.host, port),
+                                            data_hz=args.data_hz))
+    except (ValueError, OSError) as error:
+        print(f'fake_player: {error}', file=sys.stderr)
+        for server in servers:
+            server.stop()
+        return 2
+    done = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: done.set())
+    for robot_id, server in zip(ids, servers):
+        server.start()
+        print(f'fake_player: robot {robot_id} at {server.address[0]}:{server.address[1]}',
+              flush=True)
+    done.wait()
+    for server in servers:
+        server.stop()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
