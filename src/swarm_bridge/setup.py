@@ -26,6 +26,10 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
+            'bridge = swarm_bridge.bridge_node:main',
+            'make_certs = swarm_bridge.certs:main',
+            'impair = swarm_bridge.impair:main',
+            'state_source = swarm_bridge.state_source:main',
         ],
     },
 )

@@ -1,0 +1,24 @@
+# The bridge of the site that dials (the paper: UCLA).
+/**/bridge:
+  ros__parameters:
+    site: ucla
+    role: client
+    # name@host:port of each site to dial; the server's certificate must name that site.
+    peers: ['uc@uc-bridge.example.org:9540']
+    tls:
+      enabled: true
+      ca: ~/swarmnet-certs/ca.pem
+      cert: ~/swarmnet-certs/ucla.pem
+      key: ~/swarmnet-certs/ucla.key
+    send_rate_hz: 0.0
+    heartbeat_period_s: 0.1
+    dead_timeout_s: 1.0
+    connect_timeout_s: 0.5
+    handshake_timeout_s: 2.0
+    backoff_initial_s: 0.05
+    backoff_max_s: 0.5
+    send_queue_size: 100
+    receive_queue_size: 100
+    max_frame_bytes: 1048576
+    log_dir: ~/.ros/swarm_bridge
+    stats_period_s: 1.0

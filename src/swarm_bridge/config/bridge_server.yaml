@@ -1,0 +1,29 @@
+# The bridge of the site that listens (the paper: UC); "/**/bridge" matches it in any
+# site namespace (-r __ns:=/uc). Certificates from
+#   make_certs --out ~/swarmnet-certs ucla uc
+/**/bridge:
+  ros__parameters:
+    site: uc
+    role: server
+    listen_host: 0.0.0.0
+    listen_port: 9540
+    # Sites allowed to connect (their certificate must name them). Add "name@host:port" to
+    # also dial a site from here (full mesh of three or more sites).
+    peers: [ucla]
+    tls:
+      enabled: true
+      ca: ~/swarmnet-certs/ca.pem
+      cert: ~/swarmnet-certs/uc.pem
+      key: ~/swarmnet-certs/uc.key
+    send_rate_hz: 0.0
+    heartbeat_period_s: 0.1
+    dead_timeout_s: 1.0
+    connect_timeout_s: 0.5
+    handshake_timeout_s: 2.0
+    backoff_initial_s: 0.05
+    backoff_max_s: 0.5
+    send_queue_size: 100
+    receive_queue_size: 100
+    max_frame_bytes: 1048576
+    log_dir: ~/.ros/swarm_bridge
+    stats_period_s: 1.0

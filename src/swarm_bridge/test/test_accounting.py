@@ -1,0 +1,141 @@
+"""Clock offset, sequence anomalies, delay statistics, drop-oldest queue, CSV log."""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import pytest
+from swarm_bridge.accounting import (AccountingError, Arrival, ClockOffsetEstimator,
+                                     CSV_COLUMNS, DelayRecord, DelayWindow, DropOldestQueue,
+                                     LinkCsvLog, read_csv_log, SequenceTracker)
+
+MS = 1_000_000
+
+
+@pytest.mark.parametrize('offset_ms', [-5000.0, 0.0, 37.5])
+def test_offset_is_exact_on_a_symmetric_path(offset_ms):
+    estimator = ClockOffsetEstimator()
+    t1 = 1000 * MS
+    one_way = 30 * MS
+    t2 = t1 + one_way + int(offset_ms * MS)
+    t3 = t2 + 2 * MS
+    t4 = t3 - int(offset_ms * MS) + one_way
+    sample = estimator.add(t1, t2, t3, t4)
+    assert sample.rtt_s == pytest.approx(0.060)
+    assert estimator.offset_s == pytest.approx(offset_ms / 1000)
+
+
+def test_offset_comes_from_the_smallest_rtt():
+    estimator = ClockOffsetEstimator(window=4)
+    # A queued echo: 40 ms extra on the way out biases its offset by +20 ms.
+    estimator.add(0, 70 * MS, 70 * MS, 100 * MS)
+    estimator.add(200 * MS, 230 * MS, 230 * MS, 260 * MS)
+    assert estimator.offset_s == pytest.approx(0.0)
+    assert estimator.rtt_s == pytest.approx(0.060)
+
+
+def test_inconsistent_echo_is_rejected():
+    estimator = ClockOffsetEstimator()
+    with pytest.raises(AccountingError, match='returned before it was sent'):
+        estimator.add(10, 11, 12, 9)
+    with pytest.raises(AccountingError, match='replied before it received'):
+        estimator.add(10, 12, 11, 20)
+    assert math.isnan(estimator.offset_s) and not estimator.ready
+
+
+def test_sequence_gap_reorder_duplicate():
+    tracker = SequenceTracker()
+    arrivals = [tracker.add(seq) for seq in (0, 1, 4, 2, 2, 5, 5)]
+    assert arrivals == [Arrival.IN_ORDER, Arrival.IN_ORDER, Arrival.AFTER_GAP,
+                        Arrival.REORDERED, Arrival.DUPLICATE, Arrival.IN_ORDER,
+                        Arrival.DUPLICATE]
+    assert (tracker.received, tracker.lost, tracker.reordered, tracker.duplicates) == (
+        7, 1, 1, 2)
+
+
+def test_sequence_restart_keeps_totals():
+    tracker = SequenceTracker()
+    for seq in (10, 11, 13):
+        tracker.add(seq)
+    tracker.restart()
+    assert tracker.add(0) is Arrival.IN_ORDER
+    assert tracker.lost == 1 and tracker.received == 4
+
+
+def test_sequence_memory_is_bounded():
+    tracker = SequenceTracker(memory=10)
+    tracker.add(0)
+    tracker.add(1000)
+    assert tracker.lost == 999
+    assert tracker.add(995) is Arrival.REORDERED
+    assert tracker.add(5) is Arrival.DUPLICATE  # Forgotten: stays lost.
+    assert tracker.lost == 998
+
+
+def test_delay_window_summary():
+    window = DelayWindow(size=100)
+    assert math.isnan(window.summary().p50)
+    for value in range(1, 201):
+        window.add(value / 1000)
+    summary = window.summary()
+    assert summary.last == pytest.approx(0.2)
+    assert summary.p50 == pytest.approx(0.1505)
+    assert summary.maximum == pytest.approx(0.2)
+    with pytest.raises(AccountingError, match='not finite'):
+        window.add(math.inf)
+
+
+def test_drop_oldest_queue_keeps_the_newest():
+    queue: DropOldestQueue[int] = DropOldestQueue(3)
+    dropped = [queue.put(value) for value in range(5)]
+    assert dropped == [None, None, None, 0, 1]
+    assert queue.dropped == 2
+    assert queue.drain() == [2, 3, 4]
+    assert len(queue) == 0
+    with pytest.raises(ValueError, match='capacity'):
+        DropOldestQueue(0)
+
+
+def test_drop_oldest_queue_is_thread_safe():
+    queue: DropOldestQueue[int] = DropOldestQueue(50)
+    drained: list[int] = []
+    done = threading.Event()
+
+    def consume():
+        while not done.is_set():
+            drained.extend(queue.drain())
+
+    consumer = threading.Thread(target=consume)
+    consumer.start()
+    for value in range(20000):
+        queue.put(value)
+    done.set()
+    consumer.join()
+    drained.extend(queue.drain())
+    assert len(drained) + queue.dropped == 20000
+    assert drained == sorted(drained)
+
+
+def test_csv_log_round_trip_and_append(tmp_path):
+    path = tmp_path / 'logs' / 'link_uc_from_ucla.csv'
+    record = DelayRecord(seq=3, send_ns=10, recv_ns=20, stamp_ns=5, delay_s=0.0301,
+                         publish_delay_s=0.031, rtt_s=0.06, clock_offset_s=-0.5,
+                         connected_epoch=1)
+    log = LinkCsvLog(path)
+    log.write(record)
+    log.flush()
+    assert path.read_text().splitlines()[0] == ','.join(CSV_COLUMNS)
+    log.close()
+    again = LinkCsvLog(path)  # A restart appends, without a second header.
+    again.write(record)
+    again.close()
+    assert list(read_csv_log(path)) == [record, record]
+    assert path.read_text().count('seq,') == 1
+
+
+def test_csv_log_reader_rejects_other_files(tmp_path):
+    path = tmp_path / 'x.csv'
+    path.write_text('a,b\n1,2\n')
+    with pytest.raises(ValueError, match='header'):
+        list(read_csv_log(path))

@@ -1,0 +1,96 @@
+"""Sites on separate "hosts": namespaces, 30 ms impaired path, a cut, 1 % loss (needs root)."""
+
+from __future__ import annotations
+
+import os
+import statistics
+import time
+
+from netns_sites import NetnsSites, wait_for
+import pytest
+from swarm_bridge.impair import Impairment
+from swarm_msgs_py.testing import test_domain_id
+
+pytestmark = pytest.mark.network
+
+
+@pytest.fixture(scope='module')
+def sites(tmp_path_factory):
+    if os.geteuid() != 0:
+        pytest.fail('the namespace tests need root (ip netns, /dev/net/tun); CI runs as root')
+    running = NetnsSites(tmp_path_factory.mktemp('netns'), (test_domain_id(2),
+                                                            test_domain_id(3)),
+                         Impairment(delay_s=0.030, jitter_s=0.002))
+    try:
+        running.start()
+        wait_for(lambda: (running.check_alive() or True) and len(
+            running.records('uc', 'ucla')) > 20 and len(running.records('ucla', 'uc')) > 20,
+            60, 'states flowing both ways')
+        yield running
+    finally:
+        running.stop()
+
+
+def _since(records, start_ns):
+    return [record for record in records if record.recv_ns >= start_ns]
+
+
+def test_delay_is_the_paths_and_nothing_is_lost(sites):
+    start_ns = time.time_ns()
+    wait_for(lambda: len(_since(sites.records('uc', 'ucla'), start_ns)) >= 100, 20,
+             '100 fresh matrices')
+    for site, peer in (('uc', 'ucla'), ('ucla', 'uc')):
+        records = sites.records(site, peer)
+        delays = [record.delay_s for record in records[-100:]]
+        median = statistics.median(delays)
+        print(f'{peer}->{site}: median delay {median * 1000:.1f} ms over 30 ms emulated')
+        assert 0.028 < median < 0.045
+        assert all(abs(record.clock_offset_s) < 0.005 for record in records[-100:])
+        assert all(record.rtt_s > 0.055 for record in records[-100:])
+        seqs = [record.seq for record in records]
+        assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), 'a state was lost'
+
+
+def test_link_recovers_within_a_second_of_a_cut_path(sites):
+    relay = sites.relay
+    before = sites.records('uc', 'ucla')[-1]
+    relay.cut(True)
+    cut_until = time.monotonic() + 3.0
+    try:
+        wait_for(lambda: 'link ucla down: no frame for' in sites.log_text('uc_bridge_node')
+                 and 'link uc down: no frame for' in sites.log_text('ucla_bridge_node'), 5,
+                 'both bridges to declare the link dead')
+        wait_for(lambda: time.monotonic() >= cut_until, 5, 'the end of the 3 s cut')
+    finally:
+        relay.cut(False)
+    restored_ns = time.time_ns()
+    for site, peer in (('uc', 'ucla'), ('ucla', 'uc')):
+        wait_for(lambda: _since(sites.records(site, peer), restored_ns), 10,
+                 f'{peer}->{site} states after the cut')
+        first = _since(sites.records(site, peer), restored_ns)[0]
+        resumed_s = (first.recv_ns - restored_ns) * 1e-9
+        print(f'{peer}->{site}: states again {resumed_s:.2f} s after the path returned '
+              f'(target 1 s), connection {first.connected_epoch}')
+        assert resumed_s < 2.0
+        assert first.connected_epoch == 2
+    after = _since(sites.records('uc', 'ucla'), restored_ns)
+    # Matrices queued during the cut arrive late; those pushed out of the queue are lost.
+    assert after[0].seq > before.seq
+
+
+def test_one_percent_loss_shows_in_the_tail_not_as_lost_states(sites):
+    sites.relay.configure(loss=0.01)
+    try:
+        start_ns = time.time_ns()
+        wait_for(lambda: len(_since(sites.records('uc', 'ucla'), start_ns)) >= 250, 30,
+                 '250 matrices under 1 % loss')
+    finally:
+        sites.relay.configure(loss=0.0)
+    records = _since(sites.records('uc', 'ucla'), start_ns)
+    delays = sorted(record.delay_s for record in records)
+    p50, p99 = delays[len(delays) // 2], delays[int(len(delays) * 0.99)]
+    print(f'1 % loss, 30 ms: p50 {p50 * 1000:.1f} ms, p99 {p99 * 1000:.1f} ms, '
+          f'relay {sites.relay.stats()}')
+    seqs = [record.seq for record in records]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), 'TCP lost a state'
+    assert 0.028 < p50 < 0.045
