@@ -1,0 +1,1 @@
+"""swarmnet experiments: site bring-up, the experiment runner, the recorder and the analysis."""

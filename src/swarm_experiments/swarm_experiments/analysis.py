@@ -1,0 +1,415 @@
+"""A recorded run read back: the swarm over time, the link delays, the summary.
+
+Pure module (no rclpy). Inputs are what a run folder holds, whatever made it (this runner or
+real robots recorded with ``ros2 bag record``):
+
+* ``bags/<site>/``: a rosbag2 bag per site with ``/<site>/states``, ``/<site>/remote/states``,
+  ``/<site>/leader/path`` and ``/<site>/bridge/link_stats``;
+* ``links/link_<site>_from_<peer>.csv``: the bridge's delay log of every received matrix.
+
+The swarm is seen from one site (the leader's by default): its own ``states`` plus the
+``remote/states`` its bridge delivered, on that site's clock (receive time of the bag). That is
+the swarm its controller steps, and it needs no clock shared between hosts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+import csv
+from dataclasses import dataclass, field
+import math
+import pathlib
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from swarm_control import metrics as control_metrics
+from swarm_experiments.bag import BagError, read_messages
+from swarm_msgs_py.state_matrix import from_msg, MalformedStateMatrix, NO_LEADER, SiteStates
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class AnalysisError(Exception):
+    """A run folder that cannot be analysed; the message names the file and the problem."""
+
+
+@dataclass(frozen=True)
+class LinkLog:
+    """One direction of one link: every matrix ``site`` received from ``peer``.
+
+    Attributes:
+        site: The receiving site.
+        peer: The sending site.
+        seq: Sender's sequence numbers, shape (M,).
+        recv_ns: Local receive times, ns.
+        delay_s: One-way transfer delay (clock-offset corrected), s.
+
+    """
+
+    site: str
+    peer: str
+    seq: npt.NDArray[np.int64]
+    recv_ns: npt.NDArray[np.int64]
+    delay_s: FloatArray
+
+    @property
+    def direction(self) -> str:
+        """``peer->site``."""
+        return f'{self.peer}->{self.site}'
+
+    @property
+    def lost(self) -> int:
+        """Sequence numbers never received between the first and the last received."""
+        if self.seq.size == 0:
+            return 0
+        unique = np.unique(self.seq)
+        return int(unique[-1] - unique[0] + 1 - unique.size)
+
+    @property
+    def duplicates(self) -> int:
+        """Matrices received more than once."""
+        return int(self.seq.size - np.unique(self.seq).size)
+
+
+def read_link_log(path: pathlib.Path) -> LinkLog:
+    """Read ``link_<site>_from_<peer>.csv``; raise AnalysisError naming a malformed row."""
+    stem = path.stem
+    if not stem.startswith('link_') or '_from_' not in stem:
+        raise AnalysisError(f'{path}: name is not link_<site>_from_<peer>.csv')
+    site, peer = stem[len('link_'):].split('_from_', 1)
+    seq: list[int] = []
+    recv: list[int] = []
+    delay: list[float] = []
+    try:
+        with open(path, newline='') as stream:
+            reader = csv.DictReader(stream)
+            missing = {'seq', 'recv_ns', 'delay_s'} - set(reader.fieldnames or ())
+            if missing:
+                raise AnalysisError(f'{path}: missing columns {sorted(missing)}')
+            for line, row in enumerate(reader, start=2):
+                try:
+                    seq.append(int(row['seq']))
+                    recv.append(int(row['recv_ns']))
+                    delay.append(float(row['delay_s']))
+                except (TypeError, ValueError):
+                    raise AnalysisError(f'{path}:{line}: malformed row {row}') from None
+    except OSError as error:
+        raise AnalysisError(f'cannot read {path}: {error}') from None
+    return LinkLog(site, peer, np.array(seq, dtype=np.int64), np.array(recv, dtype=np.int64),
+                   np.array(delay, dtype=np.float64))
+
+
+def delay_statistics(delay_s: FloatArray) -> dict[str, float | None]:
+    """Mean, p50, p95 and max of delays in s (None each when there are none)."""
+    if delay_s.size == 0:
+        return {'mean_s': None, 'p50_s': None, 'p95_s': None, 'max_s': None}
+    return {'mean_s': float(np.mean(delay_s)), 'p50_s': float(np.percentile(delay_s, 50)),
+            'p95_s': float(np.percentile(delay_s, 95)), 'max_s': float(np.max(delay_s))}
+
+
+@dataclass(frozen=True)
+class SwarmFrame:
+    """The whole swarm at one instant as one site saw it.
+
+    Attributes:
+        time_s: Seconds since the start of the record.
+        sites: Site of each robot, shape (N,).
+        ids: Robot ids, shape (N,).
+        positions: Arena positions, (N, 2), m.
+        velocities: Arena velocities, (N, 2), m/s.
+        leader: Index of the leader robot, or None when no site reported one.
+
+    """
+
+    time_s: float
+    sites: tuple[str, ...]
+    ids: npt.NDArray[np.int32]
+    positions: FloatArray
+    velocities: FloatArray
+    leader: int | None
+
+
+def merge_frame(time_s: float, latest: Iterable[SiteStates]) -> SwarmFrame:
+    """Join the latest matrix of each site into one frame (sites in the given order)."""
+    states = list(latest)
+    sites: list[str] = []
+    leader = None
+    offset = 0
+    for s in states:
+        sites.extend([s.site] * s.count)
+        if s.leader_index is not None and leader is None:
+            leader = offset + s.leader_index
+        offset += s.count
+    if not states:
+        empty = np.zeros((0, 2))
+        return SwarmFrame(time_s, (), np.zeros(0, dtype=np.int32), empty, empty, None)
+    return SwarmFrame(
+        time_s, tuple(sites), np.concatenate([s.ids for s in states]),
+        np.concatenate([s.positions for s in states]),
+        np.concatenate([s.velocities for s in states]), leader)
+
+
+def swarm_metrics(frame: SwarmFrame) -> dict[str, float | None]:
+    """Return the paper's figures of merit of one frame (``swarm_control.metrics``), JSON-ready.
+
+    Returns:
+        The SwarmMetrics fields (speeds in m/s, distances in m) plus ``robots``; a metric
+        that does not exist for this frame (no leader, fewer than two robots) is None.
+
+    """
+    result: dict[str, float | None] = {'robots': float(len(frame.sites))}
+    if not frame.sites:
+        return result
+    metrics = control_metrics.swarm_metrics(frame.positions, frame.velocities, frame.leader)
+    for name in control_metrics.SwarmMetrics.__dataclass_fields__:
+        result[name] = _finite_or_none(float(getattr(metrics, name)))
+    return result
+
+
+@dataclass(frozen=True)
+class Trajectories:
+    """The swarm as fixed rows over time, for the figures.
+
+    Attributes:
+        times: Sample times, (S,), s since the start of the record.
+        sites: Site of each robot, length N.
+        ids: Robot ids, (N,).
+        positions: (S, N, 2), m.
+        velocities: (S, N, 2), m/s.
+        leader_index: Row of the leader, or None.
+
+    """
+
+    times: FloatArray
+    sites: tuple[str, ...]
+    ids: npt.NDArray[np.int32]
+    positions: FloatArray
+    velocities: FloatArray
+    leader_index: int | None
+
+
+def trajectories(frames: list[SwarmFrame]) -> Trajectories | None:
+    """Rows for every robot the record holds, from the first frame by which all were seen.
+
+    Frames before every robot is known (the bridge connecting) are left out. A robot missing
+    from a later frame (a tracker losing its tag for a while) keeps its last reported state,
+    as the controller's latest-state view does. Rows are ordered by site (as in the frames)
+    and id. None when there is no robot.
+    """
+    keys: list[tuple[str, int]] = []
+    leader_key = None
+    for frame in frames:
+        for k, key in enumerate(zip(frame.sites, frame.ids.tolist())):
+            if key not in keys:
+                keys.append(key)
+            if frame.leader == k:
+                leader_key = key
+    if not keys:
+        return None
+    site_order = list(dict.fromkeys(site for site, _ in keys))
+    keys.sort(key=lambda key: (site_order.index(key[0]), key[1]))
+    latest: dict[tuple[str, int], tuple[FloatArray, FloatArray]] = {}
+    rows: list[tuple[float, FloatArray, FloatArray]] = []
+    for frame in frames:
+        for k, key in enumerate(zip(frame.sites, frame.ids.tolist())):
+            latest[key] = (frame.positions[k], frame.velocities[k])
+        if all(key in latest for key in keys):
+            rows.append((frame.time_s, np.array([latest[key][0] for key in keys]),
+                         np.array([latest[key][1] for key in keys])))
+    if not rows:
+        return None
+    return Trajectories(
+        times=np.array([r[0] for r in rows]), sites=tuple(site for site, _ in keys),
+        ids=np.array([rid for _, rid in keys], dtype=np.int32),
+        positions=np.stack([r[1] for r in rows]), velocities=np.stack([r[2] for r in rows]),
+        leader_index=None if leader_key is None else keys.index(leader_key))
+
+
+@dataclass
+class SiteRecord:
+    """What one site's bag holds, as arrays.
+
+    Attributes:
+        site: The site (the bag's directory name).
+        states: ``(log time ns, SiteStates)`` of its own ``states``.
+        remote: ``(log time ns, SiteStates)`` of ``remote/states`` (any peer).
+        leader_path: The leader's planned path, (K, 2) m, or None if not recorded.
+        link_stats: The last ``bridge/link_stats`` per peer, as dicts of the message fields.
+        rejected: Messages that failed validation, with the reason (never silently dropped).
+
+    """
+
+    site: str
+    states: list[tuple[int, SiteStates]] = field(default_factory=list)
+    remote: list[tuple[int, SiteStates]] = field(default_factory=list)
+    leader_path: FloatArray | None = None
+    link_stats: dict[str, dict[str, Any]] = field(default_factory=dict)
+    rejected: list[str] = field(default_factory=list)
+
+    @property
+    def has_leader(self) -> bool:
+        """Whether this site's own matrices name a leader."""
+        return any(s.leader_id != NO_LEADER for _, s in self.states)
+
+
+LINK_STATS_FIELDS = ('connected', 'sent', 'received', 'lost', 'duplicates', 'reordered',
+                     'dropped_overflow', 'connects', 'delay_mean', 'delay_p50', 'delay_p95',
+                     'delay_max', 'rtt', 'clock_offset')
+
+
+def _stat_value(name: str, value: Any) -> bool | int | float | None:
+    if name == 'connected':
+        return bool(value)
+    if name.startswith(('delay', 'rtt', 'clock')):
+        return _finite_or_none(float(value))
+    return int(value)
+
+
+def read_site_bag(path: pathlib.Path, site: str | None = None) -> SiteRecord:
+    """Read one site's bag (topics under ``/<site>/``); raise AnalysisError if unreadable."""
+    site = site or path.name
+    record = SiteRecord(site)
+    prefix = f'/{site}/'
+    topics = {prefix + t: t for t in
+              ('states', 'remote/states', 'leader/path', 'bridge/link_stats')}
+    try:
+        for message in read_messages(path, topics):
+            kind = topics[message.topic]
+            if kind in ('states', 'remote/states'):
+                try:
+                    states = from_msg(message.msg)
+                except MalformedStateMatrix as error:
+                    record.rejected.append(f'{message.topic} at {message.log_time_ns}: {error}')
+                    continue
+                target = record.states if kind == 'states' else record.remote
+                target.append((message.log_time_ns, states))
+            elif kind == 'leader/path':
+                poses = message.msg.poses
+                record.leader_path = np.array(
+                    [[p.pose.position.x, p.pose.position.y] for p in poses],
+                    dtype=np.float64).reshape(-1, 2)
+            else:
+                stats = message.msg
+                record.link_stats[stats.peer] = {
+                    name: _stat_value(name, getattr(stats, name)) for name in LINK_STATS_FIELDS}
+    except BagError as error:
+        raise AnalysisError(str(error)) from None
+    return record
+
+
+def swarm_timeline(view: SiteRecord, period_s: float = 0.1) -> list[SwarmFrame]:
+    """Frames every ``period_s`` of the swarm as ``view``'s site saw it.
+
+    At each instant each site contributes its latest matrix (own ``states`` or the newest
+    ``remote/states`` from that peer); a frame starts once the viewing site has published.
+    """
+    streams: dict[str, list[tuple[int, SiteStates]]] = {view.site: view.states}
+    for log_ns, states in view.remote:
+        streams.setdefault(states.site, []).append((log_ns, states))
+    if not view.states:
+        return []
+    start_ns = view.states[0][0]
+    end_ns = max(stream[-1][0] for stream in streams.values())
+    order = [view.site] + sorted(s for s in streams if s != view.site)
+    cursors = dict.fromkeys(order, 0)
+    latest: dict[str, SiteStates] = {}
+    frames = []
+    step_ns = int(period_s * 1e9)
+    for now_ns in range(start_ns, end_ns + 1, step_ns):
+        for site in order:
+            stream = streams[site]
+            while cursors[site] < len(stream) and stream[cursors[site]][0] <= now_ns:
+                latest[site] = stream[cursors[site]][1]
+                cursors[site] += 1
+        frames.append(merge_frame((now_ns - start_ns) / 1e9,
+                                  [latest[s] for s in order if s in latest]))
+    return frames
+
+
+@dataclass
+class Run:
+    """A run folder read back.
+
+    Attributes:
+        path: The run folder.
+        sites: One record per bag, in the order of ``bags/`` (sorted names).
+        links: One delay log per direction.
+        view: The site whose view of the swarm the figures show.
+        frames: The swarm over time (see ``swarm_timeline``).
+
+    """
+
+    path: pathlib.Path
+    sites: dict[str, SiteRecord]
+    links: list[LinkLog]
+    view: str
+    frames: list[SwarmFrame]
+
+
+def load_run(run_dir: pathlib.Path, view: str | None = None,
+             period_s: float = 0.1) -> Run:
+    """Read every bag and link log of ``run_dir``; raise AnalysisError if there is no bag."""
+    bags_dir = run_dir / 'bags'
+    bag_paths = sorted(p for p in bags_dir.iterdir() if (p / 'metadata.yaml').exists()) \
+        if bags_dir.is_dir() else []
+    if not bag_paths:
+        raise AnalysisError(f'{run_dir}: no rosbag2 bag (bags/<site>/metadata.yaml)')
+    sites = {p.name: read_site_bag(p) for p in bag_paths}
+    links = [read_link_log(p) for p in sorted((run_dir / 'links').glob('link_*_from_*.csv'))]
+    if view is None:
+        leaders = [s for s, r in sites.items() if r.has_leader]
+        view = leaders[0] if leaders else next(iter(sites))
+    if view not in sites:
+        raise AnalysisError(f'{run_dir}: no bag of site {view!r} (have {sorted(sites)})')
+    return Run(run_dir, sites, links, view, swarm_timeline(sites[view], period_s))
+
+
+def _finite_or_none(value: float | None) -> float | None:
+    return None if value is None or not math.isfinite(value) else value
+
+
+def summarize(run: Run, settle_s: float = 5.0) -> dict[str, Any]:
+    """Return the content of the run's summary.json.
+
+    ``delay``: per direction ``peer->site`` the delay mean/p50/p95/max (s), matrices received,
+    lost (sequence gaps) and duplicated, and ``sent`` as the peer's bridge last reported it
+    (None when the peer's bag holds no link statistics). ``final``: the swarm metrics of the
+    last frame; ``settled``: their mean over the last ``settle_s`` seconds.
+    """
+    delay: dict[str, Any] = {}
+    for link in run.links:
+        entry: dict[str, Any] = dict(delay_statistics(link.delay_s))
+        entry['received'] = int(link.seq.size)
+        entry['lost'] = link.lost
+        entry['duplicates'] = link.duplicates
+        peer_stats = run.sites.get(link.peer, SiteRecord(link.peer)).link_stats.get(link.site)
+        entry['sent'] = None if peer_stats is None else peer_stats['sent']
+        own_stats = run.sites.get(link.site, SiteRecord(link.site)).link_stats.get(link.peer)
+        entry['bridge_stats'] = own_stats
+        delay[link.direction] = entry
+    final = swarm_metrics(run.frames[-1]) if run.frames else {}
+    settled: dict[str, float | None] = {}
+    if run.frames:
+        end = run.frames[-1].time_s
+        window = [swarm_metrics(f) for f in run.frames if f.time_s >= end - settle_s]
+        for key in final:
+            values = [v for w in window if (v := w.get(key)) is not None]
+            settled[key] = _finite_or_none(float(np.mean(values))) if values else None
+    robots_per_site = {
+        site: (record.states[-1][1].count if record.states else 0)
+        for site, record in run.sites.items()}
+    return {
+        'run': str(run.path),
+        'view': run.view,
+        'duration_s': run.frames[-1].time_s if run.frames else 0.0,
+        'sites': sorted(run.sites),
+        'robots_per_site': robots_per_site,
+        'messages_in_bags': {
+            site: {'states': len(r.states), 'remote_states': len(r.remote)}
+            for site, r in run.sites.items()},
+        'rejected_messages': {site: r.rejected for site, r in run.sites.items() if r.rejected},
+        'delay': delay,
+        'final': final,
+        'settled': settled,
+    }

@@ -1,0 +1,85 @@
+"""``analyze RUN_DIR``: the figures and summary.json of a recorded run, remade from its files.
+
+Reads ``bags/<site>/`` (rosbag2) and ``links/link_*.csv`` (bridge delay logs) and writes
+``figures/snapshots.png``, ``figures/delay.png`` (when there are link logs),
+``figures/speeds.png`` and ``summary.json``. ``run.json`` (what the runner started) is copied
+into the summary when present. Works on any run folder with that layout, real robots included.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+from typing import Any
+
+from swarm_experiments.analysis import AnalysisError, load_run, summarize
+from swarm_experiments.figures import plot_delays, plot_snapshots, plot_speeds
+
+
+def analyze(run_dir: pathlib.Path, view: str | None = None) -> dict[str, Any]:
+    """Write the figures and summary.json of ``run_dir``; return the summary."""
+    run = load_run(run_dir, view=view)
+    summary = summarize(run)
+    figures = run_dir / 'figures'
+    figures.mkdir(exist_ok=True)
+    made = []
+    missing = {}
+    for name, plot, wanted in (('snapshots', plot_snapshots, True),
+                               ('speeds', plot_speeds, True),
+                               ('delay', plot_delays, bool(run.links))):
+        if not wanted:
+            continue
+        try:
+            made.append(plot(run, figures / f'{name}.png'))
+        except ValueError as error:
+            # A run too short for a figure (e.g. stopped before the bridge connected).
+            missing[name] = str(error)
+    summary['figures'] = [str(p.relative_to(run_dir)) for p in made]
+    summary['figures_not_made'] = missing
+    run_info = run_dir / 'run.json'
+    if run_info.exists():
+        summary['experiment'] = json.loads(run_info.read_text())
+    (run_dir / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+    return summary
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """Return a few human lines: delays per direction and the final swarm metrics."""
+    lines = []
+    for direction, entry in summary['delay'].items():
+        mean = entry['mean_s']
+        lines.append(
+            f'{direction}: {entry["received"]} received, {entry["lost"]} lost, sent '
+            f'{entry["sent"] if entry["sent"] is not None else "?"}, delay mean '
+            + ('n/a' if mean is None else
+               f'{mean * 1e3:.2f} ms p95 {entry["p95_s"] * 1e3:.2f} ms '
+               f'max {entry["max_s"] * 1e3:.2f} ms'))
+    final = summary.get('final', {})
+    parts = [f'{k} {v:.3f}' for k, v in final.items() if v is not None and k != 'robots']
+    lines.append(f'final swarm ({int(final.get("robots") or 0)} robots): ' + ', '.join(parts))
+    return '\n'.join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point."""
+    parser = argparse.ArgumentParser(
+        prog='analyze', description='Remake the figures and summary.json of a run folder.')
+    parser.add_argument('run_dir', type=pathlib.Path, help='run folder (bags/, links/)')
+    parser.add_argument('--view', default=None,
+                        help="site whose view of the swarm to draw (default: the leader's)")
+    args = parser.parse_args(argv)
+    try:
+        summary = analyze(args.run_dir, view=args.view)
+    except AnalysisError as error:
+        print(f'analyze: {error}', file=sys.stderr)
+        return 2
+    print(format_summary(summary))
+    print(f'analyze: wrote {args.run_dir / "summary.json"} and '
+          + ', '.join(summary['figures']))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

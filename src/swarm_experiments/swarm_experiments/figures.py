@@ -1,0 +1,112 @@
+"""The paper's figures of a run, as PNG files (matplotlib, no display needed).
+
+Pure module (no rclpy). The swarm figures are ``swarm_control.figures``' (UCLA robots blue,
+UC red, the leader a black cross, its path grey), fed from the recorded run; the delay and
+sweep figures are drawn here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+import pathlib
+from typing import Any
+
+import matplotlib
+
+matplotlib.use('Agg')
+
+import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
+import numpy as np  # noqa: E402
+
+from swarm_control import figures as control_figures  # noqa: E402
+
+from swarm_experiments.analysis import Run, trajectories  # noqa: E402
+
+
+METRIC_LABELS = {'leader_distance_mean': 'mean distance to the leader (m)',
+                 'leader_distance_max': 'largest distance to the leader (m)',
+                 'closest_pair': 'closest pair (m)', 'speed_std': 'speed spread (m/s)'}
+
+
+def plot_snapshots(run: Run, path: pathlib.Path, count: int = 6) -> pathlib.Path:
+    """Swarm snapshots at ``count`` instants spread over the run; return the PNG path."""
+    rows = trajectories(run.frames)
+    if rows is None:
+        raise ValueError(f'{run.path}: no frame holds the whole swarm')
+    instants = np.linspace(rows.times[0], rows.times[-1], count).tolist()
+    return control_figures.plot_snapshots(
+        rows.times, rows.positions, rows.sites, rows.leader_index,
+        run.sites[run.view].leader_path, instants, path,
+        title=f'Swarm following the leader, as {run.view.upper()} sees it')
+
+
+def plot_speeds(run: Run, path: pathlib.Path) -> pathlib.Path:
+    """Speed magnitude of every robot over time; return the PNG path."""
+    rows = trajectories(run.frames)
+    if rows is None:
+        raise ValueError(f'{run.path}: no frame holds the whole swarm')
+    return control_figures.plot_speed_convergence(
+        rows.times, rows.velocities, rows.sites, rows.leader_index, path,
+        title='Convergence of the speed magnitudes')
+
+
+def plot_delays(run: Run, path: pathlib.Path) -> pathlib.Path:
+    """Transfer delay over time, one panel per receiving site; return the PNG path."""
+    if not run.links:
+        raise ValueError(f'{run.path}: no link log to draw')
+    palette = control_figures.site_colors(sorted({link.peer for link in run.links}))
+    fig, axes = plt.subplots(len(run.links), 1, figsize=(9, 2.8 * len(run.links)),
+                             squeeze=False, sharex=True)
+    start = min(int(link.recv_ns[0]) for link in run.links if link.recv_ns.size) \
+        if any(link.recv_ns.size for link in run.links) else 0
+    for ax, link in zip(axes[:, 0], run.links):
+        if link.delay_s.size:
+            ax.plot((link.recv_ns - start) / 1e9, link.delay_s * 1e3, '.', markersize=2,
+                    color=palette[link.peer])
+            ax.axhline(float(np.mean(link.delay_s)) * 1e3, color='black', linewidth=0.8,
+                       label=f'mean {np.mean(link.delay_s) * 1e3:.2f} ms')
+            ax.legend(loc='upper right', fontsize=8)
+        ax.set_ylabel('delay (ms)')
+        ax.set_title(f'{link.site.upper()} receiving from {link.peer.upper()}: '
+                     f'{link.seq.size} matrices, {link.lost} lost')
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel('time (s)')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_sweep(points: Sequence[Mapping[str, Any]], path: pathlib.Path,
+               metric: str = 'leader_distance_mean') -> pathlib.Path:
+    """Cohesion against emulated delay, one line per loss rate; return the PNG path.
+
+    Args:
+        points: One dict per run with ``delay_ms``, ``loss_percent`` and ``settled`` (the
+            summary's settled swarm metrics).
+        path: PNG to write.
+        metric: Which settled metric to draw (default: mean follower distance to the
+            leader, m).
+
+    """
+    losses = sorted({float(p['loss_percent']) for p in points})
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for loss in losses:
+        chosen = sorted((p for p in points if float(p['loss_percent']) == loss),
+                        key=lambda p: float(p['delay_ms']))
+        delays = [float(p['delay_ms']) for p in chosen]
+        for ax, key in zip(axes, (metric, 'speed_std')):
+            values = [p['settled'].get(key) for p in chosen]
+            ax.plot(delays, [np.nan if v is None else v for v in values], 'o-',
+                    label=f'loss {loss:g} %')
+    axes[0].set_ylabel(METRIC_LABELS.get(metric, metric.replace('_', ' ')))
+    axes[1].set_ylabel('speed spread (m/s)')
+    for ax in axes:
+        ax.set_xlabel('one-way delay (ms)')
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle('Swarm cohesion as the link degrades')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,101 @@
+"""Experiments beyond the paper: the two sites in network namespaces, an impaired path between.
+
+The kernel here has no ``tc netem``; swarm_bridge's ``impair`` module stands in for it (a
+userspace relay between a TUN device in each namespace: delay, jitter, loss). UCLA runs in one
+namespace, UC in the other; only the bridge's TCP crosses the relay. Needs root.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+import json
+import pathlib
+import sys
+from typing import Any, TextIO
+
+from swarm_bridge.impair import ImpairError, Impairment, NetnsPair, TunRelay
+
+from swarm_experiments.experiment import ExperimentError, run_sites
+from swarm_experiments.plan import experiment_sites
+
+# The namespaces' addresses on the impaired path (one /24, as swarm_bridge.impair sets it up).
+UCLA_ADDRESS = '10.231.0.1'
+UC_ADDRESS = '10.231.0.2'
+BRIDGE_PORT = 9540
+
+
+def run_netem(out: pathlib.Path, duration_s: float, domain_base: int, delay_ms: float,
+              jitter_ms: float, loss_percent: float, *, progress: bool = True,
+              seed: int | None = 1, stream: TextIO = sys.stdout) -> dict[str, Any]:
+    """Run experiment 2 with each site in its own namespace and the path impaired.
+
+    Args:
+        out: The run folder.
+        duration_s: Run length, s.
+        domain_base: Sites use ROS domains base+1 and base+2.
+        delay_ms: One-way delay added each direction, ms.
+        jitter_ms: Uniform jitter on that delay, +- ms.
+        loss_percent: Packet loss each direction, %.
+        progress: Show the progress line.
+        seed: Seed of the relay's jitter and loss draws.
+        stream: Where progress and the summary go.
+
+    Returns:
+        The run's summary.
+
+    Raises:
+        ExperimentError: Not root, the namespaces or relay could not be made, or the run failed.
+
+    """
+    try:
+        impairment = Impairment(delay_s=delay_ms / 1e3, jitter_s=jitter_ms / 1e3,
+                                loss=loss_percent / 100.0)
+        with NetnsPair('swx') as pair, TunRelay(pair.ns_a, pair.ns_b, UCLA_ADDRESS, UC_ADDRESS,
+                                                impairment, seed) as relay:
+            sites = experiment_sites('netem', domain_base, BRIDGE_PORT, server_host=UC_ADDRESS,
+                                     netns=(pair.ns_a, pair.ns_b))
+            extra = {'impairment': {'delay_ms': delay_ms, 'jitter_ms': jitter_ms,
+                                    'loss_percent': loss_percent, 'seed': seed,
+                                    'namespaces': [pair.ns_a, pair.ns_b],
+                                    'addresses': [UCLA_ADDRESS, UC_ADDRESS]}}
+            summary = run_sites(sites, out, duration_s, experiment='netem', extra=extra,
+                                progress=progress, stream=stream)
+            # Packets the relay forwarded and dropped, per direction (a_to_b: UCLA to UC).
+            summary['relay'] = {direction: asdict(counts)
+                                for direction, counts in relay.stats().items()}
+            (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+            return summary
+    except ImpairError as error:
+        raise ExperimentError(f'network impairment: {error}') from None
+
+
+def run_sweep(out: pathlib.Path, duration_s: float, domain_base: int,
+              delays_ms: list[float], losses_percent: list[float], *, jitter_fraction: float = 0.1,
+              progress: bool = True, stream: TextIO = sys.stdout) -> list[dict[str, Any]]:
+    """Run ``run_netem`` for every delay and loss; write ``sweep.json``; return the points.
+
+    Each point's jitter is ``jitter_fraction`` of its delay. A point that fails is recorded
+    with its error and the sweep goes on.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    points: list[dict[str, Any]] = []
+    for loss in losses_percent:
+        for delay in delays_ms:
+            name = f'delay{delay:g}ms_loss{loss:g}pct'
+            stream.write(f'sweep: {name}\n')
+            point: dict[str, Any] = {'delay_ms': delay, 'loss_percent': loss,
+                                     'jitter_ms': delay * jitter_fraction, 'run': name}
+            try:
+                summary = run_netem(out / name, duration_s, domain_base, delay,
+                                    delay * jitter_fraction, loss, progress=progress,
+                                    stream=stream)
+            except ExperimentError as error:
+                point['error'] = str(error)
+                point['settled'] = {}
+                stream.write(f'sweep: {name} failed: {error}\n')
+            else:
+                point['settled'] = summary['settled']
+                point['delay'] = summary['delay']
+            points.append(point)
+            (out / 'sweep.json').write_text(json.dumps(points, indent=2) + '\n')
+    return points

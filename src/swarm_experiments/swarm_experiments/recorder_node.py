@@ -1,0 +1,205 @@
+"""The ``recorder`` node: chosen topics of one site into a rosbag2 MCAP bag.
+
+It does what ``ros2 bag record`` does for a fixed list of topics, where rosbag2 is not
+available (PyPI ROS): it looks for the publishers of each topic, subscribes with ``raw=True``
+once the topic exists (with a QoS compatible with every publisher: best effort if any offers
+only that, transient local if all offer it, so latched paths arrive), and writes the CDR bytes
+with their receive time. metadata.yaml is written when the node stops (SIGINT or SIGTERM).
+"""
+
+from __future__ import annotations
+
+import importlib
+import pathlib
+from typing import Any
+
+from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, ParameterType,
+                                SetParametersResult)
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
+                       ReliabilityPolicy)
+from rclpy.topic_endpoint_info import TopicEndpointInfo
+
+from swarm_experiments.bag import (BagError, BagWriter, build_typestore, installed_msg_dirs,
+                                   TopicQos)
+from swarm_experiments.plan import RECORDER_READY
+
+# Topics of one site worth keeping (docs/architecture.md), relative to the node's namespace.
+DEFAULT_TOPICS = [
+    'states', 'remote/states', 'commands', 'ground_truth', 'leader/path', 'leader/reference',
+    'controller/status', 'driver/status', 'bridge/link_stats', 'swarm/markers']
+
+# The recorder keeps everything: a deep queue rides out a slow disk for a few seconds.
+RECORD_DEPTH = 1000
+
+
+def message_class(msgtype: str) -> Any:
+    """Return the generated class of ``pkg/msg/Name``; raise BagError if it cannot import."""
+    parts = msgtype.split('/')
+    if len(parts) != 3 or parts[1] != 'msg':
+        raise BagError(f'type {msgtype!r} is not of the form package/msg/Name')
+    try:
+        return getattr(importlib.import_module(f'{parts[0]}.msg'), parts[2])
+    except (ImportError, AttributeError) as error:
+        raise BagError(f'cannot import message type {msgtype}: {error}') from None
+
+
+def offered_qos(info: TopicEndpointInfo) -> TopicQos:
+    """Return the QoS one publisher offers, in the bag's terms."""
+    qos = info.qos_profile
+    return TopicQos(
+        reliability='best_effort' if qos.reliability == ReliabilityPolicy.BEST_EFFORT
+        else 'reliable',
+        durability='transient_local' if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        else 'volatile',
+        history='keep_all' if qos.history == HistoryPolicy.KEEP_ALL else 'keep_last',
+        depth=int(qos.depth),
+        deadline_ns=int(qos.deadline.nanoseconds),
+        lifespan_ns=int(qos.lifespan.nanoseconds),
+        liveliness='manual_by_topic' if qos.liveliness == LivelinessPolicy.MANUAL_BY_TOPIC
+        else 'automatic',
+        liveliness_lease_ns=int(qos.liveliness_lease_duration.nanoseconds))
+
+
+def subscription_qos(offers: list[TopicQos]) -> QoSProfile:
+    """Return a subscription QoS that matches every offered profile, as rosbag2 adapts it."""
+    reliable = all(o.reliability == 'reliable' for o in offers)
+    latched = bool(offers) and all(o.durability == 'transient_local' for o in offers)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=RECORD_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+class RecorderNode(Node):
+    """Subscribes the configured topics as they appear and writes them to one bag."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Declare parameters, create the bag, start looking for the topics."""
+        super().__init__('recorder', **kwargs)
+        self.declare_parameter('bag_path', '', ParameterDescriptor(
+            description='Bag directory to create (must not exist); required',
+            read_only=True))
+        self.declare_parameter('topics', DEFAULT_TOPICS, ParameterDescriptor(
+            type=ParameterType.PARAMETER_STRING_ARRAY,
+            description='Topics to record, relative to the node namespace or absolute',
+            read_only=True))
+        self.declare_parameter('storage', 'mcap', ParameterDescriptor(
+            description='rosbag2 storage: mcap or sqlite3', read_only=True))
+        self.declare_parameter('discovery_period_s', 0.5, ParameterDescriptor(
+            description='How often to look for publishers of topics not yet recorded, s',
+            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=10.0)]))
+        self.add_on_set_parameters_callback(self._validate)
+
+        bag_path = self.get_parameter('bag_path').value
+        storage = self.get_parameter('storage').value
+        if not bag_path:
+            raise BagError('parameter bag_path is empty: say where to write the bag')
+        if storage not in ('mcap', 'sqlite3'):
+            raise BagError(f'parameter storage is {storage!r}; expected mcap or sqlite3')
+        self._topics = [self.resolve_topic_name(t)
+                        for t in self.get_parameter('topics').value]
+        if not self._topics:
+            raise BagError('parameter topics is empty: nothing to record')
+        self._bag = BagWriter(pathlib.Path(bag_path), build_typestore(installed_msg_dirs()),
+                              storage=storage).open()
+        self._recording: dict[str, Any] = {}
+        self.failed_writes: dict[str, int] = {}
+        self._refused: set[str] = set()
+        self._discovery_timer = self.create_timer(
+            self.get_parameter('discovery_period_s').value, self._discover)
+        self.add_post_set_parameters_callback(self._apply)
+        self.get_logger().info(
+            f'{RECORDER_READY} {bag_path} ({storage}), {len(self._topics)} topics')
+        self._discover()
+
+    def _validate(self, parameters: list[Parameter]) -> SetParametersResult:
+        for parameter in parameters:
+            if parameter.name == 'discovery_period_s' and not (
+                    isinstance(parameter.value, float) and 0.05 <= parameter.value <= 10.0):
+                return SetParametersResult(
+                    successful=False,
+                    reason=f'discovery_period_s must be in [0.05, 10] s, got {parameter.value}')
+        return SetParametersResult(successful=True)
+
+    def _apply(self, parameters: list[Parameter]) -> None:
+        for parameter in parameters:
+            if parameter.name == 'discovery_period_s':
+                self._discovery_timer.timer_period_ns = int(parameter.value * 1e9)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages written per topic so far."""
+        return self._bag.counts
+
+    def _discover(self) -> None:
+        for topic in self._topics:
+            if topic in self._recording or topic in self._refused:
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue
+            types = {p.topic_type for p in publishers}
+            if len(types) != 1:
+                self.get_logger().error(
+                    f'{topic} is published with several types {sorted(types)}; not recorded')
+                self._refused.add(topic)
+                continue
+            msgtype = types.pop()
+            offers = [offered_qos(p) for p in publishers]
+            try:
+                cls = message_class(msgtype)
+                self._bag.add_topic(topic, msgtype, offers)
+            except BagError as error:
+                self.get_logger().error(f'{topic} not recorded: {error}')
+                self._refused.add(topic)
+                continue
+            self._recording[topic] = self.create_subscription(
+                cls, topic, self._writer_for(topic), subscription_qos(offers), raw=True)
+            self.get_logger().info(f'recording {topic} ({msgtype})')
+
+    def _writer_for(self, topic: str) -> Any:
+        def write(data: bytes) -> None:
+            try:
+                self._bag.write(topic, self.get_clock().now().nanoseconds, data)
+            except (BagError, OSError) as error:
+                # A full disk must not kill the recorder of every other topic; say so loudly.
+                self.failed_writes[topic] = self.failed_writes.get(topic, 0) + 1
+                self.get_logger().error(
+                    f'{topic}: message not written ({self.failed_writes[topic]} so far): '
+                    f'{error}', throttle_duration_sec=5.0)
+        return write
+
+    def close(self) -> None:
+        """Finish the bag (metadata.yaml) and log what it holds."""
+        self._bag.close()
+        counts = ', '.join(f'{t}: {n}' for t, n in self._bag.counts.items()) or 'nothing'
+        failed = ''.join(f', {t}: {n} NOT WRITTEN' for t, n in self.failed_writes.items())
+        # Printed, not logged: after SIGINT the context (and with it rosout) is gone.
+        print(f'recorder: bag {self._bag.path} closed: {counts}{failed}', flush=True)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the recorder until SIGINT/SIGTERM, then close the bag."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = RecorderNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except BagError as error:
+        print(f'recorder: {error}', flush=True)
+        raise SystemExit(2) from None
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

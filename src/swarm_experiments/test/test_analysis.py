@@ -1,0 +1,163 @@
+"""analyze on a synthetic run folder: summary numbers, rejected messages, figures."""
+
+import json
+
+from bagtools import link_stats, path_msg, state_matrix, write_bag
+import numpy as np
+import pytest
+from swarm_experiments.analysis import (AnalysisError, load_run, merge_frame, read_link_log,
+                                        swarm_metrics, trajectories)
+from swarm_experiments.analyze import analyze, main
+
+S = 1_000_000_000
+HEADER = 'seq,send_ns,recv_ns,stamp_ns,delay_s,publish_delay_s,rtt_s,clock_offset_s,' \
+         'connected_epoch\n'
+
+
+def write_link(path, rows):
+    lines = [HEADER] + [f'{seq},{recv - int(d * S)},{recv},{recv},{d},0.0001,0.002,0.0,1\n'
+                        for seq, recv, d in rows]
+    path.write_text(''.join(lines))
+
+
+def ucla_states(k):
+    """Leader 0 moving along +x at 0.1 m/s; followers 1 and 2 resting beside it."""
+    t = k * 0.1
+    return state_matrix('ucla', k, k * S // 10, [0, 1, 2],
+                        [[t * 0.1, 0.0], [0.0, 1.0], [0.0, 2.0]],
+                        [[0.1, 0.0], [0.0, 0.0], [0.0, 0.0]], leader_id=0)
+
+
+def uc_states(k):
+    return state_matrix('uc', k, k * S // 10, [101, 102], [[1.0, 1.0], [1.0, 1.5]],
+                        [[0.0, 0.2], [0.0, 0.4]])
+
+
+@pytest.fixture
+def run_dir(tmp_path):
+    run = tmp_path / 'run'
+    (run / 'bags').mkdir(parents=True)
+    (run / 'links').mkdir()
+    ucla = [('states', k * S // 10, ucla_states(k)) for k in range(51)]
+    ucla += [('remote/states', k * S // 10 + S // 100, uc_states(k)) for k in range(3, 51)]
+    ucla += [('leader/path', 1, path_msg([(0.0, 0.0), (1.0, 0.0)])),
+             ('bridge/link_stats', 5 * S, link_stats('ucla', 'uc', sent=50, received=9))]
+    ucla.sort(key=lambda item: item[1])
+    write_bag(run / 'bags' / 'ucla', 'ucla', ucla)
+    uc = [('states', k * S // 10, uc_states(k)) for k in range(51)]
+    uc += [('bridge/link_stats', 5 * S, link_stats('uc', 'ucla', sent=12, received=10))]
+    write_bag(run / 'bags' / 'uc', 'uc', uc)
+    # UCLA got 9 of uc's matrices 0..9 (4 lost); UC got ucla's 0..9, one of them twice.
+    write_link(run / 'links' / 'link_ucla_from_uc.csv',
+               [(s, s * S // 10, 0.010 * (s + 1)) for s in range(10) if s != 4])
+    write_link(run / 'links' / 'link_uc_from_ucla.csv',
+               [(s, s * S // 10, 0.002) for s in [*range(10), 9]])
+    return run
+
+
+def test_summary_reports_delays_losses_and_final_metrics(run_dir):
+    summary = analyze(run_dir)
+    back = json.loads((run_dir / 'summary.json').read_text())
+    assert back == summary
+    from_uc = summary['delay']['uc->ucla']
+    delays = np.array([0.010 * (s + 1) for s in range(10) if s != 4])
+    assert from_uc['mean_s'] == pytest.approx(delays.mean())
+    assert from_uc['p50_s'] == pytest.approx(np.percentile(delays, 50))
+    assert from_uc['p95_s'] == pytest.approx(np.percentile(delays, 95))
+    assert from_uc['max_s'] == pytest.approx(0.10)
+    assert (from_uc['received'], from_uc['lost'], from_uc['duplicates']) == (9, 1, 0)
+    assert from_uc['sent'] == 12  # as UC's bridge reported its link to UCLA
+    from_ucla = summary['delay']['ucla->uc']
+    assert (from_ucla['received'], from_ucla['lost'], from_ucla['duplicates']) == (11, 0, 1)
+    assert from_ucla['sent'] == 50
+    assert summary['view'] == 'ucla'
+    assert summary['robots_per_site'] == {'ucla': 3, 'uc': 2}
+    final = summary['final']
+    assert final['robots'] == 5
+    # At t = 5 s the leader is at (0.5, 0); followers at (0,1), (0,2), (1,1), (1,1.5).
+    leader = np.array([0.5, 0.0])
+    followers = np.array([[0, 1], [0, 2], [1, 1], [1, 1.5]], dtype=float)
+    assert final['leader_distance_mean'] == pytest.approx(
+        np.linalg.norm(followers - leader, axis=1).mean())
+    assert final['closest_pair'] == pytest.approx(0.5)
+    assert final['speed_std'] == pytest.approx(np.std([0, 0, 0.2, 0.4]))
+    assert summary['duration_s'] == pytest.approx(5.0)
+    assert summary['rejected_messages'] == {}
+    for name in ('snapshots', 'speeds', 'delay'):
+        png = run_dir / 'figures' / f'{name}.png'
+        assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+        assert f'figures/{name}.png' in summary['figures']
+
+
+def test_trajectories_start_once_every_site_is_known(run_dir):
+    run = load_run(run_dir)
+    rows = trajectories(run.frames)
+    assert rows is not None
+    assert rows.sites == ('ucla', 'ucla', 'ucla', 'uc', 'uc')
+    assert rows.leader_index == 0
+    # UC's first matrix reached UCLA at 0.31 s: the first complete frame is at 0.4 s.
+    assert rows.times[0] == pytest.approx(0.4)
+    assert rows.positions.shape == (len(rows.times), 5, 2)
+    np.testing.assert_allclose(run.sites['ucla'].leader_path, [[0, 0], [1, 0]])
+
+
+def test_malformed_matrix_is_reported_not_dropped_silently(tmp_path):
+    run = tmp_path / 'run'
+    bad = state_matrix('ucla', 1, S, [1, 1], [[0, 0], [1, 1]], [[0, 0], [0, 0]])
+    write_bag(run / 'bags' / 'ucla', 'ucla',
+              [('states', 0, ucla_states(0)), ('states', S, bad)])
+    summary = analyze(run)
+    (reason,) = summary['rejected_messages']['ucla']
+    assert 'duplicate ids [1]' in reason
+    assert summary['messages_in_bags']['ucla']['states'] == 1
+
+
+def test_malformed_link_log_row_is_named(tmp_path):
+    path = tmp_path / 'link_a_from_b.csv'
+    path.write_text(HEADER + '1,2,3,4,not-a-number,0,0,0,1\n')
+    with pytest.raises(AnalysisError, match='link_a_from_b.csv:2: malformed row'):
+        read_link_log(path)
+    (tmp_path / 'link_c.csv').write_text(HEADER)
+    with pytest.raises(AnalysisError, match='not link_<site>_from_<peer>.csv'):
+        read_link_log(tmp_path / 'link_c.csv')
+
+
+def test_analyze_command_explains_a_folder_without_bags(tmp_path, capsys):
+    assert main([str(tmp_path)]) == 2
+    assert 'no rosbag2 bag' in capsys.readouterr().err
+
+
+def test_metrics_without_leader_or_robots():
+    empty = swarm_metrics(merge_frame(0.0, []))
+    assert empty == {'robots': 0.0}
+    frame = merge_frame(0.0, [])
+    assert frame.leader is None
+
+
+def test_sweep_figure_draws_every_loss_and_tolerates_failed_points(tmp_path):
+    from swarm_experiments.figures import plot_sweep
+    points = [{'delay_ms': d, 'loss_percent': loss,
+               'settled': {'leader_distance_mean': 0.5 + d / 1000 + loss / 100,
+                           'speed_std': 0.01 * (1 + loss)}}
+              for d in (0, 100, 250) for loss in (0, 5)]
+    points.append({'delay_ms': 500, 'loss_percent': 5, 'settled': {}, 'error': 'boom'})
+    path = plot_sweep(points, tmp_path / 'sweep.png')
+    assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_a_robot_lost_for_a_while_keeps_its_last_reported_state():
+    from swarm_msgs_py.state_matrix import SiteStates
+
+    def site(ids, x):
+        n = len(ids)
+        return SiteStates.from_columns(site='ucla', seq=0, stamp_ns=0, frame_id='arena',
+                                       ids=ids, x=x, y=[0.0] * n, vx=[0.1] * n, vy=[0.0] * n,
+                                       theta=[0.0] * n, leader_id=ids[0])
+    frames = [merge_frame(0.0, [site([0], [0.0])]),          # robot 5 not seen yet
+              merge_frame(0.1, [site([0, 5], [0.1, 1.0])]),
+              merge_frame(0.2, [site([0], [0.2])]),          # 5 lost: held at x = 1.0
+              merge_frame(0.3, [site([0, 5], [0.3, 1.3])])]
+    rows = trajectories(frames)
+    assert rows.times.tolist() == [0.1, 0.2, 0.3]
+    assert rows.ids.tolist() == [0, 5] and rows.leader_index == 0
+    assert rows.positions[:, 1, 0].tolist() == [1.0, 1.0, 1.3]

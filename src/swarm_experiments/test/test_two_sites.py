@@ -1,0 +1,194 @@
+"""Both sites as processes (scripts/site.sh's plan), fake robots, the bridge between them.
+
+Launch-free: the nodes are the installed executables, started as site.sh would start them,
+each site on its own ROS domain (test_domain_id); the test watches each domain on its own
+rclpy context. Checks: remote states arrive only through the bridge and stop when it stops;
+the swarm gathers and heads for the leader, which follows its circle; the bags hold what was
+published.
+"""
+
+import csv
+import math
+import pathlib
+import subprocess
+import time
+
+from ament_index_python.packages import get_package_share_directory
+import numpy as np
+import pytest
+from rclpy.node import Node
+from swarm_experiments.analysis import load_run, swarm_metrics, trajectories
+from swarm_experiments.bag import read_messages
+from swarm_experiments.plan import (experiment_sites, find_site_script, free_tcp_port,
+                                    site_plan)
+from swarm_experiments.supervisor import Supervisor
+from swarm_msgs.msg import LinkStats, StateMatrix
+from swarm_msgs_py.qos import STATE_QOS, STATUS_QOS
+from swarm_msgs_py.testing import (DISCOVERY_TIMEOUT_S, executor_for, ros_context,
+                                   spin_until, test_domain_id)
+
+pytestmark = pytest.mark.integration
+
+RUN_S = 25.0  # long enough for the swarm to gather round the leader
+HERE = pathlib.Path(__file__).resolve().parent
+
+
+class Watcher(Node):
+    """Counts one site's own and remote matrices and keeps its link statistics."""
+
+    def __init__(self, site, context):
+        super().__init__(f'test_watcher_{site}', namespace=f'/{site}', context=context)
+        self.own_seqs = []
+        self.remote = []  # (site, seq)
+        self.links = {}
+        self.create_subscription(StateMatrix, 'states',
+                                 lambda m: self.own_seqs.append(m.seq), STATE_QOS)
+        self.create_subscription(StateMatrix, 'remote/states',
+                                 lambda m: self.remote.append((m.site, m.seq)), STATE_QOS)
+        self.create_subscription(LinkStats, 'bridge/link_stats',
+                                 lambda m: self.links.__setitem__(m.peer, m), STATUS_QOS)
+
+
+@pytest.fixture(scope='module')
+def two_sites(tmp_path_factory):
+    assert get_package_share_directory('swarm_bridge'), 'swarm_bridge is not installed'
+    run_dir = tmp_path_factory.mktemp('run')
+    base = test_domain_id(0)
+    sites = experiment_sites('2', base, free_tcp_port())
+    script = find_site_script(HERE)
+    plans = {s.name: site_plan(script, s, run_dir, run_dir / 'certs') for s in sites}
+    with ros_context(base + 1) as ucla_ctx, ros_context(base + 2) as uc_ctx, \
+            executor_for(ucla_ctx) as ucla_exec, executor_for(uc_ctx) as uc_exec:
+        ucla = Watcher('ucla', ucla_ctx)
+        uc = Watcher('uc', uc_ctx)
+        ucla_exec.add_node(ucla)
+        uc_exec.add_node(uc)
+        with Supervisor(run_dir / 'logs') as supervisor:
+            for site in sites:
+                for step in plans[site.name]:
+                    if step.kind == 'once' and not (run_dir / 'certs' / 'ca.pem').exists():
+                        subprocess.run(list(step.argv), check=True, timeout=60,
+                                       capture_output=True)
+            for site in sites:
+                for step in plans[site.name]:
+                    if step.kind == 'node':
+                        supervisor.start(step.process(None))
+            yield {'run_dir': run_dir, 'supervisor': supervisor, 'ucla': ucla, 'uc': uc,
+                   'executors': (ucla_exec, uc_exec), 'started': time.monotonic()}
+        ucla.destroy_node()
+        uc.destroy_node()
+
+
+@pytest.fixture(scope='module')
+def finished(two_sites):
+    """Run the sites, then stop UCLA's bridge, then everything; the bags are closed."""
+    s = two_sites
+    executors, ucla, uc, supervisor = s['executors'], s['ucla'], s['uc'], s['supervisor']
+    spin_until(executors, lambda: supervisor.check_alive() or (
+        uc.remote and ucla.remote), 2 * DISCOVERY_TIMEOUT_S,
+        'remote states at both sites through the bridge')
+    spin_until(executors, lambda: supervisor.check_alive() or (
+        time.monotonic() - s['started'] > RUN_S), RUN_S + 10, 'the run to last')
+    supervisor.stop(['ucla/bridge'])
+    s['own_at_bridge_stop'] = len(ucla.own_seqs)
+    spin_until(executors, lambda: 'ucla' in uc.links and not uc.links['ucla'].connected,
+               10.0, "UC's bridge to notice the link is down")
+    # Everything UCLA publishes from now on does so with its bridge gone: none of it may
+    # reach UC (matrices received before the stop may still be on their way out of UC's
+    # bridge), and UCLA, whose bridge published its remote states, gets nothing more.
+    s['seq_limit'] = max(ucla.own_seqs)
+    s['remote_at_ucla_after_stop'] = len(ucla.remote)
+    try:
+        spin_until(executors, lambda: any(seq > s['seq_limit'] for _, seq in uc.remote) or
+                   len(ucla.remote) > s['remote_at_ucla_after_stop'], 3.0,
+                   'a remote state without the bridge (expected none)')
+    except TimeoutError:
+        pass
+    else:
+        pytest.fail(f'remote states arrived after the bridge stopped: UC {uc.remote[-3:]} '
+                    f"(limit seq {s['seq_limit']}), UCLA {ucla.remote[-3:]} "
+                    f"(had {s['remote_at_ucla_after_stop']})")
+    s['own_at_end'] = len(ucla.own_seqs)
+    supervisor.stop()
+    return s
+
+
+def test_remote_states_come_only_through_the_bridge(finished):
+    ucla, uc = finished['ucla'], finished['uc']
+    assert {site for site, _ in uc.remote} == {'ucla'}
+    assert {site for site, _ in ucla.remote} == {'uc'}
+    # The domains are separate graphs: UC's domain never saw UCLA's own topic.
+    assert uc.get_publishers_info_by_topic('/ucla/states') == []
+    assert ucla.get_publishers_info_by_topic('/uc/states') == []
+    # UCLA's matrices reached UC in order, none twice.
+    seqs = [seq for _, seq in uc.remote]
+    assert seqs == sorted(set(seqs))
+    # UCLA kept publishing after its bridge stopped, but nothing more reached UC.
+    assert finished['own_at_end'] > finished['own_at_bridge_stop']
+    assert max(seq for _, seq in uc.remote) <= finished['seq_limit']
+    assert len(ucla.remote) == finished['remote_at_ucla_after_stop']
+
+
+def test_the_swarm_gathers_and_heads_for_the_leader(finished):
+    run = load_run(finished['run_dir'])
+    rows = trajectories(run.frames)
+    assert rows is not None and len(rows.sites) == 21
+    assert rows.sites.count('ucla') == 11 and rows.sites.count('uc') == 10
+    leader = rows.leader_index
+    followers = np.ones(len(rows.sites), dtype=bool)
+    followers[leader] = False
+    centroid = rows.positions[:, followers].mean(axis=1)
+    radius = np.linalg.norm(rows.positions[:, followers] - centroid[:, None], axis=2).mean(1)
+    assert radius[-1] < 0.6 * radius[0], f'swarm radius {radius[0]:.2f} -> {radius[-1]:.2f} m'
+    # While it gathers, the swarm as a whole moves toward the leader.
+    early = rows.times < rows.times[0] + 10.0
+    heading = rows.velocities[early][:, followers].mean(axis=1)
+    to_leader = rows.positions[early, leader] - centroid[early]
+    cosine = (heading * to_leader).sum(1) / (
+        np.linalg.norm(heading, axis=1) * np.linalg.norm(to_leader, axis=1) + 1e-12)
+    assert cosine.mean() > 0.3, f'mean cosine to the leader {cosine.mean():.2f}'
+    # The leader itself follows its circle (centre 1.5, 1.5, radius 1 m) once it reached it.
+    late = rows.times > rows.times[-1] - 5.0
+    off_circle = np.abs(np.linalg.norm(rows.positions[late, leader] - [1.5, 1.5], axis=1) - 1.0)
+    assert off_circle.max() < 0.15, f'leader {off_circle.max():.2f} m off its circle'
+    path = run.sites['ucla'].leader_path
+    assert path is not None and len(path) > 10
+
+
+def test_the_swarm_follows_the_leader_at_its_speed(finished):
+    """The paper's claim, live: speeds converge to a common magnitude near the leader's."""
+    run = load_run(finished['run_dir'])
+    end = run.frames[-1].time_s
+    last = [swarm_metrics(frame) for frame in run.frames
+            if frame.time_s > end - 5.0 and len(frame.sites) == 21]
+    assert len(last) > 20, f'only {len(last)} complete frames in the last 5 s'
+    mean = {key: float(np.mean([m[key] for m in last]))
+            for key in ('speed_mean', 'speed_std', 'leader_speed', 'leader_distance_mean',
+                        'closest_pair')}
+    assert mean['speed_mean'] > 0.8 * mean['leader_speed'], mean
+    assert mean['speed_std'] < 0.04, mean
+    assert mean['leader_distance_mean'] < 1.4, mean
+    assert mean['closest_pair'] > 0.05, mean
+
+
+def test_the_bags_hold_what_was_published(finished):
+    run_dir = finished['run_dir']
+    own = [m.msg.seq for m in read_messages(run_dir / 'bags' / 'ucla', ['/ucla/states'])]
+    assert own, 'no /ucla/states in the bag'
+    assert own == list(range(own[0], own[-1] + 1)), "the bag misses some of UCLA's states"
+    # The recorder stopped last: it has everything the test saw published.
+    assert own[-1] >= max(finished['ucla'].own_seqs)
+    # UC's bag holds every matrix UC's bridge received (its CSV log) since recording began:
+    # aligned from the last one, each pair has the same stamp (the bridge moved the bag's into
+    # UC's clock by the logged clock offset), so none is missing in between.
+    remote = [m.msg for m in read_messages(run_dir / 'bags' / 'uc', ['/uc/remote/states'])]
+    with open(run_dir / 'links' / 'link_uc_from_ucla.csv', newline='') as stream:
+        logged = [int(row['stamp_ns']) - round(float(row['clock_offset_s']) * 1e9)
+                  for row in csv.DictReader(stream)]
+    assert remote and len(logged) >= len(remote)
+    bag_stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in remote]
+    gaps = np.abs(np.array(logged[-len(remote):]) - np.array(bag_stamps))
+    assert gaps.max() <= 1_000, f'bag and delay log disagree by {gaps.max()} ns'
+    stats = [m.msg for m in read_messages(run_dir / 'bags' / 'uc', ['/uc/bridge/link_stats'])]
+    assert stats and stats[-1].peer == 'ucla'
+    assert not math.isnan(stats[-1].delay_mean)
