@@ -26,6 +26,9 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
+            'tracker = overhead_tracker.tracker_node:main',
+            'track = overhead_tracker.offline:track_main',
+            'calibrate = overhead_tracker.offline:calibrate_main',
         ],
     },
 )

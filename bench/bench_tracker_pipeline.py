@@ -1,0 +1,244 @@
+"""Benchmark of overhead_tracker against pupil-apriltags, side by side on the same frames.
+
+Run from the repository root with the environment sourced::
+
+    python bench/bench_tracker_pipeline.py [--frames 120] [--sizes 1280x720,1920x1080]
+
+Scene (issue 4): a 2.0 x 1.5 m arena, 4 reference tags (80 mm) near the corners and 20 robots
+with 40 mm AprilTag 36h11 tags driving circles at 0.05-0.3 m/s, seen at 60 fps by a camera
+tilted 8 degrees, with blur (0.8 px), noise (3 grey levels) and uneven light. Frames are
+rendered first, then every method runs on the same frames on one core (OpenCV and
+pupil-apriltags with one thread). Printed per method: frames per second of everything it does
+per frame, detection rate, position RMS (mm), heading RMS (deg), velocity median (mm/s).
+
+Methods:
+* swarmnet: the whole pipeline (aruco + edge-fit corners, homography, Kalman filters),
+  default constant-velocity filter; its raw per-frame poses; the constant-acceleration
+  filter option (CA); and CA with a single threshold window (threshold_windows [5]).
+* naive aruco: aruco with CORNER_REFINE_SUBPIX, per-frame homography, no filter; velocity
+  from raw differences (the "about 0.5 mm and 1.4 degrees" baseline of the issue).
+* pupil-apriltags (decimate 1 and 2): its corners through the same homography code, no filter.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+
+import cv2
+import numpy as np
+from overhead_tracker.arena import Arena, parse_arena
+from overhead_tracker.calibration import estimate_calibration, ReferenceAccumulator
+from overhead_tracker.detection import Detections, TagDetector
+from overhead_tracker.filtering import FilterSettings
+from overhead_tracker.measurement import (measure_tags, MeasurementSettings, robot_measurements,
+                                          wrap_angle)
+from overhead_tracker.pipeline import CameraFrame, PipelineSettings, TrackingPipeline
+from overhead_tracker.synthetic import (CircleFleet, Effects, overhead_view, reference_poses,
+                                        robot_tag_poses, SceneRenderer)
+from pupil_apriltags import Detector
+
+FPS = 60.0
+WARMUP = 10
+EFFECTS = Effects(blur_sigma_px=0.8, noise_sigma=3.0, light_gradient=0.3, vignetting=0.3)
+# One pupil detector per configuration for the whole process: destroying one crashes it.
+PUPIL: dict[float, Detector] = {}
+
+
+def make_arena() -> Arena:
+    references = [(0.06, 0.06), (1.94, 0.06), (1.94, 1.44), (0.06, 1.44)]
+    return parse_arena({
+        'arena': {'size_m': [2.0, 1.5], 'dictionary': 'apriltag_36h11'},
+        'reference_tags': [{'id': 500 + i, 'x': x, 'y': y, 'size_m': 0.08}
+                           for i, (x, y) in enumerate(references)],
+        'robot_defaults': {'tag_size_m': 0.04},
+        'robots': [{'id': i} for i in range(20)]}, 'bench arena')
+
+
+def render(arena, size, frames):
+    view = overhead_view(size[0], size[1], arena.size_m, margin_m=0.03, tilt_deg=8.0)
+    renderer = SceneRenderer(view)
+    fleet = CircleFleet(20, arena.size_m, seed=3)
+    rng = np.random.default_rng(0)
+    images, truths = [], []
+    for k in range(frames):
+        truth = fleet.at(k / FPS)
+        tags = reference_poses(arena) + robot_tag_poses(
+            arena, truth.ids, truth.positions[:, 0], truth.positions[:, 1], truth.theta)
+        images.append(renderer.render(tags, EFFECTS, rng))
+        truths.append(truth)
+    return images, truths, fleet
+
+
+class Scores:
+    """Error accumulator of one method."""
+
+    def __init__(self):
+        self.position, self.heading, self.velocity = [], [], []
+        self.found = self.expected = 0
+
+    def row(self, name, fps):
+        def rms(values):
+            return math.sqrt(float(np.mean(np.square(values)))) if values else math.nan
+        velocity = float(np.median(self.velocity)) * 1e3 if self.velocity else math.nan
+        return (f'{name:<26} {fps:8.1f} {self.found / max(self.expected, 1) * 100:9.2f} '
+                f'{rms(self.position) * 1e3:10.3f} {math.degrees(rms(self.heading)):9.2f} '
+                f'{velocity:10.1f}')
+
+
+def score_raw(scores, measurements, truth, previous, mid_velocity):
+    """Per-frame measurements; velocity from differences with the previous frame."""
+    scores.expected += truth.ids.shape[0]
+    scores.found += len(measurements)
+    for m in measurements:
+        scores.position.append(np.linalg.norm(m.position - truth.positions[m.robot_id]))
+        scores.heading.append(wrap_angle(m.theta - truth.theta[m.robot_id]))
+        if m.robot_id in previous:
+            velocity = (m.position - previous[m.robot_id]) * FPS
+            scores.velocity.append(np.linalg.norm(velocity - mid_velocity[m.robot_id]))
+    return {m.robot_id: m.position for m in measurements}
+
+
+def score_filtered(scores, result, truth):
+    """Score filtered estimates against the truth at the frame time."""
+    scores.expected += truth.ids.shape[0]
+    scores.found += len(result.measurements)
+    for e in result.estimates:
+        scores.position.append(np.linalg.norm(e.position - truth.positions[e.robot_id]))
+        scores.heading.append(wrap_angle(e.theta - truth.theta[e.robot_id]))
+        scores.velocity.append(np.linalg.norm(e.velocity - truth.velocities[e.robot_id]))
+
+
+def calibrate(arena, images, detect, size):
+    accumulator = ReferenceAccumulator(arena)
+    for image in images[:WARMUP]:
+        accumulator.add(detect(image))
+    return estimate_calibration('top', size, accumulator.mean_corners(), arena)
+
+
+def pupil_detect(decimate):
+    detector = PUPIL.setdefault(decimate, Detector(families='tag36h11', nthreads=1,
+                                                   quad_decimate=decimate, refine_edges=1))
+
+    def detect(image):
+        found = detector.detect(image)
+        if not found:
+            return Detections.empty()
+        # pupil's corners run the other way round from another corner, 0.5 px off OpenCV's
+        # pixel-centre convention (checked against the renderer's exact corners).
+        corners = np.stack([np.asarray(d.corners)[[1, 0, 3, 2]] - 0.5 for d in found])
+        return Detections(ids=np.array([d.tag_id for d in found]), corners=corners)
+    return detect
+
+
+class Swarmnet:
+    """The whole pipeline; scores its filtered estimates (and, optionally, raw poses)."""
+
+    def __init__(self, name, arena, images, motion_model, raw_name=None, windows=(5, 15)):
+        detector = TagDetector(refine='edge', threshold_windows=windows)
+        size = (images[0].shape[1], images[0].shape[0])
+        self.calibration = calibrate(arena, images, detector.detect, size)
+        settings = PipelineSettings(filtering=FilterSettings(motion_model=motion_model))
+        self.pipeline = TrackingPipeline(arena, ['top'], detector, {'top': self.calibration},
+                                         settings)
+        self.rows = {name: Scores()}
+        self.raw_name = raw_name
+        if raw_name:
+            self.rows[raw_name] = Scores()
+        self.name = name
+        self.previous: dict = {}
+        self.seconds = 0.0
+
+    def step(self, k, image):
+        started = time.perf_counter()
+        result = self.pipeline.process([CameraFrame('top', image, int(k * 1e9 / FPS))])
+        self.seconds += time.perf_counter() - started
+        return result
+
+    def score(self, k, result, truths):
+        score_filtered(self.rows[self.name], result, truths[k])
+        if self.raw_name:
+            mid = (truths[k].velocities + truths[k - 1].velocities) / 2.0
+            self.previous = score_raw(self.rows[self.raw_name], result.measurements, truths[k],
+                                      self.previous, mid)
+
+
+class PerFrame:
+    """A detector's corners through the same homography, per frame, no filter."""
+
+    def __init__(self, name, arena, images, detect):
+        self.arena = arena
+        self.detect = detect
+        size = (images[0].shape[1], images[0].shape[0])
+        self.calibration = calibrate(arena, images, detect, size)
+        self.settings = MeasurementSettings()
+        self.name = name
+        self.rows = {name: Scores()}
+        self.previous: dict = {}
+        self.seconds = 0.0
+
+    def step(self, k, image):
+        started = time.perf_counter()
+        tags = measure_tags(self.detect(image), self.calibration, self.settings)
+        measurements = robot_measurements(tags, self.arena, k / FPS)
+        self.seconds += time.perf_counter() - started
+        return measurements
+
+    def score(self, k, measurements, truths):
+        mid = (truths[k].velocities + truths[k - 1].velocities) / 2.0
+        self.previous = score_raw(self.rows[self.name], measurements, truths[k], self.previous,
+                                  mid)
+
+
+def main() -> None:
+    """Render, run every method, print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--frames', type=int, default=120)
+    parser.add_argument('--sizes', default='1280x720,1920x1080')
+    args = parser.parse_args()
+    cv2.setNumThreads(1)
+    arena = make_arena()
+    print(__doc__.split('\n\n')[3].replace('\n', ' '))
+    print(f'OpenCV threads: {cv2.getNumThreads()}; timings are of this run only (shared cores).')
+    for size_text in args.sizes.split(','):
+        size = tuple(int(v) for v in size_text.split('x'))
+        images, truths, _ = render(arena, size, args.frames)
+        print(f'\n{size[0]}x{size[1]}, {args.frames} frames at {FPS:.0f} fps, 20 robots '
+              f'(first {WARMUP} frames calibrate and are not scored)')
+        print(f'{"method":<26} {"fps":>8} {"found %":>9} {"pos mm":>10} {"head deg":>9} '
+              f'{"vel mm/s":>10}')
+        methods = [
+            Swarmnet('swarmnet (filtered)', arena, images, 'constant_velocity',
+                     raw_name='swarmnet (raw, no filter)'),
+            Swarmnet('swarmnet (CA filter)', arena, images, 'constant_acceleration'),
+            Swarmnet('swarmnet (CA, window 5)', arena, images, 'constant_acceleration',
+                     windows=(5,)),
+            PerFrame('naive aruco subpix', arena, images, TagDetector(refine='subpix').detect),
+            PerFrame('pupil-apriltags dec 1', arena, images, pupil_detect(1.0)),
+            PerFrame('pupil-apriltags dec 2', arena, images, pupil_detect(2.0)),
+        ]
+        # Round robin, frame by frame, starting with another method each frame: a load change
+        # on the shared cores, or the cost of being first to touch a frame, hits every method.
+        for k, image in enumerate(images):
+            start = k % len(methods)
+            for method in methods[start:] + methods[:start]:
+                result = method.step(k, image)
+                if k >= WARMUP:
+                    method.score(k, result, truths)
+        for method in methods:
+            fps = len(images) / method.seconds
+            for name, scores in method.rows.items():
+                print(scores.row(name, fps))
+        print(f'(swarmnet calibration: {methods[0].calibration.reprojection_rms_mm:.3f} mm RMS '
+              'reprojection error)')
+    sys.stdout.flush()
+    # pupil-apriltags crashes when its detectors are destroyed at exit (pupil-labs/apriltags
+    # #46): leave without running the destructors.
+    os._exit(0)
+
+
+if __name__ == '__main__':
+    main()

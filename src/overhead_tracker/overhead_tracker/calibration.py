@@ -1,0 +1,247 @@
+"""Arena calibration: the image-to-floor homography of one camera, from reference tags.
+
+Pure module. A homography of all reference-tag corners (not per-tag PnP, which flips for tags
+parallel to the image plane) maps undistorted image pixels to arena metres on the plane of the
+reference tags. Optional intrinsics (camera matrix and distortion coefficients) undistort the
+corners first; the homography then absorbs the rest of the camera model.
+
+The calibration file (YAML) holds one entry per camera::
+
+    cameras:
+      top:
+        image_size: [1280, 720]
+        image_to_arena: [[...], [...], [...]]
+        reprojection_rms_mm: 0.21
+        reprojection_max_mm: 0.48
+        reference_ids: [500, 501, 502, 503]
+        created: '2026-12-13T10:00:00+00:00'
+        camera_matrix: [[...], [...], [...]]   # optional
+        dist_coeffs: [k1, k2, p1, p2, k3]        # optional
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+import datetime
+import math
+import pathlib
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+from overhead_tracker.arena import Arena
+from overhead_tracker.detection import Detections
+from overhead_tracker.errors import ArenaError, CalibrationError
+import yaml
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def apply_homography(matrix: npt.NDArray[Any], points: npt.ArrayLike) -> FloatArray:
+    """Map points (N, 2) through a 3x3 homography; returns (N, 2)."""
+    array = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    mapped = array @ matrix[:, :2].T + matrix[:, 2]
+    return np.asarray(mapped[:, :2] / mapped[:, 2:3], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class CameraCalibration:
+    """One camera's mapping from image pixels to the arena floor.
+
+    Attributes:
+        camera: Camera name.
+        image_size: (width, height) of the frames it was estimated on, px.
+        image_to_arena: Homography from undistorted pixels to arena metres, 3x3.
+        reprojection_rms_mm: RMS distance between mapped and known reference corners, mm.
+        reprojection_max_mm: Largest such distance, mm.
+        reference_ids: Reference tags used.
+        created: ISO 8601 time of the estimate.
+        camera_matrix: Optional intrinsics K, 3x3, px.
+        dist_coeffs: Optional OpenCV distortion coefficients.
+
+    """
+
+    camera: str
+    image_size: tuple[int, int]
+    image_to_arena: FloatArray
+    reprojection_rms_mm: float
+    reprojection_max_mm: float
+    reference_ids: tuple[int, ...]
+    created: str
+    camera_matrix: FloatArray | None = None
+    dist_coeffs: FloatArray | None = None
+
+    def undistort(self, pixels: FloatArray) -> FloatArray:
+        """Undistort image points (N, 2), px; identity without intrinsics."""
+        if self.camera_matrix is None or self.dist_coeffs is None:
+            return np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+        points = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
+        undistorted = cv2.undistortPoints(points, self.camera_matrix, self.dist_coeffs,
+                                          P=self.camera_matrix)
+        return np.asarray(undistorted.reshape(-1, 2), dtype=np.float64)
+
+    def to_arena(self, pixels: FloatArray) -> FloatArray:
+        """Map image points (N, 2), px, to arena points (N, 2), m."""
+        return apply_homography(self.image_to_arena, self.undistort(pixels))
+
+    def to_image(self, points: FloatArray) -> FloatArray:
+        """Map arena points (N, 2), m, to undistorted image points (N, 2), px."""
+        return apply_homography(np.linalg.inv(self.image_to_arena), points)
+
+
+def estimate_calibration(camera: str, image_size: tuple[int, int],
+                         corners_by_id: Mapping[int, FloatArray], arena: Arena,
+                         min_reference_tags: int = 2,
+                         camera_matrix: FloatArray | None = None,
+                         dist_coeffs: FloatArray | None = None) -> CameraCalibration:
+    """Estimate a camera's homography from the image corners of reference tags.
+
+    Args:
+        camera: Camera name.
+        image_size: (width, height), px.
+        corners_by_id: Image corners (4, 2) per reference tag id, detector order (averaged over
+            several frames by the caller for a steadier estimate).
+        arena: The arena with the reference tags' known poses.
+        min_reference_tags: Fewest reference tags accepted.
+        camera_matrix: Optional intrinsics for undistortion.
+        dist_coeffs: Optional distortion coefficients.
+
+    Raises:
+        CalibrationError: Too few reference tags, or a degenerate (collinear) layout.
+
+    """
+    ids = sorted(i for i in corners_by_id if i in arena.reference_tags)
+    if len(ids) < min_reference_tags:
+        raise CalibrationError(
+            f'camera {camera}: {len(ids)} reference tag(s) seen {ids}, need '
+            f'{min_reference_tags} of {sorted(arena.reference_tags)}')
+    draft = CameraCalibration(camera=camera, image_size=image_size, image_to_arena=np.eye(3),
+                              reprojection_rms_mm=0.0, reprojection_max_mm=0.0,
+                              reference_ids=tuple(ids), created='',
+                              camera_matrix=camera_matrix, dist_coeffs=dist_coeffs)
+    image = np.vstack([draft.undistort(np.asarray(corners_by_id[i], dtype=np.float64))
+                       for i in ids])
+    floor = np.vstack([arena.reference_tags[i].corners() for i in ids])
+    # Spread of the points: a homography from nearly collinear points is meaningless.
+    spread = np.linalg.svd(floor - floor.mean(axis=0), compute_uv=False)
+    if spread[-1] < 1e-3 * spread[0] or spread[-1] < 1e-3:
+        raise CalibrationError(f'camera {camera}: reference tags {ids} are (nearly) collinear')
+    matrix, _ = cv2.findHomography(image, floor, method=0)
+    if matrix is None or not np.isfinite(matrix).all():
+        raise CalibrationError(f'camera {camera}: homography estimation failed for {ids}')
+    errors = np.linalg.norm(apply_homography(matrix, image) - floor, axis=1) * 1000.0
+    created = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')
+    return replace(draft, image_to_arena=matrix / matrix[2, 2],
+                   reprojection_rms_mm=float(np.sqrt(np.mean(errors ** 2))),
+                   reprojection_max_mm=float(errors.max()), created=created)
+
+
+class ReferenceAccumulator:
+    """Average reference-tag corners over frames, for a steadier calibration."""
+
+    def __init__(self, arena: Arena) -> None:
+        self._arena = arena
+        self._sums: dict[int, FloatArray] = {}
+        self._counts: dict[int, int] = {}
+        self.frames = 0
+
+    def add(self, detections: Detections) -> None:
+        """Add one frame's detections (non-reference tags are ignored)."""
+        self.frames += 1
+        for tag_id, corners in zip(detections.ids.tolist(), detections.corners):
+            if tag_id in self._arena.reference_tags:
+                self._sums[tag_id] = self._sums.get(tag_id, np.zeros((4, 2))) + corners
+                self._counts[tag_id] = self._counts.get(tag_id, 0) + 1
+
+    def mean_corners(self, min_fraction: float = 0.5) -> dict[int, FloatArray]:
+        """Mean corners of the tags seen in at least ``min_fraction`` of the frames."""
+        needed = max(1, math.ceil(min_fraction * self.frames))
+        return {i: self._sums[i] / n for i, n in self._counts.items() if n >= needed}
+
+    def clear(self) -> None:
+        """Forget every frame."""
+        self._sums.clear()
+        self._counts.clear()
+        self.frames = 0
+
+
+def _matrix(value: Any, shape: tuple[int, ...], where: str) -> FloatArray:
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ArenaError(f'{where}: not a numeric array') from error
+    if array.shape != shape or not np.isfinite(array).all():
+        raise ArenaError(f'{where}: expected a finite array of shape {shape}, got {value!r}')
+    return array
+
+
+def calibration_to_dict(calibration: CameraCalibration) -> dict[str, Any]:
+    """Plain YAML-ready dict of one calibration."""
+    entry: dict[str, Any] = {
+        'image_size': list(calibration.image_size),
+        'image_to_arena': calibration.image_to_arena.tolist(),
+        'reprojection_rms_mm': round(calibration.reprojection_rms_mm, 4),
+        'reprojection_max_mm': round(calibration.reprojection_max_mm, 4),
+        'reference_ids': list(calibration.reference_ids),
+        'created': calibration.created,
+    }
+    if calibration.camera_matrix is not None and calibration.dist_coeffs is not None:
+        entry['camera_matrix'] = calibration.camera_matrix.tolist()
+        entry['dist_coeffs'] = calibration.dist_coeffs.ravel().tolist()
+    return entry
+
+
+def calibration_from_dict(camera: str, entry: Any, where: str) -> CameraCalibration:
+    """Parse one camera's entry of a calibration file; raise ArenaError naming the problem."""
+    if not isinstance(entry, dict):
+        raise ArenaError(f'{where}: camera {camera} is not a mapping')
+    size = _matrix(entry.get('image_size'), (2,), f'{where}: {camera}.image_size')
+    matrix = _matrix(entry.get('image_to_arena'), (3, 3), f'{where}: {camera}.image_to_arena')
+    if abs(np.linalg.det(matrix)) < 1e-15:
+        raise ArenaError(f'{where}: {camera}.image_to_arena is singular')
+    camera_matrix = dist = None
+    if entry.get('camera_matrix') is not None:
+        camera_matrix = _matrix(entry['camera_matrix'], (3, 3), f'{where}: {camera}.camera_matrix')
+        coefficients = np.asarray(entry.get('dist_coeffs', []), dtype=np.float64).ravel()
+        if coefficients.size not in (4, 5, 8, 12, 14):
+            raise ArenaError(f'{where}: {camera}.dist_coeffs needs 4, 5, 8, 12 or 14 values')
+        dist = coefficients
+    return CameraCalibration(
+        camera=camera, image_size=(int(size[0]), int(size[1])), image_to_arena=matrix,
+        reprojection_rms_mm=float(entry.get('reprojection_rms_mm', math.nan)),
+        reprojection_max_mm=float(entry.get('reprojection_max_mm', math.nan)),
+        reference_ids=tuple(int(i) for i in entry.get('reference_ids', [])),
+        created=str(entry.get('created', '')), camera_matrix=camera_matrix, dist_coeffs=dist)
+
+
+def load_calibrations(path: str | pathlib.Path) -> dict[str, CameraCalibration]:
+    """Read a calibration file; raise ArenaError if it is missing or malformed."""
+    file = pathlib.Path(path)
+    try:
+        document = yaml.safe_load(file.read_text(encoding='utf-8'))
+    except OSError as error:
+        raise ArenaError(f'cannot read calibration file {file}: {error.strerror}') from error
+    except yaml.YAMLError as error:
+        raise ArenaError(f'calibration file {file} is not valid YAML: {error}') from error
+    cameras = document.get('cameras') if isinstance(document, dict) else None
+    if not isinstance(cameras, dict) or not cameras:
+        raise ArenaError(f'calibration file {file}: no "cameras" mapping')
+    return {str(name): calibration_from_dict(str(name), entry, str(file))
+            for name, entry in cameras.items()}
+
+
+def save_calibrations(path: str | pathlib.Path,
+                      calibrations: Sequence[CameraCalibration]) -> None:
+    """Write calibrations, keeping other cameras already in the file (atomic replace)."""
+    file = pathlib.Path(path)
+    existing: dict[str, Any] = {}
+    if file.exists():
+        existing = {name: calibration_to_dict(c) for name, c in load_calibrations(file).items()}
+    for calibration in calibrations:
+        existing[calibration.camera] = calibration_to_dict(calibration)
+    temporary = file.with_name(file.name + '.tmp')
+    temporary.write_text(yaml.safe_dump({'cameras': existing}, sort_keys=True),
+                         encoding='utf-8')
+    temporary.replace(file)

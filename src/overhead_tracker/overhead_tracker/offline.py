@@ -1,0 +1,208 @@
+"""Offline commands, without a ROS graph: ``track`` and ``calibrate``.
+
+``calibrate`` estimates a camera's homography from the reference tags, writes the calibration
+file and reports the reprojection error in mm.
+
+``track --video FILE_OR_FOLDER --arena ARENA.yaml --out poses.csv [--fps F]`` writes one row
+per tracked robot per frame, columns ``t,id,x,y,theta,vx,vy`` (t in s from the first frame,
+metres, rad, m/s, arena frame). Without ``--calibration`` it first estimates the homography
+from the reference tags of the first frames, then tracks from frame 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import pathlib
+import sys
+import time
+
+import cv2
+import numpy as np
+from overhead_tracker.arena import Arena, load_arena
+from overhead_tracker.calibration import (CameraCalibration, estimate_calibration,
+                                          load_calibrations, ReferenceAccumulator,
+                                          save_calibrations)
+from overhead_tracker.cameras import Camera, open_source
+from overhead_tracker.detection import REFINEMENTS, TagDetector
+from overhead_tracker.errors import ArenaError, CameraError, TrackerError
+from overhead_tracker.filtering import FilterSettings
+from overhead_tracker.pipeline import PipelineSettings, TrackingPipeline
+import yaml
+
+CSV_COLUMNS = ('t', 'id', 'x', 'y', 'theta', 'vx', 'vy')
+
+
+def _common_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--arena', required=True, help='arena YAML file (reference tags, robots)')
+    parser.add_argument('--camera', default='top', help='camera name (default: top)')
+    parser.add_argument('--fps', type=float, default=0.0,
+                        help="frame rate of the media (default: the file's own, or 30)")
+    parser.add_argument('--dictionary', default='',
+                        help="tag dictionary (default: the arena file's)")
+    parser.add_argument('--refine', default='edge', choices=REFINEMENTS,
+                        help='corner refinement (default: edge)')
+
+
+def _detector(arena: Arena, dictionary: str, refine: str) -> TagDetector:
+    return TagDetector(dictionary or arena.dictionary, refine=refine)
+
+
+def _calibrate_from(camera: Camera, arena: Arena, detector: TagDetector, frames: int,
+                    intrinsics: tuple[np.ndarray, np.ndarray] | None) -> CameraCalibration:
+    accumulator = ReferenceAccumulator(arena)
+    size: tuple[int, int] | None = None
+    camera.start()
+    try:
+        while accumulator.frames < frames:
+            frame = camera.read()
+            if frame is None:
+                break
+            size = (int(frame.image.shape[1]), int(frame.image.shape[0]))
+            accumulator.add(detector.detect(frame.image))
+    finally:
+        camera.stop()
+    if size is None:
+        raise CameraError(f'camera {camera.name}: no frame to calibrate from')
+    return estimate_calibration(
+        camera.name, size, accumulator.mean_corners(), arena,
+        camera_matrix=None if intrinsics is None else intrinsics[0],
+        dist_coeffs=None if intrinsics is None else intrinsics[1])
+
+
+def _report(calibration: CameraCalibration) -> str:
+    return (f'camera {calibration.camera}: reprojection error '
+            f'{calibration.reprojection_rms_mm:.3f} mm RMS, '
+            f'{calibration.reprojection_max_mm:.3f} mm max, over reference tags '
+            f'{list(calibration.reference_ids)}')
+
+
+def _load_intrinsics(path: str) -> tuple[np.ndarray, np.ndarray]:
+    document = yaml.safe_load(pathlib.Path(path).read_text(encoding='utf-8'))
+    try:
+        matrix = np.asarray(document['camera_matrix'], dtype=np.float64).reshape(3, 3)
+        coefficients = np.asarray(document['dist_coeffs'], dtype=np.float64).ravel()
+    except (KeyError, TypeError, ValueError) as error:
+        raise ArenaError(f'{path}: needs camera_matrix (3x3) and dist_coeffs') from error
+    return matrix, coefficients
+
+
+def track_main(argv: list[str] | None = None) -> int:
+    """Entry point of ``track``; returns the exit status."""
+    parser = argparse.ArgumentParser(
+        prog='track', description='Track robots in a video or image folder, write poses.csv.')
+    parser.add_argument('--video', required=True, help='video file or folder of images')
+    parser.add_argument('--out', required=True, help='CSV file to write')
+    parser.add_argument('--calibration', default='',
+                        help='calibration file (default: estimate from the reference tags)')
+    parser.add_argument('--calibration-frames', type=int, default=10,
+                        help='frames averaged for the calibration (default 10)')
+    parser.add_argument('--lost-timeout', type=float, default=0.5,
+                        help='time unseen after which a robot is lost, s (default 0.5)')
+    _common_arguments(parser)
+    args = parser.parse_args(argv)
+    cv2.setNumThreads(1)
+    try:
+        arena = load_arena(args.arena)
+        detector = _detector(arena, args.dictionary, args.refine)
+        camera = open_source(args.camera, args.video, fps=args.fps)
+        if args.calibration:
+            calibrations = load_calibrations(args.calibration)
+            if args.camera not in calibrations:
+                raise ArenaError(f'{args.calibration} has no camera "{args.camera}" '
+                                 f'(has {sorted(calibrations)})')
+            calibration = calibrations[args.camera]
+        else:
+            calibration = _calibrate_from(camera, arena, detector, args.calibration_frames, None)
+        print(_report(calibration), file=sys.stderr)
+        settings = PipelineSettings(filtering=FilterSettings(lost_timeout_s=args.lost_timeout),
+                                    auto_calibrate=False)
+        pipeline = TrackingPipeline(arena, [args.camera], detector,
+                                    {args.camera: calibration}, settings)
+        return _track(camera, pipeline, pathlib.Path(args.out))
+    except TrackerError as error:
+        print(f'track: {error}', file=sys.stderr)
+        return 1
+
+
+def _track(camera: Camera, pipeline: TrackingPipeline, out: pathlib.Path) -> int:
+    frames = rows = unreadable = 0
+    first: int | None = None
+    started = time.perf_counter()
+    camera.start()
+    try:
+        with out.open('w', newline='', encoding='utf-8') as file:
+            writer = csv.writer(file)
+            writer.writerow(CSV_COLUMNS)
+            while True:
+                try:
+                    frame = camera.read()
+                except CameraError as error:
+                    unreadable += 1
+                    print(f'track: {error}', file=sys.stderr)
+                    continue
+                if frame is None:
+                    break
+                first = frame.stamp_ns if first is None else first
+                result = pipeline.process([frame])
+                for camera_result in result.cameras:
+                    if camera_result.error:
+                        print(f'track: frame {frame.index}: {camera_result.error}',
+                              file=sys.stderr)
+                t = (result.stamp_ns - first) * 1e-9
+                for estimate in result.estimates:
+                    writer.writerow((f'{t:.6f}', estimate.robot_id, f'{estimate.position[0]:.6f}',
+                                     f'{estimate.position[1]:.6f}', f'{estimate.theta:.6f}',
+                                     f'{estimate.velocity[0]:.6f}',
+                                     f'{estimate.velocity[1]:.6f}'))
+                    rows += 1
+                frames += 1
+    finally:
+        camera.stop()
+    elapsed = time.perf_counter() - started
+    print(f'track: {frames} frames, {rows} rows to {out} ({frames / max(elapsed, 1e-9):.1f} '
+          f'frames/s), {unreadable} unreadable, {pipeline.tracks.lost_events} lost events',
+          file=sys.stderr)
+    return 0 if frames > 0 else 1
+
+
+def calibrate_main(argv: list[str] | None = None) -> int:
+    """Entry point of ``calibrate``; returns the exit status."""
+    parser = argparse.ArgumentParser(
+        prog='calibrate',
+        description="Estimate a camera's image-to-arena homography from the reference tags, "
+                    'write it to the calibration file and report the reprojection error (mm).')
+    parser.add_argument('--source', required=True,
+                        help='camera device, stream URL, video file or image folder')
+    parser.add_argument('--out', required=True,
+                        help='calibration file to write (other cameras in it are kept)')
+    parser.add_argument('--frames', type=int, default=30,
+                        help='frames averaged (default 30)')
+    parser.add_argument('--intrinsics', default='',
+                        help='optional YAML with camera_matrix and dist_coeffs')
+    parser.add_argument('--max-error-mm', type=float, default=0.0,
+                        help='fail (exit 2) if the RMS error is larger; 0 accepts any')
+    _common_arguments(parser)
+    args = parser.parse_args(argv)
+    cv2.setNumThreads(1)
+    try:
+        arena = load_arena(args.arena)
+        detector = _detector(arena, args.dictionary, args.refine)
+        camera = open_source(args.camera, args.source, fps=args.fps)
+        intrinsics = _load_intrinsics(args.intrinsics) if args.intrinsics else None
+        calibration = _calibrate_from(camera, arena, detector, args.frames, intrinsics)
+    except (TrackerError, OSError) as error:
+        print(f'calibrate: {error}', file=sys.stderr)
+        return 1
+    print(_report(calibration))
+    if args.max_error_mm > 0 and calibration.reprojection_rms_mm > args.max_error_mm:
+        print(f'calibrate: error above {args.max_error_mm} mm; {args.out} not written',
+              file=sys.stderr)
+        return 2
+    try:
+        save_calibrations(args.out, [calibration])
+    except (TrackerError, OSError) as error:
+        print(f'calibrate: cannot write {args.out}: {error}', file=sys.stderr)
+        return 1
+    print(f'wrote {args.out}')
+    return 0

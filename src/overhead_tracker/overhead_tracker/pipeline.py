@@ -1,0 +1,257 @@
+"""The tracking pipeline: frames of one or more cameras in, filtered robot states out.
+
+Pure module (no rclpy): the tracker node and the offline ``track`` command both drive it.
+One ``process`` call is one fusion step: the latest frame of each camera, detected, mapped to
+the arena with that camera's calibration, fused per robot and fed to the filters. Times are the
+frames' capture times (ns in, s inside).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from overhead_tracker.arena import Arena
+from overhead_tracker.calibration import (CameraCalibration, estimate_calibration,
+                                          ReferenceAccumulator)
+from overhead_tracker.detection import Detections, TagDetector
+from overhead_tracker.errors import CalibrationError, DetectionError, TrackerError
+from overhead_tracker.filtering import FilterSettings, RobotEstimate, TrackSet
+from overhead_tracker.fusion import fuse
+from overhead_tracker.measurement import (measure_tags, MeasurementSettings, robot_measurements,
+                                          RobotMeasurement, TagPose)
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """One frame of one camera.
+
+    Attributes:
+        camera: Camera name.
+        image: Grey or BGR image, uint8.
+        stamp_ns: Capture time, ns (site clock for live cameras, media time for files).
+        index: Frame number from this camera's start.
+
+    """
+
+    camera: str
+    image: npt.NDArray[Any]
+    stamp_ns: int
+    index: int = 0
+
+
+@dataclass(frozen=True)
+class CameraResult:
+    """What one camera's frame gave in a step.
+
+    Attributes:
+        camera: Camera name.
+        stamp_ns: The frame's capture time, ns.
+        detections: Every tag found, pixel corners.
+        tags: Arena poses of those tags (empty while the camera is not calibrated).
+        error: Why the frame gave no poses, or None.
+
+    """
+
+    camera: str
+    stamp_ns: int
+    detections: Detections
+    tags: list[TagPose]
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """One fusion step's outcome.
+
+    Attributes:
+        stamp_ns: Time of the step (newest frame's capture time), ns.
+        cameras: Per camera results.
+        measurements: Fused robot measurements fed to the filters.
+        estimates: Filtered states of every tracked robot at the step time, by id.
+        lost: Robots that became lost in this step.
+        calibrated: Calibrations newly estimated in this step.
+        refused: Robots whose measurement the filter did not use, with why ('stale': a
+            frame older than the robot's state, 'gated': an outlier).
+
+    """
+
+    stamp_ns: int
+    cameras: list[CameraResult]
+    measurements: list[RobotMeasurement]
+    estimates: list[RobotEstimate]
+    lost: list[int]
+    calibrated: list[CameraCalibration] = field(default_factory=list)
+    refused: dict[int, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class PipelineSettings:
+    """Settings of the pipeline beyond the detector.
+
+    Attributes:
+        measurement: Noise model of tag poses.
+        filtering: Per-robot filter tuning.
+        calibration_frames: Frames of reference-tag corners averaged per calibration.
+        min_reference_tags: Fewest reference tags for a calibration.
+        auto_calibrate: Estimate a calibration from the reference tags when a camera has none.
+
+    """
+
+    measurement: MeasurementSettings = field(default_factory=MeasurementSettings)
+    filtering: FilterSettings = field(default_factory=FilterSettings)
+    calibration_frames: int = 10
+    min_reference_tags: int = 2
+    auto_calibrate: bool = True
+
+
+class TrackingPipeline:
+    """Detect, map, fuse and filter: see the module docstring."""
+
+    def __init__(self, arena: Arena, cameras: Sequence[str], detector: TagDetector,
+                 calibrations: Mapping[str, CameraCalibration] | None = None,
+                 settings: PipelineSettings | None = None) -> None:
+        if not cameras:
+            raise TrackerError('the pipeline needs at least one camera')
+        if len(set(cameras)) != len(cameras):
+            raise TrackerError(f'camera names must be unique, got {list(cameras)}')
+        self.arena = arena
+        self.cameras = tuple(cameras)
+        self.detector = detector
+        self.settings = settings if settings is not None else PipelineSettings()
+        self._calibrations: dict[str, CameraCalibration] = {}
+        for name, calibration in (calibrations or {}).items():
+            if name in self.cameras:
+                self._calibrations[name] = calibration
+        self.tracks = TrackSet(self.settings.filtering)
+        self._history: dict[str, deque[Detections]] = {
+            name: deque(maxlen=self.settings.calibration_frames) for name in self.cameras}
+        self._image_size: dict[str, tuple[int, int]] = {}
+        self._last_stamp: dict[str, int] = {}
+        self.calibration_errors: dict[str, str] = {}
+        self.last_stamp_ns: int | None = None
+
+    def calibration(self, camera: str) -> CameraCalibration | None:
+        """Return the calibration in use for a camera, or None."""
+        return self._calibrations.get(camera)
+
+    def set_calibration(self, calibration: CameraCalibration) -> None:
+        """Use a calibration (for example one loaded from a file) for its camera."""
+        if calibration.camera not in self.cameras:
+            raise TrackerError(f'no camera named "{calibration.camera}" in {self.cameras}')
+        self._calibrations[calibration.camera] = calibration
+        self.calibration_errors.pop(calibration.camera, None)
+
+    def calibrate(self, camera: str) -> CameraCalibration:
+        """Re-estimate a camera's homography now from its recent frames and use it.
+
+        Raises:
+            CalibrationError: No recent frames or too few reference tags in them.
+
+        """
+        if camera not in self.cameras:
+            raise CalibrationError(f'no camera named "{camera}" in {self.cameras}')
+        history = self._history[camera]
+        if not history or camera not in self._image_size:
+            raise CalibrationError(f'camera {camera}: no frame seen yet')
+        accumulator = ReferenceAccumulator(self.arena)
+        for detections in history:
+            accumulator.add(detections)
+        previous = self._calibrations.get(camera)
+        calibration = estimate_calibration(
+            camera, self._image_size[camera], accumulator.mean_corners(), self.arena,
+            self.settings.min_reference_tags,
+            camera_matrix=None if previous is None else previous.camera_matrix,
+            dist_coeffs=None if previous is None else previous.dist_coeffs)
+        self.set_calibration(calibration)
+        return calibration
+
+    def _reference_only(self, detections: Detections) -> Detections:
+        keep = np.isin(detections.ids, list(self.arena.reference_tags))
+        return Detections(ids=detections.ids[keep], corners=detections.corners[keep])
+
+    def _camera_step(self, frame: CameraFrame,
+                     calibrated: list[CameraCalibration]) -> CameraResult:
+        if frame.camera not in self.cameras:
+            return CameraResult(frame.camera, frame.stamp_ns, Detections.empty(), [],
+                                f'unknown camera "{frame.camera}"')
+        previous = self._last_stamp.get(frame.camera)
+        if previous is not None and frame.stamp_ns <= previous:
+            return CameraResult(frame.camera, frame.stamp_ns, Detections.empty(), [],
+                                f'camera {frame.camera}: frame stamped {frame.stamp_ns} ns is '
+                                f'not newer than the previous one ({previous} ns); skipped')
+        self._last_stamp[frame.camera] = frame.stamp_ns
+        try:
+            detections = self.detector.detect(frame.image)
+        except DetectionError as error:
+            return CameraResult(frame.camera, frame.stamp_ns, Detections.empty(), [],
+                                f'camera {frame.camera}: {error}')
+        size = (int(frame.image.shape[1]), int(frame.image.shape[0]))
+        if self._image_size.get(frame.camera) != size:
+            self._history[frame.camera].clear()
+            self._image_size[frame.camera] = size
+        self._history[frame.camera].append(self._reference_only(detections))
+        calibration = self._calibrations.get(frame.camera)
+        if calibration is None and self.settings.auto_calibrate and (
+                len(self._history[frame.camera]) >= self.settings.calibration_frames):
+            try:
+                calibration = self.calibrate(frame.camera)
+                calibrated.append(calibration)
+            except CalibrationError as error:
+                self.calibration_errors[frame.camera] = str(error)
+        if calibration is None:
+            return CameraResult(frame.camera, frame.stamp_ns, detections, [],
+                                self.calibration_errors.get(
+                                    frame.camera, f'camera {frame.camera}: not calibrated yet'))
+        if calibration.image_size != size:
+            return CameraResult(frame.camera, frame.stamp_ns, detections, [],
+                                f'camera {frame.camera}: frame is {size[0]}x{size[1]} but the '
+                                f'calibration is for {calibration.image_size[0]}x'
+                                f'{calibration.image_size[1]}')
+        tags = measure_tags(detections, calibration, self.settings.measurement)
+        ids = [tag.tag_id for tag in tags]
+        repeated = sorted({i for i in ids if ids.count(i) > 1})
+        if repeated:
+            # Two tags with one id in one view: which is the robot is unknowable; use neither.
+            return CameraResult(frame.camera, frame.stamp_ns, detections,
+                                [tag for tag in tags if tag.tag_id not in repeated],
+                                f'camera {frame.camera}: tag ids {repeated} seen twice in one '
+                                f'frame; not used')
+        return CameraResult(frame.camera, frame.stamp_ns, detections, tags)
+
+    def _velocity_of(self, robot_id: int, t: float) -> tuple[FloatArray, FloatArray] | None:
+        track = self.tracks.track(robot_id)
+        if track is None:
+            return None
+        estimate = track.estimate(t)
+        return estimate.velocity, estimate.covariance[2:, 2:]
+
+    def process(self, frames: Sequence[CameraFrame]) -> StepResult:
+        """Run one fusion step over the given frames (at most one per camera)."""
+        if not frames:
+            raise TrackerError('process() needs at least one frame')
+        names = [f.camera for f in frames]
+        if len(set(names)) != len(names):
+            raise TrackerError(f'one frame per camera per step, got {names}')
+        calibrated: list[CameraCalibration] = []
+        results = [self._camera_step(frame, calibrated) for frame in frames]
+        stamp_ns = max(frame.stamp_ns for frame in frames)
+        t = stamp_ns * 1e-9
+        measurements: list[RobotMeasurement] = []
+        for result in results:
+            measurements.extend(robot_measurements(result.tags, self.arena,
+                                                   result.stamp_ns * 1e-9))
+        fused = fuse(measurements, t, lambda i: self._velocity_of(i, t))
+        refused = self.tracks.update(fused)
+        lost = self.tracks.drop_lost(t)
+        self.last_stamp_ns = stamp_ns
+        return StepResult(stamp_ns=stamp_ns, cameras=results, measurements=fused,
+                          estimates=self.tracks.estimates(t), lost=lost, calibrated=calibrated,
+                          refused=refused)

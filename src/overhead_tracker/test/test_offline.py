@@ -1,0 +1,104 @@
+"""The offline track and calibrate commands on a recorded synthetic folder."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+from conftest import make_arena
+import cv2
+import numpy as np
+from overhead_tracker.calibration import load_calibrations
+from overhead_tracker.offline import calibrate_main, CSV_COLUMNS, track_main
+from overhead_tracker.synthetic import Effects, overhead_view
+import pytest
+from scenes import circle_fleet, record
+import yaml
+
+
+@pytest.fixture
+def recorded(tmp_path):
+    arena = make_arena(robots=5)
+    arena_file = tmp_path / 'arena.yaml'
+    arena_file.write_text(yaml.safe_dump({
+        'arena': {'size_m': [2.0, 1.5]},
+        'reference_tags': [{'id': t.tag_id, 'x': t.x, 'y': t.y, 'theta': t.theta,
+                            'size_m': t.size_m} for t in arena.reference_tags.values()],
+        'robot_defaults': {'tag_size_m': 0.04},
+        'robots': [{'id': i} for i in range(5)]}), encoding='utf-8')
+    view = overhead_view(1280, 720, arena.size_m, tilt_deg=8.0)
+    fleet = circle_fleet(5)
+    recording = record(arena, view, fleet.at, count=30, fps=30.0,
+                       effects=Effects(noise_sigma=2.0))
+    folder = tmp_path / 'frames'
+    folder.mkdir()
+    for k, frame in enumerate(recording.frames):
+        cv2.imwrite(str(folder / f'{k:05d}.png'), frame)
+    return arena_file, folder, fleet
+
+
+def test_track_writes_one_row_per_robot_per_frame_from_t_zero(tmp_path, recorded, capsys):
+    arena_file, folder, fleet = recorded
+    out = tmp_path / 'poses.csv'
+    status = track_main(['--video', str(folder), '--arena', str(arena_file), '--out', str(out),
+                         '--fps', '30'])
+    assert status == 0
+    with out.open(encoding='utf-8') as file:
+        rows = list(csv.reader(file))
+    assert tuple(rows[0]) == CSV_COLUMNS
+    body = [[float(v) for v in row] for row in rows[1:]]
+    # Robots are reported from their second frame on (velocity needs two); t from frame 0.
+    assert len(body) == 29 * 5
+    assert body[0][0] == pytest.approx(1 / 30, abs=1e-6)
+    assert body[-1][0] == pytest.approx(29 / 30, abs=1e-6)
+    errors = []
+    for t, robot_id, x, y, theta, vx, vy in body:
+        truth = fleet.at(t)
+        errors.append(math.hypot(x - truth.positions[int(robot_id), 0],
+                                 y - truth.positions[int(robot_id), 1]))
+    assert max(errors) < 1e-3
+    assert 'reprojection error' in capsys.readouterr().err
+
+
+def test_calibrate_writes_the_file_and_reports_millimetres(tmp_path, recorded, capsys):
+    arena_file, folder, _ = recorded
+    out = tmp_path / 'calibration.yaml'
+    status = calibrate_main(['--source', str(folder), '--arena', str(arena_file), '--out',
+                             str(out), '--frames', '5', '--camera', 'left'])
+    printed = capsys.readouterr().out
+    assert status == 0
+    assert 'camera left: reprojection error' in printed and ' mm RMS' in printed
+    calibration = load_calibrations(out)['left']
+    assert calibration.reprojection_rms_mm < 0.5
+    # The saved calibration drives track.
+    poses = tmp_path / 'poses.csv'
+    assert track_main(['--video', str(folder), '--arena', str(arena_file), '--out', str(poses),
+                       '--calibration', str(out), '--camera', 'left']) == 0
+    assert len(poses.read_text(encoding='utf-8').splitlines()) == 1 + 29 * 5
+
+
+def test_calibrate_refuses_an_error_above_the_limit(tmp_path, recorded):
+    arena_file, folder, _ = recorded
+    out = tmp_path / 'calibration.yaml'
+    assert calibrate_main(['--source', str(folder), '--arena', str(arena_file), '--out',
+                           str(out), '--frames', '2', '--max-error-mm', '1e-6']) == 2
+    assert not out.exists()
+
+
+def test_commands_fail_with_a_message_on_bad_input(tmp_path, recorded, capsys):
+    arena_file, folder, _ = recorded
+    assert track_main(['--video', str(folder), '--arena', str(tmp_path / 'none.yaml'),
+                       '--out', str(tmp_path / 'p.csv')]) == 1
+    assert 'cannot read arena file' in capsys.readouterr().err
+    assert track_main(['--video', str(tmp_path / 'none.mp4'), '--arena', str(arena_file),
+                       '--out', str(tmp_path / 'p.csv')]) == 1
+    assert 'no such video file' in capsys.readouterr().err
+    empty = tmp_path / 'empty'
+    empty.mkdir()
+    cv2.imwrite(str(empty / 'blank.png'), np.full((720, 1280), 128, np.uint8))
+    assert calibrate_main(['--source', str(empty), '--arena', str(arena_file), '--out',
+                           str(tmp_path / 'c.yaml'), '--frames', '1']) == 1
+    assert '0 reference tag(s) seen' in capsys.readouterr().err
+    assert track_main(['--video', str(folder), '--arena', str(arena_file), '--out',
+                       str(tmp_path / 'p.csv'), '--calibration', str(tmp_path / 'c.yaml')]) == 1
+    assert 'cannot read calibration file' in capsys.readouterr().err
