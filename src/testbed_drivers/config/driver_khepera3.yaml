@@ -13,7 +13,7 @@
     status_rate_hz: 1.0
     axle_length_m: 0.0888
     max_wheel_speed_mps: 0.3
-    heading_gain: 3.0
+    heading_gain: 6.0
     allow_reverse: false
     reconnect_period_s: 0.5
     connect_timeout_s: 1.0

@@ -16,7 +16,7 @@
     wheelbase_m: 0.1
     max_speed_mps: 0.3
     max_steering_rad: 0.5
-    heading_gain: 3.0
+    heading_gain: 6.0
     allow_reverse: false
     reconnect_period_s: 0.5
     connect_timeout_s: 1.0

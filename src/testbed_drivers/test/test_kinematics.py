@@ -43,13 +43,24 @@ def test_bicycle_clamps_speed_and_steering_at_limits():
     assert steering == -CAR.max_steering_rad
 
 
-def test_bicycle_does_not_reverse_unless_allowed():
+def test_bicycle_turns_round_at_full_lock_rather_than_reversing_unless_allowed():
     speed, steering = to_bicycle(-0.2, 0.01, 0.0, CAR, TRACK)
-    assert speed == 0.0
+    assert speed == pytest.approx(0.5 * math.hypot(-0.2, 0.01))  # creeps: it turns only moving
     assert steering == CAR.max_steering_rad
+    speed, steering = to_bicycle(-0.2, -0.01, 0.0, CAR, TRACK)
+    assert steering == -CAR.max_steering_rad
     speed, steering = to_bicycle(-0.2, 0.0, 0.0, CAR, HeadingTracking(allow_reverse=True))
     assert speed == pytest.approx(-0.2)
     assert steering == pytest.approx(0.0)
+
+
+def test_a_car_commanded_backwards_turns_round_and_then_follows():
+    pose = Pose(0.0, 0.0, 0.0)
+    for _ in range(200):  # 10 s at 20 Hz
+        speed, steering = to_bicycle(-0.2, 0.0, pose.theta, CAR, TRACK)
+        pose = step_bicycle(pose, speed, steering, CAR.wheelbase_m, 0.05)
+    assert abs(wrap_angle(pose.theta - math.pi)) < 0.05
+    assert pose.x < -0.3  # heading back along -x once turned
 
 
 def test_zero_command_stops_every_conversion():

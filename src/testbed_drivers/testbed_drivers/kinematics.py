@@ -10,7 +10,8 @@ proportional heading gain and drive forward with the component of the command al
 current heading:
 
 - bicycle (UCLA micro-car): forward speed ``u`` and steering angle ``delta = atan(L w / u)``
-  for the wanted yaw rate ``w`` (wheelbase ``L``);
+  for the wanted yaw rate ``w`` (wheelbase ``L``); a command behind the car (reverse not
+  allowed) turns it round at full lock at half the commanded speed;
 - differential drive (Khepera III): wheel speeds ``u -+ w b / 2`` (axle length ``b``), scaled
   down together when one exceeds the wheel limit so the path's curvature is kept.
 """
@@ -19,6 +20,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
+
+
+# Forward speed of a car turning round towards a command behind it, as a fraction of the
+# commanded speed: slow enough for a tight turn, never zero (a car turns only while moving).
+_TURNAROUND_SPEED_FRACTION = 0.5
 
 
 class KinematicsError(ValueError):
@@ -183,10 +189,12 @@ def to_bicycle(vx: float, vy: float, theta: float, limits: BicycleLimits,
     if turn == 0.0:
         return speed, 0.0
     if abs(speed) < 1e-6:
-        # A car cannot turn on the spot: point the wheels where it must go for the next start.
-        steering = math.copysign(limits.max_steering_rad, turn)
-    else:
-        steering = math.atan(limits.wheelbase_m * turn / speed)
+        # A car cannot turn on the spot: when the command points behind it (and it may not
+        # reverse), stopping would leave it stuck forever. It turns round at full lock,
+        # creeping forward at a fraction of the commanded speed.
+        creep = _TURNAROUND_SPEED_FRACTION * min(math.hypot(vx, vy), limits.max_speed_mps)
+        return creep, math.copysign(limits.max_steering_rad, turn)
+    steering = math.atan(limits.wheelbase_m * turn / speed)
     return speed, clamp(steering, -limits.max_steering_rad, limits.max_steering_rad)
 
 
