@@ -48,13 +48,16 @@ class SiteCommands:
             raise MalformedCommandArray(
                 'commands',
                 f'{self.velocities.shape} velocities for ids of shape {self.ids.shape}')
-        bad = ~np.isfinite(self.velocities).all(axis=1)
-        if bad.any():
+        if not np.isfinite(self.velocities).all():
+            bad = ~np.isfinite(self.velocities).all(axis=1)
             raise MalformedCommandArray(
                 'commands', f'non-finite velocity for ids {self.ids[bad].tolist()}')
-        unique, counts = np.unique(self.ids, return_counts=True)
-        if (counts > 1).any():
-            raise MalformedCommandArray('commands', f'duplicate ids {unique[counts > 1].tolist()}')
+        if n > 1:
+            ordered = np.sort(self.ids)
+            repeated = ordered[1:][ordered[1:] == ordered[:-1]]
+            if repeated.size:
+                raise MalformedCommandArray(
+                    'commands', f'duplicate ids {np.unique(repeated).tolist()}')
 
     @property
     def speeds(self) -> npt.NDArray[np.float64]:
@@ -70,9 +73,10 @@ class SiteCommands:
 def from_msg(msg: Any) -> SiteCommands:
     """Convert a received CommandArray; raise MalformedCommandArray if it is invalid."""
     stamp = msg.header.stamp
-    ids = np.array([command.id for command in msg.commands], dtype=np.int32)
-    velocities = np.array([(command.vx, command.vy) for command in msg.commands],
-                          dtype=np.float64).reshape(-1, 2)
+    entries = msg.commands
+    ids = np.fromiter((command.id for command in entries), dtype=np.int32, count=len(entries))
+    velocities = np.fromiter((value for command in entries for value in (command.vx, command.vy)),
+                             dtype=np.float64, count=2 * len(entries)).reshape(-1, 2)
     return SiteCommands(site=msg.site, stamp_ns=stamp.sec * 1_000_000_000 + stamp.nanosec,
                         frame_id=msg.header.frame_id, ids=ids, velocities=velocities)
 
