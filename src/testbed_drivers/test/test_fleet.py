@@ -62,7 +62,7 @@ def test_bicycle_cannot_turn_tighter_than_its_steering_allows():
     car = BicycleLimits(wheelbase_m=0.1, max_speed_mps=0.2, max_steering_rad=0.3)
     fleet = Fleet(FleetConfig(kinematics='bicycle', bicycle=car, arena_max=(10.0, 10.0)),
                   {1: Pose(5.0, 5.0, 0.0)})
-    run(fleet, 0.0, 4.0, ([1], np.array([[0.0, -0.2]])))
+    run(fleet, 0.0, 1.0, ([1], np.array([[0.0, -0.2]])))  # still turning: at full lock
     robot = fleet.robots[1]
     assert robot.steering == pytest.approx(-0.3)
     yaw_rate = robot.speed * math.tan(robot.steering) / car.wheelbase_m

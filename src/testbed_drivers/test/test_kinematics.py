@@ -27,12 +27,26 @@ def test_bicycle_straight_ahead_has_no_steering():
 
 
 @pytest.mark.parametrize('vy, sign', [(0.05, 1.0), (-0.05, -1.0)])
-def test_bicycle_steers_towards_the_command(vy, sign):
+def test_bicycle_steers_towards_the_command_at_the_commanded_speed(vy, sign):
     speed, steering = to_bicycle(0.2, vy, 0.0, CAR, TRACK)
     error = math.atan2(vy, 0.2)
-    assert speed == pytest.approx(math.hypot(0.2, vy) * math.cos(error))
+    assert speed == pytest.approx(math.hypot(0.2, vy))  # not shrunk by cos(error)
     assert steering == pytest.approx(math.atan(CAR.wheelbase_m * 3.0 * error / speed))
     assert math.copysign(1.0, steering) == sign
+
+
+def test_a_car_keeps_its_speed_when_each_command_is_its_measured_velocity_turned():
+    # The swarm controller steps its model from the measured velocity, so each command is
+    # about the car's own velocity turned toward where the model wants it. A car that
+    # slowed by cos(heading error) lost a little speed every step: the swarm's cars crawled.
+    pose, speed = Pose(0.0, 0.0, 0.0), 0.2
+    for step in range(400):  # 20 s at 20 Hz; the wanted direction turns at 0.6 rad/s
+        wanted = 0.6 * 0.05 * step + 0.3
+        speed, steering = to_bicycle(speed * math.cos(wanted), speed * math.sin(wanted),
+                                     pose.theta, CAR, HeadingTracking(heading_gain=6.0))
+        pose = step_bicycle(pose, speed, steering, CAR.wheelbase_m, 0.05)
+    assert speed == pytest.approx(0.2)
+    assert abs(wrap_angle(pose.theta - wanted)) < 0.3
 
 
 def test_bicycle_clamps_speed_and_steering_at_limits():
@@ -45,7 +59,7 @@ def test_bicycle_clamps_speed_and_steering_at_limits():
 
 def test_bicycle_turns_round_at_full_lock_rather_than_reversing_unless_allowed():
     speed, steering = to_bicycle(-0.2, 0.01, 0.0, CAR, TRACK)
-    assert speed == pytest.approx(0.5 * math.hypot(-0.2, 0.01))  # creeps: it turns only moving
+    assert speed == pytest.approx(math.hypot(-0.2, 0.01))  # a car turns only while moving
     assert steering == CAR.max_steering_rad
     speed, steering = to_bicycle(-0.2, -0.01, 0.0, CAR, TRACK)
     assert steering == -CAR.max_steering_rad

@@ -6,13 +6,16 @@ counter-clockwise from +x); speeds in m/s, turn rates in rad/s, steering angles 
 
 A swarm command is a desired arena-frame velocity (vx, vy). Neither robot type can move
 sideways, so both conversions steer the heading towards the commanded direction with a
-proportional heading gain and drive forward with the component of the command along the
-current heading:
+proportional heading gain and drive forward:
 
-- bicycle (UCLA micro-car): forward speed ``u`` and steering angle ``delta = atan(L w / u)``
-  for the wanted yaw rate ``w`` (wheelbase ``L``); a command behind the car (reverse not
-  allowed) turns it round at full lock at half the commanded speed;
-- differential drive (Khepera III): wheel speeds ``u -+ w b / 2`` (axle length ``b``), scaled
+- bicycle (UCLA micro-car): the commanded speed ``|v|`` (not its component along the
+  heading: a car's turning circle is set by its steering, not its speed, and slowing while
+  it turns only slows the turn, while the swarm controller, which integrates from the
+  measured velocities, takes the lost speed as friction) and steering angle
+  ``delta = atan(L w / |v|)`` for the wanted yaw rate ``w`` (wheelbase ``L``); a command
+  behind the car (reverse not allowed) turns it round at full lock;
+- differential drive (Khepera III): forward speed ``u``, the command's component along the
+  heading (it turns on the spot), wheel speeds ``u -+ w b / 2`` (axle length ``b``), scaled
   down together when one exceeds the wheel limit so the path's curvature is kept.
 """
 
@@ -20,11 +23,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-
-
-# Forward speed of a car turning round towards a command behind it, as a fraction of the
-# commanded speed: slow enough for a tight turn, never zero (a car turns only while moving).
-_TURNAROUND_SPEED_FRACTION = 0.5
 
 
 class KinematicsError(ValueError):
@@ -181,19 +179,18 @@ def to_bicycle(vx: float, vy: float, theta: float, limits: BicycleLimits,
         tracking: Heading gain and reverse policy.
 
     Returns:
-        The clamped forward speed and steering angle.
+        The forward speed, ``|v|`` clamped to the speed limit (negative when reversing),
+        and the steering angle, clamped: the speed does not shrink with the heading error
+        (a car turns only while moving; at full lock it turns round a command behind it).
 
     """
     forward, turn = tracking.speed_and_turn(vx, vy, theta)
-    speed = clamp(forward, -limits.max_speed_mps, limits.max_speed_mps)
+    commanded = min(math.hypot(vx, vy), limits.max_speed_mps)
+    if commanded == 0.0:
+        return 0.0, 0.0
+    speed = -commanded if forward < 0.0 else commanded
     if turn == 0.0:
         return speed, 0.0
-    if abs(speed) < 1e-6:
-        # A car cannot turn on the spot: when the command points behind it (and it may not
-        # reverse), stopping would leave it stuck forever. It turns round at full lock,
-        # creeping forward at a fraction of the commanded speed.
-        creep = _TURNAROUND_SPEED_FRACTION * min(math.hypot(vx, vy), limits.max_speed_mps)
-        return creep, math.copysign(limits.max_steering_rad, turn)
     steering = math.atan(limits.wheelbase_m * turn / speed)
     return speed, clamp(steering, -limits.max_steering_rad, limits.max_steering_rad)
 
