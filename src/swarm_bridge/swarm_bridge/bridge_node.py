@@ -220,19 +220,12 @@ class BridgeNode(Node):
     def _on_local_states(self, msg: StateMatrix) -> None:
         source_ns = time.time_ns()
         try:
-            states = from_msg(msg)
+            states = from_msg(msg, expected_site=self.site)
         except MalformedStateMatrix as error:
             self._rejected_local += 1
             self.get_logger().error(f'local states not sent: {error} '
                                     f'({self._rejected_local} rejected so far)',
                                     throttle_duration_sec=5.0)
-            return
-        if states.site != self.site:
-            self._rejected_local += 1
-            self.get_logger().error(
-                f'local states of site {states.site!r} on the states topic of site '
-                f'{self.site!r} not sent ({self._rejected_local} rejected so far)',
-                throttle_duration_sec=5.0)
             return
         last, self._last_local_seq = self._last_local_seq, states.seq
         if last is not None and states.seq > last + 1:

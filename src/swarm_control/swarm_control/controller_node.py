@@ -151,9 +151,10 @@ class ControllerNode(Node):
 
     # Inputs -----------------------------------------------------------------------------
 
-    def _convert(self, msg: StateMatrix, topic: str) -> state_matrix.SiteStates | None:
+    def _convert(self, msg: StateMatrix, topic: str,
+                 expected_site: str | None = None) -> state_matrix.SiteStates | None:
         try:
-            return state_matrix.from_msg(msg)
+            return state_matrix.from_msg(msg, expected_site)
         except state_matrix.MalformedStateMatrix as error:
             self._rejected += 1
             self.get_logger().error(f'rejected a matrix on {topic} from site {msg.site!r}: '
@@ -161,15 +162,8 @@ class ControllerNode(Node):
             return None
 
     def _on_local_states(self, msg: StateMatrix) -> None:
-        states = self._convert(msg, 'states')
+        states = self._convert(msg, 'states', expected_site=self._site)
         if states is None:
-            return
-        if states.site != self._site:
-            self._rejected += 1
-            self.get_logger().error(
-                f'rejected a matrix on states: its site is {states.site!r}, this controller '
-                f'is for site {self._site!r} (check the namespaces and the site parameters)',
-                throttle_duration_sec=5.0)
             return
         self._book.update_local(states)
 

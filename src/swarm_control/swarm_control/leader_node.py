@@ -132,15 +132,10 @@ class LeaderNode(Node):
 
     def _on_states(self, msg: StateMatrix) -> None:
         try:
-            states = state_matrix.from_msg(msg)
+            states = state_matrix.from_msg(msg, expected_site=self._site)
         except state_matrix.MalformedStateMatrix as error:
             self.get_logger().error(f'rejected a matrix on states: {error}',
                                     throttle_duration_sec=5.0)
-            return
-        if states.site != self._site:
-            self.get_logger().error(
-                f'rejected a matrix on states from site {states.site!r}; the leader is of site '
-                f'{self._site!r}', throttle_duration_sec=5.0)
             return
         matches = np.flatnonzero(states.ids == self._leader_id)
         if matches.size == 0:

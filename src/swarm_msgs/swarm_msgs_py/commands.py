@@ -70,8 +70,19 @@ class SiteCommands:
         return np.arctan2(self.velocities[:, 1], self.velocities[:, 0])
 
 
-def from_msg(msg: Any) -> SiteCommands:
-    """Convert a received CommandArray; raise MalformedCommandArray if it is invalid."""
+def from_msg(msg: Any, expected_site: str | None = None) -> SiteCommands:
+    """Convert a received CommandArray; raise MalformedCommandArray if it is invalid.
+
+    Args:
+        msg: The received message.
+        expected_site: The site whose robots the receiver drives, if known: commands naming
+            another site are then rejected (an empty ``site`` is accepted).
+
+    """
+    if expected_site is not None and msg.site and msg.site != expected_site:
+        raise MalformedCommandArray(
+            'site', f'is {msg.site!r}, expected {expected_site!r} on this topic '
+            '(check the namespaces and the site parameters)')
     stamp = msg.header.stamp
     entries = msg.commands
     ids = np.fromiter((command.id for command in entries), dtype=np.int32, count=len(entries))

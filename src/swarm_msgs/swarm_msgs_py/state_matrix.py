@@ -167,13 +167,29 @@ class SiteStates:
             positions=block[0:2].T, velocities=block[2:4].T, theta=block[4])
 
 
-def from_msg(msg: StateMatrixLike) -> SiteStates:
-    """Convert a received StateMatrix to arrays; raise MalformedStateMatrix if it is invalid."""
+def from_msg(msg: StateMatrixLike, expected_site: str | None = None) -> SiteStates:
+    """Convert a received StateMatrix to arrays; raise MalformedStateMatrix if it is invalid.
+
+    Args:
+        msg: The received message.
+        expected_site: The site this topic belongs to, if the receiver knows it: a matrix of
+            another site (a namespace or site parameter mixed up) is then rejected too.
+
+    """
+    check_site(msg.site, expected_site)
     stamp = msg.header.stamp
     return SiteStates.from_columns(
         site=msg.site, seq=msg.seq, stamp_ns=stamp.sec * 1_000_000_000 + stamp.nanosec,
         frame_id=msg.header.frame_id, leader_id=msg.leader_id, ids=msg.ids,
         x=msg.x, y=msg.y, vx=msg.vx, vy=msg.vy, theta=msg.theta)
+
+
+def check_site(site: str, expected_site: str | None) -> None:
+    """Raise MalformedStateMatrix if ``site`` is not ``expected_site`` (None accepts any)."""
+    if expected_site is not None and site != expected_site:
+        raise MalformedStateMatrix(
+            'site', f'is {site!r}, expected {expected_site!r} on this topic '
+            '(check the namespaces and the site parameters)')
 
 
 def _doubles(values: FloatArray) -> array.array[float]:

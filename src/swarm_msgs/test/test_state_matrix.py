@@ -82,6 +82,24 @@ def test_empty_site_rejected():
         state_matrix.from_msg(fake_msg(site=''))
 
 
+def test_expected_site_rejects_another_sites_matrix():
+    assert state_matrix.from_msg(fake_msg(), expected_site='ucla').site == 'ucla'
+    with pytest.raises(MalformedStateMatrix,
+                       match=r"StateMatrix\.site: is 'uc', expected 'ucla' on this topic"):
+        state_matrix.from_msg(fake_msg(site='uc'), expected_site='ucla')
+
+
+def test_expected_site_of_commands_accepts_an_empty_site():
+    msg = SimpleNamespace(header=SimpleNamespace(stamp=SimpleNamespace(sec=0, nanosec=0),
+                                                 frame_id='arena'),
+                          site='', commands=[SimpleNamespace(id=1, vx=0.1, vy=0.0)])
+    assert commands.from_msg(msg, expected_site='uc').ids.tolist() == [1]
+    msg.site = 'ucla'
+    with pytest.raises(commands.MalformedCommandArray,
+                       match=r"CommandArray\.site: is 'ucla', expected 'uc'"):
+        commands.from_msg(msg, expected_site='uc')
+
+
 def test_ids_out_of_int32_range():
     with pytest.raises(MalformedStateMatrix, match=r'StateMatrix\.ids: values do not fit'):
         SiteStates.from_columns(**columns(ids=[1, 2, 2**40]))

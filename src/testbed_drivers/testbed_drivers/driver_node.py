@@ -176,17 +176,11 @@ class DriverNode(Node):
     def _on_commands(self, msg: CommandArray) -> None:
         now = time.monotonic()
         try:
-            commands = command_arrays.from_msg(msg)
+            commands = command_arrays.from_msg(msg, expected_site=self._site)
         except command_arrays.MalformedCommandArray as error:
             self._rejected += 1
             self.get_logger().error(f'rejected a command array: {error}',
                                     throttle_duration_sec=5.0)
-            return
-        if commands.site and commands.site != self._site:
-            self._rejected += 1
-            self.get_logger().error(
-                f'rejected commands for site {commands.site!r}: this driver serves site '
-                f'{self._site!r}', throttle_duration_sec=5.0)
             return
         self._core.on_commands(commands.ids, commands.velocities, now)
         fresh_unknown = self._core.unknown_ids - self._reported_unknown
@@ -199,18 +193,11 @@ class DriverNode(Node):
     def _on_states(self, msg: StateMatrix) -> None:
         now = time.monotonic()
         try:
-            states = state_matrix.from_msg(msg)
+            states = state_matrix.from_msg(msg, expected_site=self._site)
         except state_matrix.MalformedStateMatrix as error:
             self._rejected += 1
             self.get_logger().error(f'rejected a state matrix: {error}',
                                     throttle_duration_sec=5.0)
-            return
-        if states.site != self._site:
-            self._rejected += 1
-            self.get_logger().error(
-                f'ignored states of site {states.site!r}: this driver serves site '
-                f'{self._site!r} (check namespaces and site parameters)',
-                throttle_duration_sec=5.0)
             return
         self._core.on_headings(states.ids, states.theta, now)
         if self._gps_relay:

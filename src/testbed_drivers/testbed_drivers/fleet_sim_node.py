@@ -189,15 +189,10 @@ class FleetSimNode(Node):
 
     def _on_commands(self, msg: CommandArray) -> None:
         try:
-            commands = command_arrays.from_msg(msg)
+            commands = command_arrays.from_msg(msg, expected_site=self._site)
         except command_arrays.MalformedCommandArray as error:
             self.get_logger().error(f'rejected a command array: {error}',
                                     throttle_duration_sec=5.0)
-            return
-        if commands.site and commands.site != self._site:
-            self.get_logger().error(
-                f'rejected commands for site {commands.site!r}: this is site {self._site!r}',
-                throttle_duration_sec=5.0)
             return
         now_s = self.get_clock().now().nanoseconds * 1e-9
         unknown = set(self._fleet.command(commands.ids, commands.velocities, now_s))
