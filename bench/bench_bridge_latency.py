@@ -5,11 +5,14 @@ Run from the repository root with the environment sourced (root needed for the e
     python bench/bench_bridge_latency.py [--seconds 10] [--domain-base 44]
 
 Prints, in one run:
-1. Loopback, 50 Hz, 2 x 10 robots (both sites publishing): ROS publish at one site to ROS
-   receive at the other through two bridge processes over TLS; the raw TCP one-way delay of
-   the same frame measured in the same run; the difference (the bridge's added latency; it
-   includes the two DDS hops, local publish -> bridge and bridge -> remote subscriber). Zenoh
-   (peer mode, TCP on loopback) carrying the same CDR payload between two processes, 50 Hz.
+1. Loopback, 50 Hz, 2 x 10 robots (both sites publishing), two bridge processes over TLS:
+   local publish to remote publish, from the receiving bridge's CSV (`publish_delay_s`: the
+   DDS source timestamp of the local sample to the return of the remote bridge's publish;
+   the DDS hop into the sending bridge is included); the raw TCP one-way delay of the same
+   frame measured in the same run; the difference, the bridge's added latency (the issue's
+   target). Then, for the whole picture, local publish to a remote subscriber's callback (one
+   more DDS hop, the one every remote subscriber pays). Zenoh (peer mode, TCP on loopback)
+   carrying the same CDR payload between two processes, 50 Hz.
 2. Sustained rate: offered rates through the full ROS path, and the link engine alone.
 3. Namespaces joined by the TUN relay at 30 ms one-way (+-2 ms), then with 1 % loss too: the
    median / p99 delay and the states lost, from the bridges' CSV logs.
@@ -312,7 +315,7 @@ def bench_rate(workdir: pathlib.Path, domains: tuple[int, int], rate_hz: float,
     missed = int(counts[-1]) if counts else 0  # Its total, logged at shutdown.
     print(f'  offered {rate_hz:6.0f}/s: source published {published:6.0f}/s, bridge uc '
           f'republished {len(rows) / elapsed:6.0f}/s ({len(rows)} matrices), lost on the link '
-          f'{span - len(rows)}, local states bridge ucla never saw (DDS history overflow) {missed}, bridge-to-bridge '
+          f'{span - len(rows)}, local states bridge ucla never saw (DDS history overflow) {missed}, publish-to-publish '
           f'{percentiles([r.publish_delay_s for r in rows])}')
 
 
@@ -419,23 +422,22 @@ def main() -> None:
             run_paced(both, 50.0, args.seconds)
             window_end_ns = time.time_ns()
             time.sleep(1.5)  # The bridges flush their CSV logs once a second.
-            for site in ('ucla', 'uc'):
-                latency = sites.sides[site]['latency']
-                peer = 'uc' if site == 'ucla' else 'ucla'
-                print(f'  bridge {peer}->{site}, publish to remote receive : '
-                      f'{percentiles(latency)}')
-                added = [value - raw_p50 for value in latency]
-                print(f'  bridge {peer}->{site}, added (minus raw TCP p50) : '
-                      f'{percentiles(added)}')
-            lost = sum(len(side['sent']) for side in sites.sides.values())
-            print(f'  states published but never received: {lost}')
             from swarm_bridge.accounting import read_csv_log
             for site, peer in (('uc', 'ucla'), ('ucla', 'uc')):
                 rows = [r for r in read_csv_log(pathlib.Path(workdir) / f'logs_{site}' /
                                                 f'link_{site}_from_{peer}.csv')
                         if window_start_ns <= r.recv_ns < window_end_ns]
-                print(f'  bridge {peer}->{site}, bridge-to-bridge (CSV)    : '
-                      f'{percentiles([r.publish_delay_s for r in rows])}')
+                publish_to_publish = [r.publish_delay_s for r in rows]
+                print(f'  bridge {peer}->{site}, local publish to remote publish : '
+                      f'{percentiles(publish_to_publish)}')
+                print(f'  bridge {peer}->{site}, ADDED (minus raw TCP p50)        : '
+                      f'{percentiles([value - raw_p50 for value in publish_to_publish])}')
+                print(f'  bridge {peer}->{site}, link alone (send -> recv)         : '
+                      f'{percentiles([(r.recv_ns - r.send_ns) * 1e-9 for r in rows])}')
+                print(f'  bridge {peer}->{site}, to a remote subscriber (+1 hop)   : '
+                      f'{percentiles(sites.sides[site]["latency"])}')
+            lost = sum(len(side['sent']) for side in sites.sides.values())
+            print(f'  states published but never received: {lost}')
             zenoh_latency = bench_zenoh(payload, args.seconds)
             print(f'  zenoh peer, same payload, one way          : '
                   f'{percentiles(zenoh_latency)}')

@@ -30,6 +30,7 @@ setup(
             'make_certs = swarm_bridge.certs:main',
             'impair = swarm_bridge.impair:main',
             'state_source = swarm_bridge.state_source:main',
+            'tcp_proxy = swarm_bridge.tcp_proxy:main',
         ],
     },
 )

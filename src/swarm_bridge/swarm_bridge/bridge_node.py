@@ -2,9 +2,10 @@
 
 The network runs on the link engine's own thread (swarm_bridge.link); this node converts
 messages, owns parameters, timers and QoS, and never blocks on the network: matrices go into
-bounded drop-oldest queues. Received matrices are republished, and logged to CSV, by a
-republisher thread woken per matrix (rclpy publishers may be used from any thread): going
-through the executor would add its wake-up and wait-set work, about a millisecond here.
+bounded drop-oldest queues. Received matrices are republished, and logged to CSV, on the link
+thread as they are read (rclpy publishers may be used from any thread): each hand-off to
+another thread costs a wake-up, 0.1-0.3 ms on an idle machine, and going through the
+executor would add its wait-set work too.
 """
 
 from __future__ import annotations
@@ -91,8 +92,7 @@ class BridgeNode(Node):
                 send_queue_size=get('send_queue_size').value,
                 receive_queue_size=get('receive_queue_size').value,
                 max_frame_bytes=get('max_frame_bytes').value)
-            self._received = threading.Event()
-            self._engine = LinkEngine(config, on_receive=self._received.set)
+            self._engine = LinkEngine(config, on_receive=self._republish_received)
         except (LinkError, CertificateError) as error:
             raise BridgeError(str(error)) from None
         log_dir = os.path.expanduser(get('log_dir').value)
@@ -102,6 +102,7 @@ class BridgeNode(Node):
                           for peer in self._engine.peer_names}
         except OSError as error:
             raise BridgeError(f'parameter log_dir {log_dir!r}: {error}') from None
+        self._logs_lock = threading.Lock()  # Rows come from the link thread, flushes not.
         self._rejected_local = 0
         self._missed_local = 0
         self._last_local_seq: int | None = None
@@ -113,21 +114,18 @@ class BridgeNode(Node):
 
         self._remote_pub = self.create_publisher(StateMatrix, 'remote/states', STATE_QOS)
         self._stats_pub = self.create_publisher(LinkStats, 'bridge/link_stats', STATUS_QOS)
-        self.create_subscription(StateMatrix, 'states', self._on_local_states, STATE_QOS)
+        self._local_sub = self.create_subscription(StateMatrix, 'states',
+                                                   self._on_local_states, STATE_QOS)
+        self.local_publishers: list[str] = []
         self._send_timer = None
         self._set_send_rate(get('send_rate_hz').value)
         self.create_timer(get('stats_period_s').value, self._publish_stats)
+        self.create_timer(1.0, self._flush_logs)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._stopping = threading.Event()
-        self._republisher = threading.Thread(target=self._republish_loop,
-                                             name='swarm_bridge_republish', daemon=True)
-        self._republisher.start()
         try:
             self._engine.start()
         except LinkError as error:
-            self._stop_republisher()
-            for log in self._logs.values():
-                log.close()
+            self._close_logs()
             raise BridgeError(str(error)) from None
         listening = (f' listening on port {self._engine.bound_port}'
                      if self._engine.bound_port is not None else '')
@@ -217,8 +215,10 @@ class BridgeNode(Node):
         if rate_hz > 0:
             self._send_timer = self.create_timer(1.0 / rate_hz, self._send_latest)
 
-    def _on_local_states(self, msg: StateMatrix) -> None:
-        source_ns = time.time_ns()
+    def _on_local_states(self, msg: StateMatrix, info: dict[str, int]) -> None:
+        # The local publish time (the DDS source timestamp, this host's clock) starts the
+        # publish-to-publish delay; a middleware that gives none falls back to now.
+        source_ns = info.get('source_timestamp') or time.time_ns()
         try:
             states = from_msg(msg, expected_site=self.site)
         except MalformedStateMatrix as error:
@@ -245,22 +245,20 @@ class BridgeNode(Node):
             self._latest = None
             self._engine.submit(states, source_ns)
 
-    def _republish_loop(self) -> None:
-        flushed = time.monotonic()
-        while not self._stopping.is_set():
-            self._received.wait(timeout=1.0)
-            self._received.clear()
-            for item in self._engine.inbound.drain():
-                self._republish(item)
-            if time.monotonic() - flushed >= 1.0:
-                for log in self._logs.values():
-                    log.flush()
-                flushed = time.monotonic()
+    def _republish_received(self) -> None:
+        # Called on the link thread after each received matrix.
+        for item in self._engine.inbound.drain():
+            self._republish(item)
 
-    def _stop_republisher(self) -> None:
-        self._stopping.set()
-        self._received.set()
-        self._republisher.join(5.0)
+    def _flush_logs(self) -> None:
+        with self._logs_lock:
+            for log in self._logs.values():
+                log.flush()
+
+    def _close_logs(self) -> None:
+        with self._logs_lock:
+            for log in self._logs.values():
+                log.close()
 
     def _republish(self, item: Received) -> None:
         offset_ns = round(item.clock_offset_s * 1e9)
@@ -271,7 +269,9 @@ class BridgeNode(Node):
         self._remote_pub.publish(msg)
         publish_ns = time.time_ns()
         log = self._logs.get(item.peer)
-        if log is not None:
+        if log is None:
+            return
+        with self._logs_lock:
             log.write(DelayRecord(
                 seq=item.link_seq, send_ns=item.send_ns, recv_ns=item.recv_ns,
                 stamp_ns=item.states.stamp_ns, delay_s=item.delay_s,
@@ -279,7 +279,21 @@ class BridgeNode(Node):
                 rtt_s=item.rtt_s, clock_offset_s=item.clock_offset_s,
                 connected_epoch=item.connected_epoch))
 
+    def _check_local_publishers(self) -> None:
+        # One site, one source of states (tracker or fleet_sim): two mean another graph on
+        # this ROS_DOMAIN_ID or a second tracker, and both would be forwarded as this site.
+        self.local_publishers = sorted(
+            f'{info.node_namespace.rstrip("/")}/{info.node_name}'
+            for info in self.get_publishers_info_by_topic(self._local_sub.topic_name))
+        if len(self.local_publishers) > 1:
+            self.get_logger().warning(
+                f'{len(self.local_publishers)} publishers on {self._local_sub.topic_name} '
+                f'({", ".join(self.local_publishers)}): another graph on this ROS_DOMAIN_ID, '
+                'or two trackers? Every matrix of both is sent to the peers as this site',
+                throttle_duration_sec=30.0)
+
     def _publish_stats(self) -> None:
+        self._check_local_publishers()
         now = self.get_clock().now().to_msg()
         for snap in self._engine.snapshot():
             msg = LinkStats()
@@ -304,11 +318,8 @@ class BridgeNode(Node):
                 f'local states: {self._missed_local} never reached the bridge (seq gaps), '
                 f'{self._rejected_local} refused')
         self._engine.stop()
-        self._stop_republisher()
-        for item in self._engine.inbound.drain():
-            self._republish(item)
-        for log in self._logs.values():
-            log.close()
+        self._republish_received()  # What arrived while the engine stopped.
+        self._close_logs()
         logging.getLogger('swarm_bridge.link').removeHandler(self._handler)
         super().destroy_node()
 

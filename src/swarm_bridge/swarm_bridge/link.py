@@ -1,25 +1,37 @@
-"""The network side of the bridge: TLS/TCP links to peer sites on an asyncio loop of its own.
+"""The network side of the bridge: TLS/TCP links to peer sites, on plain threads.
 
-Pure module (no rclpy, no messages): the ROS node hands matrices to ``LinkEngine.submit`` and
-drains ``LinkEngine.inbound`` when ``on_receive`` fires; neither ever blocks. The engine
-listens for peers (server role) and/or dials them (client role), handshakes, sends
-heartbeats that double as clock echoes, declares a link dead when no frame arrives within
-``dead_timeout_s`` and redials with a capped backoff. See the package README for the protocol.
+Pure module (no rclpy, no messages). The ROS node hands matrices to ``LinkEngine.submit``,
+which encrypts and writes them on the calling thread whenever the socket takes them at once
+(the usual case) and otherwise leaves them queued for the link's housekeeping thread; it
+never blocks. Each connection's reader thread reads, decrypts and decodes frames and calls
+``on_receive`` after each matrix. So a matrix crosses no thread hand-off inside the bridge:
+each hand-off is a wake-up, 0.1-0.3 ms on an idle machine, and the asyncio design this
+replaced had two per matrix (ROS thread to event loop, loop to republisher) plus its Python
+TLS layer.
+
+TLS runs on ``ssl.SSLObject`` over memory buffers, every use of it under the connection's
+lock, so the reader and the writers never touch the TLS state at the same time (OpenSSL does
+not allow that); socket reads happen outside the lock, writes are non-blocking
+(``MSG_DONTWAIT``). The engine listens for peers (server role) and/or dials them (client
+role), handshakes, sends heartbeats that double as clock echoes, declares a link dead when no
+frame arrives within ``dead_timeout_s`` and redials with a capped backoff. See the package
+README for the protocol.
 """
 
 from __future__ import annotations
 
-import asyncio
 from collections.abc import Callable, Sequence
 import contextlib
 from dataclasses import dataclass, field
 import logging
 import random
 import re
+import select
 import socket
 import ssl
 import threading
 import time
+from typing import Any
 
 from swarm_bridge import protocol
 from swarm_bridge.accounting import (AccountingError, ClockOffsetEstimator, DelaySummary,
@@ -156,6 +168,7 @@ class LinkSnapshot:
     duplicates: int
     reordered: int
     dropped_overflow: int
+    oversize: int
     connects: int
     delay: DelaySummary
     rtt_s: float
@@ -174,10 +187,9 @@ class _Peer:
     sent: int = 0
     connects: int = 0
     inbound_dropped: int = 0
+    oversize: int = 0
     remote_session: int | None = None
     connection: _Connection | None = None
-    # Set when the send queue has items or the peer became ready; binds to the loop lazily.
-    wake: asyncio.Event = field(default_factory=asyncio.Event)
     last_failure: str = ''
 
     @property
@@ -185,10 +197,8 @@ class _Peer:
         return self.spec.name
 
 
-def _tune_socket(sock: socket.socket | None, dead_timeout_s: float) -> None:
+def _tune_socket(sock: socket.socket, dead_timeout_s: float) -> None:
     """No Nagle (one frame, one segment, now); let the kernel give up on a silent path too."""
-    if sock is None:
-        return
     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_KEEPALIVE, 1)
     for option, value in (('TCP_KEEPIDLE', 1), ('TCP_KEEPINTVL', 1), ('TCP_KEEPCNT', 3),
@@ -197,16 +207,193 @@ def _tune_socket(sock: socket.socket | None, dead_timeout_s: float) -> None:
             sock.setsockopt(socket.IPPROTO_TCP, getattr(socket, option), value)
 
 
-class _Connection:
-    """One established connection to a peer, after the hellos."""
+def _remaining(deadline: float) -> float:
+    left = deadline - time.monotonic()
+    if left <= 0:
+        raise TimeoutError('timed out')
+    return left
 
-    def __init__(self, engine: LinkEngine, peer: _Peer, reader: asyncio.StreamReader,
-                 writer: asyncio.StreamWriter, epoch: int) -> None:
+
+class _Channel:
+    """Frames over one connected socket, TLS or plain; safe for one reader and many writers.
+
+    ``send`` never blocks: what the socket does not take at once stays in ``pending`` until
+    ``write_pending`` (called by the connection's housekeeping thread when the socket is
+    writable). ``lock`` (re-entrant) guards the TLS object, ``pending`` and the socket's
+    writes; callers may hold it around several sends to keep their frames in order.
+    """
+
+    _READ_SIZE = 65536
+
+    def __init__(self, sock: socket.socket, max_frame_bytes: int,
+                 clock_ns: Callable[[], int]) -> None:
+        self.sock = sock
+        self.clock_ns = clock_ns
+        self.max_frame_bytes = max_frame_bytes
+        self.lock = threading.RLock()
+        self.pending = bytearray()
+        self._tls: ssl.SSLObject | None = None
+        self._incoming = ssl.MemoryBIO()
+        self._outgoing = ssl.MemoryBIO()
+        self._frames = bytearray()
+        self._read_buffer = bytearray(self._READ_SIZE)
+        self._arrived_ns = 0
+        self._shut = False
+
+    def secure(self, context: ssl.SSLContext, server_hostname: str | None,
+               deadline: float) -> None:
+        """Run the TLS handshake (blocking, until ``deadline``); raise ssl or OS errors."""
+        tls = context.wrap_bio(self._incoming, self._outgoing,
+                               server_side=server_hostname is None,
+                               server_hostname=server_hostname)
+        while True:
+            try:
+                tls.do_handshake()
+                break
+            except ssl.SSLWantReadError:
+                self._send_blocking(self._outgoing.read(), deadline)
+                self._incoming.write(self._receive_raw(deadline))
+            except ssl.SSLError:
+                # Let the peer see the alert (unknown CA, bad certificate) before we close.
+                with contextlib.suppress(OSError):
+                    self._send_blocking(self._outgoing.read(), time.monotonic() + 0.2)
+                raise
+        self._send_blocking(self._outgoing.read(), deadline)
+        self._tls = tls
+
+    def peer_certificate(self) -> dict[str, Any] | None:
+        """Return the peer's certificate as ``ssl.SSLSocket.getpeercert`` does; None if plain."""
+        return self._tls.getpeercert() if self._tls is not None else None
+
+    def read_frame(self, deadline: float | None = None) -> tuple[protocol.Frame, int]:
+        """Read one whole frame and the wall-clock ns its last bytes arrived.
+
+        Raise ProtocolError if the frame is bad, LinkClosed at the end of the stream,
+        TimeoutError past ``deadline`` (None: block until a frame or a ``shutdown``).
+        """
+        prefix = protocol.PREFIX.size
+        while True:
+            if len(self._frames) >= prefix:
+                end = prefix + protocol.frame_length(bytes(self._frames[:prefix]),
+                                                     self.max_frame_bytes)
+                if len(self._frames) >= end:
+                    payload = bytes(self._frames[prefix:end])
+                    del self._frames[:end]
+                    return protocol.decode(payload), self._arrived_ns
+            tls = self._tls
+            if tls is None:
+                self._frames += self._receive_raw(deadline)
+                continue
+            with self.lock:
+                data = self._decrypt(tls)
+            if not data:
+                chunk = self._receive_raw(deadline)
+                with self.lock:
+                    self._incoming.write(chunk)
+                    data = self._decrypt(tls)
+            self._frames += data
+
+    def _receive_raw(self, deadline: float | None) -> memoryview:
+        """One blocking socket read (bounded by ``deadline`` when given); stamps its arrival."""
+        if deadline is not None:
+            self.sock.settimeout(_remaining(deadline))
+        count = self.sock.recv_into(self._read_buffer)
+        self._arrived_ns = self.clock_ns()
+        if count == 0:
+            raise LinkClosed('connection closed by the peer')
+        return memoryview(self._read_buffer)[:count]
+
+    def _decrypt(self, tls: ssl.SSLObject) -> bytes:
+        # Caller holds the lock.
+        chunks = []
+        while True:
+            try:
+                chunk = tls.read(self._READ_SIZE)
+            except ssl.SSLWantReadError:
+                break
+            except ssl.SSLZeroReturnError:
+                raise LinkClosed('the peer closed the TLS session') from None
+            except ssl.SSLError as error:
+                raise protocol.ProtocolError(f'TLS record rejected: {error}') from None
+            if not chunk:
+                raise LinkClosed('connection closed by the peer')
+            chunks.append(chunk)
+        if self._outgoing.pending:  # TLS's own messages (key updates, alerts).
+            self._write(self._outgoing.read())
+        return b''.join(chunks)
+
+    def send(self, frame: bytes) -> None:
+        """Encrypt and write ``frame`` now, or keep what the socket does not take; no blocking."""
+        with self.lock:
+            if self._tls is not None:
+                self._tls.write(frame)
+                frame = self._outgoing.read()
+            self._write(frame)
+
+    def _write(self, data: bytes) -> None:
+        # Caller holds the lock. Bytes already waiting go first: order is the stream's.
+        if self.pending:
+            self.pending += data
+            return
+        try:
+            sent = self.sock.send(data, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            sent = 0
+        if sent < len(data):
+            self.pending += memoryview(data)[sent:]
+
+    def write_pending(self) -> None:
+        """Write as much of ``pending`` as the socket takes now."""
+        with self.lock:
+            if not self.pending:
+                return
+            try:
+                sent = self.sock.send(self.pending, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                return
+            del self.pending[:sent]
+
+    def wait_writable(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for room in the socket's send buffer."""
+        poller = select.poll()
+        poller.register(self.sock, select.POLLOUT)
+        return bool(poller.poll(timeout_s * 1000.0))
+
+    def flush(self, deadline: float) -> None:
+        """Block until ``pending`` is written (handshake, bye); raise TimeoutError past it."""
+        while self.pending:
+            if self.wait_writable(_remaining(deadline)):
+                self.write_pending()
+
+    def _send_blocking(self, data: bytes, deadline: float) -> None:
+        if data:
+            with self.lock:
+                self._write(data)
+        self.flush(deadline)
+
+    def shutdown(self) -> None:
+        """Wake a blocked reader and stop the connection (from any thread)."""
+        if not self._shut:
+            self._shut = True
+            with contextlib.suppress(OSError):
+                self.sock.shutdown(socket.SHUT_RDWR)
+
+
+class _Connection:
+    """One established connection to a peer, after the hellos.
+
+    ``run`` (the establishing thread) reads frames until the link ends; a housekeeping thread
+    sends heartbeats, writes what the socket could not take at once and declares the link
+    dead when the peer goes silent.
+    """
+
+    def __init__(self, engine: LinkEngine, peer: _Peer, channel: _Channel, epoch: int,
+                 peer_max_frame_bytes: int) -> None:
         self.engine = engine
         self.peer = peer
-        self.reader = reader
-        self.writer = writer
+        self.channel = channel
         self.epoch = epoch
+        self.peer_max_frame_bytes = peer_max_frame_bytes
         self.peer_ready = False
         self.ready_sent = False
         self.last_rx = time.monotonic()
@@ -214,50 +401,89 @@ class _Connection:
         self.echo_replies = 0
         self.outstanding: dict[int, int] = {}
         self.closed_reason = ''
+        self._wake = threading.Event()
+        self._closed = threading.Event()
 
-    async def run(self) -> str:
-        """Serve the link until it ends; return why it ended."""
-        tasks = [asyncio.create_task(coroutine) for coroutine in
-                 (self._read_loop(), self._write_loop(), self._heartbeat_loop())]
+    def run(self) -> str:
+        """Serve the link until it ends; return why it ended (raise on a protocol error)."""
+        housekeeper = threading.Thread(target=self._housekeep, daemon=True,
+                                       name=f'swarm_bridge_link_{self.peer.name}')
+        housekeeper.start()
         try:
-            done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
-            for task in done:
-                error = task.exception()
-                if error is not None:
-                    raise error
-            return self.closed_reason or 'closed'
+            self._read_loop()
+        except (LinkClosed, OSError) as error:
+            if self.closed_reason:
+                return self.closed_reason
+            if isinstance(error, LinkClosed):
+                return str(error)
+            raise
+        except protocol.ProtocolError:
+            if self.closed_reason:
+                return self.closed_reason
+            raise
         finally:
-            for task in tasks:
-                task.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
+            self._closed.set()
+            self._wake.set()
+            housekeeper.join()
+        return self.closed_reason or 'closed'
 
     def close(self, reason: str) -> None:
         """End the link from outside (replaced by a newer connection, engine stopping)."""
-        self.closed_reason = reason
-        with contextlib.suppress(OSError, RuntimeError):
-            self.writer.write(protocol.encode_bye(reason))
-        self.writer.close()
+        if not self.closed_reason:
+            self.closed_reason = reason
+        with contextlib.suppress(OSError):
+            self.channel.send(protocol.encode_bye(reason))
+            self.channel.flush(time.monotonic() + 0.2)
+        self.channel.shutdown()
 
-    async def _read_loop(self) -> None:
-        engine, peer = self.engine, self.peer
+    def flush_states(self) -> None:
+        """Write every queued matrix now if the peer is ready and the socket is free."""
+        peer, engine, channel = self.peer, self.engine, self.channel
+        if not self.peer_ready or self._closed.is_set():
+            return
+        with channel.lock:
+            if channel.pending:
+                return  # The housekeeper writes the backlog first, then the queue.
+            for item in peer.queue.drain():
+                # One write per frame: with TCP_NODELAY it leaves at once, in one segment.
+                frame = protocol.encode_state(item.link_seq, engine.clock_ns(),
+                                              item.source_ns, item.states)
+                if len(frame) - protocol.PREFIX.size > self.peer_max_frame_bytes:
+                    peer.oversize += 1
+                    if peer.oversize == 1 or peer.oversize % 100 == 0:  # Not 50 lines/s.
+                        LOGGER.error(
+                            'link %s: matrix seq %d (%d robots) is a %d-byte frame, over the '
+                            "peer's max_frame_bytes %d: not sent (%d so far)", peer.name,
+                            item.states.seq, item.states.count, len(frame),
+                            self.peer_max_frame_bytes, peer.oversize)
+                    continue
+                channel.send(frame)
+                peer.sent += 1
+            backlog = bool(channel.pending)
+        if backlog:
+            self._wake.set()
+
+    def _read_loop(self) -> None:
+        engine, channel = self.engine, self.channel
         while True:
-            frame = await engine.read_frame(self.reader)
-            recv_ns = engine.clock_ns()
+            frame, recv_ns = channel.read_frame()
             self.last_rx = time.monotonic()
             if isinstance(frame, protocol.StateFrame):
                 self._on_state(frame, recv_ns)
             elif isinstance(frame, protocol.EchoRequest):
-                self.writer.write(protocol.encode_echo_reply(protocol.EchoReply(
+                channel.send(protocol.encode_echo_reply(protocol.EchoReply(
                     frame.echo_id, frame.t1_ns, recv_ns, engine.clock_ns())))
             elif isinstance(frame, protocol.EchoReply):
                 self._on_echo_reply(frame, recv_ns)
             elif isinstance(frame, protocol.Ready):
                 self.peer_ready = True
-                peer.wake.set()
+                self.flush_states()
             elif isinstance(frame, protocol.Bye):
                 raise LinkClosed(f'peer said bye: {frame.reason}')
             else:
                 raise protocol.ProtocolError('HELLO after the handshake')
+            if channel.pending:
+                self._wake.set()
 
     def _on_state(self, frame: protocol.StateFrame, recv_ns: int) -> None:
         peer = self.peer
@@ -299,51 +525,63 @@ class _Connection:
         self.echo_replies += 1
         if not self.ready_sent and self.echo_replies >= INITIAL_ECHOES:
             self.ready_sent = True
-            self.writer.write(protocol.encode_ready())
-
-    async def _write_loop(self) -> None:
-        peer, engine = self.peer, self.engine
-        while True:
-            await peer.wake.wait()
-            peer.wake.clear()
-            if not self.peer_ready:
-                continue
-            for item in peer.queue.drain():
-                # One write per frame: with TCP_NODELAY it leaves at once, in one segment.
-                self.writer.write(protocol.encode_state(
-                    item.link_seq, engine.clock_ns(), item.source_ns, item.states))
-                peer.sent += 1
-            await self.writer.drain()
+            self.channel.send(protocol.encode_ready())
 
     def _send_echo(self) -> None:
-        self.echo_id = (self.echo_id + 1) & 0xFFFFFFFF
-        t1_ns = self.engine.clock_ns()
-        self.outstanding[self.echo_id] = t1_ns
-        while len(self.outstanding) > _OUTSTANDING_ECHOES:
-            del self.outstanding[next(iter(self.outstanding))]
-        self.writer.write(protocol.encode_echo_request(protocol.EchoRequest(self.echo_id, t1_ns)))
+        with self.channel.lock:  # Id, stamp and write together: replies match in order.
+            self.echo_id = (self.echo_id + 1) & 0xFFFFFFFF
+            t1_ns = self.engine.clock_ns()
+            self.outstanding[self.echo_id] = t1_ns
+            while len(self.outstanding) > _OUTSTANDING_ECHOES:
+                del self.outstanding[next(iter(self.outstanding))]
+            self.channel.send(protocol.encode_echo_request(
+                protocol.EchoRequest(self.echo_id, t1_ns)))
 
-    async def _heartbeat_loop(self) -> None:
-        config = self.engine.config
+    def _housekeep(self) -> None:
+        try:
+            self._keep_house()
+        except OSError as error:  # The socket broke: stop it, the reader ends the link.
+            LOGGER.debug('link %s: write failed: %s', self.peer.name, error)
+            self.channel.shutdown()
+
+    def _keep_house(self) -> None:
+        config, channel = self.engine.config, self.channel
         for _ in range(INITIAL_ECHOES - 1):
-            self._send_echo()
-            await asyncio.sleep(0)  # One write per frame, each timed on its own.
-        while True:
-            silent_s = time.monotonic() - self.last_rx
+            self._send_echo()  # Back to back, each its own write, each timed on its own.
+        next_beat = time.monotonic()
+        while not self._closed.is_set():
+            now = time.monotonic()
+            silent_s = now - self.last_rx
             if silent_s > config.dead_timeout_s:
-                raise LinkClosed(f'no frame for {silent_s:.2f} s (dead_timeout_s '
-                                 f'{config.dead_timeout_s}): path is dead')
-            self._send_echo()
-            await asyncio.sleep(config.heartbeat_period_s)
+                self.closed_reason = (f'no frame for {silent_s:.2f} s (dead_timeout_s '
+                                      f'{config.dead_timeout_s}): path is dead')
+                channel.shutdown()
+                return
+            if now >= next_beat:
+                self._send_echo()
+                next_beat = now + config.heartbeat_period_s
+            timeout = max(0.0, min(next_beat, self.last_rx + config.dead_timeout_s)
+                          - time.monotonic())
+            if channel.pending:
+                if channel.wait_writable(timeout):
+                    channel.write_pending()
+                    self.flush_states()
+            else:
+                self._wake.wait(timeout)
+                self._wake.clear()
 
 
 class LinkEngine:
-    """All links of one bridge, run on an asyncio loop in a background thread.
+    """All links of one bridge, each served by threads of its own.
 
-    ``submit`` and ``snapshot`` may be called from any thread; ``on_receive`` is called on the
-    engine's thread after each received matrix is put on ``inbound`` (it must not block:
-    trigger a guard condition, set an event).
+    ``submit`` and ``snapshot`` may be called from any thread; ``on_receive`` is called on a
+    connection's reader thread after each received matrix is put on ``inbound`` (it must
+    not block for long: it delays that link's next frame).
     """
+
+    # Connections still in their TLS handshake or hello at once; more are refused, so that
+    # a flood of idle connections cannot make the bridge start a thread for each.
+    MAX_HANDSHAKING = 16
 
     def __init__(self, config: LinkConfig, on_receive: Callable[[], None],
                  clock_ns: Callable[[], int] = time.time_ns) -> None:
@@ -360,11 +598,12 @@ class LinkEngine:
             for spec in config.peers}
         self._server_tls = server_context(config.tls) if config.tls else None
         self._client_tls = client_context(config.tls) if config.tls else None
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._thread: threading.Thread | None = None
-        self._started = threading.Event()
-        self._start_error: BaseException | None = None
-        self._stopping: asyncio.Event | None = None
+        self._stopping = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._channels: set[_Channel] = set()  # Every open connection, handshaking or not.
+        self._threads_lock = threading.Lock()
+        self._handshaking = threading.BoundedSemaphore(self.MAX_HANDSHAKING)
+        self._listener: socket.socket | None = None
         self.bound_port: int | None = None
 
     @property
@@ -376,32 +615,58 @@ class LinkEngine:
         """Return the bookkeeping of peer ``name``."""
         return self._peers[name]
 
-    def start(self, timeout_s: float = 10.0) -> None:
-        """Start the loop thread; return once listening; raise LinkError if it cannot."""
-        self._thread = threading.Thread(target=self._run, name='swarm_bridge_link', daemon=True)
-        self._thread.start()
-        if not self._started.wait(timeout_s):
-            raise LinkError(f'link engine did not start within {timeout_s} s')
-        if self._start_error is not None:
-            raise LinkError(f'cannot listen on {self.config.listen_host}:'
-                            f'{self.config.listen_port}: {self._start_error}')
+    def start(self) -> None:
+        """Listen (server role) and start dialling; raise LinkError if it cannot listen."""
+        config = self.config
+        if config.listen_port is not None:
+            try:
+                listener = socket.create_server((config.listen_host, config.listen_port),
+                                                family=_family(config.listen_host),
+                                                reuse_port=False, backlog=16)
+            except OSError as error:
+                raise LinkError(f'cannot listen on {config.listen_host}:'
+                                f'{config.listen_port}: {error}') from None
+            self._listener = listener
+            self.bound_port = listener.getsockname()[1]
+            LOGGER.info('site %s listening on %s:%d (%s)', config.site, config.listen_host,
+                        self.bound_port,
+                        'TLS, mutual authentication' if self._server_tls else 'PLAIN TCP')
+            self._spawn('swarm_bridge_accept', self._accept_loop)
+        for peer in self._peers.values():
+            if peer.spec.dials:
+                self._spawn(f'swarm_bridge_dial_{peer.name}', self._dial_loop, peer)
 
     def stop(self, timeout_s: float = 5.0) -> None:
-        """Close every connection and stop the thread (bounded by ``timeout_s``)."""
-        loop, stopping = self._loop, self._stopping
-        if loop is not None and stopping is not None and not loop.is_closed():
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(stopping.set)
-        if self._thread is not None:
-            self._thread.join(timeout_s)
+        """Close every connection and end every thread (bounded by ``timeout_s``)."""
+        self._stopping.set()
+        if self._listener is not None:
+            with contextlib.suppress(OSError):
+                self._listener.shutdown(socket.SHUT_RDWR)
+        for peer in self._peers.values():
+            connection = peer.connection
+            if connection is not None:
+                connection.close('bridge shutting down')
+        with self._threads_lock:
+            threads = list(self._threads)
+            channels = list(self._channels)
+        for channel in channels:  # Those still handshaking end now too.
+            channel.shutdown()
+        deadline = time.monotonic() + timeout_s
+        for thread in threads:
+            thread.join(max(0.0, deadline - time.monotonic()))
+        if self._listener is not None:
+            self._listener.close()
+        alive = [thread.name for thread in threads if thread.is_alive()]
+        if alive:
+            LOGGER.error('link threads still running after %.1f s: %s', timeout_s, alive)
 
     def submit(self, states: SiteStates, source_ns: int) -> None:
-        """Queue a local matrix for every peer once linked; never blocks (full: drop oldest).
+        """Queue a local matrix for every peer once linked and write it; never blocks.
 
-        A peer never connected yet gets nothing; once it has been, matrices queue for it
-        through outages and any that never reach it show as sequence gaps on its side.
+        A full queue drops its oldest matrix. A peer never connected yet gets nothing; once
+        it has been, matrices queue for it through outages and any that never reach it show
+        as sequence gaps on its side.
         """
-        loop = self._loop
         for peer in self._peers.values():
             if peer.connects == 0:
                 continue  # No link yet: nothing is owed to it (see README, "Loss").
@@ -409,9 +674,12 @@ class LinkEngine:
                 seq = peer.next_seq
                 peer.next_seq += 1
             peer.queue.put(Outgoing(seq, source_ns, states))
-            if loop is not None:
-                with contextlib.suppress(RuntimeError):  # Loop closed while stopping.
-                    loop.call_soon_threadsafe(peer.wake.set)
+            connection = peer.connection
+            if connection is not None:
+                try:
+                    connection.flush_states()
+                except OSError as error:  # A broken socket: its reader sees it and ends.
+                    LOGGER.debug('link %s: write failed: %s', peer.name, error)
 
     def snapshot(self) -> list[LinkSnapshot]:
         """Return the counters and estimates of every link, in configuration order."""
@@ -426,69 +694,35 @@ class LinkEngine:
                     received=sequence.received, lost=sequence.lost,
                     duplicates=sequence.duplicates, reordered=sequence.reordered,
                     dropped_overflow=peer.queue.dropped + peer.inbound_dropped,
-                    connects=peer.connects, delay=delay, rtt_s=rtt_s, clock_offset_s=offset_s))
+                    oversize=peer.oversize, connects=peer.connects, delay=delay,
+                    rtt_s=rtt_s, clock_offset_s=offset_s))
         return snapshots
 
-    async def read_frame(self, reader: asyncio.StreamReader) -> protocol.Frame:
-        """Read one whole frame; raise ProtocolError if bad, LinkClosed at end of stream."""
-        try:
-            prefix = await reader.readexactly(protocol.PREFIX.size)
-            length = protocol.frame_length(prefix, self.config.max_frame_bytes)
-            payload = await reader.readexactly(length)
-        except asyncio.IncompleteReadError:
-            raise LinkClosed('connection closed by the peer') from None
-        return protocol.decode(payload)
+    def _spawn(self, name: str, target: Callable[..., object], *args: object) -> None:
+        thread = threading.Thread(target=target, args=args, name=name, daemon=True)
+        with self._threads_lock:
+            self._threads = [t for t in self._threads if t.is_alive()]
+            self._threads.append(thread)
+        thread.start()
 
-    def _run(self) -> None:
-        loop = asyncio.new_event_loop()
-        self._loop = loop
-        try:
-            loop.run_until_complete(self._main())
-        finally:
-            loop.run_until_complete(loop.shutdown_asyncgens())
-            loop.close()
-
-    async def _main(self) -> None:
-        self._stopping = asyncio.Event()
-        server = None
-        if self.config.listen_port is not None:
+    def _accept_loop(self) -> None:
+        listener = self._listener
+        if listener is None:
+            return
+        while not self._stopping.is_set():
             try:
-                server = await asyncio.start_server(
-                    self._accept, self.config.listen_host, self.config.listen_port,
-                    reuse_address=True)
-            except OSError as error:
-                self._start_error = error
-                self._started.set()
-                return
-            self.bound_port = server.sockets[0].getsockname()[1]
-            LOGGER.info('site %s listening on %s:%d (%s)', self.config.site,
-                        self.config.listen_host, self.bound_port,
-                        'TLS, mutual authentication' if self._server_tls else 'PLAIN TCP')
-        dialers = [asyncio.create_task(self._dial(peer)) for peer in self._peers.values()
-                   if peer.spec.dials]
-        for task in dialers:
-            task.add_done_callback(self._dialer_ended)
-        self._started.set()
-        try:
-            await self._stopping.wait()
-        finally:
-            for peer in self._peers.values():
-                if peer.connection is not None:
-                    peer.connection.close('bridge shutting down')
-            for task in dialers:
-                task.cancel()
-            await asyncio.gather(*dialers, return_exceptions=True)
-            if server is not None:
-                server.close()
-            others = [task for task in asyncio.all_tasks() if task is not asyncio.current_task()]
-            for task in others:
-                task.cancel()
-            await asyncio.gather(*others, return_exceptions=True)
-
-    def _dialer_ended(self, task: asyncio.Task[None]) -> None:
-        # A dialler only ends when the engine stops; anything else is a bug to shout about.
-        if not task.cancelled() and task.exception() is not None:
-            LOGGER.error('dialler task ended: %r', task.exception(), exc_info=task.exception())
+                sock, address = listener.accept()
+            except OSError:
+                if self._stopping.is_set():
+                    return
+                time.sleep(0.05)  # EMFILE and the like: let the system breathe.
+                continue
+            if not self._handshaking.acquire(blocking=False):
+                LOGGER.warning('connection from %s:%d refused: %d others still handshaking',
+                               address[0], address[1], self.MAX_HANDSHAKING)
+                sock.close()
+                continue
+            self._spawn(f'swarm_bridge_accepted_{address[1]}', self._serve, sock, None)
 
     def _report_failure(self, peer: _Peer, message: str) -> None:
         # A peer that stays away would fill the log: say each distinct failure once.
@@ -496,53 +730,58 @@ class LinkEngine:
             LOGGER.warning('link %s: %s (retrying)', peer.name, message)
             peer.last_failure = message
 
-    async def _dial(self, peer: _Peer) -> None:
+    def _dial_loop(self, peer: _Peer) -> None:
         config = self.config
         host, port = peer.spec.host, peer.spec.port
         if host is None or port is None:
             return
         backoff = config.backoff_initial_s
-        while True:
+        while not self._stopping.is_set():
             started = time.monotonic()
             try:
-                reader, writer = await asyncio.wait_for(
-                    asyncio.open_connection(host, port),
-                    config.connect_timeout_s)
-            except (OSError, asyncio.TimeoutError) as error:
+                sock = socket.create_connection((host, port), timeout=config.connect_timeout_s)
+            except OSError as error:
                 self._report_failure(
                     peer, f'cannot connect to {host}:{port}: {error or "timed out"}')
             else:
-                if await self._establish(reader, writer, peer):
+                self._handshaking.acquire()
+                if self._serve(sock, peer):
                     backoff = config.backoff_initial_s
                     started = 0.0
-            await asyncio.sleep(max(0.0, started + backoff - time.monotonic()))
+            self._stopping.wait(max(0.0, started + backoff - time.monotonic()))
             backoff = min(backoff * 2, config.backoff_max_s)
 
-    async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        # Cancelled only when the engine stops: end quietly (asyncio would log it as an error).
-        with contextlib.suppress(asyncio.CancelledError):
-            await self._establish(reader, writer, None)
-
-    async def _establish(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
-                         dialled: _Peer | None) -> bool:
+    def _serve(self, sock: socket.socket, dialled: _Peer | None) -> bool:
         """Secure, handshake and serve one connection; return True if it got established."""
+        try:
+            return self._establish(sock, dialled)
+        finally:
+            sock.close()
+
+    def _establish(self, sock: socket.socket, dialled: _Peer | None) -> bool:
         config = self.config
-        address = writer.get_extra_info('peername')
-        where = f'{address[0]}:{address[1]}' if address else 'unknown address'
+        try:
+            address = sock.getpeername()
+            where = f'{address[0]}:{address[1]}'
+        except OSError:
+            where = 'unknown address'
         label = dialled.name if dialled is not None else where
+        channel = _Channel(sock, config.max_frame_bytes, self.clock_ns)
+        with self._threads_lock:
+            self._channels.add(channel)
         peer: _Peer | None = None
         connection: _Connection | None = None
-        graceful = False  # Let a bye reach a rejected peer; abort a dead path at once.
+        handshaking = True
+        graceful = False  # Let a bye reach a rejected peer; drop a dead path at once.
+        deadline = time.monotonic() + config.handshake_timeout_s
         try:
-            _tune_socket(writer.get_extra_info('socket'), config.dead_timeout_s)
+            _tune_socket(sock, config.dead_timeout_s)
             tls = self._client_tls if dialled is not None else self._server_tls
             if tls is not None:
                 try:
-                    await writer.start_tls(
-                        tls, server_hostname=dialled.name if dialled else None,
-                        ssl_handshake_timeout=config.handshake_timeout_s)
-                except (ssl.SSLError, ssl.CertificateError, asyncio.TimeoutError,
-                        ConnectionError) as error:
+                    channel.secure(tls, dialled.name if dialled else None, deadline)
+                except (ssl.SSLError, ssl.CertificateError, TimeoutError,
+                        ConnectionError, LinkClosed) as error:
                     raise LinkClosed(f'TLS authentication failed with {where}: '
                                      f'{error or "handshake timed out"}') from None
             own_hello = protocol.encode_hello(protocol.Hello(
@@ -551,16 +790,17 @@ class LinkEngine:
                 max_frame_bytes=config.max_frame_bytes))
             # The dialler speaks first; the acceptor answers only a hello it accepts, so a
             # rejected dialler never believes it is linked.
-            if dialled is not None:
-                writer.write(own_hello)
             try:
-                frame = await asyncio.wait_for(self.read_frame(reader),
-                                               config.handshake_timeout_s)
-            except asyncio.TimeoutError:
+                if dialled is not None:
+                    channel.send(own_hello)
+                    channel.flush(deadline)
+                frame, _ = channel.read_frame(deadline)
+            except TimeoutError:
                 raise LinkClosed(f'{where} sent no hello within {config.handshake_timeout_s} s')
-            hello, peer = self._check_hello(frame, dialled, writer)
+            hello, peer = self._check_hello(frame, dialled, channel)
             if dialled is None:
-                writer.write(own_hello)
+                channel.send(own_hello)
+            sock.settimeout(None)  # From now on the reader blocks; writes never do.
             label = peer.name
             if peer.connection is not None:
                 peer.connection.close('replaced by a newer connection')
@@ -571,46 +811,53 @@ class LinkEngine:
             with peer.lock:
                 peer.connects += 1
                 peer.clock.reset()
-            connection = _Connection(self, peer, reader, writer, peer.connects)
+            connection = _Connection(self, peer, channel, peer.connects, hello.max_frame_bytes)
             peer.connection = connection
             peer.last_failure = ''
+            self._handshaking.release()
+            handshaking = False
             LOGGER.info('link %s up (%s, connection %d, %s)', peer.name, where, peer.connects,
                         'TLS' if tls else 'plain TCP')
-            reason = await connection.run()
+            if self._stopping.is_set():
+                connection.close('bridge shutting down')
+            reason = connection.run()
             LOGGER.warning('link %s down: %s', peer.name, reason)
         except protocol.ProtocolError as error:
             message = f'protocol error from {where}: {error}; disconnecting'
-            self._reject(writer, label, message, str(error))
+            self._reject(channel, label, message, str(error))
             graceful = True
         except LinkClosed as error:
             if connection is None:
-                self._reject(writer, label, str(error), str(error))
+                self._reject(channel, label, str(error), str(error))
                 graceful = True
             else:
                 LOGGER.warning('link %s down: %s', label, error)
         except (ConnectionError, OSError) as error:
             LOGGER.warning('link %s down: %s', label, error or type(error).__name__)
         finally:
-            if peer is not None and peer.connection is connection and connection is not None:
+            if handshaking:
+                self._handshaking.release()
+            if peer is not None and connection is not None and peer.connection is connection:
                 peer.connection = None
             if graceful:
-                writer.close()
-            else:
-                writer.transport.abort()
+                with contextlib.suppress(OSError):
+                    channel.flush(time.monotonic() + 0.2)
+            channel.shutdown()
+            with self._threads_lock:
+                self._channels.discard(channel)
         return connection is not None
 
-    def _reject(self, writer: asyncio.StreamWriter, label: str, message: str,
-                reason: str) -> None:
+    def _reject(self, channel: _Channel, label: str, message: str, reason: str) -> None:
         peer = self._peers.get(label)
         if peer is not None and peer.spec.dials:
             self._report_failure(peer, message)
         else:
             LOGGER.warning('link %s rejected: %s', label, message)
-        with contextlib.suppress(OSError, RuntimeError):
-            writer.write(protocol.encode_bye(reason))
+        with contextlib.suppress(OSError, ssl.SSLError):
+            channel.send(protocol.encode_bye(reason))
 
     def _check_hello(self, frame: protocol.Frame, dialled: _Peer | None,
-                     writer: asyncio.StreamWriter) -> tuple[protocol.Hello, _Peer]:
+                     channel: _Channel) -> tuple[protocol.Hello, _Peer]:
         if isinstance(frame, protocol.Bye):
             raise LinkClosed(f'peer refused the link: {frame.reason}')
         if not isinstance(frame, protocol.Hello):
@@ -633,11 +880,18 @@ class LinkEngine:
                     f'site {hello.site!r} is not an allowed peer (allowed: {allowed})')
             peer = candidate
         if self.config.tls is not None:
-            sites = certificate_sites(writer.get_extra_info('peercert'))
+            sites = certificate_sites(channel.peer_certificate())
             if hello.site not in sites:
                 raise protocol.ProtocolError(
                     f'certificate is for {sorted(sites)}, but the hello claims {hello.site!r}')
+        if hello.max_frame_bytes < 1024:
+            raise protocol.ProtocolError(
+                f'peer announces max_frame_bytes {hello.max_frame_bytes}, below 1024')
         return hello, peer
+
+
+def _family(host: str) -> socket.AddressFamily:
+    return socket.AF_INET6 if ':' in host else socket.AF_INET
 
 
 def parse_peers(texts: Sequence[str]) -> tuple[PeerSpec, ...]:

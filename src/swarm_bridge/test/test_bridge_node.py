@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+import contextlib
 import math
 import time
+from types import SimpleNamespace
 
 from conftest import make_states
 import pytest
@@ -28,31 +31,50 @@ def bridge_parameters(site: str, role: str, peers: list[str], files, log_dir,
             Parameter('stats_period_s', value=0.2)]
 
 
+@contextlib.contextmanager
+def bridge_pair(certs, tmp_path, ctx_a, ctx_b,
+                client_extra: tuple[Parameter, ...] = ()) -> Iterator[SimpleNamespace]:
+    """Bridge uc (server, domain b) and ucla (client, domain a), a source and a sink node."""
+    pair = SimpleNamespace(remote=[], stats=[], client_stats=[], server_alive=True)
+    pair.server = BridgeNode(context=ctx_b, parameter_overrides=bridge_parameters(
+        'uc', 'server', ['ucla'], certs['uc'], tmp_path / 'uc'))
+    pair.client = BridgeNode(context=ctx_a, parameter_overrides=bridge_parameters(
+        'ucla', 'client', [f'uc@127.0.0.1:{pair.server.engine.bound_port}'], certs['ucla'],
+        tmp_path / 'ucla') + list(client_extra))
+    pair.source = Node('source', context=ctx_a)
+    pair.sink = Node('sink', context=ctx_b)
+    pair.publisher = pair.source.create_publisher(StateMatrix, 'states', STATE_QOS)
+    pair.sink.create_subscription(StateMatrix, 'remote/states', pair.remote.append, STATE_QOS)
+    pair.sink.create_subscription(LinkStats, 'bridge/link_stats', pair.stats.append,
+                                  STATUS_QOS)
+    pair.source.create_subscription(LinkStats, 'bridge/link_stats', pair.client_stats.append,
+                                    STATUS_QOS)
+    pair.executors = []
+    for context, nodes in ((ctx_a, (pair.client, pair.source)),
+                           (ctx_b, (pair.server, pair.sink))):
+        executor = SingleThreadedExecutor(context=context)
+        for node in nodes:
+            executor.add_node(node)
+        pair.executors.append(executor)
+    try:
+        yield pair
+    finally:
+        for executor in pair.executors:
+            executor.shutdown()
+        pair.client.destroy_node()
+        if pair.server_alive:
+            pair.server.destroy_node()
+        pair.source.destroy_node()
+        pair.sink.destroy_node()
+
+
 def test_states_cross_the_bridge_with_stats_and_log(certs, tmp_path):
-    with ros_context(test_domain_id(0)) as ctx_a, ros_context(test_domain_id(1)) as ctx_b:
-        server = BridgeNode(context=ctx_b, parameter_overrides=bridge_parameters(
-            'uc', 'server', ['ucla'], certs['uc'], tmp_path / 'uc'))
-        client = BridgeNode(context=ctx_a, parameter_overrides=bridge_parameters(
-            'ucla', 'client', [f'uc@127.0.0.1:{server.engine.bound_port}'], certs['ucla'],
-            tmp_path / 'ucla'))
-        source = Node('source', context=ctx_a)
-        sink = Node('sink', context=ctx_b)
-        publisher = source.create_publisher(StateMatrix, 'states', STATE_QOS)
-        remote: list[StateMatrix] = []
-        stats: list[LinkStats] = []
-        sink.create_subscription(StateMatrix, 'remote/states', remote.append, STATE_QOS)
-        sink.create_subscription(LinkStats, 'bridge/link_stats', stats.append, STATUS_QOS)
-        client_stats: list[LinkStats] = []
-        source.create_subscription(LinkStats, 'bridge/link_stats', client_stats.append,
-                                   STATUS_QOS)
-        executors = []
-        for context, nodes in ((ctx_a, (client, source)), (ctx_b, (server, sink))):
-            executor = SingleThreadedExecutor(context=context)
-            for node in nodes:
-                executor.add_node(node)
-            executors.append(executor)
+    with ros_context(test_domain_id(0)) as ctx_a, ros_context(test_domain_id(1)) as ctx_b, \
+            bridge_pair(certs, tmp_path, ctx_a, ctx_b) as pair:
+        client, server, publisher = pair.client, pair.server, pair.publisher
+        remote, stats, client_stats, executors = (pair.remote, pair.stats, pair.client_stats,
+                                                  pair.executors)
         sent: dict[int, StateMatrix] = {}
-        server_alive = True
 
         def publish() -> None:
             seq = len(sent)
@@ -62,54 +84,96 @@ def test_states_cross_the_bridge_with_stats_and_log(certs, tmp_path):
             sent[seq] = msg
             publisher.publish(msg)
 
+        spin_until(executors, lambda: len(remote) >= 10, DISCOVERY_TIMEOUT_S + 10,
+                   'ten remote states', every=publish)
+        spin_until(executors, lambda: any(s.received >= 10 for s in stats), 5,
+                   'link stats counting them')
+        for msg in remote:
+            original = sent[msg.seq]
+            assert msg.site == 'ucla' and msg.seq != 3
+            assert list(msg.x) == list(original.x)
+            stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            original_stamp = (original.header.stamp.sec * 10**9
+                              + original.header.stamp.nanosec)
+            # Same clock, so the true offset is 0; the estimate's error is at most half
+            # an RTT, which two nodes sharing one GIL can stretch to milliseconds.
+            assert abs(stamp - original_stamp) < 20_000_000
+        last = stats[-1]
+        assert (last.site, last.peer, last.connected, last.connects) == (
+            'uc', 'ucla', True, 1)
+        assert last.lost == 0 and last.duplicates == 0 and last.reordered == 0
+        assert -0.005 < last.delay_p50 < 0.5 and 0 < last.rtt < 0.5
+
+        result = client.set_parameters([Parameter('send_rate_hz', value=25.0)])
+        assert result[0].successful
+        result = client.set_parameters([Parameter('site', value='other')])
+        assert not result[0].successful
+
+        # The server goes away: the client keeps reporting the link, as down.
+        executors[1].remove_node(server)
+        server.destroy_node()
+        pair.server_alive = False
+        spin_until(executors[:1], lambda: client_stats and not client_stats[-1].connected,
+                   10, 'LinkStats with connected=false')
+        assert client_stats[-1].peer == 'uc' and client_stats[-1].sent >= 10
+    records = list(read_csv_log(tmp_path / 'uc' / 'link_uc_from_ucla.csv'))
+    assert len(records) >= len(remote)
+    seqs = [record.seq for record in records]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    assert all(record.connected_epoch == 1 for record in records)
+    assert all(-0.005 < record.delay_s <= record.publish_delay_s < 0.5 for record in records)
+    assert (tmp_path / 'ucla' / 'link_ucla_from_uc.csv').exists()
+
+
+def test_send_rate_sends_the_latest_matrix_at_that_rate_and_changes_live(certs, tmp_path):
+    rate_hz = 4.0
+    with ros_context(test_domain_id(0)) as ctx_a, ros_context(test_domain_id(1)) as ctx_b, \
+            bridge_pair(certs, tmp_path, ctx_a, ctx_b,
+                        (Parameter('send_rate_hz', value=rate_hz),)) as pair:
+        published: list[int] = []
+        arrivals: list[float] = []
+
+        def publish() -> None:  # Every spin round: far faster than rate_hz.
+            published.append(len(published))
+            pair.publisher.publish(to_msg(make_states('ucla', published[-1],
+                                                      stamp_ns=time.time_ns())))
+            arrivals.extend(time.monotonic() for _ in range(len(pair.remote) - len(arrivals)))
+
+        spin_until(pair.executors, lambda: len(pair.remote) >= 6, DISCOVERY_TIMEOUT_S + 10,
+                   'six sampled states', every=publish)
+        seqs = [msg.seq for msg in pair.remote]
+        assert seqs == sorted(set(seqs)), seqs
+        # Sampled, not forwarded: most published matrices were skipped ...
+        assert len(published) > 3 * len(seqs) and max(b - a for a, b in zip(seqs, seqs[1:])) > 1
+        # ... and five intervals at 4 Hz take >= 1.25 s; allow for timer jitter. Every
+        # matrix forwarded would bring the six within a fraction of that.
+        assert arrivals[5] - arrivals[0] > 0.6 * 5 / rate_hz
+
+        # Live: 0 forwards every matrix again.
+        assert pair.client.set_parameters([Parameter('send_rate_hz', value=0.0)])[0].successful
+        first = len(published)
+        spin_until(pair.executors, lambda: len(published) >= first + 10, 5, 'ten more published',
+                   every=publish)
+        wanted = set(range(first, first + 10))
+        spin_until(pair.executors, lambda: wanted <= {msg.seq for msg in pair.remote}, 5,
+                   'every one of them forwarded')
+        for value in (-1.0, math.nan):
+            assert not pair.client.set_parameters(
+                [Parameter('send_rate_hz', value=value)])[0].successful
+
+
+def test_a_second_publisher_of_local_states_is_named(certs, tmp_path):
+    with ros_context(test_domain_id(0)) as ctx_a, ros_context(test_domain_id(1)) as ctx_b, \
+            bridge_pair(certs, tmp_path, ctx_a, ctx_b) as pair:
+        spin_until(pair.executors, lambda: pair.client.local_publishers == ['/source'],
+                   DISCOVERY_TIMEOUT_S + 5, 'the one source seen by the bridge')
+        intruder = Node('intruder', namespace='lab2', context=ctx_a)
         try:
-            spin_until(executors, lambda: len(remote) >= 10, DISCOVERY_TIMEOUT_S + 10,
-                       'ten remote states', every=publish)
-            spin_until(executors, lambda: any(s.received >= 10 for s in stats), 5,
-                       'link stats counting them')
-            for msg in remote:
-                original = sent[msg.seq]
-                assert msg.site == 'ucla' and msg.seq != 3
-                assert list(msg.x) == list(original.x)
-                stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-                original_stamp = (original.header.stamp.sec * 10**9
-                                  + original.header.stamp.nanosec)
-                # Same clock, so the true offset is 0; the estimate's error is at most half
-                # an RTT, which two nodes sharing one GIL can stretch to milliseconds.
-                assert abs(stamp - original_stamp) < 20_000_000
-            last = stats[-1]
-            assert (last.site, last.peer, last.connected, last.connects) == (
-                'uc', 'ucla', True, 1)
-            assert last.lost == 0 and last.duplicates == 0 and last.reordered == 0
-            assert -0.005 < last.delay_p50 < 0.5 and 0 < last.rtt < 0.5
-
-            result = client.set_parameters([Parameter('send_rate_hz', value=25.0)])
-            assert result[0].successful
-            result = client.set_parameters([Parameter('site', value='other')])
-            assert not result[0].successful
-
-            # The server goes away: the client keeps reporting the link, as down.
-            executors[1].remove_node(server)
-            server.destroy_node()
-            server_alive = False
-            spin_until(executors[:1], lambda: client_stats and not client_stats[-1].connected,
-                       10, 'LinkStats with connected=false')
-            assert client_stats[-1].peer == 'uc' and client_stats[-1].sent >= 10
+            intruder.create_publisher(StateMatrix, '/states', STATE_QOS)
+            spin_until(pair.executors, lambda: pair.client.local_publishers == [
+                '/lab2/intruder', '/source'], DISCOVERY_TIMEOUT_S + 5, 'both sources named')
         finally:
-            for executor in executors:
-                executor.shutdown()
-            client.destroy_node()
-            if server_alive:
-                server.destroy_node()
-            source.destroy_node()
-            sink.destroy_node()
-        records = list(read_csv_log(tmp_path / 'uc' / 'link_uc_from_ucla.csv'))
-        assert len(records) >= len(remote)
-        seqs = [record.seq for record in records]
-        assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
-        assert all(record.connected_epoch == 1 for record in records)
-        assert all(-0.005 < record.delay_s <= record.publish_delay_s < 0.5 for record in records)
-        assert (tmp_path / 'ucla' / 'link_ucla_from_uc.csv').exists()
+            intruder.destroy_node()
 
 
 def test_missing_certificates_stop_the_start_with_a_clear_error(tmp_path, certs):

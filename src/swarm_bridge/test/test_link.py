@@ -328,3 +328,62 @@ def test_full_mesh_of_three_delivers_each_matrix_once(certs):
         for site, collector in collectors.items():
             assert sorted(item.states.site for item in collector.items) == sorted(
                 {'uc', 'ucla', 'sceaux'} - {site})
+
+
+def test_matrix_over_the_peers_frame_limit_is_not_sent_and_named(certs, caplog):
+    caplog.set_level(logging.INFO, logger='swarm_bridge.link')
+    with engine('uc', ['ucla'], certs['uc'], listen=True, max_frame_bytes=1024) as (
+            server, at_server), \
+            engine('ucla', [f'uc@127.0.0.1:{server.bound_port}'], certs['ucla']) as (
+                client, _):
+        wait_for(lambda: connected(client, 'uc') and connected(server, 'ucla'), 5, 'link up')
+        client.submit(make_states('ucla', 0, count=10), time.time_ns())
+        client.submit(make_states('ucla', 1, count=30), time.time_ns())  # ~1.4 kB frame.
+        client.submit(make_states('ucla', 2, count=10), time.time_ns())
+        wait_for(lambda: len(at_server.items) == 2, 5, 'the two small matrices')
+        _expect_log(caplog, 'matrix seq 1 (30 robots) is a ')
+        _expect_log(caplog, "over the peer's max_frame_bytes 1024: not sent")
+        assert [item.states.seq for item in at_server.items] == [0, 2]
+        assert snap(client, 'uc').oversize == 1 and snap(client, 'uc').sent == 2
+        # The receiver sees the refused matrix as what it is to it: a gap.
+        assert snap(server, 'ucla').lost == 1
+        assert connected(client, 'uc')  # The link itself is fine.
+
+
+def test_submit_never_blocks_on_a_peer_that_stops_reading():
+    # A fake uc that completes the hellos, says READY, keeps the link alive with echoes,
+    # and never reads again: the client's socket buffers fill up.
+    listener = socket.create_server(('127.0.0.1', 0))
+    stop = threading.Event()
+
+    def fake_peer() -> None:
+        conn, _ = listener.accept()
+        with conn:
+            conn.recv(4096)  # The client's hello.
+            conn.sendall(_hello('uc') + protocol.encode_ready())
+            echo = 0
+            while not stop.wait(0.05):
+                echo += 1
+                conn.sendall(protocol.encode_echo_request(
+                    protocol.EchoRequest(echo, time.time_ns())))
+
+    peer_thread = threading.Thread(target=fake_peer, daemon=True)
+    peer_thread.start()
+    try:
+        with engine('ucla', [f'uc@127.0.0.1:{listener.getsockname()[1]}'], None,
+                    send_queue_size=10) as (client, _):
+            wait_for(lambda: connected(client, 'uc'), 5, 'link to the fake peer')
+            big = make_states('ucla', 0, count=500)  # ~22 kB a frame.
+            submitter = threading.Thread(
+                target=lambda: [client.submit(big, time.time_ns()) for _ in range(1000)])
+            submitter.start()
+            submitter.join(20)
+            assert not submitter.is_alive(), 'submit blocked on a full socket'
+            stats = snap(client, 'uc')
+            # ~22 MB offered: the kernel took some, the rest was dropped oldest-first.
+            assert stats.sent < 1000 and stats.dropped_overflow > 0
+            assert stats.connected
+    finally:
+        stop.set()
+        peer_thread.join(5)
+        listener.close()
