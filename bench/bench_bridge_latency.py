@@ -356,7 +356,8 @@ def bench_engine_rate(seconds: float, rate_hz: float) -> None:
 
 def bench_emulated(seconds: float, domains: tuple[int, int]) -> None:
     """30 ms one-way (+-2 ms) between two namespaces, then 1 % loss as well."""
-    from netns_sites import NetnsSites, wait_for
+    from link_helpers import wait_for
+    from netns_sites import NetnsSites
     if os.geteuid() != 0:
         print('  skipped: the emulated path needs root (network namespaces, /dev/net/tun)')
         return

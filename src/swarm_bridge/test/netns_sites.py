@@ -6,13 +6,11 @@ Used by the namespace tests and by bench/bench_bridge_latency.py. Needs root.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 import os
 import pathlib
 import signal
 import subprocess
 import sys
-import time
 
 from swarm_bridge.accounting import DelayRecord, read_csv_log
 from swarm_bridge.certs import make_certs
@@ -20,15 +18,6 @@ from swarm_bridge.impair import Impairment, NetnsPair, TunRelay
 
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
 PORT = 9540
-
-
-def wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    """Poll ``condition`` every 20 ms; raise TimeoutError naming ``what`` at the deadline."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise TimeoutError(f'timed out after {timeout_s:.1f} s waiting for {what}')
-        time.sleep(0.02)
 
 
 class NetnsSites:

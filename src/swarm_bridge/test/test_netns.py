@@ -6,7 +6,8 @@ import os
 import statistics
 import time
 
-from netns_sites import NetnsSites, wait_for
+from link_helpers import wait_for
+from netns_sites import NetnsSites
 import pytest
 from swarm_bridge.impair import Impairment
 from swarm_msgs_py.testing import test_domain_id

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 import contextlib
 import os
 import queue
@@ -15,21 +15,11 @@ import threading
 import time
 
 from conftest import make_states, PACKAGE_ROOT
+from link_helpers import Collector, connected, engine, snap, wait_for
 import pytest
-from swarm_bridge.link import LinkConfig, LinkEngine, PeerSpec, Received
+from swarm_bridge.link import LinkEngine
 from swarm_bridge.tcp_proxy import (main, parse_address, ProxyError, run_command, TcpProxy,
                                     Toxics)
-
-FAST = {'heartbeat_period_s': 0.05, 'dead_timeout_s': 0.5, 'connect_timeout_s': 0.5,
-        'handshake_timeout_s': 0.5, 'backoff_initial_s': 0.02, 'backoff_max_s': 0.1}
-
-
-def wait_for(condition: Callable[[], object], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise TimeoutError(f'timed out after {timeout_s} s waiting for {what}')
-        time.sleep(0.01)
 
 
 class EchoServer:
@@ -531,45 +521,6 @@ def test_cli_answers_commands_and_runs_until_a_signal(echo, stop_signal):
 
 
 # -- End to end: two link engines, the client dialling through the proxy. -------------------
-
-class Collector:
-    """on_receive target: gathers what an engine received."""
-
-    def __init__(self) -> None:
-        self.engine: LinkEngine | None = None
-        self.items: list[Received] = []
-        self._lock = threading.Lock()
-
-    def __call__(self) -> None:
-        assert self.engine is not None
-        with self._lock:
-            self.items.extend(self.engine.inbound.drain())
-
-
-@contextlib.contextmanager
-def engine(site: str, peers: list[str], tls, listen: bool = False, **overrides) -> Iterator[
-        tuple[LinkEngine, Collector]]:
-    settings = {**FAST, **overrides}
-    config = LinkConfig(site=site, peers=tuple(PeerSpec.parse(p) for p in peers), tls=tls,
-                        listen_host='127.0.0.1', listen_port=0 if listen else None,
-                        **settings)
-    collector = Collector()
-    link = LinkEngine(config, on_receive=collector, clock_ns=time.time_ns)
-    collector.engine = link
-    link.start()
-    try:
-        yield link, collector
-    finally:
-        link.stop()
-
-
-def snap(link: LinkEngine, peer: str):
-    return next(s for s in link.snapshot() if s.peer == peer)
-
-
-def connected(link: LinkEngine, peer: str) -> bool:
-    return snap(link, peer).connected
-
 
 @contextlib.contextmanager
 def proxied_link(certs, proxy_toxics: dict | None = None, **overrides) -> Iterator[tuple]:

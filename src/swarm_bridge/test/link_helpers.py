@@ -1,0 +1,62 @@
+"""Link-engine test helpers shared by the link, proxy and namespace tests."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+import contextlib
+import threading
+import time
+
+from swarm_bridge.link import LinkConfig, LinkEngine, PeerSpec, Received
+
+FAST = {'heartbeat_period_s': 0.05, 'dead_timeout_s': 0.5, 'connect_timeout_s': 0.5,
+        'handshake_timeout_s': 0.5, 'backoff_initial_s': 0.02, 'backoff_max_s': 0.1}
+
+
+def wait_for(condition: Callable[[], object], timeout_s: float, what: str) -> None:
+    """Poll ``condition`` every 10 ms; raise TimeoutError naming ``what`` at the deadline."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f'timed out after {timeout_s} s waiting for {what}')
+        time.sleep(0.01)
+
+
+class Collector:
+    """on_receive target: gathers what an engine received."""
+
+    def __init__(self) -> None:
+        self.engine: LinkEngine | None = None
+        self.items: list[Received] = []
+        self._lock = threading.Lock()
+
+    def __call__(self) -> None:
+        assert self.engine is not None
+        with self._lock:
+            self.items.extend(self.engine.inbound.drain())
+
+
+@contextlib.contextmanager
+def engine(site: str, peers: list[str], tls, listen: bool = False,
+           clock_ns: Callable[[], int] = time.time_ns, **overrides) -> Iterator[
+               tuple[LinkEngine, Collector]]:
+    settings = {**FAST, **overrides}
+    config = LinkConfig(site=site, peers=tuple(PeerSpec.parse(p) for p in peers), tls=tls,
+                        listen_host='127.0.0.1', listen_port=0 if listen else None,
+                        **settings)
+    collector = Collector()
+    link = LinkEngine(config, on_receive=collector, clock_ns=clock_ns)
+    collector.engine = link
+    link.start()
+    try:
+        yield link, collector
+    finally:
+        link.stop()
+
+
+def connected(link: LinkEngine, peer: str) -> bool:
+    return next(s for s in link.snapshot() if s.peer == peer).connected
+
+
+def snap(link: LinkEngine, peer: str):
+    return next(s for s in link.snapshot() if s.peer == peer)
