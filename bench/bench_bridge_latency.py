@@ -395,7 +395,8 @@ def main() -> None:
     args = parser.parse_args()
     domains = (args.domain_base, args.domain_base + 1)
     payload = serialize_message(fill_msg(states('ucla', 0), StateMatrix()))
-    frame = protocol.encode_state(0, 0, 0, states('ucla', 0))
+    frame = protocol.encode_state(0, 0, 0, serialize_message(fill_msg(states('ucla', 0),
+                                                                     StateMatrix())))
     print(f'payload: StateMatrix of {ROBOTS} robots, CDR {len(payload)} B, bridge frame '
           f'{len(frame)} B')
 

@@ -48,6 +48,7 @@ class ClockOffsetEstimator:
             raise ValueError(f'window must be >= 1, got {window}')
         self._samples: deque[ClockSample] = deque(maxlen=window)
         self.last: ClockSample | None = None
+        self._best_offset_s = math.nan  # Read per received matrix: kept, not recomputed.
 
     def add(self, t1_ns: int, t2_ns: int, t3_ns: int, t4_ns: int) -> ClockSample:
         """Add one echo's four times; raise AccountingError if they are inconsistent."""
@@ -60,6 +61,7 @@ class ClockOffsetEstimator:
                              offset_s=((t2_ns - t1_ns) + (t3_ns - t4_ns)) * 0.5e-9)
         self._samples.append(sample)
         self.last = sample
+        self._best_offset_s = min(self._samples, key=lambda kept: kept.rtt_s).offset_s
         return sample
 
     @property
@@ -70,9 +72,7 @@ class ClockOffsetEstimator:
     @property
     def offset_s(self) -> float:
         """Best offset estimate, s (peer clock minus local clock); nan before any echo."""
-        if not self._samples:
-            return math.nan
-        return min(self._samples, key=lambda sample: sample.rtt_s).offset_s
+        return self._best_offset_s
 
     @property
     def rtt_s(self) -> float:
@@ -83,6 +83,7 @@ class ClockOffsetEstimator:
         """Forget all samples (a new connection may take another path)."""
         self._samples.clear()
         self.last = None
+        self._best_offset_s = math.nan
 
 
 class Arrival(enum.Enum):

@@ -6,6 +6,10 @@ bounded drop-oldest queues. Received matrices are republished, and logged to CSV
 thread as they are read (rclpy publishers may be used from any thread): each hand-off to
 another thread costs a wake-up, 0.1-0.3 ms on an idle machine, and going through the
 executor would add its wait-set work too.
+
+Matrices stay serialized (CDR) from the local subscription to the remote publisher: they are
+validated with ``swarm_msgs_py.cdr.check`` on both sides, never converted to Python
+messages or arrays (at 50 Hz each such conversion runs cold and costs ~0.1 ms; see README).
 """
 
 from __future__ import annotations
@@ -28,8 +32,9 @@ from swarm_bridge.accounting import DelayRecord, LinkCsvLog
 from swarm_bridge.certs import CertificateError, TlsFiles
 from swarm_bridge.link import LinkConfig, LinkEngine, LinkError, parse_peers, Received
 from swarm_msgs.msg import LinkStats, StateMatrix
+from swarm_msgs_py import cdr
 from swarm_msgs_py.qos import STATE_QOS, STATUS_QOS
-from swarm_msgs_py.state_matrix import fill_msg, from_msg, MalformedStateMatrix
+from swarm_msgs_py.state_matrix import check_site, MalformedStateMatrix
 
 
 class BridgeError(Exception):
@@ -106,7 +111,7 @@ class BridgeNode(Node):
         self._rejected_local = 0
         self._missed_local = 0
         self._last_local_seq: int | None = None
-        self._latest: tuple[Any, int] | None = None
+        self._latest: tuple[bytes, cdr.Layout, int] | None = None
         self._handler = _RosLogHandler(self)
         link_logger = logging.getLogger('swarm_bridge.link')
         link_logger.addHandler(self._handler)
@@ -115,7 +120,7 @@ class BridgeNode(Node):
         self._remote_pub = self.create_publisher(StateMatrix, 'remote/states', STATE_QOS)
         self._stats_pub = self.create_publisher(LinkStats, 'bridge/link_stats', STATUS_QOS)
         self._local_sub = self.create_subscription(StateMatrix, 'states',
-                                                   self._on_local_states, STATE_QOS)
+                                                   self._on_local_states, STATE_QOS, raw=True)
         self.local_publishers: list[str] = []
         self._send_timer = None
         self._set_send_rate(get('send_rate_hz').value)
@@ -215,35 +220,36 @@ class BridgeNode(Node):
         if rate_hz > 0:
             self._send_timer = self.create_timer(1.0 / rate_hz, self._send_latest)
 
-    def _on_local_states(self, msg: StateMatrix, info: dict[str, int]) -> None:
+    def _on_local_states(self, data: bytes, info: dict[str, int]) -> None:
         # The local publish time (the DDS source timestamp, this host's clock) starts the
         # publish-to-publish delay; a middleware that gives none falls back to now.
         source_ns = info.get('source_timestamp') or time.time_ns()
         try:
-            states = from_msg(msg, expected_site=self.site)
+            layout = cdr.check(data)
+            check_site(layout.site, self.site)
         except MalformedStateMatrix as error:
             self._rejected_local += 1
             self.get_logger().error(f'local states not sent: {error} '
                                     f'({self._rejected_local} rejected so far)',
                                     throttle_duration_sec=5.0)
             return
-        last, self._last_local_seq = self._last_local_seq, states.seq
-        if last is not None and states.seq > last + 1:
+        last, self._last_local_seq = self._last_local_seq, layout.seq
+        if last is not None and layout.seq > last + 1:
             # Lost before the bridge saw them (DDS history overflow, a slow bridge): say so.
-            self._missed_local += states.seq - last - 1
+            self._missed_local += layout.seq - last - 1
             self.get_logger().warning(
-                f'local states seq {last + 1}..{states.seq - 1} never reached the bridge '
+                f'local states seq {last + 1}..{layout.seq - 1} never reached the bridge '
                 f'({self._missed_local} so far)', throttle_duration_sec=5.0)
         if self._send_timer is None:
-            self._engine.submit(states, source_ns)
+            self._engine.submit_serialized(data, layout, source_ns)
         else:
-            self._latest = (states, source_ns)
+            self._latest = (data, layout, source_ns)
 
     def _send_latest(self) -> None:
         if self._latest is not None:
-            states, source_ns = self._latest
+            data, layout, source_ns = self._latest
             self._latest = None
-            self._engine.submit(states, source_ns)
+            self._engine.submit_serialized(data, layout, source_ns)
 
     def _republish_received(self) -> None:
         # Called on the link thread after each received matrix.
@@ -262,11 +268,8 @@ class BridgeNode(Node):
 
     def _republish(self, item: Received) -> None:
         offset_ns = round(item.clock_offset_s * 1e9)
-        msg = fill_msg(item.states, StateMatrix())
         # Move the measurement stamp into the local clock: peer stamp minus offset.
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(
-            item.states.stamp_ns - offset_ns, 1_000_000_000)
-        self._remote_pub.publish(msg)
+        self._remote_pub.publish(cdr.restamp(item.payload, item.layout.stamp_ns - offset_ns))
         publish_ns = time.time_ns()
         log = self._logs.get(item.peer)
         if log is None:
@@ -274,7 +277,7 @@ class BridgeNode(Node):
         with self._logs_lock:
             log.write(DelayRecord(
                 seq=item.link_seq, send_ns=item.send_ns, recv_ns=item.recv_ns,
-                stamp_ns=item.states.stamp_ns, delay_s=item.delay_s,
+                stamp_ns=item.layout.stamp_ns, delay_s=item.delay_s,
                 publish_delay_s=(publish_ns - (item.source_ns - offset_ns)) * 1e-9,
                 rtt_s=item.rtt_s, clock_offset_s=item.clock_offset_s,
                 connected_epoch=item.connected_epoch))

@@ -37,6 +37,7 @@ from swarm_bridge import protocol
 from swarm_bridge.accounting import (AccountingError, ClockOffsetEstimator, DelaySummary,
                                      DelayWindow, DropOldestQueue, SequenceTracker)
 from swarm_bridge.certs import certificate_sites, client_context, server_context, TlsFiles
+from swarm_msgs_py import cdr
 from swarm_msgs_py.state_matrix import SiteStates
 
 LOGGER = logging.getLogger('swarm_bridge.link')
@@ -133,19 +134,25 @@ class LinkConfig:
 
 @dataclass(frozen=True)
 class Outgoing:
-    """A local matrix waiting for one peer's link."""
+    """A local matrix (serialized StateMatrix and its layout) waiting for one peer's link."""
 
     link_seq: int
     source_ns: int
-    states: SiteStates
+    payload: bytes
+    layout: cdr.Layout
 
 
 @dataclass(frozen=True)
 class Received:
-    """A peer's matrix as received, with its timing (ns: wall clocks; s: corrected)."""
+    """A peer's matrix as received, with its timing (ns: wall clocks; s: corrected).
+
+    ``payload`` is the serialized StateMatrix as the peer's site published it (validated),
+    ``layout`` its scalar fields; ``states`` parses it into arrays (not for the hot path).
+    """
 
     peer: str
-    states: SiteStates
+    payload: bytes
+    layout: cdr.Layout
     link_seq: int
     send_ns: int
     recv_ns: int
@@ -154,6 +161,11 @@ class Received:
     rtt_s: float
     clock_offset_s: float
     connected_epoch: int
+
+    @property
+    def states(self) -> SiteStates:
+        """The matrix as arrays, parsed from ``payload`` on each call."""
+        return cdr.parse(self.payload)
 
 
 @dataclass(frozen=True)
@@ -304,7 +316,8 @@ class _Channel:
         return memoryview(self._read_buffer)[:count]
 
     def _decrypt(self, tls: ssl.SSLObject) -> bytes:
-        # Caller holds the lock.
+        # Caller holds the lock. Stops when the buffers are empty rather than on the
+        # SSLWantReadError that reading past them raises: the usual chunk is one record.
         chunks = []
         while True:
             try:
@@ -318,6 +331,8 @@ class _Channel:
             if not chunk:
                 raise LinkClosed('connection closed by the peer')
             chunks.append(chunk)
+            if not self._incoming.pending and not tls.pending():
+                break
         if self._outgoing.pending:  # TLS's own messages (key updates, alerts).
             self._write(self._outgoing.read())
         return b''.join(chunks)
@@ -447,14 +462,14 @@ class _Connection:
             for item in peer.queue.drain():
                 # One write per frame: with TCP_NODELAY it leaves at once, in one segment.
                 frame = protocol.encode_state(item.link_seq, engine.clock_ns(),
-                                              item.source_ns, item.states)
+                                              item.source_ns, item.payload)
                 if len(frame) - protocol.PREFIX.size > self.peer_max_frame_bytes:
                     peer.oversize += 1
                     if peer.oversize == 1 or peer.oversize % 100 == 0:  # Not 50 lines/s.
                         LOGGER.error(
                             'link %s: matrix seq %d (%d robots) is a %d-byte frame, over the '
                             "peer's max_frame_bytes %d: not sent (%d so far)", peer.name,
-                            item.states.seq, item.states.count, len(frame),
+                            item.layout.seq, item.layout.count, len(frame),
                             self.peer_max_frame_bytes, peer.oversize)
                     continue
                 channel.send(frame)
@@ -489,9 +504,9 @@ class _Connection:
         peer = self.peer
         if not self.ready_sent:
             raise protocol.ProtocolError('STATE before this side said READY')
-        if frame.states.site != peer.name:
+        if frame.layout.site != peer.name:
             raise protocol.ProtocolError(
-                f'STATE of site {frame.states.site!r} on the link of {peer.name!r}: a bridge '
+                f'STATE of site {frame.layout.site!r} on the link of {peer.name!r}: a bridge '
                 'sends only its own site')
         offset_s = peer.clock.offset_s
         delay_s = (recv_ns - frame.send_ns) * 1e-9 + offset_s
@@ -499,7 +514,7 @@ class _Connection:
             peer.sequence.add(frame.link_seq)
             peer.delays.add(delay_s)
         received = Received(
-            peer=peer.name, states=frame.states, link_seq=frame.link_seq,
+            peer=peer.name, payload=frame.payload, layout=frame.layout, link_seq=frame.link_seq,
             send_ns=frame.send_ns, recv_ns=recv_ns, source_ns=frame.source_ns,
             delay_s=delay_s, rtt_s=peer.clock.rtt_s, clock_offset_s=offset_s,
             connected_epoch=self.epoch)
@@ -661,11 +676,17 @@ class LinkEngine:
             LOGGER.error('link threads still running after %.1f s: %s', timeout_s, alive)
 
     def submit(self, states: SiteStates, source_ns: int) -> None:
-        """Queue a local matrix for every peer once linked and write it; never blocks.
+        """Serialize ``states`` and ``submit_serialized`` them (tests, tools)."""
+        payload = cdr.serialize(states)
+        self.submit_serialized(payload, cdr.layout(payload), source_ns)
 
-        A full queue drops its oldest matrix. A peer never connected yet gets nothing; once
-        it has been, matrices queue for it through outages and any that never reach it show
-        as sequence gaps on its side.
+    def submit_serialized(self, payload: bytes, layout: cdr.Layout, source_ns: int) -> None:
+        """Queue a serialized local matrix for every peer once linked and write it; no blocking.
+
+        ``payload`` must be a validated serialized StateMatrix (``cdr.check``) and ``layout``
+        its layout. A full queue drops its oldest matrix. A peer never connected yet gets
+        nothing; once it has been, matrices queue for it through outages and any that never
+        reach it show as sequence gaps on its side.
         """
         for peer in self._peers.values():
             if peer.connects == 0:
@@ -673,7 +694,7 @@ class LinkEngine:
             with peer.lock:
                 seq = peer.next_seq
                 peer.next_seq += 1
-            peer.queue.put(Outgoing(seq, source_ns, states))
+            peer.queue.put(Outgoing(seq, source_ns, payload, layout))
             connection = peer.connection
             if connection is not None:
                 try:

@@ -18,10 +18,10 @@ from dataclasses import dataclass
 import enum
 import struct
 
-import numpy as np
+from swarm_msgs_py import cdr
 from swarm_msgs_py.state_matrix import MalformedStateMatrix, SiteStates
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: STATE carries the StateMatrix as ROS serializes it (CDR).
 HELLO_MAGIC = b'SWBR'
 # Length prefix, version and kind.
 PREFIX = struct.Struct('!I')
@@ -79,15 +79,22 @@ class StateFrame:
         link_seq: The sender's counter of state frames for this peer, +1 per matrix handed to
             the link (also for those later dropped from a full buffer), kept across reconnects.
         send_ns: Sender wall clock when the frame was written to the socket, ns.
-        source_ns: Sender wall clock when its bridge received the matrix from ROS, ns.
-        states: The matrix (its ``stamp_ns`` is the measurement time, sender clock).
+        source_ns: Sender wall clock when the matrix was published on its site, ns.
+        payload: The serialized ``swarm_msgs/StateMatrix`` (CDR), validated.
+        layout: Its scalar fields (``stamp_ns`` is the measurement time, sender clock).
 
     """
 
     link_seq: int
     send_ns: int
     source_ns: int
-    states: SiteStates
+    payload: bytes
+    layout: cdr.Layout
+
+    @property
+    def states(self) -> SiteStates:
+        """The matrix as arrays (parsed on each call: not for the hot path)."""
+        return cdr.parse(self.payload)
 
 
 @dataclass(frozen=True)
@@ -118,7 +125,7 @@ class Bye:
 Frame = Hello | Ready | StateFrame | EchoRequest | EchoReply | Bye
 
 _HELLO = struct.Struct('!4sQII')
-_STATE = struct.Struct('!QqqqQiIHH')
+_STATE = struct.Struct('!Qqq')
 _ECHO_REQUEST = struct.Struct('!Iq')
 _ECHO_REPLY = struct.Struct('!Iqqq')
 _NAME_LEN = struct.Struct('!H')
@@ -148,19 +155,9 @@ def encode_ready() -> bytes:
     return _frame(FrameKind.READY, b'')
 
 
-def encode_state(link_seq: int, send_ns: int, source_ns: int, states: SiteStates) -> bytes:
-    """Encode a state frame: header fields, names, then ids and the five float columns."""
-    site = _name_bytes('site', states.site)
-    frame_id = _name_bytes('frame_id', states.frame_id)
-    n = states.count
-    head = _STATE.pack(link_seq, send_ns, source_ns, states.stamp_ns, states.seq,
-                       states.leader_id, n, len(site), len(frame_id))
-    columns = np.empty((5, n), dtype='<f8')
-    columns[0:2] = states.positions.T
-    columns[2:4] = states.velocities.T
-    columns[4] = states.theta
-    return _frame(FrameKind.STATE, b''.join((
-        head, site, frame_id, states.ids.astype('<i4').tobytes(), columns.tobytes())))
+def encode_state(link_seq: int, send_ns: int, source_ns: int, payload: bytes) -> bytes:
+    """Encode a state frame around ``payload``, a serialized StateMatrix (see cdr)."""
+    return _frame(FrameKind.STATE, _STATE.pack(link_seq, send_ns, source_ns) + payload)
 
 
 def encode_echo_request(request: EchoRequest) -> bytes:
@@ -256,22 +253,11 @@ def _decode_hello(body: bytes) -> Hello:
 def _decode_state(body: bytes) -> StateFrame:
     if len(body) < _STATE.size:
         raise ProtocolError(f'STATE body has {len(body)} bytes, shorter than its header')
-    (link_seq, send_ns, source_ns, stamp_ns, seq, leader_id, n, site_size,
-     frame_size) = _STATE.unpack_from(body)
-    expected = _STATE.size + site_size + frame_size + n * (4 + 5 * 8)
-    _exact(FrameKind.STATE, body, expected)
-    offset = _STATE.size
-    site = _text(body, offset, site_size, 'STATE site')
-    frame_id = _text(body, offset + site_size, frame_size, 'STATE frame_id')
-    offset += site_size + frame_size
-    ids = np.frombuffer(body, dtype='<i4', count=n, offset=offset)
-    columns = np.frombuffer(body, dtype='<f8', count=5 * n, offset=offset + 4 * n).reshape(5, n)
+    link_seq, send_ns, source_ns = _STATE.unpack_from(body)
+    payload = body[_STATE.size:]
     try:
-        # Built straight from views of the frame (SiteStates still validates everything):
-        # from_columns' conversions would cost ~75 us more per matrix.
-        states = SiteStates(
-            site=site, seq=seq, stamp_ns=stamp_ns, frame_id=frame_id, leader_id=leader_id,
-            ids=ids, positions=columns[0:2].T, velocities=columns[2:4].T, theta=columns[4])
+        layout = cdr.check(payload)
     except MalformedStateMatrix as error:
         raise ProtocolError(f'STATE carries a malformed matrix: {error}') from None
-    return StateFrame(link_seq=link_seq, send_ns=send_ns, source_ns=source_ns, states=states)
+    return StateFrame(link_seq=link_seq, send_ns=send_ns, source_ns=source_ns,
+                      payload=payload, layout=layout)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from swarm_bridge import protocol
 from swarm_bridge.link import LinkConfig, LinkEngine, LinkError, PeerSpec
+from swarm_msgs_py import cdr
 
 
 def test_tls_link_carries_matrices_both_ways(certs):
@@ -144,10 +145,12 @@ def _hello(site: str) -> bytes:
 @pytest.mark.parametrize('garbage, expected', [
     (struct.pack('!I', 1 << 30), 'exceeds the limit of 1048576'),
     (b'GET / HTTP/1.1\r\nHost: x\r\n\r\n', 'exceeds the limit'),
-    (protocol.PREFIX.pack(2) + bytes([2, 1]), 'protocol version 2 is not supported'),
-    (protocol.encode_state(0, 0, 0, make_states('ucla')), 'expected HELLO, got StateFrame'),
-    (_hello('ucla') + protocol.PREFIX.pack(3) + bytes([1, 42, 0]), 'unknown frame kind 42'),
-    (_hello('ucla') + protocol.encode_state(0, 0, 0, make_states('ucla')),
+    (protocol.PREFIX.pack(2) + bytes([1, 1]), 'protocol version 1 is not supported'),
+    (protocol.encode_state(0, 0, 0, cdr.serialize(make_states('ucla'))),
+     'expected HELLO, got StateFrame'),
+    (_hello('ucla') + protocol.PREFIX.pack(3) + bytes([protocol.PROTOCOL_VERSION, 42, 0]),
+     'unknown frame kind 42'),
+    (_hello('ucla') + protocol.encode_state(0, 0, 0, cdr.serialize(make_states('ucla'))),
      'STATE before this side said READY'),
 ])
 def test_malformed_frames_disconnect_with_a_clear_reason(certs, caplog, garbage, expected):

@@ -10,6 +10,11 @@ import numpy as np
 import pytest
 from swarm_bridge import protocol
 from swarm_bridge.protocol import ProtocolError
+from swarm_msgs_py import cdr
+
+
+def state_frame(link_seq: int, send_ns: int, source_ns: int, states) -> bytes:
+    return protocol.encode_state(link_seq, send_ns, source_ns, cdr.serialize(states))
 
 
 def _payload(frame: bytes) -> bytes:
@@ -21,10 +26,13 @@ def _payload(frame: bytes) -> bytes:
 @pytest.mark.parametrize('count', [0, 1, 10, 500])
 def test_state_round_trip_is_exact(count):
     states = make_states(count=count, seq=7)
-    frame = protocol.encode_state(42, 123, 456, states)
+    frame = state_frame(42, 123, 456, states)
     decoded = protocol.decode(_payload(frame))
     assert isinstance(decoded, protocol.StateFrame)
     assert (decoded.link_seq, decoded.send_ns, decoded.source_ns) == (42, 123, 456)
+    assert decoded.payload == cdr.serialize(states)
+    assert (decoded.layout.site, decoded.layout.seq, decoded.layout.count) == (
+        states.site, 7, count)
     got = decoded.states
     assert (got.site, got.seq, got.stamp_ns, got.frame_id, got.leader_id) == (
         states.site, 7, states.stamp_ns, 'arena', states.leader_id)
@@ -35,7 +43,7 @@ def test_state_round_trip_is_exact(count):
 
 
 def test_state_of_ten_robots_fits_one_small_frame():
-    assert len(protocol.encode_state(0, 0, 0, make_states(count=10))) < 600
+    assert len(state_frame(0, 0, 0, make_states(count=10))) < 600
 
 
 @pytest.mark.parametrize('frame', [
@@ -67,14 +75,14 @@ def test_frame_length_limits():
 
 def test_other_version_is_named():
     payload = bytearray(_payload(protocol.encode_ready()))
-    payload[0] = 2
-    with pytest.raises(ProtocolError, match='protocol version 2 is not supported'):
+    payload[0] = 1  # Version 1 peers (columns on the wire) are refused.
+    with pytest.raises(ProtocolError, match='protocol version 1 is not supported'):
         protocol.decode(bytes(payload))
 
 
 def test_unknown_kind_and_bad_magic():
     with pytest.raises(ProtocolError, match='unknown frame kind 99'):
-        protocol.decode(bytes([1, 99]))
+        protocol.decode(bytes([protocol.PROTOCOL_VERSION, 99]))
     hello = bytearray(_payload(protocol.encode_hello(protocol.Hello('uc', 1, 7, 4096))))
     hello[2:6] = b'HTTP'
     with pytest.raises(ProtocolError, match='not a swarm bridge'):
@@ -82,7 +90,7 @@ def test_unknown_kind_and_bad_magic():
 
 
 def test_state_with_nan_is_rejected_naming_the_field():
-    payload = bytearray(_payload(protocol.encode_state(0, 0, 0, make_states(count=3))))
+    payload = bytearray(_payload(state_frame(0, 0, 0, make_states(count=3))))
     # The last float is theta of the last robot.
     payload[-8:] = struct.pack('<d', float('nan'))
     with pytest.raises(ProtocolError, match='theta'):
@@ -90,11 +98,13 @@ def test_state_with_nan_is_rejected_naming_the_field():
 
 
 def test_truncated_and_padded_states_are_rejected():
-    payload = _payload(protocol.encode_state(0, 0, 0, make_states(count=3)))
-    with pytest.raises(ProtocolError, match='expected'):
+    payload = _payload(state_frame(0, 0, 0, make_states(count=3)))
+    with pytest.raises(ProtocolError, match='theta: runs past the end'):
         protocol.decode(payload[:-1])
-    with pytest.raises(ProtocolError, match='expected'):
-        protocol.decode(payload + b'\0')
+    with pytest.raises(ProtocolError, match='4 bytes after the last field'):
+        protocol.decode(payload + bytes(4))
+    with pytest.raises(ProtocolError, match='shorter than its header'):
+        protocol.decode(payload[:2 + 23])
 
 
 def test_names_too_long_are_refused_at_encoding():
@@ -104,7 +114,7 @@ def test_names_too_long_are_refused_at_encoding():
 
 def test_fuzzed_frames_raise_only_protocol_errors():
     rng = random.Random(6)
-    seeds = [_payload(protocol.encode_state(3, 4, 5, make_states(count=4))),
+    seeds = [_payload(state_frame(3, 4, 5, make_states(count=4))),
              _payload(protocol.encode_hello(protocol.Hello('uc', 9, 7, 4096))),
              _payload(protocol.encode_echo_reply(protocol.EchoReply(1, 2, 3, 4)))]
     decoded = 0
