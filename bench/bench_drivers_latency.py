@@ -3,6 +3,7 @@
 Run from the repository root with the environment sourced:
 
     python bench/bench_drivers_latency.py [--seconds 10] [--robots 10] [--rate 20]
+        [--pin both|fakes|none]
 
 1. Latency, for a site of ``--robots`` robots commanded at ``--rate`` Hz: from a received
    ``swarm_msgs/CommandArray`` (conversion and validation with ``swarm_msgs_py.commands``,
@@ -11,7 +12,14 @@ Run from the repository root with the environment sourced:
    pty served by the fake firmware (another process). Khepera IIIs: one Player message per
    robot on its own TCP connection to a fake Player server (another process). Target: p99
    under 1 ms. The same is measured back to back: the gap between the two is the cost of
-   waking up cold every 50 ms on a shared machine, not of the code path.
+   waking up cold every 50 ms on a shared machine, not of the code path. As the driver
+   node's ``main`` does after start-up, the objects alive before measuring are frozen out
+   of the garbage collector (``driver_core.freeze_startup_objects``).
+   ``--pin`` (default ``both``): the fake devices run on the last CPU and this process (the
+   driver) on the others. On the testbed the robots are other machines; here each write
+   wakes a fake's thread, which the kernel otherwise likes to run on the writer's CPU,
+   preempting the driver mid-command (about 0.1 ms per write at the tail). ``fakes`` pins
+   only the fakes; ``none`` shares every CPU, the pessimistic figure.
 2. Throughput of the micro-car frame parser on a clean stream and on a stream with 5 % of
    the frames corrupted plus random garbage, and of the Player message reader.
 
@@ -34,14 +42,26 @@ from swarm_msgs_py import commands as command_arrays
 
 from testbed_drivers import microcar_protocol as mp
 from testbed_drivers import player_protocol as pp
-from testbed_drivers.driver_core import DriverCore
+from testbed_drivers.driver_core import DriverCore, freeze_startup_objects
 from testbed_drivers.registry import create_driver, DriverConfig
 
 
-def start_fake(args: list[str], pattern: str, count: int) -> tuple[subprocess.Popen, list]:
-    """Start a fake device process; return it and the ``count`` addresses it prints."""
+def cpu_split(pin: str) -> tuple[set[int] | None, set[int] | None]:
+    """Return the CPUs of this process and of the fakes for ``--pin`` (None: not pinned)."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if pin == 'none' or len(cpus) < 2:
+        return None, None
+    return (set(cpus[:-1]) if pin == 'both' else None), {cpus[-1]}
+
+
+def start_fake(args: list[str], pattern: str, count: int,
+               cpus: set[int] | None = None) -> tuple[subprocess.Popen, list]:
+    """Start a fake device process (on ``cpus``); return it and the addresses it prints."""
     process = subprocess.Popen([sys.executable, '-u', '-m', *args], stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT)
+    if cpus is not None:
+        # Before it has started any thread (it is still importing): they all inherit this.
+        os.sched_setaffinity(process.pid, cpus)
     output = ''
     deadline = time.monotonic() + 15.0
     while len(re.findall(pattern, output)) < count:
@@ -69,12 +89,13 @@ def measure(core: DriverCore, ids: list[int], rate_hz: float,
     """Feed commands at ``rate_hz`` (0: back to back).
 
     Returns:
-        Receive-to-written times, and the part of them spent in ``from_msg``, s.
+        Receive-to-written times, and the part of them spent in ``read_msg``, s.
 
     """
     rng = np.random.default_rng(1)
     messages = [command_message(ids, rng) for _ in range(64)]
     core.on_headings(ids, np.zeros(len(ids)), time.monotonic())
+    freeze_startup_objects()  # as the node's main does once it is built
     period = 1.0 / rate_hz if rate_hz > 0 else 0.0
     samples = []
     conversions = []
@@ -90,7 +111,7 @@ def measure(core: DriverCore, ids: list[int], rate_hz: float,
         msg = messages[k % len(messages)]
         k += 1
         start = time.perf_counter()
-        commands = command_arrays.from_msg(msg)
+        commands = command_arrays.read_msg(msg)
         converted = time.perf_counter()
         now = time.monotonic()
         core.on_commands(commands.ids, commands.velocities, now)
@@ -106,17 +127,21 @@ def report(name: str, measured: tuple[np.ndarray, np.ndarray]) -> None:
     p50, p99 = np.percentile(samples, [50, 99]) * 1e6
     print(f'  {name:<34} n={samples.size:4d}  p50 {p50:7.1f} us  p99 {p99:7.1f} us  '
           f'max {samples.max() * 1e6:7.1f} us  (target p99 < 1000 us: '
-          f'{"met" if p99 < 1000 else "NOT met"}; from_msg p50 '
+          f'{"met" if p99 < 1000 else "NOT met"}; read_msg p50 '
           f'{np.percentile(conversions, 50) * 1e6:.0f} us)')
 
 
-def latency(robots: int, rate_hz: float, seconds: float) -> None:
+def latency(robots: int, rate_hz: float, seconds: float, pin: str) -> None:
     """Measure both real drivers against their fakes in other processes."""
     ids = list(range(1, robots + 1))
+    driver_cpus, fake_cpus = cpu_split(pin)
+    if driver_cpus is not None:
+        os.sched_setaffinity(0, driver_cpus)  # the driver's threads, started later, inherit
     print(f'command received -> bytes written, {robots} robots at {rate_hz:g} Hz, '
-          f'{seconds:g} s each:')
+          f'{seconds:g} s each (driver on CPUs {sorted(driver_cpus or os.sched_getaffinity(0))}'
+          f', fakes on {sorted(fake_cpus) if fake_cpus else "any"}):')
     fake, urls = start_fake(['testbed_drivers.fake_microcar', '--robots',
-                             ','.join(map(str, ids))], r'on port (\S+)', 1)
+                             ','.join(map(str, ids))], r'on port (\S+)', 1, fake_cpus)
     driver = create_driver('microcar', DriverConfig(robot_ids=tuple(ids), port=urls[0]))
     try:
         driver.connect()
@@ -135,7 +160,7 @@ def latency(robots: int, rate_hz: float, seconds: float) -> None:
         fake.wait(timeout=10)
     fake, hosts = start_fake(['testbed_drivers.fake_player', '--robots',
                               ','.join(map(str, ids)), '--base-port', '0'],
-                             r'at (\S+:\d+)', robots)
+                             r'at (\S+:\d+)', robots, fake_cpus)
     driver = create_driver('khepera3', DriverConfig(robot_ids=tuple(ids), hosts=tuple(hosts)))
     try:
         driver.connect()
@@ -199,8 +224,10 @@ def main() -> None:
     parser.add_argument('--robots', type=int, default=10)
     parser.add_argument('--rate', type=float, default=20.0, help='command messages per s')
     parser.add_argument('--frames', type=int, default=100000)
+    parser.add_argument('--pin', choices=('both', 'fakes', 'none'), default='both',
+                        help='CPU pinning of the fakes and of this process (see above)')
     args = parser.parse_args()
-    latency(args.robots, args.rate, args.seconds)
+    latency(args.robots, args.rate, args.seconds, args.pin)
     parser_throughput(args.frames)
 
 

@@ -217,11 +217,15 @@ case "$testbed" in
     poses=$(start_poses "$ids" 1.075)
     hosts=$(echo "$ids" | tr ',' '\n' | awk -v base="$base_port" \
       '{printf "%s\047127.0.0.1:%d\047", (NR > 1 ? ", " : ""), base + NR - 1}')
+    # Each robot's odometry is set on connecting to where it was placed (all floats: rclpy
+    # refuses a list mixing 0 and 0.0).
+    initial=$(echo "$poses" | tr ';' '\n' | awk -F, '{printf "%s%.3f, %.3f, %.3f",
+      (NR > 1 ? ", " : ""), $1, $2, $3}')
     plain node fake_player testbed_drivers fake_player --robots "$ids" --base-port "$base_port" \
       --poses "$poses"
     node driver testbed_drivers driver driver_khepera3 "site:=$site" 'driver:=khepera3' \
-      "robot_ids:=$fleet" "hosts:=[$hosts]" 'feedback_states:=true' \
-      "leader_id:=$leader_param" ;;
+      "robot_ids:=$fleet" "hosts:=[$hosts]" "initial_poses:=[$initial]" \
+      'feedback_states:=true' "leader_id:=$leader_param" ;;
 esac
 node controller swarm_control controller controller "site:=$site" "${arena[@]}"
 if [ "$leader" != none ]; then

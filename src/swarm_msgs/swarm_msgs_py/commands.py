@@ -1,12 +1,16 @@
-"""Conversion between ``swarm_msgs/CommandArray`` and numpy arrays.
+"""Conversion between ``swarm_msgs/CommandArray`` and numpy arrays, or plain lists.
 
 Pure module (the message class is imported lazily by ``to_msg``). Velocities are in the
 arena frame, m/s; headings in radians counter-clockwise from the arena's +x axis.
+``from_msg`` gives arrays (controllers, analysis); ``read_msg`` gives lists after the same
+checks, for a driver's per-message path: for a site's few robots numpy's per-call overhead
+dominates, and at 20 Hz it runs cold (0.13-0.41 ms against 0.01 ms plain, measured here).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 from typing import Any
 
 import numpy as np
@@ -70,6 +74,33 @@ class SiteCommands:
         return np.arctan2(self.velocities[:, 1], self.velocities[:, 0])
 
 
+@dataclass(frozen=True)
+class CommandList:
+    """A received CommandArray as plain values, checked as SiteCommands checks its arrays.
+
+    Attributes:
+        site: The site whose robots are commanded (may be empty).
+        stamp_ns: When the commands were computed, nanoseconds of the site clock.
+        frame_id: Arena frame of the velocities.
+        ids: Robot ids, unique.
+        velocities: Desired (vx, vy) per id, m/s, finite.
+
+    """
+
+    site: str
+    stamp_ns: int
+    frame_id: str
+    ids: list[int]
+    velocities: list[tuple[float, float]]
+
+
+def _check_site(site: str, expected_site: str | None) -> None:
+    if expected_site is not None and site and site != expected_site:
+        raise MalformedCommandArray(
+            'site', f'is {site!r}, expected {expected_site!r} on this topic '
+            '(check the namespaces and the site parameters)')
+
+
 def from_msg(msg: Any, expected_site: str | None = None) -> SiteCommands:
     """Convert a received CommandArray; raise MalformedCommandArray if it is invalid.
 
@@ -79,10 +110,7 @@ def from_msg(msg: Any, expected_site: str | None = None) -> SiteCommands:
             another site are then rejected (an empty ``site`` is accepted).
 
     """
-    if expected_site is not None and msg.site and msg.site != expected_site:
-        raise MalformedCommandArray(
-            'site', f'is {msg.site!r}, expected {expected_site!r} on this topic '
-            '(check the namespaces and the site parameters)')
+    _check_site(msg.site, expected_site)
     stamp = msg.header.stamp
     entries = msg.commands
     ids = np.fromiter((command.id for command in entries), dtype=np.int32, count=len(entries))
@@ -90,6 +118,24 @@ def from_msg(msg: Any, expected_site: str | None = None) -> SiteCommands:
                              dtype=np.float64, count=2 * len(entries)).reshape(-1, 2)
     return SiteCommands(site=msg.site, stamp_ns=stamp.sec * 1_000_000_000 + stamp.nanosec,
                         frame_id=msg.header.frame_id, ids=ids, velocities=velocities)
+
+
+def read_msg(msg: Any, expected_site: str | None = None) -> CommandList:
+    """Read a received CommandArray into lists; the checks and errors of ``from_msg``."""
+    _check_site(msg.site, expected_site)
+    entries = msg.commands
+    ids = [command.id for command in entries]
+    velocities = [(command.vx, command.vy) for command in entries]
+    if not all(math.isfinite(value) for pair in velocities for value in pair):
+        bad = [robot_id for robot_id, (vx, vy) in zip(ids, velocities)
+               if not (math.isfinite(vx) and math.isfinite(vy))]
+        raise MalformedCommandArray('commands', f'non-finite velocity for ids {bad}')
+    if len(set(ids)) != len(ids):
+        repeated = sorted({robot_id for robot_id in ids if ids.count(robot_id) > 1})
+        raise MalformedCommandArray('commands', f'duplicate ids {repeated}')
+    stamp = msg.header.stamp
+    return CommandList(site=msg.site, stamp_ns=stamp.sec * 1_000_000_000 + stamp.nanosec,
+                       frame_id=msg.header.frame_id, ids=ids, velocities=velocities)
 
 
 def to_msg(commands: SiteCommands) -> Any:

@@ -145,3 +145,31 @@ def test_commands_reject_duplicates_and_nan():
         commands.SiteCommands(site='uc', stamp_ns=0, frame_id='arena',
                               ids=np.array([1, 2], dtype=np.int32),
                               velocities=np.array([[0.0, 0.0], [math.nan, 0.0]]))
+
+
+def _command_msg(site: str, entries: list[tuple[int, float, float]]) -> SimpleNamespace:
+    return SimpleNamespace(
+        header=SimpleNamespace(stamp=SimpleNamespace(sec=3, nanosec=5), frame_id='arena'),
+        site=site, commands=[SimpleNamespace(id=i, vx=vx, vy=vy) for i, vx, vy in entries])
+
+
+@pytest.mark.parametrize('entries, expected_site, problem', [
+    ([(1, 0.1, 0.0), (1, 0.0, 0.2)], None, r'duplicate ids \[1\]'),
+    ([(1, 0.1, 0.0), (2, math.nan, 0.0), (3, 0.0, math.inf)], None,
+     r'non-finite velocity for ids \[2, 3\]'),
+    ([(1, 0.1, 0.0)], 'uc', r"CommandArray\.site: is 'ucla', expected 'uc'"),
+])
+def test_both_command_readers_refuse_the_same_messages(entries, expected_site, problem):
+    msg = _command_msg('ucla', entries)
+    for read in (commands.from_msg, commands.read_msg):
+        with pytest.raises(commands.MalformedCommandArray, match=problem):
+            read(msg, expected_site=expected_site)
+
+
+def test_read_msg_gives_the_values_of_from_msg_as_lists():
+    msg = _command_msg('', [(4, 0.1, -0.2), (2, 0.0, 0.3)])
+    listed = commands.read_msg(msg, expected_site='uc')
+    arrays = commands.from_msg(msg, expected_site='uc')
+    assert listed.ids == arrays.ids.tolist() == [4, 2]
+    assert listed.velocities == [tuple(v) for v in arrays.velocities.tolist()]
+    assert (listed.site, listed.stamp_ns, listed.frame_id) == ('', 3_000_000_005, 'arena')

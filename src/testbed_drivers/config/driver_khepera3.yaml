@@ -17,5 +17,9 @@
     allow_reverse: false
     reconnect_period_s: 0.5
     connect_timeout_s: 1.0
+    # On the first connection to each robot, set its odometry to its initial_poses entry
+    # (x, y, theta per robot, arena frame, flat) or, without initial_poses, reset it to 0.
+    reset_odometry_on_connect: true
+    # initial_poses: [0.5, 0.5, 0.0, 1.0, 0.5, 0.0, 1.5, 0.5, 0.0, 2.0, 0.5, 0.0]
     feedback_states: false
     leader_id: -1

@@ -21,5 +21,7 @@
     reconnect_period_s: 0.5
     connect_timeout_s: 1.0
     gps_relay: true
+    # A car is "connected" only while its last telemetry frame is this fresh, s.
+    telemetry_timeout_s: 1.0
     feedback_states: false
     leader_id: -1

@@ -10,6 +10,7 @@ import rclpy
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.parameter import Parameter
 from std_msgs.msg import Header
+from std_srvs.srv import Trigger
 from swarm_msgs.msg import CommandArray, RobotCommand, RobotStatusArray, StateMatrix
 from swarm_msgs_py import qos
 from swarm_msgs_py.testing import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
@@ -151,6 +152,21 @@ def test_foreign_and_malformed_commands_are_rejected_and_service_goes_on(fake_gr
     assert node._driver.wheels(1) != (0.0, 0.0)
 
 
+def call_trigger(executors, node, name):
+    client = node.create_client(Trigger, name)
+    spin_until(executors, client.service_is_ready, DISCOVERY_TIMEOUT_S + 5, f'service {name}')
+    future = client.call_async(Trigger.Request())
+    spin_until(executors, future.done, 10.0, f'the reply of {name}')
+    return future.result()
+
+
+def test_reset_odometry_without_odometry_says_so(fake_graph):
+    node, probe, executors = fake_graph
+    reply = call_trigger(executors, probe.node, 'driver/reset_odometry')
+    assert not reply.success
+    assert reply.message == "driver 'fake' has no odometry to reset (only khepera3 does)"
+
+
 def test_watchdog_timeout_is_live_and_validated(fake_graph):
     node, probe, executors = fake_graph
     result = node.set_parameters([Parameter('watchdog_timeout_s', value=0.2)])[0]
@@ -186,7 +202,8 @@ def microcar_graph(request, contexts):
     node, probe = make_graph(namespace, [
         Parameter('driver', value='microcar'), Parameter('robot_ids', value=[1, 2, 3]),
         Parameter('port', value=server.url), Parameter('watchdog_timeout_s', value=WATCHDOG_S),
-        Parameter('feedback_states', value=feedback), Parameter('leader_id', value=3)],
+        Parameter('feedback_states', value=feedback), Parameter('leader_id', value=3),
+        Parameter('telemetry_timeout_s', value=0.4), Parameter('status_rate_hz', value=5.0)],
         ros_contexts)
     for executor, member in zip(executors, (node, probe.node)):
         executor.add_node(member)
@@ -235,31 +252,87 @@ def test_microcar_feedback_states_come_from_telemetry(microcar_graph):
     assert server.firmware.cars[1].fixes == 0  # no GPS relay of our own states
 
 
+def test_microcar_status_names_a_silent_car(microcar_graph):
+    node, probe, executors, server = microcar_graph
+
+    def connected(status):
+        return {robot.id: robot.connected for robot in status.robots}
+
+    spin_until(executors, lambda: probe.status and all(connected(probe.status[-1]).values()),
+               DISCOVERY_TIMEOUT_S + 5, 'a status with every car connected')
+    server.firmware.silent.add(2)  # car 2's radio dies; the port stays open
+    spin_until(executors, lambda: not connected(probe.status[-1])[2], 5.0,
+               'a status with car 2 disconnected')
+    robots = probe.robots(probe.status[-1])
+    assert robots[1].connected and robots[3].connected
+    assert 'car 2 silent for ' in robots[2].error
+    assert 'telemetry_timeout_s = 0.4 s' in robots[2].error
+    assert 'silent' not in robots[1].error + robots[3].error
+    assert node.get_parameter('telemetry_timeout_s').value == 0.4
+    assert not node.set_parameters([Parameter('telemetry_timeout_s', value=2.0)])[0].successful
+
+
 def _stamped(node):
     return Header(stamp=node.get_clock().now().to_msg(), frame_id='arena')
 
 
-def test_khepera3_through_the_node_drives_odometry_and_stops_on_watchdog(contexts):
+@pytest.fixture
+def khepera_graph(request, contexts):
     ros_contexts, executors = contexts
     servers = [FakePlayerServer(Pose(0.5 + 0.5 * k, 0.5, 0.0)).start() for k in range(3)]
     hosts = [f'{s.address[0]}:{s.address[1]}' for s in servers]
-    node, probe = make_graph('/khepera', [
+    # The odometry is set to the arena poses on connecting, so feedback states are arena-framed.
+    node, probe = make_graph(f'/khepera_{request.node.name[:20]}', [
         Parameter('driver', value='khepera3'), Parameter('robot_ids', value=[1, 2, 3]),
         Parameter('hosts', value=hosts), Parameter('watchdog_timeout_s', value=WATCHDOG_S),
-        Parameter('feedback_states', value=True)], ros_contexts)
+        Parameter('feedback_states', value=True),
+        Parameter('initial_poses', value=[0.5, 0.5, 0.0, 1.0, 0.5, 0.0, 1.5, 0.5, 0.0])],
+        ros_contexts)
     for executor, member in zip(executors, (node, probe.node)):
         executor.add_node(member)
     try:
-        spin_until(executors, lambda: any(len(m.ids) == 3 for m in probe.states)
-                   and all(s.target_wheels != (0.0, 0.0) for s in servers),
-                   DISCOVERY_TIMEOUT_S + 5, 'odometry states and wheels turning on all three')
-        spin_until(executors, lambda: probe.states[-1].x[0] > 0.52, 5.0, 'robot 1 moving')
-        probe.follower_commands = []
-        spin_until(executors, lambda: servers[0].target_wheels == (0.0, 0.0)
-                   and servers[1].target_wheels == (0.0, 0.0), 5.0, 'the watchdog stop')
-        assert servers[2].target_wheels != (0.0, 0.0)  # the leader's commands go on
+        yield node, probe, list(executors), servers
     finally:
         node.destroy_node()
         probe.node.destroy_node()
         for server in servers:
             server.stop()
+
+
+def test_khepera3_through_the_node_drives_odometry_and_stops_on_watchdog(khepera_graph):
+    node, probe, executors, servers = khepera_graph
+    spin_until(executors, lambda: any(len(m.ids) == 3 for m in probe.states)
+               and all(s.target_wheels != (0.0, 0.0) for s in servers),
+               DISCOVERY_TIMEOUT_S + 5, 'odometry states and wheels turning on all three')
+    assert [s.odometry_requests for s in servers] == [1, 1, 1]
+    spin_until(executors, lambda: probe.states[-1].x[0] > 0.52, 5.0, 'robot 1 moving')
+    probe.follower_commands = []
+    spin_until(executors, lambda: servers[0].target_wheels == (0.0, 0.0)
+               and servers[1].target_wheels == (0.0, 0.0), 5.0, 'the watchdog stop')
+    assert servers[2].target_wheels != (0.0, 0.0)  # the leader's commands go on
+
+
+def test_khepera3_reset_odometry_service_zeroes_every_robot(khepera_graph):
+    node, probe, executors, servers = khepera_graph
+    probe.follower_commands = probe.leader_commands = []  # standing robots: exact zeros
+    assert node.get_parameter('reset_odometry_on_connect').value is True
+    assert not node.set_parameters(
+        [Parameter('reset_odometry_on_connect', value=False)])[0].successful  # read-only
+    spin_until(executors, lambda: any(len(m.ids) == 3 for m in probe.states),
+               DISCOVERY_TIMEOUT_S + 5, 'arena-framed odometry states')
+    assert list(probe.states[-1].x) == pytest.approx([0.5, 1.0, 1.5], abs=1e-6)
+    reply = call_trigger(executors, probe.node, 'driver/reset_odometry')
+    assert reply.success, reply.message
+    assert reply.message == 'odometry reset to (0, 0, 0) on robots [1, 2, 3]'
+    assert [s.odometry_requests for s in servers] == [2, 2, 2]
+    count = len(probe.states)
+    spin_until(executors, lambda: any(len(m.ids) == 3 for m in probe.states[count:]), 5.0,
+               'states after the reset')
+    after = next(m for m in probe.states[count:] if len(m.ids) == 3)
+    assert list(after.x) + list(after.y) == pytest.approx([0.0] * 6, abs=1e-6)
+    servers[1].stop()
+    spin_until(executors, lambda: not node._driver.link(2).connected, 5.0, 'robot 2 lost')
+    reply = call_trigger(executors, probe.node, 'driver/reset_odometry')
+    assert not reply.success
+    assert reply.message.startswith('odometry reset to (0, 0, 0) on robots [1, 3]; '
+                                    'not reset: robot 2 is not connected')

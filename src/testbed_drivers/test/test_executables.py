@@ -98,11 +98,12 @@ def test_fake_player_prints_one_address_per_robot(running):
     fake = running('testbed_drivers.fake_player', '--robots', '7,8', '--base-port', '0')
     fake.wait_line(r'robot 8 at \S+', 10.0)
     hosts = tuple(re.findall(r'robot \d+ at (\S+)', fake.output))
-    driver = create_driver('khepera3', DriverConfig(robot_ids=(7, 8), hosts=hosts))
+    driver = create_driver('khepera3', DriverConfig(robot_ids=(7, 8), hosts=hosts,
+                                                    reset_odometry_on_connect=False))
     driver.connect()
     try:
         wait_for(lambda: set(driver.feedback()) == {7, 8}, 5.0, 'odometry from the process')
-        assert driver.feedback()[8].x == pytest.approx(0.3)
+        assert driver.feedback()[8].x == pytest.approx(0.3)  # the fake's default row
     finally:
         driver.close()
     assert fake.stop() == 0
@@ -112,6 +113,26 @@ def test_fake_microcar_rejects_bad_arguments(running):
     fake = running('testbed_drivers.fake_microcar', '--robots', '1,2', '--poses', '0,0,0')
     fake.wait_line(r'1 poses for 2 robots', 10.0)
     assert fake.process.wait(timeout=10.0) == 2
+    fake = running('testbed_drivers.fake_microcar', '--robots', '1,2', '--silent', '3')
+    fake.wait_line(r'silent cars \[3\] are not among the cars \[1, 2\]', 10.0)
+    assert fake.process.wait(timeout=10.0) == 2
+
+
+def test_fake_microcar_silent_option_mutes_one_car(running):
+    fake = running('testbed_drivers.fake_microcar', '--robots', '4,5', '--silent', '5')
+    url = fake.wait_line(r'on port (\S+) \(silent, no telemetry: \[5\]\)', 10.0).group(1)
+    driver = create_driver('microcar', DriverConfig(robot_ids=(4, 5), port=url,
+                                                    telemetry_timeout_s=0.3))
+    driver.connect()
+    try:
+        wait_for(lambda: driver.link(4).connected, 5.0, 'telemetry of car 4')
+        wait_for(lambda: time.monotonic() - driver.feedback()[4].received_s < 0.2
+                 and 'since the radio opened' in driver.link(5).error, 5.0,
+                 'car 5 reported silent while car 4 talks')
+        assert not driver.link(5).connected and 5 not in driver.feedback()
+    finally:
+        driver.close()
+    assert fake.stop() == 0
 
 
 def test_mixed_experiment_site_real_driver_path_publishes_states(running):

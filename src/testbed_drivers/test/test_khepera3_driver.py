@@ -20,13 +20,16 @@ def host_of(server):
     return f'{server.address[0]}:{server.address[1]}'
 
 
+POSES = ((0.5, 0.5, 0.0), (1.0, 0.5, 1.0))
+
+
 @pytest.fixture
 def pair():
-    servers = [FakePlayerServer(Pose(0.5, 0.5, 0.0), LIMITS).start(),
-               FakePlayerServer(Pose(1.0, 0.5, 1.0), LIMITS).start()]
+    servers = [FakePlayerServer(Pose(*pose), LIMITS).start() for pose in POSES]
+    # The odometry is set to these arena poses on connecting (PLAYER_POSITION2D_REQ_SET_ODOM).
     driver = create_driver('khepera3', DriverConfig(
         robot_ids=(11, 12), hosts=tuple(host_of(s) for s in servers), differential=LIMITS,
-        reconnect_period_s=0.05))
+        reconnect_period_s=0.05, initial_poses=POSES))
     driver.connect()
     wait_for(lambda: all(driver.link(k).connected for k in (11, 12)), 5.0, 'subscriptions')
     yield servers, driver
@@ -62,6 +65,7 @@ def test_wheel_limit_is_enforced_by_the_driver(pair):
 def test_odometry_is_reported_as_feedback(pair):
     servers, driver = pair
     wait_for(lambda: set(driver.feedback()) == {11, 12}, 2.0, 'odometry of both robots')
+    assert [s.odometry_requests for s in servers] == [1, 1]  # the set on connecting
     report = driver.feedback()[12]
     assert (report.x, report.y, report.theta) == pytest.approx((1.0, 0.5, 1.0))
     driver.send({12: (0.1, 0.1)})
@@ -172,3 +176,138 @@ def test_pull_mode_request_data_is_answered_with_data_then_synch():
         sock.close()
     finally:
         server.stop()
+
+
+def odometry_of(server):
+    pose = server.odometry()
+    return pose.x, pose.y, pose.theta
+
+
+def test_odometry_is_reset_to_zero_on_connect_without_initial_poses():
+    server = FakePlayerServer(Pose(1.0, 0.5, 1.0), LIMITS).start()
+    driver = create_driver('khepera3', DriverConfig(robot_ids=(5,), hosts=(host_of(server),),
+                                                    differential=LIMITS))
+    driver.connect()
+    try:
+        wait_for(lambda: 5 in driver.feedback(), 5.0, 'odometry after the reset')
+        assert server.odometry_requests == 1
+        report = driver.feedback()[5]
+        # Nothing from before the acknowledgement survives: the robot stands at the origin
+        # of its new odometry frame, heading 0, although it is at (1.0, 0.5, 1.0).
+        assert (report.x, report.y, report.theta) == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)
+        assert (server.pose.x, server.pose.y) == (1.0, 0.5)
+        driver.send({5: (0.1, 0.1)})
+        wait_for(lambda: driver.feedback()[5].x > 0.01, 3.0, 'odometry showing motion')
+        moving = driver.feedback()[5]
+        assert moving.y == pytest.approx(0.0, abs=1e-6)  # straight ahead along its new x
+        assert server.pose.y > 0.5  # in the arena it drives at heading 1 rad
+    finally:
+        driver.close()
+        server.stop()
+
+
+def test_odometry_is_set_to_the_initial_pose_on_connect():
+    server = FakePlayerServer(Pose(1.0, 0.5, 1.0), LIMITS).start()
+    driver = create_driver('khepera3', DriverConfig(
+        robot_ids=(5,), hosts=(host_of(server),), differential=LIMITS,
+        initial_poses=((2.0, -1.0, 0.5),)))
+    driver.connect()
+    try:
+        wait_for(lambda: 5 in driver.feedback(), 5.0, 'odometry after the set')
+        report = driver.feedback()[5]
+        assert (report.x, report.y, report.theta) == pytest.approx((2.0, -1.0, 0.5))
+        assert odometry_of(server) == pytest.approx((2.0, -1.0, 0.5))
+        assert server.odometry_requests == 1
+        driver.send({5: (0.1, 0.1)})
+        wait_for(lambda: driver.feedback()[5].x > 2.01, 3.0, 'odometry showing motion')
+        moving = driver.feedback()[5]
+        # Straight ahead at heading 0.5 rad in the new frame.
+        assert math.atan2(moving.y + 1.0, moving.x - 2.0) == pytest.approx(0.5, abs=1e-3)
+    finally:
+        driver.close()
+        server.stop()
+
+
+def test_odometry_is_left_alone_without_reset_on_connect():
+    server = FakePlayerServer(Pose(1.0, 0.5, 1.0), LIMITS).start()
+    driver = create_driver('khepera3', DriverConfig(
+        robot_ids=(5,), hosts=(host_of(server),), reset_odometry_on_connect=False))
+    driver.connect()
+    try:
+        wait_for(lambda: 5 in driver.feedback(), 5.0, 'odometry')
+        report = driver.feedback()[5]
+        assert (report.x, report.y, report.theta) == pytest.approx((1.0, 0.5, 1.0))
+        assert server.odometry_requests == 0
+    finally:
+        driver.close()
+        server.stop()
+
+
+def test_reset_odometry_on_demand_zeroes_every_robot(pair):
+    servers, driver = pair
+    wait_for(lambda: set(driver.feedback()) == {11, 12}, 2.0, 'odometry of both robots')
+    assert driver.reset_odometry() == {11: '', 12: ''}
+    # The reports from before the acknowledgement are dropped at once.
+    for report in driver.feedback().values():
+        assert (report.x, report.y, report.theta) == pytest.approx((0, 0, 0), abs=1e-9)
+    wait_for(lambda: set(driver.feedback()) == {11, 12}, 2.0, 'odometry after the reset')
+    for server in servers:
+        assert server.odometry_requests == 2
+        assert odometry_of(server) == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)
+    assert driver.diagnostics()['odometry_resets'] == 4
+    # The robots stood still: their true poses did not move.
+    assert (servers[1].pose.x, servers[1].pose.theta) == (1.0, 1.0)
+
+
+def test_reconnecting_keeps_the_odometry(pair):
+    servers, driver = pair
+    connection = driver.connections[11]
+    servers[0].disconnect_clients()
+    wait_for(lambda: connection.connects >= 2 and driver.link(11).connected, 5.0,
+             'the reconnection')
+    assert servers[0].odometry_requests == 1  # set once, on the first connection only
+
+
+class NoOdometryRequests(FakePlayerServer):
+    """A Player server whose position2d driver refuses odometry requests."""
+
+    def _position2d_request(self, client, header, body):
+        self.nacks += 1
+        self._reply(client, header, pp.MSGTYPE_RESP_NACK, b'')
+
+
+def test_a_refused_reset_on_connect_is_reported_and_names_the_way_out():
+    server = NoOdometryRequests(Pose(0.0, 0.0, 0.0), LIMITS).start()
+    driver = create_driver('khepera3', DriverConfig(
+        robot_ids=(5,), hosts=(host_of(server),), reconnect_period_s=0.05))
+    driver.connect()
+    try:
+        wait_for(lambda: 'did not take the odometry reset' in driver.link(5).error, 5.0,
+                 'the refusal')
+        assert 'RESP_NACK' in driver.link(5).error
+        assert 'reset_odometry_on_connect:=false' in driver.link(5).error
+        assert not driver.link(5).connected
+    finally:
+        driver.close()
+        server.stop()
+
+
+def test_reset_odometry_reports_refusals_and_dead_links():
+    refusing = NoOdometryRequests(Pose(0.0, 0.0, 0.0), LIMITS).start()
+    gone = FakePlayerServer(Pose(0.0, 0.0, 0.0), LIMITS).start()
+    driver = create_driver('khepera3', DriverConfig(
+        robot_ids=(5, 6), hosts=(host_of(refusing), host_of(gone)),
+        reset_odometry_on_connect=False, reconnect_period_s=0.05))
+    driver.connect()
+    try:
+        wait_for(lambda: driver.link(5).connected and driver.link(6).connected, 5.0,
+                 'both subscriptions')
+        gone.stop()
+        wait_for(lambda: not driver.link(6).connected, 5.0, 'the loss to be noticed')
+        results = driver.reset_odometry()
+        assert results[5] == 'robot 5: request 6 refused (RESP_NACK)'
+        assert results[6].startswith('robot 6 is not connected')
+        assert driver.link(5).connected  # a refused request does not drop the link
+    finally:
+        driver.close()
+        refusing.stop()

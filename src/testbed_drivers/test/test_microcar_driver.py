@@ -3,6 +3,7 @@
 import math
 import os
 import random
+import re
 import socket
 import threading
 
@@ -164,15 +165,60 @@ def test_missing_port_is_reported_and_retried(tmp_path):
 
 
 def test_loop_url_echoes_our_own_frames_as_foreign():
-    driver = create_driver('microcar', DriverConfig(robot_ids=(1,), port='loop://'))
+    driver = create_driver('microcar', DriverConfig(robot_ids=(1,), port='loop://',
+                                                    telemetry_timeout_s=0.1))
     driver.connect()
     try:
-        wait_for(lambda: driver.link(1).connected, 2.0, 'loop:// to open')
+        wait_for(lambda: driver.port_open, 2.0, 'loop:// to open')
         driver.send({1: (0.1, math.radians(10))})
         wait_for(lambda: driver.diagnostics()['foreign_frames'] >= 1, 2.0, 'the echo')
         assert driver.diagnostics()['crc_errors'] == 0
+        # Our own DRIVE frame echoed back, addressed to car 1, is not car 1 talking.
+        assert not driver.link(1).connected
+        assert driver.link(1).error.startswith('car 1 silent: no telemetry in the ')
     finally:
         driver.close()
+
+
+def silent_seconds(error, car):
+    match = re.search(rf'car {car} silent for (\d+\.\d) s', error)
+    return float(match.group(1)) if match else None
+
+
+def test_a_car_is_connected_only_while_its_telemetry_is_fresh():
+    firmware = FakeFirmware.create({1: Pose(0.5, 0.5, 0.0), 2: Pose(1.0, 0.5, 0.0)}, LIMITS,
+                                   silent=[2])
+    server = FakeMicrocarServer(firmware, transport='pty', telemetry_hz=20.0).start()
+    driver = create_driver('microcar', DriverConfig(
+        robot_ids=(1, 2), port=server.url, telemetry_timeout_s=0.3))
+    driver.connect()
+    try:
+        wait_for(lambda: driver.link(1).connected, 5.0, 'telemetry from car 1')
+        # The radio is open and car 1 talks, but car 2 never did.
+        assert driver.port_open and not driver.link(2).connected
+        assert re.match(r'car 2 silent: no telemetry in the \d+\.\d s since the radio '
+                        r'opened', driver.link(2).error), driver.link(2).error
+        assert 'car 2' not in driver.link(1).error
+        firmware.silent.discard(2)
+        wait_for(lambda: driver.link(2).connected, 2.0, 'car 2 answering')
+        assert driver.link(2).error == ''
+        firmware.silent.add(2)
+        wait_for(lambda: not driver.link(2).connected, 2.0, 'car 2 falling silent')
+        wait_for(lambda: (silent_seconds(driver.link(2).error, 2) or 0.0) >= 0.5, 3.0,
+                 'the silence to grow')
+        assert 'no telemetry within telemetry_timeout_s = 0.3 s' in driver.link(2).error
+        assert driver.link(1).connected
+        # A silent car still gets its commands: only its radio's return path is dead.
+        driver.send({2: (0.1, 0.0)})
+        wait_for(lambda: firmware.cars[2].drives >= 1, 2.0, 'the drive frame at car 2')
+    finally:
+        driver.close()
+        server.stop()
+
+
+def test_silent_cars_must_exist():
+    with pytest.raises(ValueError, match=r'silent cars \[7\] are not among the cars \[1\]'):
+        FakeFirmware.create({1: Pose(0.0, 0.0, 0.0)}, silent=[7])
 
 
 def test_firmware_parser_survives_garbage_from_the_host():

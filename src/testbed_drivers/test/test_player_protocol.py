@@ -42,6 +42,29 @@ def test_one_pack_velocity_message_equals_header_plus_body():
     assert pp.velocity_message(addr, 3.5, 9, 0.1, 0.0, 0.4) == slow
 
 
+def test_reusable_velocity_buffer_writes_the_same_bytes_each_time():
+    addr = pp.DevAddr(0x7F000001, 6665, pp.POSITION2D_CODE, 2)
+    buffer = pp.VelocityMessageBuffer(addr)
+    for seq, (vx, va) in enumerate(((0.1, 0.4), (-0.2, 0.0), (0.0, -1.5)), start=1):
+        data = bytes(buffer.fill(7.25, seq, vx, 0.0, va))
+        assert data == pp.velocity_message(addr, 7.25, seq, vx, 0.0, va)
+    header = pp.Header.unpack(data)
+    assert (header.addr, header.msg_type, header.subtype, header.size) == (
+        addr, pp.MSGTYPE_CMD, pp.POSITION2D_CMD_VEL, 28)
+
+
+def test_odometry_requests_follow_the_position2d_definition():
+    # 004_position2d.def: message { REQ, SET_ODOM, 5, player_position2d_set_odom_req_t }
+    # and { REQ, RESET_ODOM, 6, NULL }; set_odom_req_t is one player_pose2d_t.
+    assert (pp.POSITION2D_REQ_SET_ODOM, pp.POSITION2D_REQ_RESET_ODOM) == (5, 6)
+    request = pp.SetOdometryRequest(1.5, -0.25, 3.0)
+    assert request.pack() == struct.pack('>ddd', 1.5, -0.25, 3.0)
+    assert len(request.pack()) == pp.SET_ODOMETRY_SIZE == 24
+    assert pp.SetOdometryRequest.unpack(request.pack()) == request
+    with pytest.raises(pp.PlayerProtocolError, match='needs 24 bytes'):
+        pp.SetOdometryRequest.unpack(b'\0' * 16)
+
+
 def test_banner_is_32_bytes_and_checked():
     banner = pp.make_banner('3.0.2')
     assert len(banner) == 32 and banner.startswith(b'Player v.3.0.2\0')

@@ -18,14 +18,41 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+import gc
 import math
+from typing import Any
 
 import numpy as np
 
 from testbed_drivers.registry import Actuation, DriverError, Feedback, RobotDriver
 
 
-@dataclass
+def _plain(values: Iterable[Any]) -> list[Any]:
+    """Return ``values`` as a list of Python numbers.
+
+    One ``tolist`` for a numpy array: iterating a small array element by element makes a
+    numpy scalar (or a row view) per item, many times slower than Python floats when the
+    code runs cold, as it does at 20 Hz.
+    """
+    if isinstance(values, np.ndarray):
+        return values.tolist()
+    return list(values)
+
+
+def freeze_startup_objects() -> None:
+    """Collect once, then move every object alive now out of the collector's reach.
+
+    Call after a node's start-up (imports, parameters, driver): the imported modules'
+    objects then no longer make each full collection scan tens of thousands of objects
+    (a stall of milliseconds in the middle of a command), and the collector only tracks
+    what the running node allocates. Objects that die later are still freed by reference
+    counting; only cycles among the frozen objects are never collected.
+    """
+    gc.collect()
+    gc.freeze()
+
+
+@dataclass(slots=True)
 class RobotSlot:
     """What the core knows about one robot.
 
@@ -95,15 +122,17 @@ class DriverCore:
         self.slots = {int(robot_id): RobotSlot(int(robot_id)) for robot_id in robot_ids}
         self.unknown_ids: set[int] = set()
 
-    def on_commands(self, ids: Iterable[int], velocities: np.ndarray, now_s: float) -> None:
+    def on_commands(self, ids: Iterable[int], velocities: np.ndarray | Iterable[Sequence[float]],
+                    now_s: float) -> None:
         """Take a command array (ids, velocities (N, 2) m/s) and apply it at once."""
         targets: list[RobotSlot] = []
-        for robot_id, velocity in zip(ids, velocities):
-            slot = self.slots.get(int(robot_id))
+        slots = self.slots
+        for robot_id, (vx, vy) in zip(_plain(ids), _plain(velocities)):
+            slot = slots.get(robot_id)
             if slot is None:
                 self.unknown_ids.add(int(robot_id))
                 continue
-            slot.command = (float(velocity[0]), float(velocity[1]))
+            slot.command = (float(vx), float(vy))
             slot.command_s = now_s
             targets.append(slot)
         if targets:
@@ -111,8 +140,9 @@ class DriverCore:
 
     def on_headings(self, ids: Iterable[int], theta: Iterable[float], now_s: float) -> None:
         """Record the tracker's headings (rad) of the robots in a state matrix."""
-        for robot_id, heading in zip(ids, theta):
-            slot = self.slots.get(int(robot_id))
+        slots = self.slots
+        for robot_id, heading in zip(_plain(ids), _plain(theta)):
+            slot = slots.get(robot_id)
             if slot is not None:
                 slot.heading = float(heading)
                 slot.heading_s = now_s
@@ -137,35 +167,33 @@ class DriverCore:
             slot.watchdog_stopped = True
         self.driver.send(dict.fromkeys(self.slots))
 
-    def _heading(self, slot: RobotSlot, now_s: float,
-                 reports: list[Mapping[int, Feedback]]) -> float | None:
-        if slot.heading is not None and now_s - slot.heading_s <= self.heading_timeout_s:
-            return slot.heading
-        if not reports:
-            reports.append(self.driver.feedback())  # once per call of _apply, when needed
-        report = reports[0].get(slot.robot_id)
-        if report is not None and now_s - report.received_s <= self.heading_timeout_s:
-            return report.theta
-        return None
-
     def _apply(self, slots: Sequence[RobotSlot], now_s: float) -> None:
         actuations: dict[int, Actuation | None] = {}
-        reports: list[Mapping[int, Feedback]] = []
+        reports: Mapping[int, Feedback] | None = None  # asked for once, only when needed
+        convert = self.driver.convert
+        watchdog_timeout_s = self.watchdog_timeout_s
+        heading_timeout_s = self.heading_timeout_s
         for slot in slots:
             actuation: Actuation | None = None
-            if slot.command is None or now_s - slot.command_s > self.watchdog_timeout_s:
+            command = slot.command
+            if command is None or now_s - slot.command_s > watchdog_timeout_s:
                 slot.watchdog_stopped = True
             else:
                 slot.watchdog_stopped = False
-                heading = self._heading(slot, now_s, reports)
+                heading = slot.heading
+                if heading is None or now_s - slot.heading_s > heading_timeout_s:
+                    if reports is None:
+                        reports = self.driver.feedback()
+                    report = reports.get(slot.robot_id)
+                    heading = (report.theta if report is not None
+                               and now_s - report.received_s <= heading_timeout_s else None)
                 if heading is None:
-                    slot.error = (f'no heading fresher than {self.heading_timeout_s:.2f} s '
+                    slot.error = (f'no heading fresher than {heading_timeout_s:.2f} s '
                                   '(no state or self-report): robot held stopped')
                 else:
-                    if slot.error.startswith('no heading'):
+                    if slot.error and slot.error.startswith('no heading'):
                         slot.error = ''
-                    actuation = self.driver.convert(slot.robot_id, slot.command[0],
-                                                    slot.command[1], heading)
+                    actuation = convert(slot.robot_id, command[0], command[1], heading)
             slot.actuation = actuation
             slot.sent_s = now_s
             actuations[slot.robot_id] = actuation

@@ -7,8 +7,9 @@ than ``watchdog_timeout_s``. Subscribes ``states`` (STATE_QOS) for the robots' h
 for micro-cars, relays each car's fix as a GPS frame. Publishes ``driver/status``
 (RobotStatusArray, STATUS_QOS) at ``status_rate_hz``. With ``feedback_states`` it publishes
 ``states`` itself, from what the robots report (fake firmware telemetry, Player odometry):
-the mixed experiment's site without a tracker. The logic is in ``driver_core``; the driver
-implementation is chosen by name from ``registry``.
+the mixed experiment's site without a tracker. Serves ``driver/reset_odometry``
+(std_srvs/Trigger): resets every robot's odometry, for drivers that have it (khepera3). The
+logic is in ``driver_core``; the driver implementation is chosen by name from ``registry``.
 """
 
 from __future__ import annotations
@@ -22,16 +23,18 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from std_srvs.srv import Trigger
 from swarm_msgs.msg import CommandArray, RobotStatus, RobotStatusArray, StateMatrix
 from swarm_msgs_py import commands as command_arrays
 from swarm_msgs_py import qos
 from swarm_msgs_py import state_matrix
 
 from testbed_drivers import params
-from testbed_drivers.driver_core import DriverCore
+from testbed_drivers.driver_core import DriverCore, freeze_startup_objects
 from testbed_drivers.kinematics import (BicycleLimits, DifferentialLimits, HeadingTracking,
                                         KinematicsError)
-from testbed_drivers.registry import create_driver, driver_names, DriverConfig, DriverError
+from testbed_drivers.registry import (create_driver, driver_names, DriverConfig, DriverError,
+                                      OdometryReset)
 
 # Counters whose increase is a problem worth showing in driver/status and the log.
 _ERROR_COUNTERS = ('crc_errors', 'length_errors', 'truncated_frames', 'decode_errors',
@@ -100,6 +103,14 @@ class DriverNode(Node):
             self.create_subscription(StateMatrix, 'states', self._on_states, qos.STATE_QOS)
         self.create_timer(1.0 / rate_hz, self._tick)
         self.create_timer(1.0 / status_hz, self._publish_status)
+        self.create_service(Trigger, 'driver/reset_odometry', self._reset_odometry)
+        if (self._feedback_states and isinstance(self._driver, OdometryReset)
+                and config.reset_odometry_on_connect and not config.initial_poses):
+            self.get_logger().warning(
+                'feedback_states with reset_odometry_on_connect and no initial_poses: each '
+                "robot's odometry is reset to (0, 0, 0) where it stands, so the states put "
+                'every robot at the origin; give initial_poses (arena poses) to set the '
+                'odometry to, or reset_odometry_on_connect:=false')
         self._driver.connect()
         self.get_logger().info(
             f'driver {name} for site {self._site}: robots {robot_ids}, watchdog '
@@ -119,7 +130,16 @@ class DriverNode(Node):
                                           'khepera3: position2d device index', 0, 65535)
         poses = params.declare_array(
             self, 'initial_poses', [], ParameterType.PARAMETER_DOUBLE_ARRAY,
-            'fake: start poses x, y, theta (m, m, rad) per robot, flat; empty: a row')
+            'Start poses x, y, theta (m, m, rad) per robot, flat: fake: where the robots '
+            'start (empty: a row); khepera3: what each odometry is set to on connecting')
+        reset_odometry = params.declare_bool(
+            self, 'reset_odometry_on_connect', True,
+            'khepera3: on the first connection to each robot, set its odometry to its '
+            'initial_poses entry, or reset it to (0, 0, 0) without initial_poses')
+        telemetry_timeout_s = params.declare_float(
+            self, 'telemetry_timeout_s', 1.0,
+            'microcar: a car is connected only while its last telemetry is this fresh, s',
+            0.05, 60.0, read_only=True)
         if len(poses) % 3:
             raise DriverError(f'initial_poses has {len(poses)} values, not 3 per robot')
 
@@ -153,7 +173,8 @@ class DriverNode(Node):
             connect_timeout_s=limit('connect_timeout_s', 1.0,
                                     'Bound on a connection attempt or a blocking write, s',
                                     0.01, 60.0),
-            initial_poses=tuple(tuple(poses[k:k + 3]) for k in range(0, len(poses), 3)))
+            initial_poses=tuple(tuple(poses[k:k + 3]) for k in range(0, len(poses), 3)),
+            reset_odometry_on_connect=reset_odometry, telemetry_timeout_s=telemetry_timeout_s)
 
     # Parameters -------------------------------------------------------------------------
 
@@ -176,7 +197,7 @@ class DriverNode(Node):
     def _on_commands(self, msg: CommandArray) -> None:
         now = time.monotonic()
         try:
-            commands = command_arrays.from_msg(msg, expected_site=self._site)
+            commands = command_arrays.read_msg(msg, expected_site=self._site)
         except command_arrays.MalformedCommandArray as error:
             self._rejected += 1
             self.get_logger().error(f'rejected a command array: {error}',
@@ -205,6 +226,31 @@ class DriverNode(Node):
             self._driver.relay_fixes({
                 int(robot_id): (float(p[0]), float(p[1]), float(theta), age_s)
                 for robot_id, p, theta in zip(states.ids, states.positions, states.theta)})
+
+    def _reset_odometry(self, request: Trigger.Request,
+                        response: Trigger.Response) -> Trigger.Response:
+        """Serve driver/reset_odometry: reset every robot's odometry to (0, 0, 0).
+
+        Blocks the node's thread until every connected robot answered, at most
+        ``connect_timeout_s``.
+        """
+        if not isinstance(self._driver, OdometryReset):
+            response.success = False
+            response.message = (f'driver {self._driver.name!r} has no odometry to reset '
+                                '(only khepera3 does)')
+            return response
+        results = self._driver.reset_odometry()
+        failed = {robot_id: problem for robot_id, problem in results.items() if problem}
+        done = [robot_id for robot_id, problem in results.items() if not problem]
+        response.success = not failed
+        response.message = '; '.join(
+            ([f'odometry reset to (0, 0, 0) on robots {done}'] if done else [])
+            + [f'not reset: {problem}' for problem in failed.values()])
+        if failed:
+            self.get_logger().error(f'driver/reset_odometry: {response.message}')
+        else:
+            self.get_logger().info(f'driver/reset_odometry: {response.message}')
+        return response
 
     # Timers -----------------------------------------------------------------------------
 
@@ -266,6 +312,9 @@ def main(args: list[str] | None = None) -> None:
     """Run the driver node until shutdown."""
     rclpy.init(args=args)
     node = DriverNode()
+    # Start-up objects (imports, parameters, the driver) out of the collector's way: no
+    # full collection stalls a command in the middle (see freeze_startup_objects).
+    freeze_startup_objects()
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

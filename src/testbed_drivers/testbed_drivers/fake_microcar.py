@@ -8,7 +8,9 @@ cars do, so the real ``microcar`` driver runs against it:
 - STOP, or no DRIVE for ``watchdog_timeout_s`` (the firmware's own watchdog), stops it;
 - GPS fixes are counted and kept (``last_fix``), as the car's firmware would use them;
 - every car sends TELEMETRY (its simulated pose) at ``telemetry_hz``, which lets the driver
-  node publish the site's states in the mixed experiment (see README.md).
+  node publish the site's states in the mixed experiment (see README.md) and tells the driver
+  which cars are alive; a car in ``silent`` (``--silent``) sends none (a dead radio on
+  that car: it still obeys commands).
 
 ``python -m testbed_drivers.fake_microcar`` (the ``fake_microcar`` executable) prints the
 port to give the driver: a pty path (optionally also a stable symlink, ``--link``) or
@@ -18,7 +20,7 @@ port to give the driver: a pty path (optionally also a stable symlink, ``--link`
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 import os
 import selectors
@@ -63,6 +65,7 @@ class FakeFirmware:
         watchdog_timeout_s: The firmware stops a car with no DRIVE for this long, s.
         cars: The simulated cars by address.
         parser: Frame parser of the host-to-car stream (its stats count CRC errors, ...).
+        silent: Addresses of cars that send no telemetry (may change while running).
 
     """
 
@@ -71,13 +74,21 @@ class FakeFirmware:
     cars: dict[int, FakeCar]
     parser: FrameParser = field(default_factory=FrameParser)
     decode_errors: int = 0
+    silent: set[int] = field(default_factory=set)
 
     @classmethod
     def create(cls, poses: dict[int, Pose], limits: BicycleLimits | None = None,
-               watchdog_timeout_s: float = 0.5) -> FakeFirmware:
-        """Build cars at ``poses`` (address -> pose)."""
+               watchdog_timeout_s: float = 0.5,
+               silent: Iterable[int] = ()) -> FakeFirmware:
+        """Build cars at ``poses`` (address -> pose); the ``silent`` ones send no telemetry."""
+        silent = set(silent)
+        unknown = silent - set(poses)
+        if unknown:
+            raise ValueError(f'silent cars {sorted(unknown)} are not among the cars '
+                             f'{sorted(poses)}')
         return cls(limits or BicycleLimits(), watchdog_timeout_s,
-                   {address: FakeCar(address, pose) for address, pose in poses.items()})
+                   {address: FakeCar(address, pose) for address, pose in poses.items()},
+                   silent=silent)
 
     def receive(self, data: bytes, now_s: float) -> None:
         """Handle bytes from the host."""
@@ -123,12 +134,12 @@ class FakeFirmware:
             car.pose = step_bicycle(car.pose, car.speed, car.steering, limits.wheelbase_m, dt)
 
     def telemetry(self) -> bytes:
-        """Return one TELEMETRY frame per car, concatenated."""
+        """Return one TELEMETRY frame per car that is not silent, concatenated."""
         return b''.join(
             encode_frame(car.address, Telemetry(
                 car.pose.x, car.pose.y, car.pose.theta, car.speed, car.steering,
                 FLAG_WATCHDOG_STOPPED if car.watchdog_stopped else 0))
-            for car in self.cars.values())
+            for car in self.cars.values() if car.address not in self.silent)
 
 
 class FakeMicrocarServer:
@@ -298,15 +309,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--max-steering', type=float, default=0.5, help='rad')
     parser.add_argument('--watchdog', type=float, default=0.5, help='firmware watchdog, s')
     parser.add_argument('--telemetry-hz', type=float, default=10.0)
+    parser.add_argument('--silent', default='',
+                        help='cars that send no telemetry, e.g. 3 or 3,4 (a dead car radio)')
     args = parser.parse_args(argv)
-    ids = parse_ids(args.robots)
     try:
+        ids = parse_ids(args.robots)
         poses = parse_poses(args.poses, len(ids))
         limits = BicycleLimits(wheelbase_m=args.wheelbase, max_speed_mps=args.max_speed,
                                max_steering_rad=args.max_steering)
         host, _, port = args.listen.rpartition(':')
         server = FakeMicrocarServer(
-            FakeFirmware.create(dict(zip(ids, poses)), limits, args.watchdog),
+            FakeFirmware.create(dict(zip(ids, poses)), limits, args.watchdog,
+                                parse_ids(args.silent)),
             transport=args.transport, listen=(host, int(port)), link=args.link,
             telemetry_hz=args.telemetry_hz)
     except (ValueError, OSError) as error:
@@ -316,7 +330,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: done.set())
     server.start()
-    print(f'fake_microcar: cars {ids} on port {server.url}', flush=True)
+    silent = sorted(server.firmware.silent)
+    print(f'fake_microcar: cars {ids} on port {server.url}'
+          + (f' (silent, no telemetry: {silent})' if silent else ''), flush=True)
     done.wait()
     server.stop()
     return 0

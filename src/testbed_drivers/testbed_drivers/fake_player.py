@@ -6,8 +6,9 @@ with a Khepera III position2d driver would: it sends the banner, grants
 requests, answers PLAYER_PLAYER_REQ_DATA in pull mode, applies PLAYER_POSITION2D_CMD_VEL to a
 simulated differential-drive robot (wheel speeds clamped to the Khepera's limit; no watchdog:
 the last command holds until the next, the worst case the driver node's watchdog must cover),
-and pushes PLAYER_POSITION2D_DATA_STATE
-(odometry, started at the given arena pose) at ``data_hz``.
+acknowledges PLAYER_POSITION2D_REQ_RESET_ODOM / REQ_SET_ODOM and moves its odometry frame
+accordingly (other position2d requests get RESP_NACK), and pushes
+PLAYER_POSITION2D_DATA_STATE (odometry, started at the given arena pose) at ``data_hz``.
 
 ``python -m testbed_drivers.fake_player`` (the ``fake_player`` executable) starts one server
 per robot on consecutive ports and prints each robot's ``host:port``.
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
+import math
 import signal
 import socket
 import sys
@@ -27,7 +29,7 @@ from testbed_drivers import player_protocol as pp
 from testbed_drivers.fake_microcar import parse_ids, parse_poses
 from testbed_drivers.kinematics import (approach, body_to_differential, clamp_wheels,
                                         differential_to_body, DifferentialLimits, Pose,
-                                        step_unicycle)
+                                        step_unicycle, wrap_angle)
 
 
 class _Client:
@@ -48,7 +50,15 @@ class _Client:
 
 
 class FakePlayerServer:
-    """One simulated Khepera III behind a Player-protocol TCP server."""
+    """One simulated Khepera III behind a Player-protocol TCP server.
+
+    Attributes:
+        pose: The robot's true pose in the arena frame (m, m, rad).
+        wheels: Actual (left, right) wheel speeds, m/s; ``target_wheels`` the commanded ones.
+        commands: Velocity commands applied.
+        odometry_requests: Acknowledged PLAYER_POSITION2D_REQ_RESET_ODOM / REQ_SET_ODOM.
+
+    """
 
     def __init__(self, pose: Pose, limits: DifferentialLimits | None = None,
                  listen: tuple[str, int] = ('127.0.0.1', 0), index: int = 0,
@@ -62,6 +72,9 @@ class FakePlayerServer:
         self.commands = 0
         self.connections = 0
         self.nacks = 0
+        self.odometry_requests = 0
+        # The odometry frame: odometry = rotate(pose, _odom_a) + (_odom_x, _odom_y).
+        self._odom_x = self._odom_y = self._odom_a = 0.0
         self._period = 1.0 / rate_hz
         self._data_period = 1.0 / data_hz
         self._listener = socket.create_server(listen)
@@ -113,6 +126,26 @@ class FakePlayerServer:
         """Clients subscribed to the position2d device."""
         with self._lock:
             return sum(client.subscribed for client in self._clients)
+
+    def odometry(self) -> Pose:
+        """Return the pose the odometry reports: the true pose in the odometry frame."""
+        with self._lock:
+            return self._odometry()
+
+    def _odometry(self) -> Pose:
+        cos, sin = math.cos(self._odom_a), math.sin(self._odom_a)
+        pose = self.pose
+        return Pose(self._odom_x + cos * pose.x - sin * pose.y,
+                    self._odom_y + sin * pose.x + cos * pose.y,
+                    wrap_angle(pose.theta + self._odom_a))
+
+    def _set_odometry(self, x: float, y: float, yaw: float) -> None:
+        """Move the odometry frame so that the odometry reads (x, y, yaw) now (lock held)."""
+        pose = self.pose
+        self._odom_a = yaw - pose.theta
+        cos, sin = math.cos(self._odom_a), math.sin(self._odom_a)
+        self._odom_x = x - (cos * pose.x - sin * pose.y)
+        self._odom_y = y - (sin * pose.x + cos * pose.y)
 
     def _drop(self, client: _Client) -> None:
         try:
@@ -190,20 +223,41 @@ class FakePlayerServer:
                 self.target_wheels = (clamp_wheels(left, right, self.limits.max_wheel_speed_mps)
                                       if command.state else (0.0, 0.0))
                 self.commands += 1
+        elif (header.msg_type == pp.MSGTYPE_REQ and header.addr.interf == pp.POSITION2D_CODE
+              and header.addr.index == self.index and client.subscribed):
+            self._position2d_request(client, header, body)
         elif header.msg_type == pp.MSGTYPE_REQ:
             self.nacks += 1
             self._reply(client, header, pp.MSGTYPE_RESP_NACK, b'')
 
-    def _state(self) -> pp.Position2dState:
+    def _position2d_request(self, client: _Client, header: pp.Header, body: bytes) -> None:
+        if header.subtype == pp.POSITION2D_REQ_RESET_ODOM and not body:
+            pose = (0.0, 0.0, 0.0)
+        elif (header.subtype == pp.POSITION2D_REQ_SET_ODOM
+              and len(body) == pp.SET_ODOMETRY_SIZE):
+            request = pp.SetOdometryRequest.unpack(body)
+            pose = (request.x, request.y, request.yaw)
+        else:
+            # Another request, or one with the wrong body size (Player's drivers refuse it).
+            self.nacks += 1
+            self._reply(client, header, pp.MSGTYPE_RESP_NACK, b'')
+            return
+        # Under the lock that also covers computing and sending pushed data: no report in
+        # the old frame can follow the acknowledgement on the stream.
         with self._lock:
-            forward, yaw_rate = differential_to_body(*self.wheels, self.limits.axle_length_m)
-            pose = self.pose
-        return pp.Position2dState(pose.x, pose.y, pose.theta, forward, 0.0, yaw_rate, 0)
+            self._set_odometry(*pose)
+            self.odometry_requests += 1
+            self._reply(client, header, pp.MSGTYPE_RESP_ACK, b'')
 
     def _send_data(self, client: _Client) -> None:
-        client.send(pp.message(pp.Header(self._my_addr(), pp.MSGTYPE_DATA,
-                                         pp.POSITION2D_DATA_STATE, time.time()),
-                               self._state().pack()))
+        with self._lock:
+            forward, yaw_rate = differential_to_body(*self.wheels, self.limits.axle_length_m)
+            odometry = self._odometry()
+            client.send(pp.message(
+                pp.Header(self._my_addr(), pp.MSGTYPE_DATA, pp.POSITION2D_DATA_STATE,
+                          time.time()),
+                pp.Position2dState(odometry.x, odometry.y, odometry.theta, forward, 0.0,
+                                   yaw_rate, 0).pack()))
 
     def _sim_loop(self) -> None:
         last = time.monotonic()

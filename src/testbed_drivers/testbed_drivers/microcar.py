@@ -7,6 +7,10 @@ telemetry frames (resynchronising after garbage, counting CRC errors, dropping f
 unfinished by a quiet gap) and reopens the port when it drops. Writes come from the caller's
 thread: all cars' frames of one command go out in a single write.
 
+Liveness: the radio is shared, so an open port says nothing about one car. A car is
+connected only while its last TELEMETRY frame is at most ``telemetry_timeout_s`` old; a
+silent car's link error names it and how long it has been silent.
+
 No ROS here; the driver node calls it.
 """
 
@@ -57,6 +61,9 @@ class MicrocarDriver:
         self._feedback: dict[int, Feedback] = {}
         self._feedback_lock = threading.Lock()
         self._error = 'not opened yet'
+        # Monotonic arrival time of each car's last telemetry, and of the last port opening.
+        self._heard: dict[int, float] = {}
+        self._opened_s = -math.inf
         self.counters = {'opens': 0, 'link_losses': 0, 'write_errors': 0, 'frames_sent': 0,
                          'bytes_sent': 0, 'decode_errors': 0, 'foreign_frames': 0}
 
@@ -126,6 +133,7 @@ class MicrocarDriver:
                     self._error = f'cannot open radio {self._config.port}: {error}'
                     self._stop.wait(self._config.reconnect_period_s)
                     continue
+                self._opened_s = time.monotonic()
                 with self._port_lock:
                     self._port = port
                 self._parser = FrameParser(stats=self._parser.stats)
@@ -158,6 +166,7 @@ class MicrocarDriver:
             report = Feedback(message.x_m, message.y_m, message.theta_rad,
                               message.speed_mps * math.cos(message.theta_rad),
                               message.speed_mps * math.sin(message.theta_rad), now)
+            self._heard[frame.address] = now
             with self._feedback_lock:
                 self._feedback[frame.address] = report
 
@@ -203,10 +212,34 @@ class MicrocarDriver:
         if frames:
             self._write(b''.join(frames), len(frames))
 
+    @property
+    def port_open(self) -> bool:
+        """Whether the shared radio port is open (says nothing about any one car)."""
+        return self._port is not None
+
     def link(self, robot_id: int) -> LinkState:
-        """Report the shared radio link: every car is connected while the port is open."""
-        return LinkState(connected=self._port is not None and robot_id in self._robot_ids,
-                         error=self._error)
+        """Report a car: connected while the port is open and its telemetry is fresh.
+
+        The error names a silent car and for how long it has been silent (since its last
+        telemetry, or since the port opened if it never answered), followed by the radio's
+        own last problem, if any.
+        """
+        if robot_id not in self._robot_ids:
+            return LinkState(False, f'car {robot_id} is not served by this radio')
+        if self._port is None:
+            return LinkState(False, self._error)
+        timeout_s = self._config.telemetry_timeout_s
+        heard_s = self._heard.get(robot_id)
+        now_s = time.monotonic()
+        if heard_s is not None and now_s - heard_s <= timeout_s:
+            return LinkState(True, self._error)
+        if heard_s is None:
+            silence = (f'car {robot_id} silent: no telemetry in the '
+                       f'{now_s - self._opened_s:.1f} s since the radio opened')
+        else:
+            silence = (f'car {robot_id} silent for {now_s - heard_s:.1f} s (no telemetry '
+                       f'within telemetry_timeout_s = {timeout_s:g} s)')
+        return LinkState(False, '; '.join(text for text in (silence, self._error) if text))
 
     def feedback(self) -> Mapping[int, Feedback]:
         """Return each car's latest telemetry (arena frame for the fake firmware)."""

@@ -25,6 +25,11 @@ Implemented messages:
   = pose2d vel {double px m/s, py m/s, pa rad/s}, uint8 state (motors on).
 - ``PLAYER_POSITION2D_DATA_STATE`` (DATA 1, subtype 1): ``player_position2d_data_t`` =
   pose2d pos (odometry, m, m, rad), pose2d vel (robot frame, m/s, m/s, rad/s), uint8 stall.
+- ``PLAYER_POSITION2D_REQ_SET_ODOM`` (interf 4, REQ 3, subtype 5):
+  ``player_position2d_set_odom_req_t`` = pose2d pose {double px m, py m, pa rad} (24 bytes);
+  null response (an ACK with an empty body).
+- ``PLAYER_POSITION2D_REQ_RESET_ODOM`` (interf 4, REQ 3, subtype 6): no body (``NULL`` in
+  ``004_position2d.def``): odometry to (0, 0, 0); null response.
 """
 
 from __future__ import annotations
@@ -64,6 +69,8 @@ DATAMODE_PULL = 2
 
 POSITION2D_CMD_VEL = 1
 POSITION2D_DATA_STATE = 1
+POSITION2D_REQ_SET_ODOM = 5
+POSITION2D_REQ_RESET_ODOM = 6
 
 _HEADER = struct.Struct('>IIIIIIdII')
 _DEVADDR = struct.Struct('>IIII')
@@ -71,6 +78,13 @@ _UINT = struct.Struct('>I')
 _CMD_VEL = struct.Struct('>dddI')
 _DATA_STATE = struct.Struct('>ddddddI')
 _CMD_VEL_MESSAGE = struct.Struct('>IIIIIIdIIdddI')
+# A velocity message in two parts: what is fixed for a device (address, type, subtype), and
+# what changes with every command (timestamp, seq, size, velocity, state), packed in place.
+_CMD_VEL_FIXED = struct.Struct('>IIIIII')
+_CMD_VEL_CHANGING = struct.Struct('>dIIdddI')
+VELOCITY_MESSAGE_SIZE = _CMD_VEL_MESSAGE.size
+_POSE2D = struct.Struct('>ddd')
+SET_ODOMETRY_SIZE = _POSE2D.size
 
 
 class PlayerProtocolError(ValueError):
@@ -227,6 +241,51 @@ def velocity_message(addr: DevAddr, timestamp: float, seq: int, vx: float, vy: f
     return _CMD_VEL_MESSAGE.pack(addr.host, addr.robot, addr.interf, addr.index, MSGTYPE_CMD,
                                  POSITION2D_CMD_VEL, timestamp, seq, _CMD_VEL.size, vx, vy, va,
                                  state)
+
+
+class VelocityMessageBuffer:
+    """One device's PLAYER_POSITION2D_CMD_VEL message, rewritten in place for each command.
+
+    The device address, type and subtype are packed once; ``fill`` packs the rest into the
+    same 68-byte buffer, so a command allocates nothing. The bytes are those of
+    ``velocity_message``. Not thread-safe: the caller serialises ``fill`` and the write.
+    """
+
+    __slots__ = ('buffer',)
+
+    def __init__(self, addr: DevAddr) -> None:
+        """Prepare the buffer for the device at ``addr``."""
+        self.buffer = bytearray(VELOCITY_MESSAGE_SIZE)
+        _CMD_VEL_FIXED.pack_into(self.buffer, 0, addr.host, addr.robot, addr.interf,
+                                 addr.index, MSGTYPE_CMD, POSITION2D_CMD_VEL)
+
+    def fill(self, timestamp: float, seq: int, vx: float, vy: float, va: float,
+             state: int = 1) -> bytearray:
+        """Write timestamp (s), seq and velocity (m/s, m/s, rad/s); return the buffer."""
+        _CMD_VEL_CHANGING.pack_into(self.buffer, _CMD_VEL_FIXED.size, timestamp, seq,
+                                    _CMD_VEL.size, vx, vy, va, state)
+        return self.buffer
+
+
+@dataclass(frozen=True)
+class SetOdometryRequest:
+    """``player_position2d_set_odom_req_t``: the odometric pose to adopt (m, m, rad)."""
+
+    x: float
+    y: float
+    yaw: float
+
+    def pack(self) -> bytes:
+        """XDR-encode (24 bytes: pose2d)."""
+        return _POSE2D.pack(self.x, self.y, self.yaw)
+
+    @classmethod
+    def unpack(cls, data: bytes) -> SetOdometryRequest:
+        """Decode a set-odometry request."""
+        if len(data) < _POSE2D.size:
+            raise PlayerProtocolError(
+                f'position2d set-odometry request needs {_POSE2D.size} bytes, got {len(data)}')
+        return cls(*_POSE2D.unpack_from(data))
 
 
 @dataclass(frozen=True)

@@ -41,8 +41,14 @@ class DriverConfig:
         tracking: Heading gain and reverse policy of the command conversion.
         reconnect_period_s: Pause between attempts to reopen a lost link, s.
         connect_timeout_s: Bound on one connection attempt or blocking write, s.
-        initial_poses: Start pose (x m, y m, theta rad) of each robot of the fake driver,
-            same order as ``robot_ids``; empty: a row along x, 0.3 m apart.
+        initial_poses: Start pose (x m, y m, theta rad) of each robot, same order as
+            ``robot_ids``: where the fake driver places its robots (empty: a row along x,
+            0.3 m apart), and what the khepera3 driver sets each odometry to on connecting
+            (empty: reset to zero), with ``reset_odometry_on_connect``.
+        reset_odometry_on_connect: khepera3: on the first subscription to each robot, set
+            its odometry to its ``initial_poses`` entry, or reset it to (0, 0, 0).
+        telemetry_timeout_s: microcar: a car is connected only while its last telemetry
+            frame is at most this old, s.
 
     """
 
@@ -57,6 +63,8 @@ class DriverConfig:
     reconnect_period_s: float = 0.5
     connect_timeout_s: float = 1.0
     initial_poses: tuple[tuple[float, float, float], ...] = ()
+    reset_odometry_on_connect: bool = True
+    telemetry_timeout_s: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -129,6 +137,17 @@ class RobotDriver(Protocol):
 
     def diagnostics(self) -> Mapping[str, int]:
         """Return the driver's counters (frames, CRC errors, reconnects, ...)."""
+
+
+@runtime_checkable
+class OdometryReset(Protocol):
+    """What a driver whose robots keep odometry offers besides ``RobotDriver``."""
+
+    def reset_odometry(self) -> Mapping[int, str]:
+        """Reset every robot's odometry to (0, 0, 0); return robot id -> '' or the problem.
+
+        May block up to ``connect_timeout_s`` waiting for the robots' replies.
+        """
 
 
 DriverFactory = Callable[[DriverConfig], RobotDriver]
