@@ -107,7 +107,8 @@ class BridgeNode(Node):
                           for peer in self._engine.peer_names}
         except OSError as error:
             raise BridgeError(f'parameter log_dir {log_dir!r}: {error}') from None
-        self._logs_lock = threading.Lock()  # Rows come from the link thread, flushes not.
+        # Reader threads publish and log received matrices; the timers flush the logs.
+        self._republish_lock = threading.Lock()
         self._rejected_local = 0
         self._missed_local = 0
         self._last_local_seq: int | None = None
@@ -252,17 +253,20 @@ class BridgeNode(Node):
             self._engine.submit_serialized(data, layout, source_ns)
 
     def _republish_received(self) -> None:
-        # Called on the link thread after each received matrix.
-        for item in self._engine.inbound.drain():
-            self._republish(item)
+        # Called on a link's reader thread after each received matrix. One lock around the
+        # drain and the publications: with several peers, a reader must not publish an
+        # older matrix of another peer after that peer's newer one.
+        with self._republish_lock:
+            for item in self._engine.inbound.drain():
+                self._republish(item)
 
     def _flush_logs(self) -> None:
-        with self._logs_lock:
+        with self._republish_lock:
             for log in self._logs.values():
                 log.flush()
 
     def _close_logs(self) -> None:
-        with self._logs_lock:
+        with self._republish_lock:
             for log in self._logs.values():
                 log.close()
 
@@ -271,16 +275,12 @@ class BridgeNode(Node):
         # Move the measurement stamp into the local clock: peer stamp minus offset.
         self._remote_pub.publish(cdr.restamp(item.payload, item.layout.stamp_ns - offset_ns))
         publish_ns = time.time_ns()
-        log = self._logs.get(item.peer)
-        if log is None:
-            return
-        with self._logs_lock:
-            log.write(DelayRecord(
-                seq=item.link_seq, send_ns=item.send_ns, recv_ns=item.recv_ns,
-                stamp_ns=item.layout.stamp_ns, delay_s=item.delay_s,
-                publish_delay_s=(publish_ns - (item.source_ns - offset_ns)) * 1e-9,
-                rtt_s=item.rtt_s, clock_offset_s=item.clock_offset_s,
-                connected_epoch=item.connected_epoch))
+        self._logs[item.peer].write(DelayRecord(
+            seq=item.link_seq, send_ns=item.send_ns, recv_ns=item.recv_ns,
+            stamp_ns=item.layout.stamp_ns, delay_s=item.delay_s,
+            publish_delay_s=(publish_ns - (item.source_ns - offset_ns)) * 1e-9,
+            rtt_s=item.rtt_s, clock_offset_s=item.clock_offset_s,
+            connected_epoch=item.connected_epoch))
 
     def _check_local_publishers(self) -> None:
         # One site, one source of states (tracker or fleet_sim): two mean another graph on

@@ -31,7 +31,7 @@ import socket
 import ssl
 import threading
 import time
-from typing import Any
+from typing import Any, NoReturn
 
 from swarm_bridge import protocol
 from swarm_bridge.accounting import (AccountingError, ClockOffsetEstimator, DelaySummary,
@@ -425,22 +425,17 @@ class _Connection:
                                        name=f'swarm_bridge_link_{self.peer.name}')
         housekeeper.start()
         try:
-            self._read_loop()
-        except (LinkClosed, OSError) as error:
-            if self.closed_reason:
+            self._read_loop()  # Returns only by raising.
+        except (LinkClosed, OSError, protocol.ProtocolError) as error:
+            if self.closed_reason:  # Ended on purpose (dead path, replaced, stopping).
                 return self.closed_reason
             if isinstance(error, LinkClosed):
                 return str(error)
-            raise
-        except protocol.ProtocolError:
-            if self.closed_reason:
-                return self.closed_reason
             raise
         finally:
             self._closed.set()
             self._wake.set()
             housekeeper.join()
-        return self.closed_reason or 'closed'
 
     def close(self, reason: str) -> None:
         """End the link from outside (replaced by a newer connection, engine stopping)."""
@@ -478,7 +473,7 @@ class _Connection:
         if backlog:
             self._wake.set()
 
-    def _read_loop(self) -> None:
+    def _read_loop(self) -> NoReturn:
         engine, channel = self.engine, self.channel
         while True:
             frame, recv_ns = channel.read_frame()
