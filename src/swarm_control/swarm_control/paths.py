@@ -49,6 +49,15 @@ def _positive(name: str, value: float) -> float:
     return float(value)
 
 
+def _check_loop(path: CirclePath | FigureEightPath) -> None:
+    """Validate (and store as an array) the centre, radius, speed and phase of a closed path."""
+    object.__setattr__(path, 'center', _finite_point('center', path.center))
+    _positive('radius', path.radius)
+    _positive('speed', path.speed)
+    if not math.isfinite(path.phase):
+        raise PathError(f'phase must be finite, got {path.phase}')
+
+
 @dataclass(frozen=True)
 class CirclePath:
     """Constant-speed circle (the paper's leader path).
@@ -70,11 +79,7 @@ class CirclePath:
 
     def __post_init__(self) -> None:
         """Validate the parameters; raise PathError naming the bad one."""
-        object.__setattr__(self, 'center', _finite_point('center', self.center))
-        _positive('radius', self.radius)
-        _positive('speed', self.speed)
-        if not math.isfinite(self.phase):
-            raise PathError(f'phase must be finite, got {self.phase}')
+        _check_loop(self)
 
     @property
     def angular_rate(self) -> float:
@@ -120,11 +125,7 @@ class FigureEightPath:
 
     def __post_init__(self) -> None:
         """Validate the parameters and compute the parameter rate from the arc length."""
-        object.__setattr__(self, 'center', _finite_point('center', self.center))
-        _positive('radius', self.radius)
-        _positive('speed', self.speed)
-        if not math.isfinite(self.phase):
-            raise PathError(f'phase must be finite, got {self.phase}')
+        _check_loop(self)
         s = np.linspace(0.0, 2.0 * math.pi, 4001)
         arc = np.hypot(np.cos(s), np.cos(2.0 * s)) * self.radius
         perimeter = float(np.sum((arc[1:] + arc[:-1]) / 2.0 * np.diff(s)))
