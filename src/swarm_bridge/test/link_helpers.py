@@ -37,12 +37,13 @@ class Collector:
 
 
 @contextlib.contextmanager
-def engine(site: str, peers: list[str], tls, listen: bool = False,
+def engine(site: str, peers: list[str], tls, listen: bool = False, port: int = 0,
            clock_ns: Callable[[], int] = time.time_ns, **overrides) -> Iterator[
                tuple[LinkEngine, Collector]]:
+    """Start a link engine with a Collector; it listens on ``port`` (0: any) if ``listen``."""
     settings = {**FAST, **overrides}
     config = LinkConfig(site=site, peers=tuple(PeerSpec.parse(p) for p in peers), tls=tls,
-                        listen_host='127.0.0.1', listen_port=0 if listen else None,
+                        listen_host='127.0.0.1', listen_port=port if listen else None,
                         **settings)
     collector = Collector()
     link = LinkEngine(config, on_receive=collector, clock_ns=clock_ns)

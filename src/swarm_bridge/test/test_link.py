@@ -10,7 +10,7 @@ import threading
 import time
 
 from conftest import make_states
-from link_helpers import Collector, connected, engine, FAST, snap, wait_for
+from link_helpers import connected, engine, snap, wait_for
 import numpy as np
 import pytest
 from swarm_bridge import protocol
@@ -192,19 +192,11 @@ def test_reconnects_after_the_server_restarts(certs):
             wait_for(lambda: not connected(client, 'uc'), 5, 'link seen down')
             for seq in range(1, 4):  # Queued while down, delivered after.
                 client.submit(make_states('ucla', seq), time.time_ns())
-            config = LinkConfig(site='uc', peers=(PeerSpec('ucla'),), tls=certs['uc'],
-                                listen_host='127.0.0.1', listen_port=port, **FAST)
-            collector = Collector()
-            restarted = LinkEngine(config, on_receive=collector)
-            collector.engine = restarted
-            restarted.start()
-            try:
+            with engine('uc', ['ucla'], certs['uc'], listen=True, port=port) as (_, collector):
                 wait_for(lambda: len(collector.items) >= 3, 5, 'matrices after reconnect')
                 assert snap(client, 'uc').connects == 2
                 assert [item.link_seq for item in collector.items] == [1, 2, 3]
                 assert [item.states.seq for item in collector.items] == [1, 2, 3]
-            finally:
-                restarted.stop()
 
 
 def test_overflow_drops_oldest_and_shows_as_loss(certs):
@@ -218,19 +210,11 @@ def test_overflow_drops_oldest_and_shows_as_loss(certs):
             for seq in range(12):
                 client.submit(make_states('ucla', seq), time.time_ns())
             assert snap(client, 'uc').dropped_overflow == 7
-            config = LinkConfig(site='uc', peers=(PeerSpec('ucla'),), tls=certs['uc'],
-                                listen_host='127.0.0.1', listen_port=port, **FAST)
-            collector = Collector()
-            restarted = LinkEngine(config, on_receive=collector)
-            collector.engine = restarted
-            restarted.start()
-            try:
+            with engine('uc', ['ucla'], certs['uc'], listen=True, port=port) as (_, collector):
                 wait_for(lambda: len(collector.items) == 5, 5, 'the newest five')
                 assert [item.states.seq for item in collector.items] == [7, 8, 9, 10, 11]
                 client.submit(make_states('ucla', 12), time.time_ns())
                 wait_for(lambda: len(collector.items) == 6, 5, 'one more')
-            finally:
-                restarted.stop()
 
 
 @pytest.mark.parametrize('peers, listen, expected', [
