@@ -2,7 +2,7 @@
 
 Run from the repository root with the environment sourced (root needed for the emulated path):
 
-    python bench/bench_bridge_latency.py [--seconds 10] [--domain-base 44]
+    python bench/bench_bridge_latency.py [--seconds 10] [--domain-base 44] [--parts 1,2,3]
 
 Prints, in one run:
 1. Loopback, 50 Hz, 2 x 10 robots (both sites publishing), two bridge processes over TLS:
@@ -12,7 +12,10 @@ Prints, in one run:
    frame measured in the same run; the difference, the bridge's added latency (the issue's
    target). Then, for the whole picture, local publish to a remote subscriber's callback (one
    more DDS hop, the one every remote subscriber pays). Zenoh (peer mode, TCP on loopback)
-   carrying the same CDR payload between two processes, 50 Hz.
+   carrying the same CDR payload between two processes, 50 Hz. Four runs: the sites'
+   clocks independent (as two labs' are; the phases sweep every offset) or in phase (the
+   worst case), each with the host's idle states as they are and with the bridges holding
+   `cpu_wakeup_latency_us: 0` (root only). A summary against the targets ends the part.
 2. Sustained rate: offered rates through the full ROS path, and the link engine alone.
 3. Namespaces joined by the TUN relay at 30 ms one-way (+-2 ms), then with 1 % loss too: the
    median / p99 delay and the states lost, from the bridges' CSV logs.
@@ -21,6 +24,7 @@ Prints, in one run:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import pathlib
 import re
@@ -44,6 +48,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 from swarm_bridge import protocol  # noqa: E402
 from swarm_bridge.certs import make_certs  # noqa: E402
+from swarm_bridge.cpu_latency import CpuLatencyRequest  # noqa: E402
 from swarm_bridge.impair import Impairment  # noqa: E402
 from swarm_bridge.link import LinkConfig, LinkEngine, PeerSpec  # noqa: E402
 from swarm_msgs.msg import StateMatrix  # noqa: E402
@@ -112,7 +117,8 @@ def raw_tcp_one_way(frame: bytes, count: int = 2000) -> list[float]:
 class LoopbackBridges:
     """Two bridge processes (ucla client, uc server) on loopback with TLS, own domains."""
 
-    def __init__(self, workdir: pathlib.Path, domains: tuple[int, int]) -> None:
+    def __init__(self, workdir: pathlib.Path, domains: tuple[int, int],
+                 cpu_wakeup_latency_us: int = -1) -> None:
         """Write certificates and parameter files, start both bridges."""
         files = make_certs(workdir / 'certs', ['ucla', 'uc'])
         port = free_port()
@@ -127,7 +133,8 @@ class LoopbackBridges:
                 f'    listen_host: 127.0.0.1\n    listen_port: {port}\n'
                 f'    tls:\n      ca: {files[site].ca}\n      cert: {files[site].cert}\n'
                 f'      key: {files[site].key}\n    log_dir: {workdir / ("logs_" + site)}\n'
-                '    send_queue_size: 1000\n    receive_queue_size: 1000\n')
+                '    send_queue_size: 1000\n    receive_queue_size: 1000\n'
+                f'    cpu_wakeup_latency_us: {cpu_wakeup_latency_us}\n')
             env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
                        PYTHONPATH=f'{PACKAGE}:{os.environ.get("PYTHONPATH", "")}')
             self.processes.append(subprocess.Popen(
@@ -387,12 +394,116 @@ def bench_emulated(seconds: float, domains: tuple[int, int]) -> None:
             sites.stop()
 
 
+HOSTS = {-1: 'host idle states as they are', 0: 'bridges hold cpu_wakeup_latency_us 0'}
+
+
+def publish_clocks(sites: Sites, phasing: str, seconds: float) -> None:
+    """Publish both sites' matrices at 50 Hz for ``seconds``.
+
+    ``in phase``: both in the same instant, every period (the worst case: every matrix
+    reaches a bridge while it sends its own). ``independent``: each site on its own clock, as
+    two labs' trackers are; uc's period is longer by 1/N of a period (N matrices in the run),
+    so that the two phases sweep every offset once, collisions included.
+    """
+    if phasing == 'in phase':
+        run_paced(lambda: (sites.publish('ucla'), sites.publish('uc')), 50.0, seconds)
+        return
+    count = 50.0 * seconds
+    threads = [threading.Thread(target=run_paced, args=(
+        lambda site=site: sites.publish(site), rate, seconds))
+        for site, rate in (('ucla', 50.0), ('uc', 50.0 * count / (count + 1)))]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+
+
+def bench_loopback(workdir: pathlib.Path, domains: tuple[int, int], seconds: float,
+                   phasing: str, latency_us: int,
+                   raw_p50: float) -> dict[str, tuple[float, float]]:
+    """Two bridges on loopback; print the delays; return the added p50, p99 per direction."""
+    from swarm_bridge.accounting import read_csv_log
+    bridges = LoopbackBridges(workdir, domains, latency_us)
+    sites = Sites(domains)
+    added = {}
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not (
+                sites.sides['ucla']['received'] and sites.sides['uc']['received']):
+            sites.publish('ucla')
+            sites.publish('uc')
+            time.sleep(0.05)
+        sites.reset()
+        window_start_ns = time.time_ns()
+        publish_clocks(sites, phasing, seconds)
+        window_end_ns = time.time_ns()
+        time.sleep(1.5)  # The bridges flush their CSV logs once a second.
+        for site, peer in (('uc', 'ucla'), ('ucla', 'uc')):
+            rows = [r for r in read_csv_log(workdir / f'logs_{site}' /
+                                            f'link_{site}_from_{peer}.csv')
+                    if window_start_ns <= r.recv_ns < window_end_ns]
+            publish_to_publish = [r.publish_delay_s for r in rows]
+            extra = [value - raw_p50 for value in publish_to_publish]
+            print(f'  bridge {peer}->{site}, local publish to remote publish : '
+                  f'{percentiles(publish_to_publish)}')
+            print(f'  bridge {peer}->{site}, ADDED (minus raw TCP p50)        : '
+                  f'{percentiles(extra)}')
+            print(f'  bridge {peer}->{site}, link alone (send -> recv)         : '
+                  f'{percentiles([(r.recv_ns - r.send_ns) * 1e-9 for r in rows])}')
+            print(f'  bridge {peer}->{site}, to a remote subscriber (+1 hop)   : '
+                  f'{percentiles(sites.sides[site]["latency"])}')
+            if extra:
+                p50, p99 = np.percentile(extra, [50, 99])
+                added[f'{peer}->{site}'] = (float(p50), float(p99))
+        lost = sum(len(side['sent']) for side in sites.sides.values())
+        print(f'  states published but never received: {lost}')
+    finally:
+        sites.shutdown()
+        bridges.stop()
+    return added
+
+
+def bench_part_loopback(seconds: float, domains: tuple[int, int], payload: bytes,
+                        frame: bytes) -> None:
+    """Part 1: both phasings, with and without the CPU wake-up latency request."""
+    print('\n1. loopback, 50 Hz, 2 x 10 robots')
+    raw = raw_tcp_one_way(frame)
+    raw_p50 = float(np.median(raw))
+    print(f'  raw TCP one-way (the network alone)        : {percentiles(raw)}')
+    settings = [(phasing, latency_us) for latency_us in (-1, 0)
+                for phasing in ('independent', 'in phase')]
+    if os.geteuid() != 0:
+        print('  (not root: no runs with the CPU wake-up latency request)')
+        settings = [setting for setting in settings if setting[1] < 0]
+    added = {}
+    for phasing, latency_us in settings:
+        print(f'\n  {phasing} clocks, {HOSTS[latency_us]}:')
+        with tempfile.TemporaryDirectory() as workdir:
+            added[phasing, latency_us] = bench_loopback(
+                pathlib.Path(workdir), domains, seconds, phasing, latency_us, raw_p50)
+        if phasing == 'independent':
+            with contextlib.ExitStack() as stack:
+                if latency_us >= 0:
+                    stack.enter_context(CpuLatencyRequest(latency_us))
+                print(f'  zenoh peer, same payload, one way          : '
+                      f'{percentiles(bench_zenoh(payload, seconds))}')
+    print('\n  ADDED latency (local publish to remote publish minus raw TCP), targets p50 <= 1 '
+          'ms, p99 <= 3 ms:')
+    for (phasing, latency_us), figures in added.items():
+        for direction, (p50, p99) in figures.items():
+            verdict = 'met' if p50 <= 1e-3 and p99 <= 3e-3 else 'NOT met'
+            print(f'    {phasing:11s} {HOSTS[latency_us]:32s} {direction:9s} p50 '
+                  f'{p50 * 1000:6.3f} ms  p99 {p99 * 1000:6.3f} ms  {verdict}')
+
+
 def main() -> None:
     """Run every part and print the figures."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--seconds', type=float, default=10.0)
     parser.add_argument('--domain-base', type=int, default=44)
+    parser.add_argument('--parts', default='1,2,3', help='which parts to run, e.g. 1 or 1,3')
     args = parser.parse_args()
+    parts = set(args.parts.split(','))
     domains = (args.domain_base, args.domain_base + 1)
     payload = serialize_message(fill_msg(states('ucla', 0), StateMatrix()))
     frame = protocol.encode_state(0, 0, 0, serialize_message(fill_msg(states('ucla', 0),
@@ -400,64 +511,20 @@ def main() -> None:
     print(f'payload: StateMatrix of {ROBOTS} robots, CDR {len(payload)} B, bridge frame '
           f'{len(frame)} B')
 
-    print('\n1. loopback, 50 Hz, 2 x 10 robots')
-    raw = raw_tcp_one_way(frame)
-    raw_p50 = float(np.median(raw))
-    print(f'  raw TCP one-way (the network alone)        : {percentiles(raw)}')
-    with tempfile.TemporaryDirectory() as workdir:
-        bridges = LoopbackBridges(pathlib.Path(workdir), domains)
-        sites = Sites(domains)
-        try:
-            deadline = time.monotonic() + 30
-            while time.monotonic() < deadline and not (
-                    sites.sides['ucla']['received'] and sites.sides['uc']['received']):
-                sites.publish('ucla')
-                sites.publish('uc')
-                time.sleep(0.05)
-            sites.reset()
+    if '1' in parts:
+        bench_part_loopback(args.seconds, domains, payload, frame)
+    if '2' in parts:
+        print('\n2. sustained rate, ucla -> uc: a publishing process -> DDS -> bridge -> TLS -> '
+              'bridge -> DDS (CSV rows = matrices republished)')
+        for rate in (500.0, 1000.0, 2000.0, 3000.0):
+            with tempfile.TemporaryDirectory() as workdir:
+                bench_rate(pathlib.Path(workdir), domains, rate, 3.0)
+        for rate in (2000.0, 5000.0, 10000.0):
+            bench_engine_rate(3.0, rate)
+    if '3' in parts:
+        print('\n3. emulated internet path between two network namespaces (TUN relay)')
+        bench_emulated(args.seconds, (args.domain_base + 2, args.domain_base + 3))
 
-            def both() -> None:
-                sites.publish('ucla')
-                sites.publish('uc')
-
-            window_start_ns = time.time_ns()
-            run_paced(both, 50.0, args.seconds)
-            window_end_ns = time.time_ns()
-            time.sleep(1.5)  # The bridges flush their CSV logs once a second.
-            from swarm_bridge.accounting import read_csv_log
-            for site, peer in (('uc', 'ucla'), ('ucla', 'uc')):
-                rows = [r for r in read_csv_log(pathlib.Path(workdir) / f'logs_{site}' /
-                                                f'link_{site}_from_{peer}.csv')
-                        if window_start_ns <= r.recv_ns < window_end_ns]
-                publish_to_publish = [r.publish_delay_s for r in rows]
-                print(f'  bridge {peer}->{site}, local publish to remote publish : '
-                      f'{percentiles(publish_to_publish)}')
-                print(f'  bridge {peer}->{site}, ADDED (minus raw TCP p50)        : '
-                      f'{percentiles([value - raw_p50 for value in publish_to_publish])}')
-                print(f'  bridge {peer}->{site}, link alone (send -> recv)         : '
-                      f'{percentiles([(r.recv_ns - r.send_ns) * 1e-9 for r in rows])}')
-                print(f'  bridge {peer}->{site}, to a remote subscriber (+1 hop)   : '
-                      f'{percentiles(sites.sides[site]["latency"])}')
-            lost = sum(len(side['sent']) for side in sites.sides.values())
-            print(f'  states published but never received: {lost}')
-            zenoh_latency = bench_zenoh(payload, args.seconds)
-            print(f'  zenoh peer, same payload, one way          : '
-                  f'{percentiles(zenoh_latency)}')
-
-        finally:
-            sites.shutdown()
-            bridges.stop()
-
-    print('\n2. sustained rate, ucla -> uc: a publishing process -> DDS -> bridge -> TLS -> '
-          'bridge -> DDS (CSV rows = matrices republished)')
-    for rate in (500.0, 1000.0, 2000.0, 3000.0):
-        with tempfile.TemporaryDirectory() as workdir:
-            bench_rate(pathlib.Path(workdir), domains, rate, 3.0)
-    for rate in (2000.0, 5000.0, 10000.0):
-        bench_engine_rate(3.0, rate)
-
-    print('\n3. emulated internet path between two network namespaces (TUN relay)')
-    bench_emulated(args.seconds, (args.domain_base + 2, args.domain_base + 3))
 
 
 if __name__ == '__main__':

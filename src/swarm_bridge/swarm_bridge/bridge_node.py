@@ -1,11 +1,13 @@
 """ROS 2 node ``bridge``: this site's ``states`` to every peer site, theirs to ``remote/states``.
 
-The network runs on the link engine's own thread (swarm_bridge.link); this node converts
+The network runs on the link engine's threads (swarm_bridge.link). This node converts
 messages, owns parameters, timers and QoS, and never blocks on the network: matrices go into
-bounded drop-oldest queues. Received matrices are republished, and logged to CSV, on the link
-thread as they are read (rclpy publishers may be used from any thread): each hand-off to
-another thread costs a wake-up, 0.1-0.3 ms on an idle machine, and going through the
-executor would add its wait-set work too.
+bounded drop-oldest queues. No matrix crosses a thread inside the bridge: each hand-off costs
+a wake-up, 0.1-0.3 ms on an idle machine. Local matrices are taken on an intake thread that
+waits on the subscription alone (swarm_bridge.intake), which spares them the executor's
+wait-set work; that thread writes them to the peers' sockets. Received matrices are
+republished and logged to CSV on the link's reader thread as they are read (rclpy
+publishers may be used from any thread).
 
 Matrices stay serialized (CDR) from the local subscription to the remote publisher: they are
 validated with ``swarm_msgs_py.cdr.check`` on both sides, never converted to Python
@@ -30,6 +32,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from swarm_bridge.accounting import DelayRecord, LinkCsvLog
 from swarm_bridge.certs import CertificateError, TlsFiles
+from swarm_bridge.cpu_latency import CpuLatencyError, CpuLatencyRequest
+from swarm_bridge.intake import RawSubscriptionThread
 from swarm_bridge.link import LinkConfig, LinkEngine, LinkError, parse_peers, Received
 from swarm_msgs.msg import LinkStats, StateMatrix
 from swarm_msgs_py import cdr
@@ -112,7 +116,9 @@ class BridgeNode(Node):
         self._rejected_local = 0
         self._missed_local = 0
         self._last_local_seq: int | None = None
+        # With send_rate_hz > 0: the newest local matrix, from the intake thread to the timer.
         self._latest: tuple[bytes, cdr.Layout, int] | None = None
+        self._latest_lock = threading.Lock()
         self._handler = _RosLogHandler(self)
         link_logger = logging.getLogger('swarm_bridge.link')
         link_logger.addHandler(self._handler)
@@ -120,18 +126,22 @@ class BridgeNode(Node):
 
         self._remote_pub = self.create_publisher(StateMatrix, 'remote/states', STATE_QOS)
         self._stats_pub = self.create_publisher(LinkStats, 'bridge/link_stats', STATUS_QOS)
-        self._local_sub = self.create_subscription(StateMatrix, 'states',
-                                                   self._on_local_states, STATE_QOS, raw=True)
+        self._intake = RawSubscriptionThread(self, StateMatrix, 'states', STATE_QOS,
+                                             self._on_local_states, 'bridge-intake')
+        self._local_sub = self._intake.subscription
         self.local_publishers: list[str] = []
         self._send_timer = None
         self._set_send_rate(get('send_rate_hz').value)
         self.create_timer(get('stats_period_s').value, self._publish_stats)
         self.create_timer(1.0, self._flush_logs)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._cpu_latency = self._request_cpu_latency(get('cpu_wakeup_latency_us').value)
         try:
             self._engine.start()
         except LinkError as error:
             self._close_logs()
+            if self._cpu_latency is not None:
+                self._cpu_latency.release()
             raise BridgeError(str(error)) from None
         listening = (f' listening on port {self._engine.bound_port}'
                      if self._engine.bound_port is not None else '')
@@ -143,6 +153,11 @@ class BridgeNode(Node):
     def engine(self) -> LinkEngine:
         """Link engine of this bridge: tests read its bound port and counters."""
         return self._engine
+
+    @property
+    def cpu_latency(self) -> CpuLatencyRequest | None:
+        """The PM QoS request held (cpu_wakeup_latency_us), None if none."""
+        return self._cpu_latency
 
     def _declare_parameters(self) -> None:
         ro = True
@@ -180,6 +195,10 @@ class BridgeNode(Node):
             ('log_dir', '~/.ros/swarm_bridge', 'directory of the per-link CSV delay logs', {}),
             ('stats_period_s', 1.0, 'period of bridge/link_stats, s',
              {'floating_point_range': _float_range(0.05, 60.0)}),
+            ('cpu_wakeup_latency_us', -1, '-1 = leave the host as it is; >= 0 = hold a Linux '
+             'PM QoS request (/dev/cpu_dma_latency, needs root) that keeps idle CPUs able to '
+             'wake within this many us while the bridge runs (0 = they poll: lowest latency, '
+             'most power), us', {'integer_range': _int_range(-1, 2_000_000_000)}),
         ]
         for name, default, description, ranges in specs:
             self.declare_parameter(name, default, ParameterDescriptor(
@@ -187,6 +206,20 @@ class BridgeNode(Node):
         self.declare_parameter('send_rate_hz', 0.0, ParameterDescriptor(
             description='0 = send every matrix as published; > 0 = send the latest at this '
             'rate, Hz (live)', floating_point_range=_float_range(0.0, 1000.0)))
+
+    def _request_cpu_latency(self, latency_us: int) -> CpuLatencyRequest | None:
+        if latency_us < 0:
+            return None
+        try:
+            request = CpuLatencyRequest(latency_us)
+        except CpuLatencyError as error:
+            # Latency suffers, nothing else: serve on without it.
+            self.get_logger().error(f'parameter cpu_wakeup_latency_us {latency_us}: {error}; '
+                                    "running with the host's idle states as they are")
+            return None
+        self.get_logger().info(f'holding a CPU wake-up latency request of {latency_us} us '
+                               f'({request.device})')
+        return request
 
     def _tls_files(self) -> TlsFiles | None:
         if not self.get_parameter('tls.enabled').value:
@@ -244,13 +277,14 @@ class BridgeNode(Node):
         if self._send_timer is None:
             self._engine.submit_serialized(data, layout, source_ns)
         else:
-            self._latest = (data, layout, source_ns)
+            with self._latest_lock:
+                self._latest = (data, layout, source_ns)
 
     def _send_latest(self) -> None:
-        if self._latest is not None:
-            data, layout, source_ns = self._latest
-            self._latest = None
-            self._engine.submit_serialized(data, layout, source_ns)
+        with self._latest_lock:
+            latest, self._latest = self._latest, None
+        if latest is not None:
+            self._engine.submit_serialized(*latest)
 
     def _republish_received(self) -> None:
         # Called on a link's reader thread after each received matrix. One lock around the
@@ -315,7 +349,9 @@ class BridgeNode(Node):
             self._stats_pub.publish(msg)
 
     def destroy_node(self) -> None:
-        """Stop the links, flush and close the logs, then destroy the node."""
+        """Stop the intake and the links, flush and close the logs, then destroy the node."""
+        if not self._intake.stop():
+            self.get_logger().error('the intake thread did not stop within 5 s')
         if self._missed_local or self._rejected_local:
             self.get_logger().warning(
                 f'local states: {self._missed_local} never reached the bridge (seq gaps), '
@@ -323,6 +359,8 @@ class BridgeNode(Node):
         self._engine.stop()
         self._republish_received()  # What arrived while the engine stopped.
         self._close_logs()
+        if self._cpu_latency is not None:
+            self._cpu_latency.release()
         logging.getLogger('swarm_bridge.link').removeHandler(self._handler)
         super().destroy_node()
 

@@ -297,7 +297,10 @@ class _Channel:
                 self._frames += self._receive_raw(deadline)
                 continue
             with self.lock:
-                data = self._decrypt(tls)
+                # Records already read (several arrived in one chunk); most often none, and
+                # asking OpenSSL would cost an exception.
+                data = (self._decrypt(tls) if self._incoming.pending or tls.pending()
+                        else b'')
             if not data:
                 chunk = self._receive_raw(deadline)
                 with self.lock:
@@ -505,18 +508,19 @@ class _Connection:
                 'sends only its own site')
         offset_s = peer.clock.offset_s
         delay_s = (recv_ns - frame.send_ns) * 1e-9 + offset_s
-        with peer.lock:
-            peer.sequence.add(frame.link_seq)
-            peer.delays.add(delay_s)
         received = Received(
             peer=peer.name, payload=frame.payload, layout=frame.layout, link_seq=frame.link_seq,
             send_ns=frame.send_ns, recv_ns=recv_ns, source_ns=frame.source_ns,
             delay_s=delay_s, rtt_s=peer.clock.rtt_s, clock_offset_s=offset_s,
             connected_epoch=self.epoch)
         dropped = self.engine.inbound.put(received)
+        self.engine.on_receive()
+        # The statistics after the republication, which they would only delay.
         if dropped is not None:
             self.engine.peer(dropped.peer).inbound_dropped += 1
-        self.engine.on_receive()
+        with peer.lock:
+            peer.sequence.add(frame.link_seq)
+            peer.delays.add(delay_s)
 
     def _on_echo_reply(self, frame: protocol.EchoReply, recv_ns: int) -> None:
         sent_ns = self.outstanding.pop(frame.echo_id, None)

@@ -13,8 +13,10 @@ import pytest
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from swarm_bridge import bridge_node, cpu_latency
 from swarm_bridge.accounting import read_csv_log
 from swarm_bridge.bridge_node import BridgeError, BridgeNode
+from swarm_bridge.cpu_latency import CpuLatencyError
 from swarm_msgs.msg import LinkStats, StateMatrix
 from swarm_msgs_py.qos import STATE_QOS, STATUS_QOS
 from swarm_msgs_py.state_matrix import to_msg
@@ -194,5 +196,37 @@ def test_plain_tcp_only_on_request_and_warned(tmp_path, certs):
         node = BridgeNode(context=context, parameter_overrides=parameters)
         try:
             assert node.engine.config.tls is None
+        finally:
+            node.destroy_node()
+
+
+# Needs root, as the namespace tests do: without it the request's error says so.
+def test_cpu_wakeup_latency_is_held_while_the_bridge_runs(tmp_path, certs):
+    before = cpu_latency.current_latency_us()
+    with ros_context(test_domain_id(0)) as context:
+        parameters = bridge_parameters('uc', 'server', ['ucla'], certs['uc'], tmp_path)
+        parameters.append(Parameter('cpu_wakeup_latency_us', value=9))
+        node = BridgeNode(context=context, parameter_overrides=parameters)
+        try:
+            assert node.cpu_latency is not None and node.cpu_latency.held
+            assert cpu_latency.current_latency_us() <= 9
+        finally:
+            node.destroy_node()
+    assert cpu_latency.current_latency_us() == before
+
+
+def test_a_refused_cpu_latency_request_leaves_the_bridge_serving(tmp_path, certs,
+                                                                 monkeypatch):
+    def refuse(latency_us):
+        raise CpuLatencyError('/dev/cpu_dma_latency: permission denied')
+
+    monkeypatch.setattr(bridge_node, 'CpuLatencyRequest', refuse)
+    with ros_context(test_domain_id(0)) as context:
+        parameters = bridge_parameters('uc', 'server', ['ucla'], certs['uc'], tmp_path)
+        parameters.append(Parameter('cpu_wakeup_latency_us', value=0))
+        node = BridgeNode(context=context, parameter_overrides=parameters)
+        try:
+            assert node.cpu_latency is None
+            assert node.engine.bound_port
         finally:
             node.destroy_node()
