@@ -27,3 +27,7 @@
     max_frame_bytes: 1048576
     log_dir: ~/.ros/swarm_bridge
     stats_period_s: 1.0
+    # -1 leaves the host's CPU idle states alone; 0 holds a PM QoS request that keeps idle
+    # CPUs polling while the bridge runs (needs root; costs power). Measured here: 0.05-0.35 ms
+    # lower p50 per matrix and a tighter p99. See the README.
+    cpu_wakeup_latency_us: -1

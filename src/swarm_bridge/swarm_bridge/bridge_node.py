@@ -139,6 +139,7 @@ class BridgeNode(Node):
         try:
             self._engine.start()
         except LinkError as error:
+            self._intake.stop()
             self._close_logs()
             if self._cpu_latency is not None:
                 self._cpu_latency.release()

@@ -5,6 +5,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 import contextlib
 import math
+import socket
+import threading
 import time
 from types import SimpleNamespace
 
@@ -230,3 +232,16 @@ def test_a_refused_cpu_latency_request_leaves_the_bridge_serving(tmp_path, certs
             assert node.engine.bound_port
         finally:
             node.destroy_node()
+
+
+def test_a_port_in_use_stops_the_start_and_leaves_no_thread(tmp_path, certs):
+    with socket.socket() as taken, ros_context(test_domain_id(0)) as context:
+        taken.bind(('127.0.0.1', 0))
+        taken.listen(1)
+        port = taken.getsockname()[1]
+        parameters = bridge_parameters('uc', 'server', ['ucla'], certs['uc'], tmp_path,
+                                       port=port)
+        with pytest.raises(BridgeError, match=str(port)):
+            BridgeNode(context=context, parameter_overrides=parameters)
+        assert not [thread.name for thread in threading.enumerate()
+                    if thread.name == 'bridge-intake']
