@@ -1,5 +1,6 @@
 """scripts/site.sh: the plan it prints (what the runner starts), its errors, and Ctrl-C."""
 
+import os
 import pathlib
 import signal
 import subprocess
@@ -160,3 +161,47 @@ def test_a_package_that_is_not_installed_is_named(tmp_path):
     with pytest.raises(PlanError, match='package swarm_experiments is not installed'):
         site_plan(SCRIPT, site, tmp_path, tmp_path / 'certs',
                   env={'AMENT_PREFIX_PATH': str(tmp_path)})
+
+
+# What `ros2 run PKG EXE ARGS...` does on a full ROS 2 install: find the package's prefix on
+# AMENT_PREFIX_PATH and run lib/PKG/EXE with ARGS. Also logs each call.
+FAKE_ROS2 = r'''#!/usr/bin/env bash
+set -euo pipefail
+echo "$*" >> "$(dirname "$0")/calls.log"
+[ "$1" = run ] || { echo "fake ros2: only 'run' is implemented" >&2; exit 2; }
+IFS=':' read -ra prefixes <<< "$AMENT_PREFIX_PATH"
+for prefix in "${prefixes[@]}"; do
+  if [ -f "$prefix/share/$2/package.xml" ]; then exec "$prefix/lib/$2/$3" "${@:4}"; fi
+done
+echo "Package '$2' not found" >&2; exit 1
+'''
+
+
+def test_with_a_ros2_cli_every_step_goes_through_ros2_run(tmp_path):
+    bin_dir = tmp_path / 'bin'
+    bin_dir.mkdir()
+    ros2 = bin_dir / 'ros2'
+    ros2.write_text(FAKE_ROS2)
+    ros2.chmod(0o755)
+    env = {'PATH': f'{bin_dir}:{os.environ["PATH"]}'}
+    ucla = experiment_sites('3', 40, 7447)[1]  # Fake micro-cars too: a non-ROS program.
+    steps = site_plan(SCRIPT, ucla, tmp_path, tmp_path / 'certs', env=env)
+    executables = {'recorder': ('swarm_experiments', 'recorder'),
+                   'fake_microcar': ('testbed_drivers', 'fake_microcar'),
+                   'driver': ('testbed_drivers', 'driver'),
+                   'controller': ('swarm_control', 'controller'),
+                   'leader': ('swarm_control', 'leader'),
+                   'make_certs': ('swarm_bridge', 'make_certs'),
+                   'bridge': ('swarm_bridge', 'bridge')}
+    assert sorted(step.name.split('/')[1] for step in steps) == sorted(executables)
+    for step in steps:
+        package, executable = executables[step.name.split('/')[1]]
+        assert step.argv[:4] == ('ros2', 'run', package, executable), step
+    bridge = next(step for step in steps if step.name == 'ucla/bridge')
+    assert 'share/swarm_bridge/config/bridge_client.yaml' in ' '.join(bridge.argv)
+    # The argv runs as given: make the site's certificates through the ros2 CLI.
+    make_certs = next(step for step in steps if step.name == 'ucla/make_certs')
+    subprocess.run(make_certs.argv, env=dict(os.environ, **env), check=True, timeout=60,
+                   capture_output=True)
+    assert (tmp_path / 'certs' / 'ucla.pem').is_file()
+    assert 'run swarm_bridge make_certs' in (bin_dir / 'calls.log').read_text()
