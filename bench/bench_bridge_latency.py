@@ -12,10 +12,11 @@ Prints, in one run:
    frame measured in the same run; the difference, the bridge's added latency (the issue's
    target). Then, for the whole picture, local publish to a remote subscriber's callback (one
    more DDS hop, the one every remote subscriber pays). Zenoh (peer mode, TCP on loopback)
-   carrying the same CDR payload between two processes, 50 Hz. Four runs: the sites'
-   clocks independent (as two labs' are; the phases sweep every offset) or in phase (the
-   worst case), each with the host's idle states as they are and with the bridges holding
-   `cpu_wakeup_latency_us: 0` (root only). A summary against the targets ends the part.
+   carrying the same CDR payload between two processes, 50 Hz. The sites' clocks independent
+   (as two labs' are; the phases sweep every offset) or in phase (the worst case), each with
+   the bridges as configured by default and with their host settings (root only):
+   `cpu_wakeup_latency_us: 0`, `realtime_priority: 50`, both. A summary against the targets
+   ends the part.
 2. Sustained rate: offered rates through the full ROS path, and the link engine alone.
 3. Namespaces joined by the TUN relay at 30 ms one-way (+-2 ms), then with 1 % loss too: the
    median / p99 delay and the states lost, from the bridges' CSV logs.
@@ -118,7 +119,7 @@ class LoopbackBridges:
     """Two bridge processes (ucla client, uc server) on loopback with TLS, own domains."""
 
     def __init__(self, workdir: pathlib.Path, domains: tuple[int, int],
-                 cpu_wakeup_latency_us: int = -1) -> None:
+                 cpu_wakeup_latency_us: int = -1, realtime_priority: int = 0) -> None:
         """Write certificates and parameter files, start both bridges."""
         files = make_certs(workdir / 'certs', ['ucla', 'uc'])
         port = free_port()
@@ -134,7 +135,8 @@ class LoopbackBridges:
                 f'    tls:\n      ca: {files[site].ca}\n      cert: {files[site].cert}\n'
                 f'      key: {files[site].key}\n    log_dir: {workdir / ("logs_" + site)}\n'
                 '    send_queue_size: 1000\n    receive_queue_size: 1000\n'
-                f'    cpu_wakeup_latency_us: {cpu_wakeup_latency_us}\n')
+                f'    cpu_wakeup_latency_us: {cpu_wakeup_latency_us}\n'
+                f'    realtime_priority: {realtime_priority}\n')
             env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
                        PYTHONPATH=f'{PACKAGE}:{os.environ.get("PYTHONPATH", "")}')
             self.processes.append(subprocess.Popen(
@@ -394,7 +396,9 @@ def bench_emulated(seconds: float, domains: tuple[int, int]) -> None:
             sites.stop()
 
 
-HOSTS = {-1: 'host idle states as they are', 0: 'bridges hold cpu_wakeup_latency_us 0'}
+# (label, cpu_wakeup_latency_us, realtime_priority) of the bridges.
+HOSTS = [('host as it is', -1, 0), ('cpu_wakeup_latency_us 0', 0, 0),
+         ('realtime_priority 50', -1, 50), ('both', 0, 50)]
 
 
 def publish_clocks(sites: Sites, phasing: str, seconds: float) -> None:
@@ -419,11 +423,11 @@ def publish_clocks(sites: Sites, phasing: str, seconds: float) -> None:
 
 
 def bench_loopback(workdir: pathlib.Path, domains: tuple[int, int], seconds: float,
-                   phasing: str, latency_us: int,
+                   phasing: str, latency_us: int, priority: int,
                    raw_p50: float) -> dict[str, tuple[float, float]]:
     """Two bridges on loopback; print the delays; return the added p50, p99 per direction."""
     from swarm_bridge.accounting import read_csv_log
-    bridges = LoopbackBridges(workdir, domains, latency_us)
+    bridges = LoopbackBridges(workdir, domains, latency_us, priority)
     sites = Sites(domains)
     added = {}
     try:
@@ -465,35 +469,36 @@ def bench_loopback(workdir: pathlib.Path, domains: tuple[int, int], seconds: flo
 
 def bench_part_loopback(seconds: float, domains: tuple[int, int], payload: bytes,
                         frame: bytes) -> None:
-    """Part 1: both phasings, with and without the CPU wake-up latency request."""
+    """Part 1: both phasings, with the bridges as configured by default and with host settings."""
     print('\n1. loopback, 50 Hz, 2 x 10 robots')
     raw = raw_tcp_one_way(frame)
     raw_p50 = float(np.median(raw))
     print(f'  raw TCP one-way (the network alone)        : {percentiles(raw)}')
-    settings = [(phasing, latency_us) for latency_us in (-1, 0)
-                for phasing in ('independent', 'in phase')]
+    hosts = HOSTS
     if os.geteuid() != 0:
-        print('  (not root: no runs with the CPU wake-up latency request)')
-        settings = [setting for setting in settings if setting[1] < 0]
+        print('  (not root: no runs with the CPU wake-up latency request or SCHED_FIFO)')
+        hosts = HOSTS[:1]
     added = {}
-    for phasing, latency_us in settings:
-        print(f'\n  {phasing} clocks, {HOSTS[latency_us]}:')
-        with tempfile.TemporaryDirectory() as workdir:
-            added[phasing, latency_us] = bench_loopback(
-                pathlib.Path(workdir), domains, seconds, phasing, latency_us, raw_p50)
-        if phasing == 'independent':
-            with contextlib.ExitStack() as stack:
-                if latency_us >= 0:
-                    stack.enter_context(CpuLatencyRequest(latency_us))
-                print(f'  zenoh peer, same payload, one way          : '
-                      f'{percentiles(bench_zenoh(payload, seconds))}')
+    for host, latency_us, priority in hosts:
+        for phasing in ('independent', 'in phase'):
+            print(f'\n  {phasing} clocks, bridges with {host}:')
+            with tempfile.TemporaryDirectory() as workdir:
+                added[phasing, host] = bench_loopback(
+                    pathlib.Path(workdir), domains, seconds, phasing, latency_us, priority,
+                    raw_p50)
+        with contextlib.ExitStack() as stack:
+            if latency_us >= 0:
+                stack.enter_context(CpuLatencyRequest(latency_us))
+            print(f'  zenoh peer, same payload, one way (normal scheduling, '
+                  f'cpu_wakeup_latency_us {latency_us}): '
+                  f'{percentiles(bench_zenoh(payload, seconds))}')
     print('\n  ADDED latency (local publish to remote publish minus raw TCP), targets p50 <= 1 '
           'ms, p99 <= 3 ms:')
-    for (phasing, latency_us), figures in added.items():
+    for (phasing, host), figures in added.items():
         for direction, (p50, p99) in figures.items():
             verdict = 'met' if p50 <= 1e-3 and p99 <= 3e-3 else 'NOT met'
-            print(f'    {phasing:11s} {HOSTS[latency_us]:32s} {direction:9s} p50 '
-                  f'{p50 * 1000:6.3f} ms  p99 {p99 * 1000:6.3f} ms  {verdict}')
+            print(f'    {phasing:11s} {host:24s} {direction:9s} p50 {p50 * 1000:6.3f} ms  '
+                  f'p99 {p99 * 1000:6.3f} ms  {verdict}')
 
 
 def main() -> None:

@@ -32,7 +32,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from swarm_bridge.accounting import DelayRecord, LinkCsvLog
 from swarm_bridge.certs import CertificateError, TlsFiles
-from swarm_bridge.cpu_latency import CpuLatencyError, CpuLatencyRequest
+from swarm_bridge.host_tuning import CpuLatencyRequest, FifoScheduling, HostTuningError
 from swarm_bridge.intake import RawSubscriptionThread
 from swarm_bridge.link import LinkConfig, LinkEngine, LinkError, parse_peers, Received
 from swarm_msgs.msg import LinkStats, StateMatrix
@@ -126,6 +126,8 @@ class BridgeNode(Node):
 
         self._remote_pub = self.create_publisher(StateMatrix, 'remote/states', STATE_QOS)
         self._stats_pub = self.create_publisher(LinkStats, 'bridge/link_stats', STATUS_QOS)
+        # Before any thread of ours starts: those started later inherit the policy.
+        self._fifo = self._set_realtime_priority(get('realtime_priority').value)
         self._intake = RawSubscriptionThread(self, StateMatrix, 'states', STATE_QOS,
                                              self._on_local_states, 'bridge-intake')
         self._local_sub = self._intake.subscription
@@ -141,8 +143,7 @@ class BridgeNode(Node):
         except LinkError as error:
             self._intake.stop()
             self._close_logs()
-            if self._cpu_latency is not None:
-                self._cpu_latency.release()
+            self._release_host_settings()
             raise BridgeError(str(error)) from None
         listening = (f' listening on port {self._engine.bound_port}'
                      if self._engine.bound_port is not None else '')
@@ -159,6 +160,11 @@ class BridgeNode(Node):
     def cpu_latency(self) -> CpuLatencyRequest | None:
         """The PM QoS request held (cpu_wakeup_latency_us), None if none."""
         return self._cpu_latency
+
+    @property
+    def fifo_scheduling(self) -> FifoScheduling | None:
+        """The SCHED_FIFO setting held (realtime_priority), None if none."""
+        return self._fifo
 
     def _declare_parameters(self) -> None:
         ro = True
@@ -200,6 +206,9 @@ class BridgeNode(Node):
              'PM QoS request (/dev/cpu_dma_latency, needs root) that keeps idle CPUs able to '
              'wake within this many us while the bridge runs (0 = they poll: lowest latency, '
              'most power), us', {'integer_range': _int_range(-1, 2_000_000_000)}),
+            ('realtime_priority', 0, '0 = normal scheduling; 1-99 = every thread of the bridge '
+             'under SCHED_FIFO at this priority (needs CAP_SYS_NICE or an rtprio limit)',
+             {'integer_range': _int_range(0, 99)}),
         ]
         for name, default, description, ranges in specs:
             self.declare_parameter(name, default, ParameterDescriptor(
@@ -208,12 +217,24 @@ class BridgeNode(Node):
             description='0 = send every matrix as published; > 0 = send the latest at this '
             'rate, Hz (live)', floating_point_range=_float_range(0.0, 1000.0)))
 
+    def _set_realtime_priority(self, priority: int) -> FifoScheduling | None:
+        if priority == 0:
+            return None
+        try:
+            scheduling = FifoScheduling(priority)
+        except HostTuningError as error:
+            self.get_logger().error(f'parameter realtime_priority {priority}: {error}; running '
+                                    'under normal scheduling')
+            return None
+        self.get_logger().info(f'every thread under SCHED_FIFO, priority {priority}')
+        return scheduling
+
     def _request_cpu_latency(self, latency_us: int) -> CpuLatencyRequest | None:
         if latency_us < 0:
             return None
         try:
             request = CpuLatencyRequest(latency_us)
-        except CpuLatencyError as error:
+        except HostTuningError as error:
             # Latency suffers, nothing else: serve on without it.
             self.get_logger().error(f'parameter cpu_wakeup_latency_us {latency_us}: {error}; '
                                     "running with the host's idle states as they are")
@@ -221,6 +242,11 @@ class BridgeNode(Node):
         self.get_logger().info(f'holding a CPU wake-up latency request of {latency_us} us '
                                f'({request.device})')
         return request
+
+    def _release_host_settings(self) -> None:
+        for setting in (self._cpu_latency, self._fifo):
+            if setting is not None:
+                setting.release()
 
     def _tls_files(self) -> TlsFiles | None:
         if not self.get_parameter('tls.enabled').value:
@@ -360,8 +386,7 @@ class BridgeNode(Node):
         self._engine.stop()
         self._republish_received()  # What arrived while the engine stopped.
         self._close_logs()
-        if self._cpu_latency is not None:
-            self._cpu_latency.release()
+        self._release_host_settings()
         logging.getLogger('swarm_bridge.link').removeHandler(self._handler)
         super().destroy_node()
 

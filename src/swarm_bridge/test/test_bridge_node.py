@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 import contextlib
 import math
+import os
 import socket
 import threading
 import time
@@ -15,10 +16,10 @@ import pytest
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from swarm_bridge import bridge_node, cpu_latency
+from swarm_bridge import bridge_node, host_tuning
 from swarm_bridge.accounting import read_csv_log
 from swarm_bridge.bridge_node import BridgeError, BridgeNode
-from swarm_bridge.cpu_latency import CpuLatencyError
+from swarm_bridge.host_tuning import HostTuningError
 from swarm_msgs.msg import LinkStats, StateMatrix
 from swarm_msgs_py.qos import STATE_QOS, STATUS_QOS
 from swarm_msgs_py.state_matrix import to_msg
@@ -204,23 +205,23 @@ def test_plain_tcp_only_on_request_and_warned(tmp_path, certs):
 
 # Needs root, as the namespace tests do: without it the request's error says so.
 def test_cpu_wakeup_latency_is_held_while_the_bridge_runs(tmp_path, certs):
-    before = cpu_latency.current_latency_us()
+    before = host_tuning.current_latency_us()
     with ros_context(test_domain_id(0)) as context:
         parameters = bridge_parameters('uc', 'server', ['ucla'], certs['uc'], tmp_path)
         parameters.append(Parameter('cpu_wakeup_latency_us', value=9))
         node = BridgeNode(context=context, parameter_overrides=parameters)
         try:
             assert node.cpu_latency is not None and node.cpu_latency.held
-            assert cpu_latency.current_latency_us() <= 9
+            assert host_tuning.current_latency_us() <= 9
         finally:
             node.destroy_node()
-    assert cpu_latency.current_latency_us() == before
+    assert host_tuning.current_latency_us() == before
 
 
 def test_a_refused_cpu_latency_request_leaves_the_bridge_serving(tmp_path, certs,
                                                                  monkeypatch):
     def refuse(latency_us):
-        raise CpuLatencyError('/dev/cpu_dma_latency: permission denied')
+        raise HostTuningError('/dev/cpu_dma_latency: permission denied')
 
     monkeypatch.setattr(bridge_node, 'CpuLatencyRequest', refuse)
     with ros_context(test_domain_id(0)) as context:
@@ -245,3 +246,19 @@ def test_a_port_in_use_stops_the_start_and_leaves_no_thread(tmp_path, certs):
             BridgeNode(context=context, parameter_overrides=parameters)
         assert not [thread.name for thread in threading.enumerate()
                     if thread.name == 'bridge-intake']
+
+
+def test_realtime_priority_puts_the_bridge_threads_under_sched_fifo_while_it_runs(
+        tmp_path, certs):
+    with ros_context(test_domain_id(0)) as context:
+        parameters = bridge_parameters('uc', 'server', ['ucla'], certs['uc'], tmp_path)
+        parameters.append(Parameter('realtime_priority', value=5))
+        node = BridgeNode(context=context, parameter_overrides=parameters)
+        try:
+            assert node.fifo_scheduling is not None and node.fifo_scheduling.held
+            for name in ('bridge-intake', 'swarm_bridge_accept'):
+                thread = next(t for t in threading.enumerate() if t.name == name)
+                assert os.sched_getscheduler(thread.native_id) == os.SCHED_FIFO, name
+        finally:
+            node.destroy_node()
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
