@@ -49,7 +49,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 from swarm_bridge import protocol  # noqa: E402
 from swarm_bridge.certs import make_certs  # noqa: E402
-from swarm_bridge.cpu_latency import CpuLatencyRequest  # noqa: E402
+from swarm_bridge.host_tuning import CpuLatencyRequest  # noqa: E402
 from swarm_bridge.impair import Impairment  # noqa: E402
 from swarm_bridge.link import LinkConfig, LinkEngine, PeerSpec  # noqa: E402
 from swarm_msgs.msg import StateMatrix  # noqa: E402

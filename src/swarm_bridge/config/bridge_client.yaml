@@ -26,3 +26,6 @@
     # CPUs polling while the bridge runs (needs root; costs power). Measured here: 0.05-0.35 ms
     # lower p50 per matrix and a tighter p99. See the README.
     cpu_wakeup_latency_us: -1
+    # 0 = normal scheduling; 1-99 = every bridge thread under SCHED_FIFO at this priority
+    # (needs CAP_SYS_NICE or an rtprio limit). See the README.
+    realtime_priority: 0
