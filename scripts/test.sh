@@ -27,9 +27,10 @@ colcon test --metas "$root/colcon.meta" --executor sequential --return-code-on-t
 
 summary=$(colcon test-result --verbose --all 2>&1 || true)
 echo "$summary"
-line=$(echo "$summary" | grep -E '^Summary: [0-9]+ tests' | tail -1)
+# colcon writes "1 failure", "2 failures" (and the same for tests and errors).
+line=$(echo "$summary" | grep -E '^Summary: [0-9]+ tests?' | tail -1)
 read -r tests errors failures skipped < <(echo "$line" \
-  | sed -E 's/Summary: ([0-9]+) tests, ([0-9]+) errors, ([0-9]+) failures, ([0-9]+) skipped/\1 \2 \3 \4/')
+  | sed -E 's/Summary: ([0-9]+) tests?, ([0-9]+) errors?, ([0-9]+) failures?, ([0-9]+) skipped/\1 \2 \3 \4/')
 tests=${tests:-0}; errors=${errors:-0}; failures=${failures:-0}; skipped=${skipped:-0}
 
 # Every package must have produced results.

@@ -165,7 +165,7 @@ def test_a_package_that_is_not_installed_is_named(tmp_path):
 
 # What `ros2 run PKG EXE ARGS...` does on a full ROS 2 install: find the package's prefix on
 # AMENT_PREFIX_PATH and run lib/PKG/EXE with ARGS. Also logs each call.
-FAKE_ROS2 = r'''#!/usr/bin/env bash
+FAKE_ROS2 = r"""#!/usr/bin/env bash
 set -euo pipefail
 echo "$*" >> "$(dirname "$0")/calls.log"
 [ "$1" = run ] || { echo "fake ros2: only 'run' is implemented" >&2; exit 2; }
@@ -174,7 +174,7 @@ for prefix in "${prefixes[@]}"; do
   if [ -f "$prefix/share/$2/package.xml" ]; then exec "$prefix/lib/$2/$3" "${@:4}"; fi
 done
 echo "Package '$2' not found" >&2; exit 1
-'''
+"""
 
 
 def test_with_a_ros2_cli_every_step_goes_through_ros2_run(tmp_path):
