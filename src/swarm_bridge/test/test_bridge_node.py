@@ -37,6 +37,18 @@ def bridge_parameters(site: str, role: str, peers: list[str], files, log_dir,
 
 
 @contextlib.contextmanager
+def lone_server(certs, tmp_path, *extra: Parameter) -> Iterator[BridgeNode]:
+    """Yield bridge uc alone (server, test domain 0) with ``extra`` parameters; destroy it."""
+    with ros_context(test_domain_id(0)) as context:
+        node = BridgeNode(context=context, parameter_overrides=bridge_parameters(
+            'uc', 'server', ['ucla'], certs['uc'], tmp_path) + list(extra))
+        try:
+            yield node
+        finally:
+            node.destroy_node()
+
+
+@contextlib.contextmanager
 def bridge_pair(certs, tmp_path, ctx_a, ctx_b,
                 client_extra: tuple[Parameter, ...] = ()) -> Iterator[SimpleNamespace]:
     """Bridge uc (server, domain b) and ucla (client, domain a), a source and a sink node."""
@@ -193,28 +205,16 @@ def test_missing_certificates_stop_the_start_with_a_clear_error(tmp_path, certs)
 
 
 def test_plain_tcp_only_on_request_and_warned(tmp_path, certs):
-    with ros_context(test_domain_id(0)) as context:
-        parameters = bridge_parameters('uc', 'server', ['ucla'], certs['uc'], tmp_path)
-        parameters.append(Parameter('tls.enabled', value=False))
-        node = BridgeNode(context=context, parameter_overrides=parameters)
-        try:
-            assert node.engine.config.tls is None
-        finally:
-            node.destroy_node()
+    with lone_server(certs, tmp_path, Parameter('tls.enabled', value=False)) as node:
+        assert node.engine.config.tls is None
 
 
 # Needs root, as the namespace tests do: without it the request's error says so.
 def test_cpu_wakeup_latency_is_held_while_the_bridge_runs(tmp_path, certs):
     before = host_tuning.current_latency_us()
-    with ros_context(test_domain_id(0)) as context:
-        parameters = bridge_parameters('uc', 'server', ['ucla'], certs['uc'], tmp_path)
-        parameters.append(Parameter('cpu_wakeup_latency_us', value=9))
-        node = BridgeNode(context=context, parameter_overrides=parameters)
-        try:
-            assert node.cpu_latency is not None and node.cpu_latency.held
-            assert host_tuning.current_latency_us() <= 9
-        finally:
-            node.destroy_node()
+    with lone_server(certs, tmp_path, Parameter('cpu_wakeup_latency_us', value=9)) as node:
+        assert node.cpu_latency is not None and node.cpu_latency.held
+        assert host_tuning.current_latency_us() <= 9
     assert host_tuning.current_latency_us() == before
 
 
@@ -224,15 +224,9 @@ def test_a_refused_cpu_latency_request_leaves_the_bridge_serving(tmp_path, certs
         raise HostTuningError('/dev/cpu_dma_latency: permission denied')
 
     monkeypatch.setattr(bridge_node, 'CpuLatencyRequest', refuse)
-    with ros_context(test_domain_id(0)) as context:
-        parameters = bridge_parameters('uc', 'server', ['ucla'], certs['uc'], tmp_path)
-        parameters.append(Parameter('cpu_wakeup_latency_us', value=0))
-        node = BridgeNode(context=context, parameter_overrides=parameters)
-        try:
-            assert node.cpu_latency is None
-            assert node.engine.bound_port
-        finally:
-            node.destroy_node()
+    with lone_server(certs, tmp_path, Parameter('cpu_wakeup_latency_us', value=0)) as node:
+        assert node.cpu_latency is None
+        assert node.engine.bound_port
 
 
 def test_a_port_in_use_stops_the_start_and_leaves_no_thread(tmp_path, certs):
@@ -250,15 +244,9 @@ def test_a_port_in_use_stops_the_start_and_leaves_no_thread(tmp_path, certs):
 
 def test_realtime_priority_puts_the_bridge_threads_under_sched_fifo_while_it_runs(
         tmp_path, certs):
-    with ros_context(test_domain_id(0)) as context:
-        parameters = bridge_parameters('uc', 'server', ['ucla'], certs['uc'], tmp_path)
-        parameters.append(Parameter('realtime_priority', value=5))
-        node = BridgeNode(context=context, parameter_overrides=parameters)
-        try:
-            assert node.fifo_scheduling is not None and node.fifo_scheduling.held
-            for name in ('bridge-intake', 'swarm_bridge_accept'):
-                thread = next(t for t in threading.enumerate() if t.name == name)
-                assert os.sched_getscheduler(thread.native_id) == os.SCHED_FIFO, name
-        finally:
-            node.destroy_node()
+    with lone_server(certs, tmp_path, Parameter('realtime_priority', value=5)) as node:
+        assert node.fifo_scheduling is not None and node.fifo_scheduling.held
+        for name in ('bridge-intake', 'swarm_bridge_accept'):
+            thread = next(t for t in threading.enumerate() if t.name == name)
+            assert os.sched_getscheduler(thread.native_id) == os.SCHED_FIFO, name
     assert os.sched_getscheduler(0) == os.SCHED_OTHER

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 
@@ -15,6 +16,24 @@ from swarm_msgs_py.qos import STATE_QOS
 from swarm_msgs_py.state_matrix import to_msg
 from swarm_msgs_py.testing import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
                                    test_domain_id)
+
+
+@contextlib.contextmanager
+def intake_graph(callback):
+    """Yield an executor, a ``states`` publisher and an intake on a node in the same graph."""
+    with ros_context(test_domain_id(0)) as context, executor_for(context) as executor:
+        node = Node('bridge', context=context)
+        source = Node('source', context=context)
+        intake = RawSubscriptionThread(node, StateMatrix, 'states', STATE_QOS, callback,
+                                       'test-intake')
+        try:
+            executor.add_node(node)
+            executor.add_node(source)
+            yield executor, source.create_publisher(StateMatrix, 'states', STATE_QOS), intake
+        finally:
+            intake.stop()
+            node.destroy_node()
+            source.destroy_node()
 
 
 def publish_until(executor, publisher, received, count, seconds):
@@ -35,55 +54,31 @@ def test_messages_arrive_on_the_intake_thread_only():
         calls.append((threading.current_thread(), deserialize_message(data, StateMatrix),
                       info))
 
-    with ros_context(test_domain_id(0)) as context, executor_for(context) as executor:
-        node = Node('bridge', context=context)
-        source = Node('source', context=context)
-        intake = RawSubscriptionThread(node, StateMatrix, 'states', STATE_QOS, record,
-                                       'test-intake')
-        try:
-            executor.add_node(node)
-            executor.add_node(source)
-            publisher = source.create_publisher(StateMatrix, 'states', STATE_QOS)
-            publish_until(executor, publisher, calls, 5, DISCOVERY_TIMEOUT_S + 5)
-            assert {thread for thread, _, _ in calls} == {intake.thread}
-            assert all(msg.site == 'ucla' for _, msg, _ in calls)
-            assert all(info['source_timestamp'] > 0 for _, _, info in calls)
-            seqs = [msg.seq for _, msg, _ in calls]
-            assert seqs == sorted(seqs)
-            assert intake.stop(timeout_s=2.0)
-            stopped_at = len(calls)
-            for seq in range(1000, 1010):
-                publisher.publish(to_msg(make_states(seq=seq)))
-                executor.spin_once(timeout_sec=0.01)
-            assert len(calls) == stopped_at  # Neither the stopped thread nor the executor.
-        finally:
-            intake.stop()
-            node.destroy_node()
-            source.destroy_node()
+    with intake_graph(record) as (executor, publisher, intake):
+        publish_until(executor, publisher, calls, 5, DISCOVERY_TIMEOUT_S + 5)
+        assert {thread for thread, _, _ in calls} == {intake.thread}
+        assert all(msg.site == 'ucla' for _, msg, _ in calls)
+        assert all(info['source_timestamp'] > 0 for _, _, info in calls)
+        seqs = [msg.seq for _, msg, _ in calls]
+        assert seqs == sorted(seqs)
+        assert intake.stop(timeout_s=2.0)
+        stopped_at = len(calls)
+        for seq in range(1000, 1010):
+            publisher.publish(to_msg(make_states(seq=seq)))
+            executor.spin_once(timeout_sec=0.01)
+        assert len(calls) == stopped_at  # Neither the stopped thread nor the executor.
 
 
 def test_a_failing_callback_raises_in_the_executor():
     def fail(data, info):
         raise ValueError('bad callback')
 
-    with ros_context(test_domain_id(0)) as context, executor_for(context) as executor:
-        node = Node('bridge', context=context)
-        source = Node('source', context=context)
-        intake = RawSubscriptionThread(node, StateMatrix, 'states', STATE_QOS, fail,
-                                       'test-intake')
-        try:
-            executor.add_node(node)
-            executor.add_node(source)
-            publisher = source.create_publisher(StateMatrix, 'states', STATE_QOS)
-            with pytest.raises(IntakeError, match='intake thread of /states failed: '
-                                                  "ValueError\\('bad callback'\\)") as caught:
-                deadline = time.monotonic() + DISCOVERY_TIMEOUT_S + 5
-                while time.monotonic() < deadline:
-                    publisher.publish(to_msg(make_states()))
-                    executor.spin_once(timeout_sec=0.05)
-            assert isinstance(caught.value.__cause__, ValueError)
-            spin_until(executor, lambda: not intake.thread.is_alive(), 2.0, 'the thread ended')
-        finally:
-            intake.stop()
-            node.destroy_node()
-            source.destroy_node()
+    with intake_graph(fail) as (executor, publisher, intake):
+        with pytest.raises(IntakeError, match='intake thread of /states failed: '
+                                              "ValueError\\('bad callback'\\)") as caught:
+            deadline = time.monotonic() + DISCOVERY_TIMEOUT_S + 5
+            while time.monotonic() < deadline:
+                publisher.publish(to_msg(make_states()))
+                executor.spin_once(timeout_sec=0.05)
+        assert isinstance(caught.value.__cause__, ValueError)
+        spin_until(executor, lambda: not intake.thread.is_alive(), 2.0, 'the thread ended')

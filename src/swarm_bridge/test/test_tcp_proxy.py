@@ -540,6 +540,15 @@ def _flows(client: LinkEngine, at_server: Collector, seq: int) -> None:
              f'matrix {seq} at the server')
 
 
+def _link_back(client: LinkEngine, server: LinkEngine, at_server: Collector, since: float,
+               event: str) -> float:
+    """Wait for both ends linked again and matrix 1 across; return the seconds since ``since``."""
+    wait_for(lambda: connected(client, 'uc') and connected(server, 'ucla'), 10,
+             f'link back after {event}')
+    _flows(client, at_server, 1)
+    return time.monotonic() - since
+
+
 def test_link_carries_matrices_through_the_proxy(certs):
     with proxied_link(certs, {'delay_s': 0.02}) as link:
         server, at_server, client, at_client, proxy = link
@@ -573,11 +582,7 @@ def test_stall_kills_the_link_and_it_comes_back_after_resume(certs):
                  and time.monotonic() - stalled_at >= 3.0, 10, 'redials during a 3 s stall')
         assert not connected(client, 'uc') and snap(client, 'uc').connects == 1
         proxy.resume()
-        resumed_at = time.monotonic()
-        wait_for(lambda: connected(client, 'uc') and connected(server, 'ucla'), 10,
-                 'link back after resume')
-        _flows(client, at_server, 1)
-        back_s = time.monotonic() - resumed_at
+        back_s = _link_back(client, server, at_server, time.monotonic(), 'resume')
         assert snap(client, 'uc').connects >= 2
         print(f'stall: link dead after {dead_s:.2f} s (dead_timeout_s 1.0), '
               f'{proxy.stats().accepted - accepted} dials during 3 s, matrices again '
@@ -596,11 +601,7 @@ def test_cut_and_restore_bring_the_link_back(certs):
             socket.create_connection(('127.0.0.1', proxy.bound_port), timeout=5)
         assert proxy.stats().accepted == 1  # The client's redials were refused.
         proxy.restore()
-        restored_at = time.monotonic()
-        wait_for(lambda: connected(client, 'uc') and connected(server, 'ucla'), 10,
-                 'link back after restore')
-        _flows(client, at_server, 1)
-        back_s = time.monotonic() - restored_at
+        back_s = _link_back(client, server, at_server, time.monotonic(), 'restore')
         assert snap(client, 'uc').connects == 2
         print(f'cut: link down after {down_s * 1e3:.0f} ms, matrices again {back_s:.2f} s '
               'after restore')
