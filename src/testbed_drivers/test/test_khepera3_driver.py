@@ -1,5 +1,6 @@
 """The Khepera III Player client against the fake Player server."""
 
+import contextlib
 import math
 import socket
 import struct
@@ -183,12 +184,22 @@ def odometry_of(server):
     return pose.x, pose.y, pose.theta
 
 
-def test_odometry_is_reset_to_zero_on_connect_without_initial_poses():
+@contextlib.contextmanager
+def lone_robot(**config):
+    """Yield a fake Player server of a robot at (1.0, 0.5, 1.0) and a driver of it as id 5."""
     server = FakePlayerServer(Pose(1.0, 0.5, 1.0), LIMITS).start()
     driver = create_driver('khepera3', DriverConfig(robot_ids=(5,), hosts=(host_of(server),),
-                                                    differential=LIMITS))
+                                                    **config))
     driver.connect()
     try:
+        yield server, driver
+    finally:
+        driver.close()
+        server.stop()
+
+
+def test_odometry_is_reset_to_zero_on_connect_without_initial_poses():
+    with lone_robot(differential=LIMITS) as (server, driver):
         wait_for(lambda: 5 in driver.feedback(), 5.0, 'odometry after the reset')
         assert server.odometry_requests == 1
         report = driver.feedback()[5]
@@ -201,18 +212,11 @@ def test_odometry_is_reset_to_zero_on_connect_without_initial_poses():
         moving = driver.feedback()[5]
         assert moving.y == pytest.approx(0.0, abs=1e-6)  # straight ahead along its new x
         assert server.pose.y > 0.5  # in the arena it drives at heading 1 rad
-    finally:
-        driver.close()
-        server.stop()
 
 
 def test_odometry_is_set_to_the_initial_pose_on_connect():
-    server = FakePlayerServer(Pose(1.0, 0.5, 1.0), LIMITS).start()
-    driver = create_driver('khepera3', DriverConfig(
-        robot_ids=(5,), hosts=(host_of(server),), differential=LIMITS,
-        initial_poses=((2.0, -1.0, 0.5),)))
-    driver.connect()
-    try:
+    with lone_robot(differential=LIMITS, initial_poses=((2.0, -1.0, 0.5),)) as (
+            server, driver):
         wait_for(lambda: 5 in driver.feedback(), 5.0, 'odometry after the set')
         report = driver.feedback()[5]
         assert (report.x, report.y, report.theta) == pytest.approx((2.0, -1.0, 0.5))
@@ -223,24 +227,14 @@ def test_odometry_is_set_to_the_initial_pose_on_connect():
         moving = driver.feedback()[5]
         # Straight ahead at heading 0.5 rad in the new frame.
         assert math.atan2(moving.y + 1.0, moving.x - 2.0) == pytest.approx(0.5, abs=1e-3)
-    finally:
-        driver.close()
-        server.stop()
 
 
 def test_odometry_is_left_alone_without_reset_on_connect():
-    server = FakePlayerServer(Pose(1.0, 0.5, 1.0), LIMITS).start()
-    driver = create_driver('khepera3', DriverConfig(
-        robot_ids=(5,), hosts=(host_of(server),), reset_odometry_on_connect=False))
-    driver.connect()
-    try:
+    with lone_robot(reset_odometry_on_connect=False) as (server, driver):
         wait_for(lambda: 5 in driver.feedback(), 5.0, 'odometry')
         report = driver.feedback()[5]
         assert (report.x, report.y, report.theta) == pytest.approx((1.0, 0.5, 1.0))
         assert server.odometry_requests == 0
-    finally:
-        driver.close()
-        server.stop()
 
 
 def test_reset_odometry_on_demand_zeroes_every_robot(pair):
