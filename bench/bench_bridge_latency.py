@@ -50,7 +50,7 @@ from rclpy.serialization import serialize_message  # noqa: E402
 from swarm_bridge import protocol  # noqa: E402
 from swarm_bridge.certs import make_certs  # noqa: E402
 from swarm_bridge.host_tuning import CpuLatencyRequest  # noqa: E402
-from swarm_bridge.impair import Impairment  # noqa: E402
+from swarm_testing.impair import Impairment  # noqa: E402
 from swarm_bridge.link import LinkConfig, LinkEngine, PeerSpec  # noqa: E402
 from swarm_msgs.msg import StateMatrix  # noqa: E402
 from swarm_msgs_py.qos import STATE_QOS  # noqa: E402

@@ -20,13 +20,16 @@
   <exec_depend>rosidl_default_runtime</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>rclpy</exec_depend>
-  <!-- swarm_msgs_py.lint, the lint policy every package's tests share -->
+  <!-- swarm_testing.lint, the lint policy every package's tests share -->
   <exec_depend>ament_pep257</exec_depend>
   <exec_depend>python3-mypy</exec_depend>
 
   <test_depend>ament_cmake_pytest</test_depend>
   <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
+  <test_depend>python3-mypy</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>swarm_testing</test_depend>
 
   <member_of_group>rosidl_interface_packages</member_of_group>
 

@@ -20,7 +20,7 @@ from scenes import record
 from std_srvs.srv import Trigger
 from swarm_msgs.msg import StateMatrix, TagDetectionArray
 from swarm_msgs_py import qos, state_matrix
-from swarm_msgs_py.testing import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
+from swarm_testing.ros import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
                                    test_domain_id)
 import yaml
 

@@ -14,7 +14,7 @@ import sys
 
 from swarm_bridge.accounting import DelayRecord, read_csv_log
 from swarm_bridge.certs import make_certs
-from swarm_bridge.impair import Impairment, NetnsPair, TunRelay
+from swarm_testing.impair import Impairment, NetnsPair, TunRelay
 
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
 PORT = 9540

@@ -23,7 +23,7 @@ from swarm_bridge.host_tuning import HostTuningError
 from swarm_msgs.msg import LinkStats, StateMatrix
 from swarm_msgs_py.qos import STATE_QOS, STATUS_QOS
 from swarm_msgs_py.state_matrix import to_msg
-from swarm_msgs_py.testing import DISCOVERY_TIMEOUT_S, ros_context, spin_until, test_domain_id
+from swarm_testing.ros import DISCOVERY_TIMEOUT_S, ros_context, spin_until, test_domain_id
 
 
 def bridge_parameters(site: str, role: str, peers: list[str], files, log_dir,

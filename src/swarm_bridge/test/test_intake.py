@@ -14,7 +14,7 @@ from swarm_bridge.intake import IntakeError, RawSubscriptionThread
 from swarm_msgs.msg import StateMatrix
 from swarm_msgs_py.qos import STATE_QOS
 from swarm_msgs_py.state_matrix import to_msg
-from swarm_msgs_py.testing import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
+from swarm_testing.ros import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
                                    test_domain_id)
 
 

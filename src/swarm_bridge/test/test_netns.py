@@ -9,8 +9,8 @@ import time
 from link_helpers import wait_for
 from netns_sites import NetnsSites
 import pytest
-from swarm_bridge.impair import Impairment
-from swarm_msgs_py.testing import test_domain_id
+from swarm_testing.impair import Impairment
+from swarm_testing.ros import test_domain_id
 
 pytestmark = pytest.mark.network
 

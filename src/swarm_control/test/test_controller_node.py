@@ -12,7 +12,7 @@ from rclpy.parameter import Parameter
 from swarm_control.controller_node import ControllerNode
 from swarm_msgs.msg import CommandArray, ControllerStatus, StateMatrix
 from swarm_msgs_py import qos, state_matrix
-from swarm_msgs_py.testing import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
+from swarm_testing.ros import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
                                    test_domain_id)
 from visualization_msgs.msg import MarkerArray
 

@@ -14,7 +14,7 @@ from swarm_control import paths
 from swarm_control.leader_node import LeaderNode
 from swarm_msgs.msg import CommandArray, StateMatrix
 from swarm_msgs_py import qos
-from swarm_msgs_py.testing import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
+from swarm_testing.ros import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
                                    test_domain_id)
 
 DOMAIN_OFFSET = 4

@@ -13,12 +13,12 @@ import pathlib
 import sys
 from typing import Any, TextIO
 
-from swarm_bridge.impair import ImpairError, Impairment, NetnsPair, TunRelay
+from swarm_testing.impair import ImpairError, Impairment, NetnsPair, TunRelay
 
 from swarm_experiments.experiment import ExperimentError, run_sites
 from swarm_experiments.plan import experiment_sites
 
-# The namespaces' addresses on the impaired path (one /24, as swarm_bridge.impair sets it up).
+# The namespaces' addresses on the impaired path (one /24, as swarm_testing.impair sets it up).
 UCLA_ADDRESS = '10.231.0.1'
 UC_ADDRESS = '10.231.0.2'
 BRIDGE_PORT = 9540

@@ -10,7 +10,7 @@ import time
 from ament_index_python.packages import get_package_prefix
 import pytest
 from swarm_experiments.bag import topic_counts
-from swarm_msgs_py.testing import test_domain_id
+from swarm_testing.ros import test_domain_id
 
 pytestmark = pytest.mark.integration
 

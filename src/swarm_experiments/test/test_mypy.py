@@ -3,7 +3,7 @@
 import pathlib
 
 import pytest
-from swarm_msgs_py.lint import mypy_report
+from swarm_testing.lint import mypy_report
 
 
 @pytest.mark.linter

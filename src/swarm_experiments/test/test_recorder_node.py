@@ -16,7 +16,7 @@ from swarm_experiments.recorder_node import message_class, RecorderNode, subscri
 from swarm_experiments.supervisor import ProcessSpec, stop_processes, Supervisor
 from swarm_msgs.msg import StateMatrix, TagDetection, TagDetectionArray
 from swarm_msgs_py.qos import DETECTION_QOS, LATCHED_QOS, STATE_QOS
-from swarm_msgs_py.testing import (DISCOVERY_TIMEOUT_S, executor_for, ros_context,
+from swarm_testing.ros import (DISCOVERY_TIMEOUT_S, executor_for, ros_context,
                                    spin_until, test_domain_id)
 import yaml
 

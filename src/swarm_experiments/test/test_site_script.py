@@ -9,7 +9,7 @@ import time
 import pytest
 from swarm_experiments.plan import (experiment_sites, find_site_script, parse_plan, PlanError,
                                     site_plan, SiteConfig)
-from swarm_msgs_py.testing import test_domain_id
+from swarm_testing.ros import test_domain_id
 
 HERE = pathlib.Path(__file__).resolve().parent
 SCRIPT = find_site_script(HERE)

@@ -24,7 +24,7 @@ from swarm_experiments.plan import (experiment_sites, find_site_script, free_tcp
 from swarm_experiments.supervisor import Supervisor
 from swarm_msgs.msg import LinkStats, StateMatrix
 from swarm_msgs_py.qos import STATE_QOS, STATUS_QOS
-from swarm_msgs_py.testing import (DISCOVERY_TIMEOUT_S, executor_for, ros_context,
+from swarm_testing.ros import (DISCOVERY_TIMEOUT_S, executor_for, ros_context,
                                    spin_until, test_domain_id)
 
 pytestmark = pytest.mark.integration

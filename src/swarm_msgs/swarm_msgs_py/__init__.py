@@ -1,1 +1,28 @@
-"""Helpers for swarmnet's interfaces: array conversion, validation and named QoS profiles."""
+"""swarmnet's shared library beside its interfaces: the contract every package meets through.
+
+Pure modules (numpy at most; no rclpy, no generated messages):
+
+- ``state_matrix``: StateMatrix to and from ``SiteStates`` arrays, validated;
+- ``commands``: CommandArray to and from ``SiteCommands``;
+- ``cdr``: the StateMatrix CDR codec (check, parse, serialize, restamp) without rclpy;
+- ``link_log``: the bridge's per-link delay CSV (writer and reader);
+- ``kinematics``: robot kinematics, limits and command conversions;
+- ``angles``: ``wrap_angle``, the one wrapping convention, (-pi, pi];
+- ``errors``: ``SwarmnetError``, the root of every swarmnet error, and this package's errors.
+
+Node-side modules (import rclpy): ``qos`` (the named QoS profiles) and ``node_kit`` (the
+parameter table, ``declare`` and ``run``: every node's ``main``).
+"""
+
+from swarm_msgs_py.angles import wrap_angle
+from swarm_msgs_py.commands import SiteCommands
+from swarm_msgs_py.errors import (KinematicsError, LinkLogError, MalformedCommandArray,
+                                  MalformedStateMatrix, ParameterError, SwarmnetError)
+from swarm_msgs_py.link_log import DelayRecord, LinkCsvLog, read_link_log
+from swarm_msgs_py.state_matrix import NO_LEADER, SiteStates
+
+__all__ = [
+    'DelayRecord', 'KinematicsError', 'LinkCsvLog', 'LinkLogError', 'MalformedCommandArray',
+    'MalformedStateMatrix', 'NO_LEADER', 'ParameterError', 'SiteCommands', 'SiteStates',
+    'SwarmnetError', 'read_link_log', 'wrap_angle',
+]

@@ -30,7 +30,8 @@ import math
 import struct
 
 import numpy as np
-from swarm_msgs_py.state_matrix import MalformedStateMatrix, NO_LEADER, SiteStates
+from swarm_msgs_py.errors import MalformedStateMatrix
+from swarm_msgs_py.state_matrix import NO_LEADER, SiteStates
 
 ENCAPSULATION = b'\x00\x01\x00\x00'  # CDR little-endian, no options.
 _BODY = len(ENCAPSULATION)  # Alignment counts from here.

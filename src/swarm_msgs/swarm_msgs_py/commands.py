@@ -15,15 +15,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-
-
-class MalformedCommandArray(ValueError):
-    """A command array that cannot be applied; ``field`` names the offending field."""
-
-    def __init__(self, field: str, problem: str) -> None:
-        super().__init__(f'CommandArray.{field}: {problem}')
-        self.field = field
-        self.problem = problem
+from swarm_msgs_py.errors import MalformedCommandArray
 
 
 @dataclass(frozen=True)

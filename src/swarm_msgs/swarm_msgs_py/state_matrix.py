@@ -15,6 +15,7 @@ from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
+from swarm_msgs_py.errors import MalformedStateMatrix
 
 NO_LEADER = -1
 
@@ -22,15 +23,6 @@ _INT32 = np.iinfo(np.int32)
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int32]
-
-
-class MalformedStateMatrix(ValueError):
-    """A state matrix that cannot be used; ``field`` names the offending field."""
-
-    def __init__(self, field: str, problem: str) -> None:
-        super().__init__(f'StateMatrix.{field}: {problem}')
-        self.field = field
-        self.problem = problem
 
 
 class _Stamp(Protocol):

@@ -12,8 +12,7 @@ from swarm_msgs.msg import (CommandArray, ControllerStatus, LinkStats, RobotComm
                             RobotStatus, RobotStatusArray, StateMatrix, TagDetection,
                             TagDetectionArray)
 from swarm_msgs_py import commands, qos, state_matrix
-from swarm_msgs_py.testing import (DISCOVERY_TIMEOUT_S, executor_for, ros_context,
-                                   spin_until, test_domain_id)
+from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until
 
 
 def sample_states() -> state_matrix.SiteStates:
@@ -65,8 +64,8 @@ def test_link_stats_fields():
     assert (back.peer, back.lost, back.delay_p95) == ('uc', 1, pytest.approx(0.12))
 
 
-def test_state_matrix_between_two_nodes_on_their_own_contexts():
-    domain = test_domain_id()
+def test_state_matrix_between_two_nodes_on_their_own_contexts(ros_domain):
+    domain = ros_domain
     states = sample_states()
     received: list[StateMatrix] = []
     with ros_context(domain) as pub_context, ros_context(domain) as sub_context, \

@@ -13,13 +13,13 @@ from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 from swarm_msgs.msg import CommandArray, RobotCommand, RobotStatusArray, StateMatrix
 from swarm_msgs_py import qos
-from swarm_msgs_py.testing import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
+from swarm_testing.ros import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
                                    test_domain_id)
 
 from testbed_drivers.driver_node import DriverNode
 from testbed_drivers.fake_microcar import FakeFirmware, FakeMicrocarServer
 from testbed_drivers.fake_player import FakePlayerServer
-from testbed_drivers.kinematics import Pose
+from swarm_msgs_py.kinematics import Pose
 from testbed_drivers.registry import DriverError
 
 DOMAIN_OFFSET = 5

@@ -15,7 +15,7 @@ import pytest
 import rclpy
 from swarm_msgs.msg import CommandArray, RobotCommand, StateMatrix
 from swarm_msgs_py import qos
-from swarm_msgs_py.testing import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
+from swarm_testing.ros import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
                                    test_domain_id)
 
 from testbed_drivers.registry import create_driver, DriverConfig

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from testbed_drivers.fleet import Fleet, FleetConfig, FleetError, random_poses
-from testbed_drivers.kinematics import BicycleLimits, Pose, UnicycleLimits
+from swarm_msgs_py.kinematics import BicycleLimits, Pose, UnicycleLimits
 
 DT = 0.05
 

@@ -9,7 +9,7 @@ import rclpy
 from rclpy.parameter import Parameter
 from swarm_msgs.msg import CommandArray, RobotCommand, StateMatrix
 from swarm_msgs_py import qos
-from swarm_msgs_py.testing import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
+from swarm_testing.ros import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
                                    test_domain_id)
 
 from testbed_drivers.fleet import FleetError

@@ -9,7 +9,7 @@ import pytest
 
 from testbed_drivers import player_protocol as pp
 from testbed_drivers.fake_player import FakePlayerServer
-from testbed_drivers.kinematics import DifferentialLimits, Pose
+from swarm_msgs_py.kinematics import DifferentialLimits, Pose
 from testbed_drivers.registry import create_driver, DriverConfig
 
 from waiting import wait_for

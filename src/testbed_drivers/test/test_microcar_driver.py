@@ -13,7 +13,7 @@ import serial.rfc2217
 
 from testbed_drivers import microcar_protocol as mp
 from testbed_drivers.fake_microcar import FakeFirmware, FakeMicrocarServer
-from testbed_drivers.kinematics import BicycleLimits, Pose
+from swarm_msgs_py.kinematics import BicycleLimits, Pose
 from testbed_drivers.registry import create_driver, DriverConfig
 
 from waiting import wait_for

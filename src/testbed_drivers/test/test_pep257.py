@@ -1,9 +1,9 @@
-"""Docstrings, checked by ament_pep257 with the project's policy (swarm_msgs_py.lint)."""
+"""Docstrings, checked by ament_pep257 with the project's policy (swarm_testing.lint)."""
 
 import pathlib
 
 import pytest
-from swarm_msgs_py.lint import pep257_failures
+from swarm_testing.lint import pep257_failures
 
 
 @pytest.mark.linter

@@ -31,7 +31,7 @@ from swarm_msgs_py import state_matrix
 
 from testbed_drivers import params
 from testbed_drivers.driver_core import DriverCore, freeze_startup_objects
-from testbed_drivers.kinematics import (BicycleLimits, DifferentialLimits, HeadingTracking,
+from swarm_msgs_py.kinematics import (BicycleLimits, DifferentialLimits, HeadingTracking,
                                         KinematicsError)
 from testbed_drivers.registry import (create_driver, driver_names, DriverConfig, DriverError,
                                       OdometryReset)

@@ -13,7 +13,7 @@ import math
 import threading
 import time
 
-from testbed_drivers.kinematics import (clamp_wheels, differential_to_body, Pose,
+from swarm_msgs_py.kinematics import (clamp_wheels, differential_to_body, Pose,
                                         step_unicycle, to_differential)
 from testbed_drivers.registry import (Actuation, DriverConfig, DriverError, Feedback,
                                       LinkState)

@@ -32,7 +32,7 @@ import time
 import tty
 from typing import Any
 
-from testbed_drivers.kinematics import (approach, BicycleLimits, clamp, Pose, step_bicycle)
+from swarm_msgs_py.kinematics import (approach, BicycleLimits, clamp, Pose, step_bicycle)
 from testbed_drivers.microcar_protocol import (BROADCAST, Drive, encode_frame,
                                                FLAG_WATCHDOG_STOPPED, FrameParser, Gps,
                                                ProtocolError, Stop, Telemetry)

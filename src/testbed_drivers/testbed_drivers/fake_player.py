@@ -27,7 +27,7 @@ import time
 
 from testbed_drivers import player_protocol as pp
 from testbed_drivers.fake_microcar import parse_ids, parse_poses
-from testbed_drivers.kinematics import (approach, body_to_differential, clamp_wheels,
+from swarm_msgs_py.kinematics import (approach, body_to_differential, clamp_wheels,
                                         differential_to_body, DifferentialLimits, Pose,
                                         step_unicycle, wrap_angle)
 

@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from testbed_drivers.kinematics import (approach, BicycleLimits, clamp, HeadingTracking,
+from swarm_msgs_py.kinematics import (approach, BicycleLimits, clamp, HeadingTracking,
                                         Pose, step_bicycle, step_unicycle, to_bicycle,
                                         to_unicycle, UnicycleLimits)
 

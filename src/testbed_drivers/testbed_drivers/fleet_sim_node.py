@@ -25,7 +25,7 @@ from swarm_msgs_py import state_matrix
 
 from testbed_drivers import params
 from testbed_drivers.fleet import Fleet, FleetConfig, FleetError, KINEMATICS, random_poses
-from testbed_drivers.kinematics import (BicycleLimits, HeadingTracking, KinematicsError, Pose,
+from swarm_msgs_py.kinematics import (BicycleLimits, HeadingTracking, KinematicsError, Pose,
                                         UnicycleLimits)
 
 _MODES = ('states', 'ground_truth')

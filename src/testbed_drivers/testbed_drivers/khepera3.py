@@ -32,7 +32,7 @@ import threading
 import time
 
 from testbed_drivers import player_protocol as pp
-from testbed_drivers.kinematics import (clamp_wheels, differential_to_body, to_differential)
+from swarm_msgs_py.kinematics import (clamp_wheels, differential_to_body, to_differential)
 from testbed_drivers.registry import (Actuation, DriverConfig, DriverError, Feedback,
                                       LinkState)
 

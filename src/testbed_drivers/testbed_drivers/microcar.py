@@ -25,7 +25,7 @@ from typing import Any
 
 import serial
 
-from testbed_drivers.kinematics import to_bicycle
+from swarm_msgs_py.kinematics import to_bicycle
 from testbed_drivers.microcar_protocol import (BROADCAST, Drive, encode_frame, FrameParser,
                                                Gps, ProtocolError, Stop, Telemetry)
 from testbed_drivers.registry import (Actuation, DriverConfig, DriverError, Feedback,

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import importlib
 from typing import Protocol, runtime_checkable
 
-from testbed_drivers.kinematics import (BicycleLimits, DifferentialLimits, HeadingTracking)
+from swarm_msgs_py.kinematics import (BicycleLimits, DifferentialLimits, HeadingTracking)
 
 
 class DriverError(RuntimeError):

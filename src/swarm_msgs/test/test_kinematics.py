@@ -3,12 +3,12 @@
 import math
 
 import pytest
-
-from testbed_drivers.kinematics import (BicycleLimits, body_to_differential, clamp_wheels,
-                                        differential_to_body, DifferentialLimits,
-                                        HeadingTracking, KinematicsError, Pose, step_bicycle,
-                                        step_unicycle, to_bicycle, to_differential, to_unicycle,
-                                        UnicycleLimits, wrap_angle)
+from swarm_msgs_py.angles import wrap_angle
+from swarm_msgs_py.kinematics import (BicycleLimits, body_to_differential, clamp_wheels,
+                                      differential_to_body, DifferentialLimits,
+                                      HeadingTracking, KinematicsError, Pose, step_bicycle,
+                                      step_unicycle, to_bicycle, to_differential, to_unicycle,
+                                      UnicycleLimits)
 
 CAR = BicycleLimits(wheelbase_m=0.1, max_speed_mps=0.3, max_steering_rad=0.5)
 KHEPERA = DifferentialLimits(axle_length_m=0.0888, max_wheel_speed_mps=0.3)

@@ -1,4 +1,4 @@
-"""Robot kinematics, actuation limits and command conversions shared by drivers and simulator.
+"""Robot kinematics, actuation limits and command conversions: drivers, fakes and simulators.
 
 Pure module. Frames and units: poses are in the site's arena frame (metres, heading in radians
 counter-clockwise from +x); speeds in m/s, turn rates in rad/s, steering angles in radians
@@ -24,17 +24,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 import math
 
-
-class KinematicsError(ValueError):
-    """Invalid limits or robot geometry."""
-
-
-def wrap_angle(angle: float) -> float:
-    """Wrap an angle in radians to (-pi, pi]."""
-    wrapped = math.fmod(angle + math.pi, 2.0 * math.pi)
-    if wrapped <= 0.0:
-        wrapped += 2.0 * math.pi
-    return wrapped - math.pi
+from swarm_msgs_py.angles import wrap_angle
+from swarm_msgs_py.errors import KinematicsError
 
 
 def clamp(value: float, low: float, high: float) -> float:

@@ -31,15 +31,13 @@ import time
 from types import TracebackType
 from typing import Any
 
+from swarm_testing.errors import ImpairError
+
 TUNSETIFF = 0x400454CA
 IFF_TUN = 0x0001
 IFF_NO_PI = 0x1000
 _MAX_PACKET = 65536
 _names = itertools.count()
-
-
-class ImpairError(Exception):
-    """The impairment cannot be set up or configured (not root, bad value, ip failed)."""
 
 
 def require_root(what: str) -> None:
@@ -192,6 +190,9 @@ class TunRelay:
                 run_ip('link', 'set', name, 'netns', namespace)
                 run_ip('-n', namespace, 'link', 'set', name, 'mtu', str(self.mtu))
                 run_ip('-n', namespace, 'addr', 'add', f'{address}/24', 'dev', name)
+                # No IPv6 link-local address: no router solicitations or DAD packets of the
+                # kernel's own on the path, only what the programs send.
+                run_ip('-n', namespace, 'link', 'set', name, 'addrgenmode', 'none')
                 run_ip('-n', namespace, 'link', 'set', name, 'up')
         except ImpairError:
             self._close()

@@ -1,4 +1,4 @@
-"""Helpers for launch-free node tests: an isolated rclpy context and bounded waits.
+"""Launch-free node tests: an isolated rclpy context, an executor, bounded spinning.
 
 Every wait is a condition with a deadline; nothing here sleeps for a fixed time.
 """
@@ -7,7 +7,6 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
 import contextlib
-import os
 import time
 
 import rclpy
@@ -18,24 +17,14 @@ from rclpy.executors import Executor, SingleThreadedExecutor
 DISCOVERY_TIMEOUT_S = 15.0
 
 
-def test_domain_id(offset: int = 0) -> int:
-    """Return the ROS domain for tests: ``ROS_DOMAIN_ID`` (CI sets its own) plus ``offset``."""
-    base = int(os.environ.get('ROS_DOMAIN_ID', '0'))
-    domain = base + offset
-    if not 0 <= domain <= 232:
-        raise ValueError(f'test domain {domain} is outside 0..232 (ROS_DOMAIN_ID={base})')
-    return domain
-
-
-# Imported into test modules; its name must not make pytest collect it as a test.
-test_domain_id.__test__ = False  # type: ignore[attr-defined]
-
-
 @contextlib.contextmanager
-def ros_context(domain_id: int | None = None) -> Iterator[Context]:
-    """Yield a fresh, initialised rclpy context on ``domain_id``; shut it down afterwards."""
+def ros_context(domain_id: int) -> Iterator[Context]:
+    """Yield a fresh, initialised rclpy context on ``domain_id``; shut it down afterwards.
+
+    Take ``domain_id`` from the ``ros_domain`` fixture (or a ``DomainLease``), never by hand.
+    """
     context = Context()
-    rclpy.init(context=context, domain_id=test_domain_id() if domain_id is None else domain_id)
+    rclpy.init(context=context, domain_id=domain_id)
     try:
         yield context
     finally:
