@@ -60,8 +60,13 @@ class DomainLease:
         if count < 1:
             raise TestingError(f'a domain lease needs at least one id, not {count}')
         low, high = domain_pool()
-        starts = list(range(low, high - count + 2))
-        random.shuffle(starts)  # Spread concurrent runs over the pool: fewer collisions.
+        # Blocks aligned to their size first, so that leases do not fragment the pool; each
+        # group shuffled, to spread concurrent runs over it.
+        aligned = [s for s in range(low, high - count + 2) if (s - low) % count == 0]
+        unaligned = [s for s in range(low, high - count + 2) if (s - low) % count != 0]
+        random.shuffle(aligned)
+        random.shuffle(unaligned)
+        starts = aligned + unaligned
         directory = _lock_dir()
         for start in starts:
             held = self._try_take(directory, range(start, start + count))
