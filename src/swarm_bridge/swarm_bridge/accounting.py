@@ -1,28 +1,22 @@
 """Per-link bookkeeping: clock offset, sequence anomalies, delay statistics, bounded buffers.
 
 Pure module (no rclpy, no messages). Times are nanoseconds of wall clocks unless a name ends
-in ``_s`` (seconds).
+in ``_s`` (seconds). The per-link CSV delay log is ``swarm_msgs_py.link_log``.
 """
 
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterator
-import csv
 from dataclasses import dataclass
 import enum
 import math
-import os
 import threading
-from typing import Generic, TextIO, TypeVar
+from typing import Generic, TypeVar
 
 import numpy as np
+from swarm_bridge.errors import AccountingError
 
 T = TypeVar('T')
-
-
-class AccountingError(ValueError):
-    """An input that cannot be accounted for (e.g. an echo whose times run backwards)."""
 
 
 @dataclass(frozen=True)
@@ -45,7 +39,7 @@ class ClockOffsetEstimator:
     def __init__(self, window: int = 16) -> None:
         """Keep the last ``window`` samples (>= 1)."""
         if window < 1:
-            raise ValueError(f'window must be >= 1, got {window}')
+            raise AccountingError(f'window must be >= 1, got {window}')
         self._samples: deque[ClockSample] = deque(maxlen=window)
         self.last: ClockSample | None = None
         self._best_offset_s = math.nan  # Read per received matrix: kept, not recomputed.
@@ -159,7 +153,7 @@ class DelayWindow:
     def __init__(self, size: int = 1000) -> None:
         """Keep the last ``size`` (>= 1) delays."""
         if size < 1:
-            raise ValueError(f'size must be >= 1, got {size}')
+            raise AccountingError(f'size must be >= 1, got {size}')
         self._delays: deque[float] = deque(maxlen=size)
 
     def add(self, delay_s: float) -> None:
@@ -188,7 +182,7 @@ class DropOldestQueue(Generic[T]):
     def __init__(self, capacity: int) -> None:
         """Hold at most ``capacity`` (>= 1) items."""
         if capacity < 1:
-            raise ValueError(f'capacity must be >= 1, got {capacity}')
+            raise AccountingError(f'capacity must be >= 1, got {capacity}')
         self._items: deque[T] = deque()
         self._capacity = capacity
         self._lock = threading.Lock()
@@ -215,77 +209,3 @@ class DropOldestQueue(Generic[T]):
         """Return the number of queued items."""
         with self._lock:
             return len(self._items)
-
-
-CSV_COLUMNS = ('seq', 'send_ns', 'recv_ns', 'stamp_ns', 'delay_s', 'publish_delay_s', 'rtt_s',
-               'clock_offset_s', 'connected_epoch')
-
-
-@dataclass(frozen=True)
-class DelayRecord:
-    """One received matrix, as one CSV row (see the package README for each column)."""
-
-    seq: int
-    send_ns: int
-    recv_ns: int
-    stamp_ns: int
-    delay_s: float
-    publish_delay_s: float
-    rtt_s: float
-    clock_offset_s: float
-    connected_epoch: int
-
-    def row(self) -> tuple[str, ...]:
-        """Format as CSV fields: integers exact, seconds to the nanosecond."""
-        return (str(self.seq), str(self.send_ns), str(self.recv_ns), str(self.stamp_ns),
-                f'{self.delay_s:.9f}', f'{self.publish_delay_s:.9f}', f'{self.rtt_s:.9f}',
-                f'{self.clock_offset_s:.9f}', str(self.connected_epoch))
-
-
-class LinkCsvLog:
-    """Append-only CSV delay log of one link; the header is written when the file is new."""
-
-    def __init__(self, path: str | os.PathLike[str]) -> None:
-        """Open (create or append to) ``path``; raise OSError if it cannot be written."""
-        self.path = os.fspath(path)
-        directory = os.path.dirname(self.path)
-        if directory:
-            os.makedirs(directory, exist_ok=True)
-        self._file: TextIO = open(self.path, 'a', newline='', encoding='utf-8')
-        self._writer = csv.writer(self._file)
-        if self._file.tell() == 0:
-            self._writer.writerow(CSV_COLUMNS)
-            self._file.flush()
-        self.rows = 0
-
-    def write(self, record: DelayRecord) -> None:
-        """Buffer one row; call ``flush`` regularly."""
-        self._writer.writerow(record.row())
-        self.rows += 1
-
-    def flush(self) -> None:
-        """Push buffered rows to the file."""
-        self._file.flush()
-
-    def close(self) -> None:
-        """Flush and close."""
-        if not self._file.closed:
-            self._file.flush()
-            self._file.close()
-
-
-def read_csv_log(path: str | os.PathLike[str]) -> Iterator[DelayRecord]:
-    """Read a link's CSV log back (tests, benchmarks, analysis); raise ValueError if bad."""
-    with open(path, newline='', encoding='utf-8') as file:
-        reader = csv.reader(file)
-        header = next(reader, None)
-        if header is None or tuple(header) != CSV_COLUMNS:
-            raise ValueError(f'{path}: header {header} is not {",".join(CSV_COLUMNS)}')
-        for fields in reader:
-            if len(fields) != len(CSV_COLUMNS):
-                continue  # A row cut short by a crash mid-write; the rest are whole.
-            yield DelayRecord(
-                seq=int(fields[0]), send_ns=int(fields[1]), recv_ns=int(fields[2]),
-                stamp_ns=int(fields[3]), delay_s=float(fields[4]),
-                publish_delay_s=float(fields[5]), rtt_s=float(fields[6]),
-                clock_offset_s=float(fields[7]), connected_epoch=int(fields[8]))

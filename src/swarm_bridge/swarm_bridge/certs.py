@@ -25,12 +25,9 @@ from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+from swarm_bridge.errors import CertificateError
 
 SITE_NAME = re.compile(r'^[a-z][a-z0-9_]{0,31}$')
-
-
-class CertificateError(Exception):
-    """Certificates that cannot be made, loaded, or do not prove the claimed site."""
 
 
 @dataclass(frozen=True)
@@ -131,7 +128,10 @@ def make_certs(out_dir: str | os.PathLike[str], sites: Sequence[str], days: int 
 
 def _context(purpose: ssl.Purpose, files: TlsFiles) -> ssl.SSLContext:
     files.check()
-    context = ssl.create_default_context(purpose, cafile=files.ca)
+    try:
+        context = ssl.create_default_context(purpose, cafile=files.ca)
+    except (ssl.SSLError, OSError) as error:
+        raise CertificateError(f'tls.ca {files.ca!r} is not a CA certificate: {error}') from None
     context.minimum_version = ssl.TLSVersion.TLSv1_2
     context.verify_mode = ssl.CERT_REQUIRED
     try:

@@ -31,13 +31,11 @@ from __future__ import annotations
 import os
 import struct
 
+from swarm_bridge.errors import HostTuningError
+
 DEVICE = '/dev/cpu_dma_latency'
 MAX_LATENCY_US = 2_000_000_000  # The kernel's default value, i.e. no constraint.
 _VALUE = struct.Struct('=i')  # The device's format: one native int32.
-
-
-class HostTuningError(Exception):
-    """A host setting could not be made; the message names it and the reason."""
 
 
 class CpuLatencyRequest:

@@ -1,4 +1,4 @@
-"""The bridge's wire protocol, version 1: length-prefixed binary frames.
+"""The bridge's wire protocol, version 2: length-prefixed binary frames.
 
 Pure module (no rclpy, no messages). Every frame is::
 
@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import enum
 import struct
 
+from swarm_bridge.errors import ProtocolError
 from swarm_msgs_py import cdr
 from swarm_msgs_py.state_matrix import MalformedStateMatrix, SiteStates
 
@@ -31,7 +32,7 @@ MAX_NAME_BYTES = 64
 
 
 class Capability(enum.IntFlag):
-    """What a peer can do, announced in its hello; version 1 peers need all of these."""
+    """What a peer can do, announced in its hello; version 2 requires all of these."""
 
     STATE_MATRIX = 1
     ECHO = 2
@@ -50,10 +51,6 @@ class FrameKind(enum.IntEnum):
     ECHO_REQUEST = 4
     ECHO_REPLY = 5
     BYE = 6
-
-
-class ProtocolError(Exception):
-    """A frame that breaks the protocol: the connection that sent it must be closed."""
 
 
 @dataclass(frozen=True)
@@ -138,7 +135,7 @@ def _frame(kind: FrameKind, body: bytes) -> bytes:
 def _name_bytes(field: str, name: str) -> bytes:
     raw = name.encode('utf-8')
     if len(raw) > MAX_NAME_BYTES:
-        raise ValueError(f'{field} {name!r} is longer than {MAX_NAME_BYTES} bytes')
+        raise ProtocolError(f'{field} {name!r} is longer than {MAX_NAME_BYTES} bytes')
     return raw
 
 

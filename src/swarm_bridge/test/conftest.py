@@ -1,28 +1,15 @@
-"""Test the package's source tree (not a stale install) and share fixtures."""
+"""Test the package's source tree (not a stale install); the certificates fixture."""
 
 from __future__ import annotations
 
 import pathlib
 import sys
 
-import numpy as np
 import pytest
-from swarm_msgs_py.state_matrix import SiteStates
 
-PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
-if str(PACKAGE_ROOT) not in sys.path:
-    sys.path.insert(0, str(PACKAGE_ROOT))
-
-
-def make_states(site: str = 'ucla', seq: int = 0, count: int = 10,
-                stamp_ns: int = 1_700_000_000_123_456_789) -> SiteStates:
-    """Return a valid matrix of ``count`` robots with distinct, recognisable values."""
-    ids = np.arange(count, dtype=np.int32) + 100
-    k = np.arange(count, dtype=np.float64)
-    return SiteStates(site=site, seq=seq, stamp_ns=stamp_ns, frame_id='arena',
-                      leader_id=100 if count else -1, ids=ids,
-                      positions=np.column_stack((k * 0.1, k * 0.2 + seq)),
-                      velocities=np.column_stack((k * 0.01, -k * 0.01)), theta=k * 0.05)
+_PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
+if str(_PACKAGE_ROOT) not in sys.path:
+    sys.path.insert(0, str(_PACKAGE_ROOT))
 
 
 @pytest.fixture

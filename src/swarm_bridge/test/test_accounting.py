@@ -1,4 +1,4 @@
-"""Clock offset, sequence anomalies, delay statistics, drop-oldest queue, CSV log."""
+"""Clock offset, sequence anomalies, delay statistics, drop-oldest queue."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import math
 import threading
 
 import pytest
-from swarm_bridge.accounting import (AccountingError, Arrival, ClockOffsetEstimator,
-                                     CSV_COLUMNS, DelayRecord, DelayWindow, DropOldestQueue,
-                                     LinkCsvLog, read_csv_log, SequenceTracker)
+from swarm_bridge.accounting import (Arrival, ClockOffsetEstimator, DelayWindow,
+                                     DropOldestQueue, SequenceTracker)
+from swarm_bridge.errors import AccountingError
 
 MS = 1_000_000
 
@@ -93,7 +93,7 @@ def test_drop_oldest_queue_keeps_the_newest():
     assert queue.dropped == 2
     assert queue.drain() == [2, 3, 4]
     assert len(queue) == 0
-    with pytest.raises(ValueError, match='capacity'):
+    with pytest.raises(AccountingError, match='capacity'):
         DropOldestQueue(0)
 
 
@@ -115,27 +115,3 @@ def test_drop_oldest_queue_is_thread_safe():
     drained.extend(queue.drain())
     assert len(drained) + queue.dropped == 20000
     assert drained == sorted(drained)
-
-
-def test_csv_log_round_trip_and_append(tmp_path):
-    path = tmp_path / 'logs' / 'link_uc_from_ucla.csv'
-    record = DelayRecord(seq=3, send_ns=10, recv_ns=20, stamp_ns=5, delay_s=0.0301,
-                         publish_delay_s=0.031, rtt_s=0.06, clock_offset_s=-0.5,
-                         connected_epoch=1)
-    log = LinkCsvLog(path)
-    log.write(record)
-    log.flush()
-    assert path.read_text().splitlines()[0] == ','.join(CSV_COLUMNS)
-    log.close()
-    again = LinkCsvLog(path)  # A restart appends, without a second header.
-    again.write(record)
-    again.close()
-    assert list(read_csv_log(path)) == [record, record]
-    assert path.read_text().count('seq,') == 1
-
-
-def test_csv_log_reader_rejects_other_files(tmp_path):
-    path = tmp_path / 'x.csv'
-    path.write_text('a,b\n1,2\n')
-    with pytest.raises(ValueError, match='header'):
-        list(read_csv_log(path))

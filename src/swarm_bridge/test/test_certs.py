@@ -6,8 +6,9 @@ import ssl
 
 from cryptography import x509
 import pytest
-from swarm_bridge.certs import (certificate_sites, CertificateError, client_context, main,
-                                make_certs, server_context, TlsFiles)
+from swarm_bridge.certs import (certificate_sites, client_context, main, make_certs,
+                                server_context, TlsFiles)
+from swarm_bridge.errors import CertificateError
 
 
 def test_site_certificate_names_the_site(certs):

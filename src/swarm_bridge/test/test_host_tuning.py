@@ -8,8 +8,8 @@ import threading
 
 import pytest
 from swarm_bridge import host_tuning
-from swarm_bridge.host_tuning import (CpuLatencyRequest, current_latency_us, FifoScheduling,
-                                      HostTuningError)
+from swarm_bridge.errors import HostTuningError
+from swarm_bridge.host_tuning import CpuLatencyRequest, current_latency_us, FifoScheduling
 
 
 def test_request_writes_one_native_int32_and_holds_until_release(tmp_path):
@@ -66,7 +66,7 @@ def test_a_short_read_is_an_error(tmp_path):
         current_latency_us(str(device))
 
 
-# Needs root, as the namespace tests do: without it the request's error says so.
+@pytest.mark.root('the PM QoS device /dev/cpu_dma_latency')
 def test_the_kernel_applies_the_request_while_it_is_held():
     before = current_latency_us()
     with CpuLatencyRequest(7):
@@ -78,7 +78,7 @@ def policy_of_this_thread() -> tuple[int, int]:
     return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
 
 
-# Needs root (CAP_SYS_NICE), as the namespace tests do: without it the error says so.
+@pytest.mark.root('CAP_SYS_NICE for SCHED_FIFO')
 def test_fifo_scheduling_covers_every_thread_and_new_ones_until_release():
     before = policy_of_this_thread()
     seen = {}

@@ -5,11 +5,11 @@ from __future__ import annotations
 import random
 import struct
 
-from conftest import make_states
 import numpy as np
 import pytest
+from states import make_states
 from swarm_bridge import protocol
-from swarm_bridge.protocol import ProtocolError
+from swarm_bridge.errors import ProtocolError
 from swarm_msgs_py import cdr
 
 
@@ -108,7 +108,7 @@ def test_truncated_and_padded_states_are_rejected():
 
 
 def test_names_too_long_are_refused_at_encoding():
-    with pytest.raises(ValueError, match='longer than 64 bytes'):
+    with pytest.raises(ProtocolError, match='longer than 64 bytes'):
         protocol.encode_hello(protocol.Hello('x' * 65, 0, 7, 4096))
 
 
