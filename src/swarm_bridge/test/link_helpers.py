@@ -1,4 +1,4 @@
-"""Link-engine test helpers shared by the link, proxy and namespace tests."""
+"""Link-engine test helpers shared by the link, outage and bridge node tests."""
 
 from __future__ import annotations
 
@@ -7,19 +7,10 @@ import contextlib
 import threading
 import time
 
-from swarm_bridge.link import LinkConfig, LinkEngine, PeerSpec, Received
+from swarm_bridge.link import LinkConfig, LinkEngine, LinkSnapshot, PeerSpec, Received
 
 FAST = {'heartbeat_period_s': 0.05, 'dead_timeout_s': 0.5, 'connect_timeout_s': 0.5,
         'handshake_timeout_s': 0.5, 'backoff_initial_s': 0.02, 'backoff_max_s': 0.1}
-
-
-def wait_for(condition: Callable[[], object], timeout_s: float, what: str) -> None:
-    """Poll ``condition`` every 10 ms; raise TimeoutError naming ``what`` at the deadline."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise TimeoutError(f'timed out after {timeout_s} s waiting for {what}')
-        time.sleep(0.01)
 
 
 class Collector:
@@ -55,9 +46,11 @@ def engine(site: str, peers: list[str], tls, listen: bool = False, port: int = 0
         link.stop()
 
 
-def connected(link: LinkEngine, peer: str) -> bool:
-    return next(s for s in link.snapshot() if s.peer == peer).connected
-
-
-def snap(link: LinkEngine, peer: str):
+def snap(link: LinkEngine, peer: str) -> LinkSnapshot:
+    """Return the snapshot of ``link``'s link to ``peer``."""
     return next(s for s in link.snapshot() if s.peer == peer)
+
+
+def connected(link: LinkEngine, peer: str) -> bool:
+    """Whether ``link``'s link to ``peer`` is up."""
+    return snap(link, peer).connected

@@ -9,13 +9,15 @@ import struct
 import threading
 import time
 
-from conftest import make_states
-from link_helpers import connected, engine, snap, wait_for
+from link_helpers import connected, engine, snap
 import numpy as np
 import pytest
+from states import make_states
 from swarm_bridge import protocol
-from swarm_bridge.link import LinkConfig, LinkEngine, LinkError, PeerSpec
+from swarm_bridge.errors import LinkError
+from swarm_bridge.link import LinkConfig, LinkEngine, PeerSpec
 from swarm_msgs_py import cdr
+from swarm_testing.waiting import wait_for
 
 
 def test_tls_link_carries_matrices_both_ways(certs):

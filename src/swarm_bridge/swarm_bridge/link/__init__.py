@@ -1,0 +1,15 @@
+"""The network side of the bridge: TLS/TCP links to peer sites, on plain threads (pure).
+
+- ``config``: ``PeerSpec``, ``LinkConfig`` and ``parse_peers``: what the engine is told;
+- ``framing``: ``Channel``, whole frames over one socket, TLS or plain, never blocking a writer;
+- ``handshake``: TLS with mutual authentication, then the two hellos and their checks;
+- ``connection``: one established link: reader loop, heartbeats, dead-link check, sending;
+- ``peer``: per-peer state that outlives connections, and the records in and out;
+- ``engine``: ``LinkEngine``, every link of a bridge: listen, dial, submit, snapshot.
+"""
+
+from swarm_bridge.link.config import LinkConfig, parse_peers, PeerSpec
+from swarm_bridge.link.engine import LinkEngine
+from swarm_bridge.link.peer import LinkSnapshot, Received
+
+__all__ = ['LinkConfig', 'LinkEngine', 'LinkSnapshot', 'PeerSpec', 'Received', 'parse_peers']

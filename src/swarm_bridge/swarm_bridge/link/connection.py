@@ -1,0 +1,218 @@
+"""One established connection to a peer, after the hellos: frames in, frames out, heartbeats.
+
+Pure module (no rclpy, no messages). ``Connection.run`` (the establishing thread) reads and
+handles frames until the link ends; a housekeeping thread of its own sends heartbeats (which
+double as clock echoes), writes what the socket could not take at once and declares the link
+dead when the peer goes silent for ``dead_timeout_s``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+import contextlib
+import logging
+import threading
+import time
+from typing import NoReturn
+
+from swarm_bridge import protocol
+from swarm_bridge.errors import AccountingError, LinkClosed, ProtocolError
+from swarm_bridge.link.config import LinkConfig
+from swarm_bridge.link.framing import Channel
+from swarm_bridge.link.peer import Peer, Received
+
+LOGGER = logging.getLogger(__name__)
+_OUTSTANDING_ECHOES = 64
+# Echoes sent back to back when a link comes up; READY waits for all their replies so that
+# the first states already get the best of several offset samples.
+INITIAL_ECHOES = 4
+
+
+class Connection:
+    """One established connection to a peer, after the hellos.
+
+    ``run`` (the establishing thread) reads frames until the link ends; a housekeeping thread
+    sends heartbeats, writes what the socket could not take at once and declares the link
+    dead when the peer goes silent. Each received matrix goes to ``deliver`` on the reader
+    thread; ``clock_ns`` is the wall clock every frame is stamped with.
+    """
+
+    def __init__(self, config: LinkConfig, peer: Peer, channel: Channel, epoch: int,
+                 peer_max_frame_bytes: int, clock_ns: Callable[[], int],
+                 deliver: Callable[[Received], None]) -> None:
+        """Prepare the connection; ``run`` starts serving it."""
+        self.config = config
+        self.clock_ns = clock_ns
+        self.deliver = deliver
+        self.peer = peer
+        self.channel = channel
+        self.epoch = epoch
+        self.peer_max_frame_bytes = peer_max_frame_bytes
+        self.peer_ready = False
+        self.ready_sent = False
+        self.last_rx = time.monotonic()
+        self.echo_id = 0
+        self.echo_replies = 0
+        self.outstanding: dict[int, int] = {}
+        self.closed_reason = ''
+        self._wake = threading.Event()
+        self._closed = threading.Event()
+
+    def run(self) -> str:
+        """Serve the link until it ends; return why it ended (raise on a protocol error)."""
+        housekeeper = threading.Thread(target=self._housekeep, daemon=True,
+                                       name=f'swarm_bridge_link_{self.peer.name}')
+        housekeeper.start()
+        try:
+            self._read_loop()  # Returns only by raising.
+        except (LinkClosed, OSError, ProtocolError) as error:
+            if self.closed_reason:  # Ended on purpose (dead path, replaced, stopping).
+                return self.closed_reason
+            if isinstance(error, LinkClosed):
+                return str(error)
+            raise
+        finally:
+            self._closed.set()
+            self._wake.set()
+            housekeeper.join()
+
+    def close(self, reason: str) -> None:
+        """End the link from outside (replaced by a newer connection, engine stopping)."""
+        if not self.closed_reason:
+            self.closed_reason = reason
+        with contextlib.suppress(OSError):
+            self.channel.send(protocol.encode_bye(reason))
+            self.channel.flush(time.monotonic() + 0.2)
+        self.channel.shutdown()
+
+    def flush_states(self) -> None:
+        """Write every queued matrix now if the peer is ready and the socket is free."""
+        peer, channel = self.peer, self.channel
+        if not self.peer_ready or self._closed.is_set():
+            return
+        with channel.lock:
+            if channel.pending:
+                return  # The housekeeper writes the backlog first, then the queue.
+            for item in peer.queue.drain():
+                # One write per frame: with TCP_NODELAY it leaves at once, in one segment.
+                frame = protocol.encode_state(item.link_seq, self.clock_ns(),
+                                              item.source_ns, item.payload)
+                if len(frame) - protocol.PREFIX.size > self.peer_max_frame_bytes:
+                    peer.oversize += 1
+                    if peer.oversize == 1 or peer.oversize % 100 == 0:  # Not 50 lines/s.
+                        LOGGER.error(
+                            'link %s: matrix seq %d (%d robots) is a %d-byte frame, over the '
+                            "peer's max_frame_bytes %d: not sent (%d so far)", peer.name,
+                            item.layout.seq, item.layout.count, len(frame),
+                            self.peer_max_frame_bytes, peer.oversize)
+                    continue
+                channel.send(frame)
+                peer.sent += 1
+            backlog = bool(channel.pending)
+        if backlog:
+            self._wake.set()
+
+    def _read_loop(self) -> NoReturn:
+        channel = self.channel
+        while True:
+            frame, recv_ns = channel.read_frame()
+            self.last_rx = time.monotonic()
+            if isinstance(frame, protocol.StateFrame):
+                self._on_state(frame, recv_ns)
+            elif isinstance(frame, protocol.EchoRequest):
+                channel.send(protocol.encode_echo_reply(protocol.EchoReply(
+                    frame.echo_id, frame.t1_ns, recv_ns, self.clock_ns())))
+            elif isinstance(frame, protocol.EchoReply):
+                self._on_echo_reply(frame, recv_ns)
+            elif isinstance(frame, protocol.Ready):
+                self.peer_ready = True
+                self.flush_states()
+            elif isinstance(frame, protocol.Bye):
+                raise LinkClosed(f'peer said bye: {frame.reason}')
+            else:
+                raise ProtocolError('HELLO after the handshake')
+            if channel.pending:
+                self._wake.set()
+
+    def _on_state(self, frame: protocol.StateFrame, recv_ns: int) -> None:
+        peer = self.peer
+        if not self.ready_sent:
+            raise ProtocolError('STATE before this side said READY')
+        if frame.layout.site != peer.name:
+            raise ProtocolError(
+                f'STATE of site {frame.layout.site!r} on the link of {peer.name!r}: a bridge '
+                'sends only its own site')
+        offset_s = peer.clock.offset_s
+        delay_s = (recv_ns - frame.send_ns) * 1e-9 + offset_s
+        received = Received(
+            peer=peer.name, payload=frame.payload, layout=frame.layout, link_seq=frame.link_seq,
+            send_ns=frame.send_ns, recv_ns=recv_ns, source_ns=frame.source_ns,
+            delay_s=delay_s, rtt_s=peer.clock.rtt_s, clock_offset_s=offset_s,
+            connected_epoch=self.epoch)
+        self.deliver(received)
+        # The statistics after the republication, which they would only delay.
+        with peer.lock:
+            peer.sequence.add(frame.link_seq)
+            peer.delays.add(delay_s)
+
+    def _on_echo_reply(self, frame: protocol.EchoReply, recv_ns: int) -> None:
+        sent_ns = self.outstanding.pop(frame.echo_id, None)
+        if sent_ns is None:
+            LOGGER.debug('link %s: echo %d answered late, ignored', self.peer.name,
+                         frame.echo_id)
+            return
+        if sent_ns != frame.t1_ns:
+            raise ProtocolError(
+                f'echo {frame.echo_id} came back with t1 {frame.t1_ns}, sent {sent_ns}')
+        try:
+            with self.peer.lock:
+                self.peer.clock.add(frame.t1_ns, frame.t2_ns, frame.t3_ns, recv_ns)
+        except AccountingError as error:
+            raise ProtocolError(f'echo {frame.echo_id}: {error}') from None
+        self.echo_replies += 1
+        if not self.ready_sent and self.echo_replies >= INITIAL_ECHOES:
+            self.ready_sent = True
+            self.channel.send(protocol.encode_ready())
+
+    def _send_echo(self) -> None:
+        with self.channel.lock:  # Id, stamp and write together: replies match in order.
+            self.echo_id = (self.echo_id + 1) & 0xFFFFFFFF
+            t1_ns = self.clock_ns()
+            self.outstanding[self.echo_id] = t1_ns
+            while len(self.outstanding) > _OUTSTANDING_ECHOES:
+                del self.outstanding[next(iter(self.outstanding))]
+            self.channel.send(protocol.encode_echo_request(
+                protocol.EchoRequest(self.echo_id, t1_ns)))
+
+    def _housekeep(self) -> None:
+        try:
+            self._keep_house()
+        except OSError as error:  # The socket broke: stop it, the reader ends the link.
+            LOGGER.debug('link %s: write failed: %s', self.peer.name, error)
+            self.channel.shutdown()
+
+    def _keep_house(self) -> None:
+        config, channel = self.config, self.channel
+        for _ in range(INITIAL_ECHOES - 1):
+            self._send_echo()  # Back to back, each its own write, each timed on its own.
+        next_beat = time.monotonic()
+        while not self._closed.is_set():
+            now = time.monotonic()
+            silent_s = now - self.last_rx
+            if silent_s > config.dead_timeout_s:
+                self.closed_reason = (f'no frame for {silent_s:.2f} s (dead_timeout_s '
+                                      f'{config.dead_timeout_s}): path is dead')
+                channel.shutdown()
+                return
+            if now >= next_beat:
+                self._send_echo()
+                next_beat = now + config.heartbeat_period_s
+            timeout = max(0.0, min(next_beat, self.last_rx + config.dead_timeout_s)
+                          - time.monotonic())
+            if channel.pending:
+                if channel.wait_writable(timeout):
+                    channel.write_pending()
+                    self.flush_states()
+            else:
+                self._wake.wait(timeout)
+                self._wake.clear()
