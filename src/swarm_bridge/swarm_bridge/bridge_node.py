@@ -3,46 +3,90 @@
 The network runs on the link engine's threads (swarm_bridge.link). This node converts
 messages, owns parameters, timers and QoS, and never blocks on the network: matrices go into
 bounded drop-oldest queues. No matrix crosses a thread inside the bridge: each hand-off costs
-a wake-up, 0.1-0.3 ms on an idle machine. Local matrices are taken on an intake thread that
-waits on the subscription alone (swarm_bridge.intake), which spares them the executor's
-wait-set work; that thread writes them to the peers' sockets. Received matrices are
-republished and logged to CSV on the link's reader thread as they are read (rclpy
-publishers may be used from any thread).
+a wake-up. Local matrices are taken on an intake thread that waits on the subscription alone
+(swarm_bridge.intake), which spares them the executor's wait-set work; that thread writes
+them to the peers' sockets. Received matrices are republished and logged to CSV on the
+link's reader thread as they are read (rclpy publishers may be used from any thread).
 
 Matrices stay serialized (CDR) from the local subscription to the remote publisher: they are
 validated with ``swarm_msgs_py.cdr.check`` on both sides, never converted to Python
-messages or arrays (at 50 Hz each such conversion runs cold and costs ~0.1 ms; see README).
+messages or arrays (each such conversion runs cold at 50 Hz).
+
+Start-up order (issue 18): every piece of state first, then the link engine's threads, then
+the intake thread, so that no callback ever sees a half-built node.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import logging
 import math
 import os
-import sys
 import threading
 import time
-from typing import Any
+from typing import Any, TypeVar
 
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
-import rclpy
-from rclpy.executors import ExternalShutdownException
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from swarm_bridge.accounting import DelayRecord, LinkCsvLog
-from swarm_bridge.certs import CertificateError, TlsFiles
-from swarm_bridge.host_tuning import CpuLatencyRequest, FifoScheduling, HostTuningError
+from rclpy.timer import Timer
+from swarm_bridge.certs import TlsFiles
+from swarm_bridge.errors import BridgeError, CertificateError, HostTuningError, LinkError
+from swarm_bridge.host_tuning import CpuLatencyRequest, DEVICE, FifoScheduling
 from swarm_bridge.intake import RawSubscriptionThread
-from swarm_bridge.link import LinkConfig, LinkEngine, LinkError, parse_peers, Received
+from swarm_bridge.link import LinkConfig, LinkEngine, parse_peers, Received
 from swarm_msgs.msg import LinkStats, StateMatrix
 from swarm_msgs_py import cdr
+from swarm_msgs_py.link_log import DelayRecord, link_log_name, LinkCsvLog
+from swarm_msgs_py.node_kit import declare, Param, run, Values
 from swarm_msgs_py.qos import STATE_QOS, STATUS_QOS
 from swarm_msgs_py.state_matrix import check_site, MalformedStateMatrix
 
-
-class BridgeError(Exception):
-    """The bridge cannot start as configured; the message names the parameter."""
+PARAMETERS = (
+    Param('site', '', 'this site, e.g. ucla; also the name in its TLS certificate'),
+    Param('role', 'server', 'server (listens for peers) or client (only dials)',
+          choices=('server', 'client')),
+    Param('listen_host', '0.0.0.0', 'address the server listens on'),
+    Param('listen_port', 9540, 'TCP port the server listens on (0 = any free port)',
+          low=0, high=65535),
+    Param('peers', Parameter.Type.STRING_ARRAY,
+          'peer sites: "name" = may dial us (server), "name@host:port" = we dial it'),
+    Param('tls.enabled', True, 'TLS with mutual certificate authentication; false = plain '
+          'TCP (only for tests on a trusted network)'),
+    Param('tls.ca', '', 'PEM file of the CA that signed every site (make_certs)'),
+    Param('tls.cert', '', 'PEM certificate of this site'),
+    Param('tls.key', '', 'PEM private key of this site'),
+    Param('send_rate_hz', 0.0, '0 = send every matrix as published; > 0 = send the latest at '
+          'this rate, Hz', low=0.0, high=1000.0, live=True),
+    Param('heartbeat_period_s', 0.1, 'period of heartbeats (clock echoes), s',
+          low=0.01, high=5.0),
+    Param('dead_timeout_s', 1.0, 'a link with no frame for this long is dead, s',
+          low=0.05, high=60.0),
+    Param('connect_timeout_s', 0.5, 'give up one TCP connect attempt after, s',
+          low=0.05, high=60.0),
+    Param('handshake_timeout_s', 2.0, 'TLS handshake and hello must finish within, s',
+          low=0.1, high=60.0),
+    Param('backoff_initial_s', 0.05, 'first wait between failed dials, s', low=0.0, high=60.0),
+    Param('backoff_max_s', 0.5, 'longest wait between dials (doubling from initial), s',
+          low=0.0, high=300.0),
+    Param('send_queue_size', 100, 'matrices buffered per peer; full = drop oldest',
+          low=1, high=100000),
+    Param('receive_queue_size', 100, 'received matrices buffered for ROS; full = drop oldest',
+          low=1, high=100000),
+    Param('max_frame_bytes', 1 << 20, 'larger frames are a protocol error, bytes',
+          low=1024, high=1 << 26),
+    Param('log_dir', '~/.ros/swarm_bridge', 'directory of the per-link CSV delay logs'),
+    Param('stats_period_s', 1.0, 'period of bridge/link_stats, s', low=0.05, high=60.0),
+    Param('cpu_wakeup_latency_us', -1, '-1 = leave the host as it is; >= 0 = hold a Linux PM '
+          'QoS request (/dev/cpu_dma_latency, needs root) that keeps idle CPUs able to wake '
+          'within this many us while the bridge runs (0 = they poll: lowest latency, most '
+          'power), us', low=-1, high=2_000_000_000),
+    Param('realtime_priority', 0, '0 = normal scheduling; 1-99 = every thread of the bridge '
+          'under SCHED_FIFO at this priority (needs CAP_SYS_NICE or an rtprio limit)',
+          low=0, high=99),
+)
+LINK_LOGGER = 'swarm_bridge.link'
+_Held = TypeVar('_Held', CpuLatencyRequest, FifoScheduling)
 
 
 class _RosLogHandler(logging.Handler):
@@ -64,53 +108,41 @@ class _RosLogHandler(logging.Handler):
             self._logger.debug(message)
 
 
-def _float_range(low: float, high: float) -> list[FloatingPointRange]:
-    return [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
-
-
-def _int_range(low: int, high: int) -> list[IntegerRange]:
-    return [IntegerRange(from_value=low, to_value=high, step=1)]
+def _open_logs(log_dir: str, site: str, peers: list[str]) -> dict[str, LinkCsvLog]:
+    """Open the CSV log of each peer's link; raise BridgeError naming log_dir if one fails."""
+    logs: dict[str, LinkCsvLog] = {}
+    try:
+        for peer in peers:
+            logs[peer] = LinkCsvLog(os.path.join(log_dir, link_log_name(site, peer)))
+    except OSError as error:
+        for log in logs.values():
+            log.close()
+        raise BridgeError(f'parameter log_dir {log_dir!r}: {error}') from None
+    return logs
 
 
 class BridgeNode(Node):
     """The site-to-site bridge of one site (see the package README)."""
 
     def __init__(self, **kwargs: Any) -> None:
-        """Declare parameters, open the CSV logs, start the link engine."""
+        """Build everything, then start the link engine and the intake thread, in that order.
+
+        Raises:
+            BridgeError: A parameter, certificate or file makes the start impossible (the
+                message names it); nothing of the bridge is left running.
+            ParameterError: A parameter is out of its range or not one of its choices.
+
+        """
         super().__init__('bridge', **kwargs)
-        self._declare_parameters()
-        get = self.get_parameter
-        self.site: str = get('site').value
-        role: str = get('role').value
+        values = declare(self, PARAMETERS)
+        self.site: str = values.site
         if not self.site:
             raise BridgeError('parameter site is empty')
-        if role not in ('server', 'client'):
-            raise BridgeError(f'parameter role is {role!r}, expected "server" or "client"')
-        tls = self._tls_files()
-        try:
-            config = LinkConfig(
-                site=self.site, peers=parse_peers(get('peers').value or []), tls=tls,
-                listen_host=get('listen_host').value,
-                listen_port=get('listen_port').value if role == 'server' else None,
-                heartbeat_period_s=get('heartbeat_period_s').value,
-                dead_timeout_s=get('dead_timeout_s').value,
-                connect_timeout_s=get('connect_timeout_s').value,
-                handshake_timeout_s=get('handshake_timeout_s').value,
-                backoff_initial_s=get('backoff_initial_s').value,
-                backoff_max_s=get('backoff_max_s').value,
-                send_queue_size=get('send_queue_size').value,
-                receive_queue_size=get('receive_queue_size').value,
-                max_frame_bytes=get('max_frame_bytes').value)
-            self._engine = LinkEngine(config, on_receive=self._republish_received)
-        except (LinkError, CertificateError) as error:
-            raise BridgeError(str(error)) from None
-        log_dir = os.path.expanduser(get('log_dir').value)
-        try:
-            self._logs = {peer: LinkCsvLog(os.path.join(log_dir, f'link_{self.site}_from_'
-                                                                 f'{peer}.csv'))
-                          for peer in self._engine.peer_names}
-        except OSError as error:
-            raise BridgeError(f'parameter log_dir {log_dir!r}: {error}') from None
+        role = values.role
+        self._engine = LinkEngine(self._link_config(values, role),
+                                  on_receive=self._republish_received)
+        log_dir = os.path.expanduser(values.log_dir)
+        self._logs = _open_logs(log_dir, self.site, self._engine.peer_names)
         # Reader threads publish and log received matrices; the timers flush the logs.
         self._republish_lock = threading.Lock()
         self._rejected_local = 0
@@ -119,32 +151,40 @@ class BridgeNode(Node):
         # With send_rate_hz > 0: the newest local matrix, from the intake thread to the timer.
         self._latest: tuple[bytes, cdr.Layout, int] | None = None
         self._latest_lock = threading.Lock()
-        self._handler = _RosLogHandler(self)
-        link_logger = logging.getLogger('swarm_bridge.link')
-        link_logger.addHandler(self._handler)
-        link_logger.setLevel(logging.INFO)
-
+        self._send_timer: Timer | None = None
+        self.local_publishers: list[str] = []
         self._remote_pub = self.create_publisher(StateMatrix, 'remote/states', STATE_QOS)
         self._stats_pub = self.create_publisher(LinkStats, 'bridge/link_stats', STATUS_QOS)
-        # Before any thread of ours starts: those started later inherit the policy.
-        self._fifo = self._set_realtime_priority(get('realtime_priority').value)
+        # Subscribed now; matrices wait in its history until the intake thread starts.
         self._intake = RawSubscriptionThread(self, StateMatrix, 'states', STATE_QOS,
                                              self._on_local_states, 'bridge-intake')
         self._local_sub = self._intake.subscription
-        self.local_publishers: list[str] = []
-        self._send_timer = None
-        self._set_send_rate(get('send_rate_hz').value)
-        self.create_timer(get('stats_period_s').value, self._publish_stats)
+        self._handler = _RosLogHandler(self)
+        link_logger = logging.getLogger(LINK_LOGGER)
+        link_logger.addHandler(self._handler)
+        link_logger.setLevel(logging.INFO)
+        # Before any thread of ours starts: those started later inherit the policy.
+        priority, latency_us = values.realtime_priority, values.cpu_wakeup_latency_us
+        self._fifo = self._hold(
+            'realtime_priority', priority, FifoScheduling, 'running under normal scheduling',
+            f'every thread under SCHED_FIFO, priority {priority}') if priority > 0 else None
+        self._cpu_latency = self._hold(
+            'cpu_wakeup_latency_us', latency_us, CpuLatencyRequest,
+            "running with the host's idle states as they are",
+            f'holding a CPU wake-up latency request of {latency_us} us ({DEVICE})'
+        ) if latency_us >= 0 else None
+        # Timers and parameter changes run only under the executor, once this returns.
+        self._set_send_rate(values.send_rate_hz)
+        self.create_timer(values.stats_period_s, self._publish_stats)
         self.create_timer(1.0, self._flush_logs)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._cpu_latency = self._request_cpu_latency(get('cpu_wakeup_latency_us').value)
         try:
             self._engine.start()
-        except LinkError as error:
-            self._intake.stop()
-            self._close_logs()
-            self._release_host_settings()
-            raise BridgeError(str(error)) from None
+        except LinkError:
+            self._release()
+            super().destroy_node()
+            raise
+        self._intake.start()
         listening = (f' listening on port {self._engine.bound_port}'
                      if self._engine.bound_port is not None else '')
         self.get_logger().info(
@@ -166,102 +206,57 @@ class BridgeNode(Node):
         """The SCHED_FIFO setting held (realtime_priority), None if none."""
         return self._fifo
 
-    def _declare_parameters(self) -> None:
-        ro = True
-        specs: list[tuple[str, Any, str, dict[str, Any]]] = [
-            ('site', '', 'this site, e.g. ucla; also the name in its TLS certificate', {}),
-            ('role', 'server', 'server (listens for peers) or client (only dials)', {}),
-            ('listen_host', '0.0.0.0', 'address the server listens on', {}),
-            ('listen_port', 9540, 'TCP port the server listens on (0 = any free port)',
-             {'integer_range': _int_range(0, 65535)}),
-            ('peers', Parameter.Type.STRING_ARRAY,
-             'peer sites: "name" = may dial us (server), "name@host:port" = we dial it', {}),
-            ('tls.enabled', True, 'TLS with mutual certificate authentication; false = '
-             'plain TCP (only for tests on a trusted network)', {}),
-            ('tls.ca', '', 'PEM file of the CA that signed every site (make_certs)', {}),
-            ('tls.cert', '', 'PEM certificate of this site', {}),
-            ('tls.key', '', 'PEM private key of this site', {}),
-            ('heartbeat_period_s', 0.1, 'period of heartbeats (clock echoes), s',
-             {'floating_point_range': _float_range(0.01, 5.0)}),
-            ('dead_timeout_s', 1.0, 'a link with no frame for this long is dead, s',
-             {'floating_point_range': _float_range(0.05, 60.0)}),
-            ('connect_timeout_s', 0.5, 'give up one TCP connect attempt after, s',
-             {'floating_point_range': _float_range(0.05, 60.0)}),
-            ('handshake_timeout_s', 2.0, 'TLS handshake and hello must finish within, s',
-             {'floating_point_range': _float_range(0.1, 60.0)}),
-            ('backoff_initial_s', 0.05, 'first wait between failed dials, s',
-             {'floating_point_range': _float_range(0.0, 60.0)}),
-            ('backoff_max_s', 0.5, 'longest wait between dials (doubling from initial), s',
-             {'floating_point_range': _float_range(0.0, 300.0)}),
-            ('send_queue_size', 100, 'matrices buffered per peer; full = drop oldest',
-             {'integer_range': _int_range(1, 100000)}),
-            ('receive_queue_size', 100, 'received matrices buffered for ROS; full = drop '
-             'oldest', {'integer_range': _int_range(1, 100000)}),
-            ('max_frame_bytes', 1 << 20, 'larger frames are a protocol error, bytes',
-             {'integer_range': _int_range(1024, 1 << 26)}),
-            ('log_dir', '~/.ros/swarm_bridge', 'directory of the per-link CSV delay logs', {}),
-            ('stats_period_s', 1.0, 'period of bridge/link_stats, s',
-             {'floating_point_range': _float_range(0.05, 60.0)}),
-            ('cpu_wakeup_latency_us', -1, '-1 = leave the host as it is; >= 0 = hold a Linux '
-             'PM QoS request (/dev/cpu_dma_latency, needs root) that keeps idle CPUs able to '
-             'wake within this many us while the bridge runs (0 = they poll: lowest latency, '
-             'most power), us', {'integer_range': _int_range(-1, 2_000_000_000)}),
-            ('realtime_priority', 0, '0 = normal scheduling; 1-99 = every thread of the bridge '
-             'under SCHED_FIFO at this priority (needs CAP_SYS_NICE or an rtprio limit)',
-             {'integer_range': _int_range(0, 99)}),
-        ]
-        for name, default, description, ranges in specs:
-            self.declare_parameter(name, default, ParameterDescriptor(
-                description=description, read_only=ro, **ranges))
-        self.declare_parameter('send_rate_hz', 0.0, ParameterDescriptor(
-            description='0 = send every matrix as published; > 0 = send the latest at this '
-            'rate, Hz (live)', floating_point_range=_float_range(0.0, 1000.0)))
-
-    def _set_realtime_priority(self, priority: int) -> FifoScheduling | None:
-        if priority == 0:
-            return None
+    def _link_config(self, values: Values, role: str) -> LinkConfig:
         try:
-            scheduling = FifoScheduling(priority)
-        except HostTuningError as error:
-            self.get_logger().error(f'parameter realtime_priority {priority}: {error}; running '
-                                    'under normal scheduling')
-            return None
-        self.get_logger().info(f'every thread under SCHED_FIFO, priority {priority}')
-        return scheduling
+            peers = parse_peers(values.peers)
+        except LinkError as error:
+            raise LinkError(f'parameter peers: {error}') from None
+        return LinkConfig(
+            site=self.site, peers=peers, tls=self._tls_files(values),
+            listen_host=values.listen_host,
+            listen_port=values.listen_port if role == 'server' else None,
+            heartbeat_period_s=values.heartbeat_period_s,
+            dead_timeout_s=values.dead_timeout_s,
+            connect_timeout_s=values.connect_timeout_s,
+            handshake_timeout_s=values.handshake_timeout_s,
+            backoff_initial_s=values.backoff_initial_s, backoff_max_s=values.backoff_max_s,
+            send_queue_size=values.send_queue_size,
+            receive_queue_size=values.receive_queue_size,
+            max_frame_bytes=values.max_frame_bytes)
 
-    def _request_cpu_latency(self, latency_us: int) -> CpuLatencyRequest | None:
-        if latency_us < 0:
-            return None
+    def _hold(self, parameter: str, value: int, setting: Callable[[int], _Held],
+              without: str, held: str) -> _Held | None:
+        """Make a host setting; if the host refuses, log why and serve on without it."""
         try:
-            request = CpuLatencyRequest(latency_us)
-        except HostTuningError as error:
-            # Latency suffers, nothing else: serve on without it.
-            self.get_logger().error(f'parameter cpu_wakeup_latency_us {latency_us}: {error}; '
-                                    "running with the host's idle states as they are")
+            made = setting(value)
+        except HostTuningError as error:  # Latency suffers, nothing else.
+            self.get_logger().error(f'parameter {parameter} {value}: {error}; {without}')
             return None
-        self.get_logger().info(f'holding a CPU wake-up latency request of {latency_us} us '
-                               f'({request.device})')
-        return request
+        self.get_logger().info(held)
+        return made
 
-    def _release_host_settings(self) -> None:
+    def _release(self) -> None:
+        """Close the logs, give the host settings back, detach from the link's logger."""
+        self._close_logs()
         for setting in (self._cpu_latency, self._fifo):
             if setting is not None:
                 setting.release()
+        logging.getLogger(LINK_LOGGER).removeHandler(self._handler)
 
-    def _tls_files(self) -> TlsFiles | None:
-        if not self.get_parameter('tls.enabled').value:
+    def _tls_files(self, values: Values) -> TlsFiles | None:
+        if not values['tls.enabled']:
             self.get_logger().warning(
                 'tls.enabled is false: the link is PLAIN TCP, unauthenticated and readable by '
                 'anyone on the path')
             return None
-        files = TlsFiles(ca=os.path.expanduser(self.get_parameter('tls.ca').value),
-                         cert=os.path.expanduser(self.get_parameter('tls.cert').value),
-                         key=os.path.expanduser(self.get_parameter('tls.key').value))
+        files = TlsFiles(ca=os.path.expanduser(values['tls.ca']),
+                         cert=os.path.expanduser(values['tls.cert']),
+                         key=os.path.expanduser(values['tls.key']))
         try:
             files.check()
         except CertificateError as error:
-            raise BridgeError(f'{error} (make them with make_certs, or set '
-                              'tls.enabled:=false explicitly)') from None
+            raise CertificateError(f'{error} (make them with make_certs, or set '
+                                   'tls.enabled:=false explicitly)') from None
         return files
 
     def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
@@ -385,30 +380,14 @@ class BridgeNode(Node):
                 f'{self._rejected_local} refused')
         self._engine.stop()
         self._republish_received()  # What arrived while the engine stopped.
-        self._close_logs()
-        self._release_host_settings()
-        logging.getLogger('swarm_bridge.link').removeHandler(self._handler)
+        self._release()
         super().destroy_node()
 
 
-def main(args: list[str] | None = None) -> int:
+def main(args: list[str] | None = None) -> None:
     """Run the bridge until interrupted; exit status 1 if it cannot start."""
-    rclpy.init(args=args)
-    try:
-        node = BridgeNode()
-    except BridgeError as error:
-        print(f'bridge: cannot start: {error}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 1
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    run(BridgeNode, args)
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    main()

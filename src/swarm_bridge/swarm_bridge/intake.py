@@ -3,12 +3,8 @@
 On every wake-up, rclpy's executor rebuilds its wait set from all of the node's entities
 (seven services, the timers, the subscription), then wraps the callback in a Task. At 50 Hz
 that Python work runs cold. Here, one thread waits on the subscription and a stop guard
-condition only, then takes and handles every message waiting.
-
-Measured on this machine (one publisher process at 50 Hz; DDS source timestamp to the start of
-the callback, p50, three alternating rounds): 0.22-0.24 ms on this thread, 0.31-0.48 ms
-through a SingleThreadedExecutor spinning the same node. The p99 fell from 0.49-0.88 ms to
-0.36-0.45 ms.
+condition only, then takes and handles every message waiting (the gain is measured in
+bench/RESULTS.md).
 
 The thread waits with rclpy's own WaitSet binding, as ``rclpy.wait_for_message`` does; that
 binding is internal to rclpy. The tests exercise this path against the installed rclpy. The
@@ -18,6 +14,9 @@ set. Otherwise two threads would take from it.
 
 An exception raised by the callback is handed to the executor: a guard condition's callback
 re-raises it there, so ``spin`` fails exactly as it would for a failing executor callback.
+
+The constructor subscribes but starts no thread: messages wait in the subscription's history
+until ``start``, which the owner calls once everything the callback uses exists.
 """
 
 from __future__ import annotations
@@ -29,12 +28,9 @@ from rclpy.callback_groups import CallbackGroup
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from swarm_bridge.errors import IntakeError
 
 RawCallback = Callable[[bytes, dict[str, Any]], None]
-
-
-class IntakeError(RuntimeError):
-    """The intake thread's callback failed; the original exception is the cause."""
 
 
 class _OnlyTheIntakeThread(CallbackGroup):
@@ -56,12 +52,12 @@ class RawSubscriptionThread:
     """Deliver ``topic``'s serialized messages to ``callback(data, info)`` on a thread.
 
     ``info`` is the message info dict of rclpy (``source_timestamp``, ``received_timestamp``,
-    ns). Call ``stop`` before the node is destroyed.
+    ns). Call ``start`` once the callback may run, and ``stop`` before the node is destroyed.
     """
 
     def __init__(self, node: Node, msg_type: type, topic: str, qos: QoSProfile,
                  callback: RawCallback, thread_name: str) -> None:
-        """Subscribe on ``node`` and start the thread."""
+        """Subscribe on ``node``; the thread starts with ``start``."""
         group = _OnlyTheIntakeThread()
         self.subscription = node.create_subscription(msg_type, topic, callback, qos, raw=True,
                                                      callback_group=group)
@@ -72,18 +68,22 @@ class RawSubscriptionThread:
         self._callback = callback
         self._stopping = False
         self._thread = threading.Thread(target=self._run, name=thread_name, daemon=True)
-        self._thread.start()
 
     @property
     def thread(self) -> threading.Thread:
         """Return the intake thread; tests check where the callbacks run."""
         return self._thread
 
+    def start(self) -> None:
+        """Start taking messages (those already waiting first) on the thread."""
+        self._thread.start()
+
     def stop(self, timeout_s: float = 5.0) -> bool:
-        """Stop the thread; return False if it did not end within ``timeout_s``."""
+        """Stop the thread (if started); return False if it did not end within ``timeout_s``."""
         self._stopping = True
         self._wake.trigger()
-        self._thread.join(timeout_s)
+        if self._thread.ident is not None:
+            self._thread.join(timeout_s)
         return not self._thread.is_alive()
 
     def _run(self) -> None:

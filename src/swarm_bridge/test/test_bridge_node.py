@@ -11,19 +11,22 @@ import threading
 import time
 from types import SimpleNamespace
 
-from conftest import make_states
+from link_helpers import connected, engine, snap
 import pytest
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from states import make_states
 from swarm_bridge import bridge_node, host_tuning
-from swarm_bridge.accounting import read_csv_log
-from swarm_bridge.bridge_node import BridgeError, BridgeNode
-from swarm_bridge.host_tuning import HostTuningError
+from swarm_bridge.bridge_node import BridgeNode
+from swarm_bridge.errors import BridgeError, HostTuningError
 from swarm_msgs.msg import LinkStats, StateMatrix
+from swarm_msgs_py.errors import ParameterError
+from swarm_msgs_py.link_log import read_link_log
 from swarm_msgs_py.qos import STATE_QOS, STATUS_QOS
 from swarm_msgs_py.state_matrix import to_msg
-from swarm_testing.ros import DISCOVERY_TIMEOUT_S, ros_context, spin_until, test_domain_id
+from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until
+from swarm_testing.waiting import wait_for
 
 
 def bridge_parameters(site: str, role: str, peers: list[str], files, log_dir,
@@ -37,9 +40,9 @@ def bridge_parameters(site: str, role: str, peers: list[str], files, log_dir,
 
 
 @contextlib.contextmanager
-def lone_server(certs, tmp_path, *extra: Parameter) -> Iterator[BridgeNode]:
-    """Yield bridge uc alone (server, test domain 0) with ``extra`` parameters; destroy it."""
-    with ros_context(test_domain_id(0)) as context:
+def lone_server(domain: int, certs, tmp_path, *extra: Parameter) -> Iterator[BridgeNode]:
+    """Yield bridge uc alone (server, on ``domain``) with ``extra`` parameters; destroy it."""
+    with ros_context(domain) as context:
         node = BridgeNode(context=context, parameter_overrides=bridge_parameters(
             'uc', 'server', ['ucla'], certs['uc'], tmp_path) + list(extra))
         try:
@@ -85,8 +88,9 @@ def bridge_pair(certs, tmp_path, ctx_a, ctx_b,
         pair.sink.destroy_node()
 
 
-def test_states_cross_the_bridge_with_stats_and_log(certs, tmp_path):
-    with ros_context(test_domain_id(0)) as ctx_a, ros_context(test_domain_id(1)) as ctx_b, \
+def test_states_cross_the_bridge_with_stats_and_log(certs, tmp_path, ros_domains):
+    domains = ros_domains(2)
+    with ros_context(domains.ids[0]) as ctx_a, ros_context(domains.ids[1]) as ctx_b, \
             bridge_pair(certs, tmp_path, ctx_a, ctx_b) as pair:
         client, server, publisher = pair.client, pair.server, pair.publisher
         remote, stats, client_stats, executors = (pair.remote, pair.stats, pair.client_stats,
@@ -133,7 +137,7 @@ def test_states_cross_the_bridge_with_stats_and_log(certs, tmp_path):
         spin_until(executors[:1], lambda: client_stats and not client_stats[-1].connected,
                    10, 'LinkStats with connected=false')
         assert client_stats[-1].peer == 'uc' and client_stats[-1].sent >= 10
-    records = list(read_csv_log(tmp_path / 'uc' / 'link_uc_from_ucla.csv'))
+    records = read_link_log(tmp_path / 'uc' / 'link_uc_from_ucla.csv')
     assert len(records) >= len(remote)
     seqs = [record.seq for record in records]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
@@ -142,9 +146,11 @@ def test_states_cross_the_bridge_with_stats_and_log(certs, tmp_path):
     assert (tmp_path / 'ucla' / 'link_ucla_from_uc.csv').exists()
 
 
-def test_send_rate_sends_the_latest_matrix_at_that_rate_and_changes_live(certs, tmp_path):
+def test_send_rate_sends_the_latest_matrix_at_that_rate_and_changes_live(
+        certs, tmp_path, ros_domains):
+    domains = ros_domains(2)
     rate_hz = 4.0
-    with ros_context(test_domain_id(0)) as ctx_a, ros_context(test_domain_id(1)) as ctx_b, \
+    with ros_context(domains.ids[0]) as ctx_a, ros_context(domains.ids[1]) as ctx_b, \
             bridge_pair(certs, tmp_path, ctx_a, ctx_b,
                         (Parameter('send_rate_hz', value=rate_hz),)) as pair:
         published: list[int] = []
@@ -179,8 +185,9 @@ def test_send_rate_sends_the_latest_matrix_at_that_rate_and_changes_live(certs, 
                 [Parameter('send_rate_hz', value=value)])[0].successful
 
 
-def test_a_second_publisher_of_local_states_is_named(certs, tmp_path):
-    with ros_context(test_domain_id(0)) as ctx_a, ros_context(test_domain_id(1)) as ctx_b, \
+def test_a_second_publisher_of_local_states_is_named(certs, tmp_path, ros_domains):
+    domains = ros_domains(2)
+    with ros_context(domains.ids[0]) as ctx_a, ros_context(domains.ids[1]) as ctx_b, \
             bridge_pair(certs, tmp_path, ctx_a, ctx_b) as pair:
         spin_until(pair.executors, lambda: pair.client.local_publishers == ['/source'],
                    DISCOVERY_TIMEOUT_S + 5, 'the one source seen by the bridge')
@@ -193,44 +200,46 @@ def test_a_second_publisher_of_local_states_is_named(certs, tmp_path):
             intruder.destroy_node()
 
 
-def test_missing_certificates_stop_the_start_with_a_clear_error(tmp_path, certs):
-    with ros_context(test_domain_id(0)) as context:
+def test_missing_certificates_stop_the_start_with_a_clear_error(tmp_path, certs, ros_domain):
+    with ros_context(ros_domain) as context:
         parameters = bridge_parameters('uc', 'server', ['ucla'], certs['uc'], tmp_path)
         parameters[5] = Parameter('tls.ca', value=str(tmp_path / 'nope.pem'))
         with pytest.raises(BridgeError, match=r'tls.ca .*nope.pem.* make_certs'):
             BridgeNode(context=context, parameter_overrides=parameters)
         parameters = bridge_parameters('uc', 'sideways', ['ucla'], certs['uc'], tmp_path)
-        with pytest.raises(BridgeError, match='role is'):
+        with pytest.raises(ParameterError, match="role is 'sideways'; expected one of server"):
             BridgeNode(context=context, parameter_overrides=parameters)
 
 
-def test_plain_tcp_only_on_request_and_warned(tmp_path, certs):
-    with lone_server(certs, tmp_path, Parameter('tls.enabled', value=False)) as node:
+def test_plain_tcp_only_on_request_and_warned(tmp_path, certs, ros_domain):
+    with lone_server(ros_domain, certs, tmp_path, Parameter('tls.enabled', value=False)) as node:
         assert node.engine.config.tls is None
 
 
-# Needs root, as the namespace tests do: without it the request's error says so.
-def test_cpu_wakeup_latency_is_held_while_the_bridge_runs(tmp_path, certs):
+@pytest.mark.root('the PM QoS device /dev/cpu_dma_latency')
+def test_cpu_wakeup_latency_is_held_while_the_bridge_runs(tmp_path, certs, ros_domain):
     before = host_tuning.current_latency_us()
-    with lone_server(certs, tmp_path, Parameter('cpu_wakeup_latency_us', value=9)) as node:
+    latency = Parameter('cpu_wakeup_latency_us', value=9)
+    with lone_server(ros_domain, certs, tmp_path, latency) as node:
         assert node.cpu_latency is not None and node.cpu_latency.held
         assert host_tuning.current_latency_us() <= 9
     assert host_tuning.current_latency_us() == before
 
 
-def test_a_refused_cpu_latency_request_leaves_the_bridge_serving(tmp_path, certs,
+def test_a_refused_cpu_latency_request_leaves_the_bridge_serving(tmp_path, certs, ros_domain,
                                                                  monkeypatch):
     def refuse(latency_us):
         raise HostTuningError('/dev/cpu_dma_latency: permission denied')
 
     monkeypatch.setattr(bridge_node, 'CpuLatencyRequest', refuse)
-    with lone_server(certs, tmp_path, Parameter('cpu_wakeup_latency_us', value=0)) as node:
+    latency = Parameter('cpu_wakeup_latency_us', value=0)
+    with lone_server(ros_domain, certs, tmp_path, latency) as node:
         assert node.cpu_latency is None
         assert node.engine.bound_port
 
 
-def test_a_port_in_use_stops_the_start_and_leaves_no_thread(tmp_path, certs):
-    with socket.socket() as taken, ros_context(test_domain_id(0)) as context:
+def test_a_port_in_use_stops_the_start_and_leaves_no_thread(tmp_path, certs, ros_domain):
+    with socket.socket() as taken, ros_context(ros_domain) as context:
         taken.bind(('127.0.0.1', 0))
         taken.listen(1)
         port = taken.getsockname()[1]
@@ -242,11 +251,85 @@ def test_a_port_in_use_stops_the_start_and_leaves_no_thread(tmp_path, certs):
                     if thread.name == 'bridge-intake']
 
 
+@pytest.mark.root('CAP_SYS_NICE for SCHED_FIFO')
 def test_realtime_priority_puts_the_bridge_threads_under_sched_fifo_while_it_runs(
-        tmp_path, certs):
-    with lone_server(certs, tmp_path, Parameter('realtime_priority', value=5)) as node:
+        tmp_path, certs, ros_domain):
+    priority = Parameter('realtime_priority', value=5)
+    with lone_server(ros_domain, certs, tmp_path, priority) as node:
         assert node.fifo_scheduling is not None and node.fifo_scheduling.held
         for name in ('bridge-intake', 'swarm_bridge_accept'):
             thread = next(t for t in threading.enumerate() if t.name == name)
             assert os.sched_getscheduler(thread.native_id) == os.SCHED_FIFO, name
     assert os.sched_getscheduler(0) == os.SCHED_OTHER
+
+
+@contextlib.contextmanager
+def publishing_fast(context, rate_hz: float = 500.0) -> Iterator[list[int]]:
+    """Publish ucla's ``states`` at ``rate_hz`` from a thread; yield the seqs published so far."""
+    source = Node('source', context=context)
+    publisher = source.create_publisher(StateMatrix, 'states', STATE_QOS)
+    published: list[int] = []
+    stop = threading.Event()
+
+    def publish() -> None:
+        while not stop.wait(1.0 / rate_hz):
+            publisher.publish(to_msg(make_states('ucla', len(published),
+                                                 stamp_ns=time.time_ns())))
+            published.append(len(published))
+
+    thread = threading.Thread(target=publish, name='fast-source')
+    thread.start()
+    try:
+        yield published
+    finally:
+        stop.set()
+        thread.join(5)
+        source.destroy_node()
+
+
+def test_a_matrix_arriving_while_the_bridge_is_built_is_sent_not_fatal(
+        certs, tmp_path, ros_domain, monkeypatch):
+    # Issue 18: a source already publishing when the bridge starts. The first matrix is
+    # handled the moment the intake thread runs, before the code that started that thread
+    # goes on (the worst case of the race): the node must be whole by then.
+    first_handled = threading.Event()
+    on_local_states = BridgeNode._on_local_states
+
+    def handled(node, data, info):
+        try:
+            on_local_states(node, data, info)
+        finally:
+            first_handled.set()
+
+    thread_start = threading.Thread.start
+
+    def start_and_let_the_first_matrix_through(thread):
+        thread_start(thread)
+        if thread.name == 'bridge-intake':
+            assert first_handled.wait(DISCOVERY_TIMEOUT_S), 'no matrix reached the intake'
+
+    monkeypatch.setattr(BridgeNode, '_on_local_states', handled)
+    monkeypatch.setattr(threading.Thread, 'start', start_and_let_the_first_matrix_through)
+    with ros_context(ros_domain) as context, publishing_fast(context) as published, \
+            engine('uc', ['ucla'], certs['uc'], listen=True) as (peer, at_peer):
+        for round_ in range(3):
+            first_handled.clear()
+            bridge = BridgeNode(context=context, parameter_overrides=bridge_parameters(
+                'ucla', 'client', [f'uc@127.0.0.1:{peer.bound_port}'], certs['ucla'],
+                tmp_path / str(round_)))
+            try:
+                assert first_handled.is_set()
+                with executor_for(context) as executor:
+                    executor.add_node(bridge)
+                    received = len(at_peer.items)
+                    spin_until(executor, lambda: len(at_peer.items) >= received + 20
+                               and snap(bridge.engine, 'uc').received >= 5, 10,
+                               f'20 matrices sent and 5 received in round {round_}',
+                               every=lambda: peer.submit(make_states('uc'), time.time_ns()))
+                seqs = [item.states.seq for item in at_peer.items[received:]]
+                assert seqs == sorted(seqs) and seqs[-1] < len(published)
+            finally:
+                bridge.destroy_node()
+            assert not any(thread.name == 'bridge-intake' for thread in threading.enumerate())
+            assert len(read_link_log(tmp_path / str(round_) / 'link_ucla_from_uc.csv')) >= 5
+            wait_for(lambda: not connected(peer, 'ucla'), 5, f'round {round_} link closed')
