@@ -12,8 +12,8 @@ import signal
 import subprocess
 import sys
 
-from swarm_bridge.accounting import DelayRecord, read_csv_log
 from swarm_bridge.certs import make_certs
+from swarm_msgs_py.link_log import DelayRecord, link_log_name, read_link_log
 from swarm_testing.impair import Impairment, NetnsPair, TunRelay
 
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -94,8 +94,8 @@ class NetnsSites:
 
     def records(self, site: str, peer: str) -> list[DelayRecord]:
         """Rows of ``site``'s CSV log of the link from ``peer`` (flushed once a second)."""
-        path = self.log_dirs[site] / f'link_{site}_from_{peer}.csv'
-        return list(read_csv_log(path)) if path.exists() else []
+        path = self.log_dirs[site] / link_log_name(site, peer)
+        return read_link_log(path) if path.exists() else []
 
     def log_text(self, name: str) -> str:
         """Output of one process so far (``uc_bridge_node``, ``ucla_state_source``...)."""
