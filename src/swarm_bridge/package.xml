@@ -11,20 +11,18 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>swarm_msgs</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>swarm_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-cryptography</exec_depend>
-  <!-- impair: ip netns / ip link (iproute2) -->
-  <exec_depend>iproute2</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
-  <test_depend>python3-pytest</test_depend>
-  <test_depend>swarm_testing</test_depend>
   <test_depend>python3-mypy</test_depend>
+  <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-timeout</test_depend>
+  <!-- The node tests' domains, the namespace tests' impairment relay, the lint policy. -->
+  <test_depend>swarm_testing</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

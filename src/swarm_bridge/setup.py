@@ -28,9 +28,7 @@ setup(
         'console_scripts': [
             'bridge = swarm_bridge.bridge_node:main',
             'make_certs = swarm_bridge.certs:main',
-            'impair = swarm_testing.impair:main',
             'state_source = swarm_bridge.state_source:main',
-            'tcp_proxy = swarm_bridge.tcp_proxy:main',
         ],
     },
 )

@@ -1,1 +1,36 @@
-"""swarm_bridge: the site-to-site link over TLS/TCP, with every delay recorded."""
+"""swarm_bridge: the one path between sites, state matrices over TLS/TCP with every delay counted.
+
+Pure modules (no rclpy, no messages; plain pytest and mypy):
+
+- ``errors``: ``BridgeError``, the package's base (under ``SwarmnetError``), and every error;
+- ``protocol``: the wire protocol, version 2: frames, their encoding and decoding;
+- ``accounting``: clock offset (min-RTT filter), sequence gaps, delay window, drop-oldest queue;
+- ``certs``: a small CA (``make_certs``, also a command) and the TLS contexts built from it;
+- ``host_tuning``: CPU wake-up latency (PM QoS) and SCHED_FIFO, held while the bridge runs;
+- ``link``: the network side: ``config``, ``framing``, ``handshake``, ``connection``, ``peer``
+  and ``engine`` (``LinkEngine``, the node's one seam to the network).
+
+Node-side modules (import rclpy; not imported here):
+
+- ``bridge_node``: the ``bridge`` node;
+- ``intake``: ``RawSubscriptionThread``, a raw subscription taken on its own thread;
+- ``state_source``: the ``state_source`` node, synthetic ``states`` of one site.
+
+The per-link CSV delay log is ``swarm_msgs_py.link_log``; the network impairment relay used by
+the namespace tests is ``swarm_testing.impair``.
+"""
+
+from swarm_bridge.certs import make_certs, TlsFiles
+from swarm_bridge.errors import (AccountingError, BridgeError, CertificateError,
+                                 HostTuningError, IntakeError, LinkClosed, LinkError,
+                                 ProtocolError)
+from swarm_bridge.host_tuning import CpuLatencyRequest, FifoScheduling
+from swarm_bridge.link import (LinkConfig, LinkEngine, LinkSnapshot, parse_peers, PeerSpec,
+                               Received)
+
+__all__ = [
+    'AccountingError', 'BridgeError', 'CertificateError', 'CpuLatencyRequest',
+    'FifoScheduling', 'HostTuningError', 'IntakeError', 'LinkClosed', 'LinkConfig',
+    'LinkEngine', 'LinkError', 'LinkSnapshot', 'PeerSpec', 'ProtocolError', 'Received',
+    'TlsFiles', 'make_certs', 'parse_peers',
+]
