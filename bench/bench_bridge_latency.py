@@ -50,11 +50,11 @@ from rclpy.serialization import serialize_message  # noqa: E402
 from swarm_bridge import protocol  # noqa: E402
 from swarm_bridge.certs import make_certs  # noqa: E402
 from swarm_bridge.host_tuning import CpuLatencyRequest  # noqa: E402
-from swarm_testing.impair import Impairment  # noqa: E402
 from swarm_bridge.link import LinkConfig, LinkEngine, PeerSpec  # noqa: E402
 from swarm_msgs.msg import StateMatrix  # noqa: E402
 from swarm_msgs_py.qos import STATE_QOS  # noqa: E402
 from swarm_msgs_py.state_matrix import fill_msg, SiteStates  # noqa: E402
+from swarm_testing.impair import Impairment  # noqa: E402
 
 ROBOTS = 10
 
@@ -303,7 +303,7 @@ rclpy.try_shutdown()
 def bench_rate(workdir: pathlib.Path, domains: tuple[int, int], rate_hz: float,
                seconds: float) -> None:
     """Offer ``rate_hz`` matrices from a separate source process; count what uc republished."""
-    from swarm_bridge.accounting import read_csv_log
+    from swarm_msgs_py.link_log import read_link_log
     bridges = LoopbackBridges(workdir, domains)
     log = workdir / 'logs_uc' / 'link_uc_from_ucla.csv'
     source = subprocess.run(
@@ -312,7 +312,7 @@ def bench_rate(workdir: pathlib.Path, domains: tuple[int, int], rate_hz: float,
         capture_output=True, text=True, timeout=120)
     time.sleep(1.5)  # The CSV is flushed once a second.
     bridges.stop()
-    rows = list(read_csv_log(log)) if log.exists() else []
+    rows = read_link_log(log) if log.exists() else []
     if source.returncode != 0 or not rows:
         print(f'  offered {rate_hz:6.0f}/s: nothing arrived {source.stderr[-500:]}')
         return
@@ -324,7 +324,8 @@ def bench_rate(workdir: pathlib.Path, domains: tuple[int, int], rate_hz: float,
     missed = int(counts[-1]) if counts else 0  # Its total, logged at shutdown.
     print(f'  offered {rate_hz:6.0f}/s: source published {published:6.0f}/s, bridge uc '
           f'republished {len(rows) / elapsed:6.0f}/s ({len(rows)} matrices), lost on the link '
-          f'{span - len(rows)}, local states bridge ucla never saw (DDS history overflow) {missed}, publish-to-publish '
+          f'{span - len(rows)}, local states bridge ucla never saw (DDS history overflow) '
+          f'{missed}, publish-to-publish '
           f'{percentiles([r.publish_delay_s for r in rows])}')
 
 
@@ -365,8 +366,8 @@ def bench_engine_rate(seconds: float, rate_hz: float) -> None:
 
 def bench_emulated(seconds: float, domains: tuple[int, int]) -> None:
     """30 ms one-way (+-2 ms) between two namespaces, then 1 % loss as well."""
-    from link_helpers import wait_for
     from netns_sites import NetnsSites
+    from swarm_testing.waiting import wait_for
     if os.geteuid() != 0:
         print('  skipped: the emulated path needs root (network namespaces, /dev/net/tun)')
         return
@@ -426,7 +427,7 @@ def bench_loopback(workdir: pathlib.Path, domains: tuple[int, int], seconds: flo
                    phasing: str, latency_us: int, priority: int,
                    raw_p50: float) -> dict[str, tuple[float, float]]:
     """Two bridges on loopback; print the delays; return the added p50, p99 per direction."""
-    from swarm_bridge.accounting import read_csv_log
+    from swarm_msgs_py.link_log import read_link_log
     bridges = LoopbackBridges(workdir, domains, latency_us, priority)
     sites = Sites(domains)
     added = {}
@@ -443,8 +444,8 @@ def bench_loopback(workdir: pathlib.Path, domains: tuple[int, int], seconds: flo
         window_end_ns = time.time_ns()
         time.sleep(1.5)  # The bridges flush their CSV logs once a second.
         for site, peer in (('uc', 'ucla'), ('ucla', 'uc')):
-            rows = [r for r in read_csv_log(workdir / f'logs_{site}' /
-                                            f'link_{site}_from_{peer}.csv')
+            rows = [r for r in read_link_log(workdir / f'logs_{site}' /
+                                             f'link_{site}_from_{peer}.csv')
                     if window_start_ns <= r.recv_ns < window_end_ns]
             publish_to_publish = [r.publish_delay_s for r in rows]
             extra = [value - raw_p50 for value in publish_to_publish]
@@ -511,8 +512,7 @@ def main() -> None:
     parts = set(args.parts.split(','))
     domains = (args.domain_base, args.domain_base + 1)
     payload = serialize_message(fill_msg(states('ucla', 0), StateMatrix()))
-    frame = protocol.encode_state(0, 0, 0, serialize_message(fill_msg(states('ucla', 0),
-                                                                     StateMatrix())))
+    frame = protocol.encode_state(0, 0, 0, payload)
     print(f'payload: StateMatrix of {ROBOTS} robots, CDR {len(payload)} B, bridge frame '
           f'{len(frame)} B')
 
@@ -529,7 +529,6 @@ def main() -> None:
     if '3' in parts:
         print('\n3. emulated internet path between two network namespaces (TUN relay)')
         bench_emulated(args.seconds, (args.domain_base + 2, args.domain_base + 3))
-
 
 
 if __name__ == '__main__':

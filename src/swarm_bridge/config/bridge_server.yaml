@@ -28,8 +28,8 @@
     log_dir: ~/.ros/swarm_bridge
     stats_period_s: 1.0
     # -1 leaves the host's CPU idle states alone; 0 holds a PM QoS request that keeps idle
-    # CPUs polling while the bridge runs (needs root; costs power). Measured here: 0.05-0.35 ms
-    # lower p50 per matrix and a tighter p99. See the README.
+    # CPUs polling while the bridge runs (needs root; costs power; lowers the latency, see
+    # bench/RESULTS.md).
     cpu_wakeup_latency_us: -1
     # 0 = normal scheduling; 1-99 = every bridge thread under SCHED_FIFO at this priority
     # (needs CAP_SYS_NICE or an rtprio limit). See the README.

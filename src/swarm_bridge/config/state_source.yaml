@@ -1,4 +1,4 @@
-# Synthetic states of one site (tests, benchmark, demos).
+# Synthetic states of one site (tests, benchmark, a lab checking its link without robots).
 /**/state_source:
   ros__parameters:
     site: ucla
