@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from testbed_drivers.driver_core import DriverCore
+from testbed_drivers.errors import DriverConfigError
 from testbed_drivers.fake_driver import FakeDriver
-from testbed_drivers.registry import (create_driver, driver_names, DriverConfig, DriverError,
+from testbed_drivers.registry import (create_driver, driver_names, DriverConfig,
                                       register_driver, RobotDriver)
 
 
@@ -31,18 +32,18 @@ def test_registry_lists_and_creates_the_builtin_drivers():
     assert {'microcar', 'khepera3', 'fake'} <= set(driver_names())
     driver = create_driver('fake', DriverConfig(robot_ids=(1,)))
     assert isinstance(driver, RobotDriver) and driver.name == 'fake'
-    with pytest.raises(DriverError, match="unknown driver 'roomba'; available: "):
+    with pytest.raises(DriverConfigError, match="unknown driver 'roomba'; available: "):
         create_driver('roomba', DriverConfig(robot_ids=(1,)))
-    with pytest.raises(DriverError, match='already registered'):
+    with pytest.raises(DriverConfigError, match='already registered'):
         register_driver('fake', FakeDriver)
 
 
 def test_driver_configuration_errors_name_the_problem():
-    with pytest.raises(DriverError, match='serial port URL'):
+    with pytest.raises(DriverConfigError, match='serial port URL'):
         create_driver('microcar', DriverConfig(robot_ids=(1,)))
-    with pytest.raises(DriverError, match='0..254'):
+    with pytest.raises(DriverConfigError, match='0..254'):
         create_driver('microcar', DriverConfig(robot_ids=(1, 300), port='loop://'))
-    with pytest.raises(DriverError, match='one Player host per robot'):
+    with pytest.raises(DriverConfigError, match='one Player host per robot'):
         create_driver('khepera3', DriverConfig(robot_ids=(1, 2), hosts=('a',)))
 
 
@@ -139,9 +140,9 @@ def test_tracker_heading_wins_over_self_report(setup):
 
 def test_core_rejects_bad_configuration():
     driver = FakeDriver(DriverConfig(robot_ids=(1,)))
-    with pytest.raises(DriverError, match='unique'):
+    with pytest.raises(DriverConfigError, match='unique'):
         DriverCore(driver, [1, 1], 0.5, 0.5)
-    with pytest.raises(DriverError, match='> 0'):
+    with pytest.raises(DriverConfigError, match='> 0'):
         DriverCore(driver, [1], 0.0, 0.5)
 
 

@@ -5,8 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from testbed_drivers.fleet import Fleet, FleetConfig, FleetError, random_poses
 from swarm_msgs_py.kinematics import BicycleLimits, Pose, UnicycleLimits
+
+from testbed_drivers.errors import FleetError
+from testbed_drivers.fleet import Fleet, FleetConfig, random_poses
 
 DT = 0.05
 

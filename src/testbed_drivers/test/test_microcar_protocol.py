@@ -3,6 +3,7 @@
 import pytest
 
 from testbed_drivers import microcar_protocol as mp
+from testbed_drivers.errors import RadioFrameError
 
 
 def test_crc_is_ccitt_false_check_value():
@@ -27,11 +28,11 @@ def test_every_message_round_trips(message):
 
 
 def test_values_that_do_not_fit_are_refused():
-    with pytest.raises(mp.ProtocolError, match='speed'):
+    with pytest.raises(RadioFrameError, match='speed'):
         mp.encode_frame(1, mp.Drive(40.0, 0.0))
-    with pytest.raises(mp.ProtocolError, match='not finite'):
+    with pytest.raises(RadioFrameError, match='not finite'):
         mp.encode_frame(1, mp.Drive(float('nan'), 0.0))
-    with pytest.raises(mp.ProtocolError, match='address'):
+    with pytest.raises(RadioFrameError, match='address'):
         mp.encode_frame(256, mp.Stop())
 
 
@@ -84,9 +85,9 @@ def test_truncated_frame_then_good_frame_is_recovered_by_drop_partial():
 
 
 def test_decode_reports_unknown_type_and_wrong_length():
-    with pytest.raises(mp.ProtocolError, match='unknown frame type 0x42'):
+    with pytest.raises(RadioFrameError, match='unknown frame type 0x42'):
         mp.Frame(1, 0x42, b'').decode()
-    with pytest.raises(mp.ProtocolError, match='3 payload bytes, expected 4'):
+    with pytest.raises(RadioFrameError, match='3 payload bytes, expected 4'):
         mp.Frame(1, mp.TYPE_DRIVE, b'abc').decode()
 
 

@@ -5,6 +5,7 @@ import struct
 import pytest
 
 from testbed_drivers import player_protocol as pp
+from testbed_drivers.errors import PlayerProtocolError
 
 
 def test_header_is_40_bytes_with_every_field_4_byte_aligned():
@@ -61,7 +62,7 @@ def test_odometry_requests_follow_the_position2d_definition():
     assert request.pack() == struct.pack('>ddd', 1.5, -0.25, 3.0)
     assert len(request.pack()) == pp.SET_ODOMETRY_SIZE == 24
     assert pp.SetOdometryRequest.unpack(request.pack()) == request
-    with pytest.raises(pp.PlayerProtocolError, match='needs 24 bytes'):
+    with pytest.raises(PlayerProtocolError, match='needs 24 bytes'):
         pp.SetOdometryRequest.unpack(b'\0' * 16)
 
 
@@ -69,7 +70,7 @@ def test_banner_is_32_bytes_and_checked():
     banner = pp.make_banner('3.0.2')
     assert len(banner) == 32 and banner.startswith(b'Player v.3.0.2\0')
     assert pp.parse_banner(banner) == '3.0.2'
-    with pytest.raises(pp.PlayerProtocolError, match='not a Player banner'):
+    with pytest.raises(PlayerProtocolError, match='not a Player banner'):
         pp.parse_banner(b'SSH-2.0-OpenSSH'.ljust(32, b'\0'))
 
 
@@ -88,12 +89,12 @@ def test_reader_splits_messages_across_arbitrary_chunks():
     (struct.pack('>IIIIIIdII', 0, 0, 4, 0, 99, 1, 0.0, 0, 0), 'unknown message type 99'),
     (struct.pack('>IIIIIIdII', 0, 0, 4, 0, 1, 1, 0.0, 0, 1 << 30), 'exceeds')])
 def test_reader_rejects_corrupt_headers(data, match):
-    with pytest.raises(pp.PlayerProtocolError, match=match):
+    with pytest.raises(PlayerProtocolError, match=match):
         pp.MessageReader().feed(data)
 
 
 def test_short_bodies_are_refused():
-    with pytest.raises(pp.PlayerProtocolError, match='needs 52 bytes'):
+    with pytest.raises(PlayerProtocolError, match='needs 52 bytes'):
         pp.Position2dState.unpack(b'\0' * 20)
-    with pytest.raises(pp.PlayerProtocolError, match='needs 28 bytes'):
+    with pytest.raises(PlayerProtocolError, match='needs 28 bytes'):
         pp.DeviceRequest.unpack(b'\0' * 8)

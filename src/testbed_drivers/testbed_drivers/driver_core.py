@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from testbed_drivers.registry import Actuation, DriverError, Feedback, RobotDriver
+from testbed_drivers.errors import DriverConfigError
+from testbed_drivers.registry import Actuation, Feedback, RobotDriver
 
 
 def _plain(values: Iterable[Any]) -> list[Any]:
@@ -112,9 +113,10 @@ class DriverCore:
 
         """
         if len(set(robot_ids)) != len(robot_ids) or not robot_ids:
-            raise DriverError(f'robot_ids must be unique and non-empty, got {list(robot_ids)}')
+            raise DriverConfigError(
+                f'robot_ids must be unique and non-empty, got {list(robot_ids)}')
         if not watchdog_timeout_s > 0.0 or not heading_timeout_s > 0.0:
-            raise DriverError('watchdog_timeout_s and heading_timeout_s must be > 0')
+            raise DriverConfigError('watchdog_timeout_s and heading_timeout_s must be > 0')
         self.driver = driver
         self.watchdog_timeout_s = watchdog_timeout_s
         self.heading_timeout_s = heading_timeout_s

@@ -13,10 +13,11 @@ import math
 import threading
 import time
 
-from swarm_msgs_py.kinematics import (clamp_wheels, differential_to_body, Pose,
-                                        step_unicycle, to_differential)
-from testbed_drivers.registry import (Actuation, DriverConfig, DriverError, Feedback,
-                                      LinkState)
+from swarm_msgs_py.kinematics import (clamp_wheels, differential_to_body, Pose, step_unicycle,
+                                      to_differential)
+
+from testbed_drivers.errors import DriverConfigError
+from testbed_drivers.registry import Actuation, DriverConfig, Feedback, LinkState
 
 
 class FakeDriver:
@@ -29,7 +30,7 @@ class FakeDriver:
                  clock: Callable[[], float] = time.monotonic) -> None:
         """Place the robots at ``config.initial_poses`` (or in a row) and stand still."""
         if config.initial_poses and len(config.initial_poses) != len(config.robot_ids):
-            raise DriverError(
+            raise DriverConfigError(
                 f'{len(config.initial_poses)} initial poses for {len(config.robot_ids)} robots')
         self._config = config
         self._clock = clock

@@ -20,16 +20,14 @@ from dataclasses import dataclass, field
 import math
 
 import numpy as np
+from swarm_msgs_py.angles import wrap_angle
+from swarm_msgs_py.kinematics import (approach, BicycleLimits, clamp, HeadingTracking, Pose,
+                                      step_bicycle, step_unicycle, to_bicycle, to_unicycle,
+                                      UnicycleLimits)
 
-from swarm_msgs_py.kinematics import (approach, BicycleLimits, clamp, HeadingTracking,
-                                        Pose, step_bicycle, step_unicycle, to_bicycle,
-                                        to_unicycle, UnicycleLimits)
+from testbed_drivers.errors import FleetError
 
 KINEMATICS = ('unicycle', 'bicycle')
-
-
-class FleetError(ValueError):
-    """An impossible fleet configuration (overlapping poses, unknown kinematics, ...)."""
 
 
 @dataclass(frozen=True)
@@ -221,6 +219,5 @@ class Fleet:
                 vx = vx + normal(0.0, config.velocity_noise_mps, count)
                 vy = vy + normal(0.0, config.velocity_noise_mps, count)
             if config.heading_noise_rad > 0:
-                theta = np.angle(np.exp(1j * (theta + normal(0.0, config.heading_noise_rad,
-                                                             count))))
+                theta = wrap_angle(theta + normal(0.0, config.heading_noise_rad, count))
         return Measurement(ids=ids, x=x, y=y, vx=vx, vy=vy, theta=theta)

@@ -26,10 +26,11 @@ from typing import Any
 import serial
 
 from swarm_msgs_py.kinematics import to_bicycle
+
+from testbed_drivers.errors import DriverConfigError, RadioFrameError
 from testbed_drivers.microcar_protocol import (BROADCAST, Drive, encode_frame, FrameParser,
-                                               Gps, ProtocolError, Stop, Telemetry)
-from testbed_drivers.registry import (Actuation, DriverConfig, DriverError, Feedback,
-                                      LinkState)
+                                               Gps, Stop, Telemetry)
+from testbed_drivers.registry import Actuation, DriverConfig, Feedback, LinkState
 
 # A partial frame older than this was cut short by the sender (the radio's frames take
 # < 4 ms at 115200 bit/s): drop it.
@@ -46,10 +47,11 @@ class MicrocarDriver:
     def __init__(self, config: DriverConfig) -> None:
         """Check the configuration; ``connect`` starts the link."""
         if not config.port:
-            raise DriverError('microcar driver needs a serial port URL (parameter port)')
+            raise DriverConfigError('microcar driver needs a serial port URL (parameter port)')
         bad = [robot_id for robot_id in config.robot_ids if not 0 <= robot_id < BROADCAST]
         if bad:
-            raise DriverError(f'micro-car radio addresses are 0..254; robot ids {bad} are not')
+            raise DriverConfigError(
+                f'micro-car radio addresses are 0..254; robot ids {bad} are not')
         self._config = config
         self._robot_ids = set(config.robot_ids)
         self._port: Any = None
@@ -157,7 +159,7 @@ class MicrocarDriver:
         for frame in frames:
             try:
                 message = frame.decode()
-            except ProtocolError:
+            except RadioFrameError:
                 self.counters['decode_errors'] += 1
                 continue
             if not isinstance(message, Telemetry) or frame.address not in self._robot_ids:
@@ -207,7 +209,7 @@ class MicrocarDriver:
                 continue
             try:
                 frames.append(encode_frame(robot_id, Gps(x, y, theta, age)))
-            except ProtocolError as error:
+            except RadioFrameError as error:
                 self._error = f'GPS fix for car {robot_id} not relayed: {error}'
         if frames:
             self._write(b''.join(frames), len(frames))

@@ -35,6 +35,8 @@ import math
 import struct
 from typing import Union
 
+from testbed_drivers.errors import RadioFrameError
+
 START = 0xA5
 BROADCAST = 0xFF
 MAX_PAYLOAD = 32
@@ -56,10 +58,6 @@ _INT16 = (-32768, 32767)
 _INT32 = (-2**31, 2**31 - 1)
 
 
-class ProtocolError(ValueError):
-    """A frame or payload that does not follow the micro-car protocol."""
-
-
 def crc16(data: bytes) -> int:
     """CRC-16/CCITT-FALSE of ``data`` (binascii.crc_hqx is this CRC with init 0xFFFF)."""
     return binascii.crc_hqx(data, 0xFFFF)
@@ -67,10 +65,10 @@ def crc16(data: bytes) -> int:
 
 def _fixed(value: float, scale: float, bounds: tuple[int, int], what: str) -> int:
     if not math.isfinite(value):
-        raise ProtocolError(f'{what} is not finite ({value})')
+        raise RadioFrameError(f'{what} is not finite ({value})')
     scaled = round(value * scale)
     if not bounds[0] <= scaled <= bounds[1]:
-        raise ProtocolError(f'{what} {value} does not fit the frame field')
+        raise RadioFrameError(f'{what} {value} does not fit the frame field')
     return int(scaled)
 
 
@@ -118,7 +116,7 @@ Message = Union[Drive, Gps, Stop, Telemetry]
 
 
 def encode_payload(message: Message) -> tuple[int, bytes]:
-    """Return (type, payload bytes) of ``message``; raise ProtocolError if a value does not fit."""
+    """Return (type, payload bytes) of ``message``; RadioFrameError if a value does not fit."""
     if isinstance(message, Drive):
         return TYPE_DRIVE, _DRIVE.pack(
             _fixed(message.speed_mps, 1000.0, _INT16, 'speed'),
@@ -144,7 +142,7 @@ def encode_payload(message: Message) -> tuple[int, bytes]:
 def encode_frame(address: int, message: Message) -> bytes:
     """Return the complete frame carrying ``message`` to or from car ``address``."""
     if not 0 <= address <= BROADCAST:
-        raise ProtocolError(f'address {address} is outside 0..255')
+        raise RadioFrameError(f'address {address} is outside 0..255')
     frame_type, payload = encode_payload(message)
     body = bytes((address, frame_type, len(payload))) + payload
     return bytes((START,)) + body + crc16(body).to_bytes(2, 'big')
@@ -159,13 +157,13 @@ class Frame:
     payload: bytes
 
     def decode(self) -> Message:
-        """Decode the payload; raise ProtocolError for an unknown type or a wrong length."""
+        """Decode the payload; raise RadioFrameError for an unknown type or a wrong length."""
         expected = {TYPE_DRIVE: _DRIVE.size, TYPE_GPS: _GPS.size, TYPE_STOP: 0,
                     TYPE_TELEMETRY: _TELEMETRY.size}.get(self.frame_type)
         if expected is None:
-            raise ProtocolError(f'unknown frame type 0x{self.frame_type:02x}')
+            raise RadioFrameError(f'unknown frame type 0x{self.frame_type:02x}')
         if len(self.payload) != expected:
-            raise ProtocolError(
+            raise RadioFrameError(
                 f'frame type 0x{self.frame_type:02x} has {len(self.payload)} payload bytes, '
                 f'expected {expected}')
         if self.frame_type == TYPE_DRIVE:

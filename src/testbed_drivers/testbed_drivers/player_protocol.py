@@ -37,6 +37,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import struct
 
+from testbed_drivers.errors import PlayerProtocolError
+
 BANNER_SIZE = 32
 BANNER_PREFIX = b'Player v.'
 HEADER_SIZE = 40
@@ -85,10 +87,6 @@ _CMD_VEL_CHANGING = struct.Struct('>dIIdddI')
 VELOCITY_MESSAGE_SIZE = _CMD_VEL_MESSAGE.size
 _POSE2D = struct.Struct('>ddd')
 SET_ODOMETRY_SIZE = _POSE2D.size
-
-
-class PlayerProtocolError(ValueError):
-    """Bytes that are not a valid Player message of the implemented subset."""
 
 
 @dataclass(frozen=True)

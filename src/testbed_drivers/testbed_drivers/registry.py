@@ -17,11 +17,9 @@ from dataclasses import dataclass, field
 import importlib
 from typing import Protocol, runtime_checkable
 
-from swarm_msgs_py.kinematics import (BicycleLimits, DifferentialLimits, HeadingTracking)
+from swarm_msgs_py.kinematics import BicycleLimits, DifferentialLimits, HeadingTracking
 
-
-class DriverError(RuntimeError):
-    """A driver that cannot be created or used (unknown name, bad configuration)."""
+from testbed_drivers.errors import DriverConfigError
 
 
 @dataclass(frozen=True)
@@ -139,6 +137,34 @@ class RobotDriver(Protocol):
         """Return the driver's counters (frames, CRC errors, reconnects, ...)."""
 
 
+@dataclass(frozen=True)
+class LinkEvent:
+    """A robot's link that came up, started failing or recovered: worth one log line.
+
+    Attributes:
+        robot_id: The robot.
+        failing: True when the link started failing, False when it came up or recovered.
+        text: The log line (names the robot, the link and the cause or the outage).
+
+    """
+
+    robot_id: int
+    failing: bool
+    text: str
+
+
+@runtime_checkable
+class LinkEvents(Protocol):
+    """What a driver that reports its links' failures and recoveries offers."""
+
+    def link_events(self) -> list[LinkEvent]:
+        """Return, and forget, the link changes since the last call, oldest first.
+
+        One event when a link first comes up, one when it starts failing and one when it
+        works again, however many reconnection attempts came in between.
+        """
+
+
 @runtime_checkable
 class OdometryReset(Protocol):
     """What a driver whose robots keep odometry offers besides ``RobotDriver``."""
@@ -162,9 +188,9 @@ _REGISTERED: dict[str, DriverFactory] = {}
 
 
 def register_driver(name: str, factory: DriverFactory) -> None:
-    """Add a driver implementation under ``name`` (DriverError if the name is taken)."""
+    """Add a driver implementation under ``name`` (DriverConfigError if the name is taken)."""
     if name in _BUILTIN or name in _REGISTERED:
-        raise DriverError(f'a driver named {name!r} is already registered')
+        raise DriverConfigError(f'a driver named {name!r} is already registered')
     _REGISTERED[name] = factory
 
 
@@ -174,16 +200,16 @@ def driver_names() -> Sequence[str]:
 
 
 def create_driver(name: str, config: DriverConfig) -> RobotDriver:
-    """Create the driver called ``name``; raise DriverError for an unknown name."""
+    """Create the driver called ``name``; raise DriverConfigError for an unknown name."""
     factory = _REGISTERED.get(name)
     if factory is None:
         target = _BUILTIN.get(name)
         if target is None:
-            raise DriverError(
+            raise DriverConfigError(
                 f'unknown driver {name!r}; available: {", ".join(driver_names())}')
         module_name, attribute = target.split(':')
         factory = getattr(importlib.import_module(module_name), attribute)
     driver = factory(config)
     if not isinstance(driver, RobotDriver):
-        raise DriverError(f'driver {name!r} does not implement RobotDriver')
+        raise DriverConfigError(f'driver {name!r} does not implement RobotDriver')
     return driver
