@@ -4,15 +4,15 @@ import contextlib
 import math
 import socket
 import struct
+import time
 
 import pytest
+from swarm_msgs_py.kinematics import DifferentialLimits, Pose
+from swarm_testing.waiting import wait_for
 
 from testbed_drivers import player_protocol as pp
 from testbed_drivers.fake_player import FakePlayerServer
-from swarm_msgs_py.kinematics import DifferentialLimits, Pose
 from testbed_drivers.registry import create_driver, DriverConfig
-
-from waiting import wait_for
 
 LIMITS = DifferentialLimits(axle_length_m=0.0888, max_wheel_speed_mps=0.2)
 
@@ -305,3 +305,99 @@ def test_reset_odometry_reports_refusals_and_dead_links():
     finally:
         driver.close()
         refusing.stop()
+
+
+class DataBehindEveryReply(FakePlayerServer):
+    """A Player server that sends odometry only in the same write as each acknowledgement."""
+
+    def _send_data(self, client):
+        pass  # no other pushes
+
+    def _reply(self, client, header, msg_type, body):
+        reply = pp.message(pp.Header(header.addr, msg_type, header.subtype, time.time(),
+                                     header.seq), body)
+        if msg_type == pp.MSGTYPE_RESP_ACK:
+            reply += self._data_message()
+        client.send(reply)
+
+
+@pytest.mark.parametrize('reset', [True, False])
+def test_odometry_right_behind_a_reply_is_kept(reset):
+    """Issue 18: data at the earliest moment, in the read that brings the last reply.
+
+    The server pushes nothing else: the report glued to the last acknowledgement (datamode,
+    or the odometry reset) must be the one the driver keeps.
+    """
+    server = DataBehindEveryReply(Pose(1.0, 0.5, 1.0), LIMITS).start()
+    driver = create_driver('khepera3', DriverConfig(
+        robot_ids=(5,), hosts=(host_of(server),), reset_odometry_on_connect=reset))
+    driver.connect()
+    try:
+        wait_for(lambda: 5 in driver.feedback(), 5.0, 'the odometry sent with the reply')
+        report = driver.feedback()[5]
+        expected = (0.0, 0.0, 0.0) if reset else (1.0, 0.5, 1.0)
+        assert (report.x, report.y, report.theta) == pytest.approx(expected, abs=1e-9)
+    finally:
+        driver.close()
+        server.stop()
+
+
+def test_requests_sent_before_the_server_starts_are_answered():
+    """Issue 18: a client already talking when the fake server's threads start."""
+    server = FakePlayerServer(Pose(0.25, 0.0, 0.0), LIMITS)  # listening, not started
+    sock = socket.create_connection(server.address, timeout=5.0)
+    try:
+        player = pp.DevAddr(interf=pp.PLAYER_CODE)
+        sock.sendall(pp.message(pp.Header(player, pp.MSGTYPE_REQ, pp.PLAYER_REQ_DEV),
+                                pp.DeviceRequest(pp.DevAddr(), pp.OPEN_MODE).pack())
+                     + pp.message(pp.Header(player, pp.MSGTYPE_REQ, pp.PLAYER_REQ_DATAMODE),
+                                  pp.pack_datamode(pp.DATAMODE_PUSH)))
+        server.start()
+        assert pp.parse_banner(sock.recv(pp.BANNER_SIZE, socket.MSG_WAITALL)) == '3.0.2'
+        reader = pp.MessageReader()
+        messages = []
+        while not any(h.msg_type == pp.MSGTYPE_DATA for h, _ in messages):
+            messages += reader.feed(sock.recv(4096))
+        kinds = [(h.msg_type, h.subtype) for h, _ in messages]
+        assert kinds[:2] == [(pp.MSGTYPE_RESP_ACK, pp.PLAYER_REQ_DEV),
+                             (pp.MSGTYPE_RESP_ACK, pp.PLAYER_REQ_DATAMODE)]
+        assert pp.Position2dState.unpack(messages[-1][1]).x == 0.25
+    finally:
+        sock.close()
+        server.stop()
+
+
+def test_a_lost_link_is_reported_once_when_it_fails_and_once_when_it_recovers():
+    """Issue 17: one event when the server goes, one when it is back, not one per retry."""
+    server = FakePlayerServer(Pose(0.0, 0.0, 0.0), LIMITS)
+    address = server.address
+    server.stop()  # nobody listens yet: the very first attempts fail
+    driver = create_driver('khepera3', DriverConfig(robot_ids=(5,), hosts=(host_of(server),),
+                                                    reconnect_period_s=0.02))
+    driver.connect()
+    try:
+        wait_for(lambda: driver.connections[5].connect_failures >= 3, 5.0, 'failed attempts')
+        server = FakePlayerServer(Pose(0.0, 0.0, 0.0), LIMITS, listen=address).start()
+        wait_for(lambda: driver.link(5).connected, 5.0, 'the first subscription')
+        first = driver.link_events()
+        assert [e.failing for e in first] == [True, False]
+        assert first[0].text.startswith(f'robot 5: Player {host_of(server)}: cannot subscribe')
+        assert first[0].text.endswith('retrying every 0.02 s')
+        assert f'robot 5: Player {host_of(server)} subscribed after ' in first[1].text
+        failures = driver.connections[5].connect_failures
+        server.stop()
+        wait_for(lambda: driver.connections[5].connect_failures >= failures + 3, 5.0,
+                 'more failed attempts')
+        server = FakePlayerServer(Pose(0.0, 0.0, 0.0), LIMITS, listen=address).start()
+        wait_for(lambda: driver.link(5).connected, 5.0, 'the reconnection')
+        lost, back = driver.link_events()
+        assert lost.failing and lost.robot_id == 5
+        assert lost.text.startswith(f'robot 5: Player {host_of(server)} lost: ')
+        assert not back.failing
+        attempts = int(back.text.rsplit('(', 1)[1].split()[0])
+        assert attempts >= 3 and back.text.endswith('failed attempts)')
+        assert ' subscribed again after ' in back.text
+        assert driver.link_events() == []
+    finally:
+        driver.close()
+        server.stop()

@@ -1,30 +1,29 @@
-"""Khepera III driver: a Player 3 client per robot for its position2d device.
+"""One Khepera III's Player 3 connection: subscription, odometry reader, velocity commands.
 
-Each Khepera III runs a Player server (TCP, default port 6665). For every robot this driver
-keeps one connection, in its own thread: connect, read the 32-byte banner, subscribe to
+Pure module. ``PlayerConnection`` keeps one robot's connection to its Player server, in its
+own thread: connect (TCP_NODELAY), read the 32-byte banner, subscribe to
 ``position2d:<index>`` (PLAYER_PLAYER_REQ_DEV, open mode), ask for push data mode, then read
 PLAYER_POSITION2D_DATA_STATE (odometry) until the connection fails, and start again after
-``reconnect_period_s``. Velocity commands (PLAYER_POSITION2D_CMD_VEL: forward speed and yaw
-rate from the differential-drive wheel speeds) are written from the caller's thread, one
-``sendall`` per message (header and body from one reusable buffer), TCP_NODELAY set.
+``reconnect_period_s``. Velocity commands (PLAYER_POSITION2D_CMD_VEL) are written from the
+caller's thread, one ``sendall`` per message (header and body from one reusable buffer).
+Requests from the caller's thread (odometry reset) are answered through the connection
+thread, which alone reads the socket.
 
-Odometry: on the first subscription to a robot (not on reconnections: the robot went on
-integrating its odometry meanwhile) the driver sets it (PLAYER_POSITION2D_REQ_SET_ODOM) to
-the robot's ``initial_poses`` entry, or resets it to (0, 0, 0)
-(PLAYER_POSITION2D_REQ_RESET_ODOM) without one, unless ``reset_odometry_on_connect`` is
-off; ``reset_odometry`` resets every robot's on demand. Odometry received before the
-server's acknowledgement is discarded.
+Odometry: on the first subscription (not on reconnections: the robot went on integrating
+its odometry meanwhile) the connection sets it (PLAYER_POSITION2D_REQ_SET_ODOM) to the
+robot's initial pose, or resets it to (0, 0, 0) (PLAYER_POSITION2D_REQ_RESET_ODOM) without
+one, if asked to. Odometry received before the server's acknowledgement is discarded; what
+arrives right behind a reply, in the same read, is kept.
 
 A corrupt message on a TCP stream cannot be resynchronised: the connection is dropped and
-reopened, and the error is reported.
-
-No ROS here; the driver node calls it.
+reopened, and the error is reported. The first subscription produces a ``LinkEvent``, a link
+that starts failing (lost, or never subscribed) one, and one more when it is subscribed
+again, however many attempts came in between.
 """
 
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 import math
 import socket
@@ -32,9 +31,14 @@ import threading
 import time
 
 from testbed_drivers import player_protocol as pp
-from swarm_msgs_py.kinematics import (clamp_wheels, differential_to_body, to_differential)
-from testbed_drivers.registry import (Actuation, DriverConfig, DriverError, Feedback,
-                                      LinkState)
+from testbed_drivers.errors import DriverConfigError, PlayerProtocolError, PlayerRequestError
+from testbed_drivers.registry import LinkEvent
+
+_REPLY_NAMES = {pp.MSGTYPE_RESP_ACK: 'RESP_ACK', pp.MSGTYPE_RESP_NACK: 'RESP_NACK',
+                pp.MSGTYPE_RESP_ERR: 'RESP_ERR'}
+_ODOMETRY_REQUESTS = (pp.POSITION2D_REQ_SET_ODOM, pp.POSITION2D_REQ_RESET_ODOM)
+# Link events kept for a reader that never comes (a driver used without its node).
+_MAX_EVENTS = 32
 
 
 def parse_host(text: str) -> tuple[str, int]:
@@ -43,16 +47,12 @@ def parse_host(text: str) -> tuple[str, int]:
     if not separator:
         return text, pp.DEFAULT_PORT
     if not port.isdigit() or not 0 < int(port) < 65536:
-        raise DriverError(f'bad Player address {text!r}: port must be 1..65535')
+        raise DriverConfigError(f'bad Player address {text!r}: port must be 1..65535')
     return host, int(port)
 
 
-class PlayerRequestError(RuntimeError):
-    """A request to a robot's Player server that could not be made or was refused."""
-
-
 @dataclass
-class _PendingReply:
+class PendingReply:
     """A request sent from the caller's thread, answered through the connection thread."""
 
     subtype: int
@@ -61,13 +61,54 @@ class _PendingReply:
     problem: str = ''
 
 
-_REPLY_NAMES = {pp.MSGTYPE_RESP_ACK: 'RESP_ACK', pp.MSGTYPE_RESP_NACK: 'RESP_NACK',
-                pp.MSGTYPE_RESP_ERR: 'RESP_ERR'}
-_ODOMETRY_REQUESTS = (pp.POSITION2D_REQ_SET_ODOM, pp.POSITION2D_REQ_RESET_ODOM)
+class _Inbox:
+    """A connection's incoming messages, in order, for whichever loop reads them next.
+
+    The requests made while connecting and the reading loop share it: messages that came in
+    the same read as a reply (odometry pushed right behind an ACK) wait here, not lost.
+    """
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self._reader = pp.MessageReader()
+        self._queue: deque[tuple[pp.Header, bytes]] = deque()
+
+    def next_message(self, deadline_s: float | None = None) -> tuple[pp.Header, bytes]:
+        """Return the next message; read the socket (until ``deadline_s``, monotonic) if none.
+
+        Raises:
+            TimeoutError: Nothing complete by the deadline.
+            ConnectionError: The server closed the connection.
+            PlayerProtocolError: A corrupt message.
+
+        """
+        while not self._queue:
+            if deadline_s is not None:
+                remaining_s = deadline_s - time.monotonic()
+                if remaining_s <= 0.0:
+                    raise TimeoutError('no complete message in time')
+                self.sock.settimeout(remaining_s)
+            chunk = self.sock.recv(4096)
+            if not chunk:
+                pending = self._reader.pending
+                raise ConnectionError(
+                    f'server closed the connection mid-message ({pending} bytes of a truncated '
+                    'message dropped)' if pending else 'server closed the connection')
+            self._queue.extend(self._reader.feed(chunk))
+        return self._queue.popleft()
 
 
 class PlayerConnection:
-    """One robot's Player server: subscription, odometry reader, velocity commands."""
+    """One robot's Player server: subscription, odometry reader, velocity commands.
+
+    Attributes:
+        error: The link's last problem ('' while subscribed and well).
+        odometry: The latest odometry report (None before the first, or after a reset
+            until the next), and ``odometry_s`` its arrival, monotonic s.
+        connects: Successful subscriptions; ``connect_failures`` failed attempts.
+        disconnects: Why the last ten connections ended.
+
+    """
 
     def __init__(self, robot_id: int, address: tuple[str, int], index: int,
                  reconnect_period_s: float, timeout_s: float,
@@ -99,20 +140,27 @@ class PlayerConnection:
         self.odometry_s = -math.inf
         self.server_version = ''
         self.connects = 0
+        self.connect_failures = 0
         self.commands_sent = 0
         self.odometry_resets = 0  # acknowledged set/reset requests
-        # Why the last connections ended (the status error is cleared on reconnecting).
         self.disconnects: deque[str] = deque(maxlen=10)
-        # The subscribed socket and its command buffer, published together once subscribed.
+        self._name = f'Player {address[0]}:{address[1]}'
+        # The subscribed socket and its command buffer, published together once subscribed;
+        # with the failure bookkeeping, under _state_lock (the caller's thread may close it).
         self._link: tuple[socket.socket, pp.VelocityMessageBuffer] | None = None
+        self._state_lock = threading.Lock()
+        self._failing_since_s: float | None = None
+        self._failed_attempts = 0
+        self._events: deque[LinkEvent] = deque(maxlen=_MAX_EVENTS)
         self._device = pp.DevAddr(interf=pp.POSITION2D_CODE, index=index)
         self._send_lock = threading.Lock()
-        self._pending: dict[int, _PendingReply] = {}
+        self._pending: dict[int, PendingReply] = {}
         self._pending_lock = threading.Lock()
         self._odometry_initialised = False
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._seq = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True,
+                                        name=f'player-{robot_id}')
 
     @property
     def connected(self) -> bool:
@@ -121,22 +169,66 @@ class PlayerConnection:
 
     def start(self) -> None:
         """Start the connection thread."""
-        self._thread = threading.Thread(target=self._run, daemon=True,
-                                        name=f'player-{self.robot_id}')
         self._thread.start()
 
     def stop(self) -> None:
         """Close the connection and end the thread."""
         self._stop.set()
         self._close(None)
-        if self._thread is not None:
+        if self._thread.is_alive():
             self._thread.join(timeout=2.0)
 
+    def link_events(self) -> list[LinkEvent]:
+        """Return, and forget, this link's failures and recoveries since the last call."""
+        with self._state_lock:
+            events = list(self._events)
+            self._events.clear()
+        return events
+
+    # Link state -------------------------------------------------------------------------
+
+    def _start_failing(self, text: str) -> None:
+        """Record the start of an outage, once (``_state_lock`` held)."""
+        if self._failing_since_s is None:
+            self._failing_since_s = time.monotonic()
+            self._failed_attempts = 0
+            self._events.append(LinkEvent(self.robot_id, True, f'robot {self.robot_id}: {text}'))
+
+    def _subscribed(self, sock: socket.socket) -> None:
+        with self._state_lock:
+            self._link = (sock, pp.VelocityMessageBuffer(self._device))
+            if self._failing_since_s is None and not self.connects:
+                self._events.append(LinkEvent(
+                    self.robot_id, False, f'robot {self.robot_id}: {self._name} subscribed '
+                    f'(position2d:{self.index}, Player v{self.server_version})'))
+            elif self._failing_since_s is not None:
+                outage_s = time.monotonic() - self._failing_since_s
+                attempts = self._failed_attempts
+                self._events.append(LinkEvent(
+                    self.robot_id, False,
+                    f'robot {self.robot_id}: {self._name} subscribed'
+                    f'{" again" if self.connects else ""} after {outage_s:.1f} s without a '
+                    f'link ({attempts} failed attempt{"" if attempts == 1 else "s"})'))
+                self._failing_since_s = None
+        self.connects += 1
+        self.error = ''
+
+    def _connect_failed(self, error: BaseException) -> None:
+        self.connect_failures += 1
+        self.error = f'{self._name}: cannot subscribe: {str(error) or type(error).__name__}'
+        with self._state_lock:
+            self._start_failing(f'{self.error}; retrying every {self.reconnect_period_s:g} s')
+            self._failed_attempts += 1
+
     def _close(self, reason: str | None) -> None:
-        link, self._link = self._link, None
-        if reason is not None:
-            self.error = f'Player {self.address[0]}:{self.address[1]}: {reason}'
-            self.disconnects.append(reason)
+        """Drop the link; ``reason`` None: on purpose (stop), else why it failed."""
+        with self._state_lock:
+            link, self._link = self._link, None
+            if link is not None and reason is not None:
+                self.error = f'{self._name}: {reason}'
+                self.disconnects.append(reason)
+                self._start_failing(f'{self._name} lost: {reason}; reconnecting every '
+                                    f'{self.reconnect_period_s:g} s')
         with self._pending_lock:
             pending, self._pending = self._pending, {}
         for reply in pending.values():
@@ -149,6 +241,8 @@ class PlayerConnection:
                 pass
             link[0].close()
 
+    # The connection thread --------------------------------------------------------------
+
     def _receive_exact(self, sock: socket.socket, size: int) -> bytes:
         data = bytearray()
         while len(data) < size:
@@ -158,56 +252,56 @@ class PlayerConnection:
             data += chunk
         return bytes(data)
 
-    def _request(self, sock: socket.socket, reader: pp.MessageReader, addr: pp.DevAddr,
-                 subtype: int, body: bytes) -> bytes:
+    def _request(self, inbox: _Inbox, addr: pp.DevAddr, subtype: int, body: bytes) -> bytes:
         """Send a request to ``addr``; return the ACK's body (data in between is handled).
 
         Only while connecting, from the connection thread (nothing else reads the socket).
         """
-        sock.sendall(pp.message(pp.Header(addr, pp.MSGTYPE_REQ, subtype, time.time()), body))
-        deadline = time.monotonic() + self.timeout_s
-        while time.monotonic() < deadline:
-            chunk = sock.recv(4096)
-            if not chunk:
-                raise ConnectionError('server closed the connection during a request')
-            for header, reply in reader.feed(chunk):
-                if header.addr.interf == addr.interf and header.subtype == subtype:
-                    if header.msg_type == pp.MSGTYPE_RESP_ACK:
-                        return reply
-                    if header.msg_type in (pp.MSGTYPE_RESP_NACK, pp.MSGTYPE_RESP_ERR):
-                        raise pp.PlayerProtocolError(
-                            f'request {subtype} refused ({_REPLY_NAMES[header.msg_type]})')
-                self._handle(header, reply)
-        raise TimeoutError(f'no reply to request {subtype} within {self.timeout_s:.1f} s')
+        inbox.sock.sendall(
+            pp.message(pp.Header(addr, pp.MSGTYPE_REQ, subtype, time.time()), body))
+        deadline_s = time.monotonic() + self.timeout_s
+        while True:
+            try:
+                header, reply = inbox.next_message(deadline_s)
+            except TimeoutError:
+                raise TimeoutError(f'no reply to request {subtype} within '
+                                   f'{self.timeout_s:.1f} s') from None
+            if header.addr.interf == addr.interf and header.subtype == subtype:
+                if header.msg_type == pp.MSGTYPE_RESP_ACK:
+                    return reply
+                if header.msg_type in (pp.MSGTYPE_RESP_NACK, pp.MSGTYPE_RESP_ERR):
+                    raise PlayerProtocolError(
+                        f'request {subtype} refused ({_REPLY_NAMES[header.msg_type]})')
+            self._handle(header, reply)
 
     def _initial_odometry(self) -> tuple[int, bytes]:
         if self.initial_pose is None:
             return pp.POSITION2D_REQ_RESET_ODOM, b''
         return pp.POSITION2D_REQ_SET_ODOM, pp.SetOdometryRequest(*self.initial_pose).pack()
 
-    def _connect(self) -> tuple[socket.socket, pp.MessageReader]:
+    def _connect(self) -> _Inbox:
         sock = socket.create_connection(self.address, timeout=self.timeout_s)
         try:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self.server_version = pp.parse_banner(self._receive_exact(sock, pp.BANNER_SIZE))
-            reader = pp.MessageReader()
+            inbox = _Inbox(sock)
             player = pp.DevAddr(interf=pp.PLAYER_CODE)
             reply = pp.DeviceRequest.unpack(self._request(
-                sock, reader, player, pp.PLAYER_REQ_DEV,
+                inbox, player, pp.PLAYER_REQ_DEV,
                 pp.DeviceRequest(self._device, pp.OPEN_MODE).pack()))
             if reply.access != pp.OPEN_MODE:
-                raise pp.PlayerProtocolError(
+                raise PlayerProtocolError(
                     f'position2d:{self.index} not granted (access {reply.access})')
             # Commands go to the address the server granted (it fills in host and robot).
             self._device = reply.addr
-            self._request(sock, reader, player, pp.PLAYER_REQ_DATAMODE,
+            self._request(inbox, player, pp.PLAYER_REQ_DATAMODE,
                           pp.pack_datamode(pp.DATAMODE_PUSH))
             if self.reset_odometry_on_connect and not self._odometry_initialised:
                 subtype, body = self._initial_odometry()
                 try:
-                    self._request(sock, reader, self._device, subtype, body)
-                except pp.PlayerProtocolError as error:
-                    raise pp.PlayerProtocolError(
+                    self._request(inbox, self._device, subtype, body)
+                except PlayerProtocolError as error:
+                    raise PlayerProtocolError(
                         f'position2d:{self.index} did not take the odometry '
                         f'{"reset" if subtype == pp.POSITION2D_REQ_RESET_ODOM else "set"}: '
                         f'{error} (reset_odometry_on_connect:=false for a server without '
@@ -215,10 +309,11 @@ class PlayerConnection:
                 self._odometry_initialised = True
                 self.odometry_resets += 1
                 self.odometry = None  # what came before the reply is in the old frame
+            sock.settimeout(None)
         except BaseException:
             sock.close()
             raise
-        return sock, reader
+        return inbox
 
     def _handle(self, header: pp.Header, body: bytes) -> None:
         if header.addr.interf != pp.POSITION2D_CODE:
@@ -250,30 +345,21 @@ class PlayerConnection:
     def _serve_forever(self) -> None:
         while not self._stop.is_set():
             try:
-                sock, reader = self._connect()
-            except (OSError, pp.PlayerProtocolError) as error:
-                self.error = (f'Player {self.address[0]}:{self.address[1]}: cannot subscribe: '
-                              f'{error or type(error).__name__}')
+                inbox = self._connect()
+            except (OSError, PlayerProtocolError) as error:
+                self._connect_failed(error)
                 self._stop.wait(self.reconnect_period_s)
                 continue
-            sock.settimeout(None)
-            self._link = (sock, pp.VelocityMessageBuffer(self._device))
-            self.connects += 1
-            self.error = ''
+            self._subscribed(inbox.sock)
             try:
                 while not self._stop.is_set():
-                    chunk = sock.recv(4096)
-                    if not chunk:
-                        raise ConnectionError(
-                            f'server closed the connection mid-message ({reader.pending} '
-                            'bytes of a truncated message dropped)' if reader.pending
-                            else 'server closed the connection')
-                    for header, body in reader.feed(chunk):
-                        self._handle(header, body)
-            except (OSError, pp.PlayerProtocolError) as error:
+                    self._handle(*inbox.next_message())
+            except (OSError, PlayerProtocolError) as error:
                 if not self._stop.is_set():
                     self._close(str(error) or type(error).__name__)
                     self._stop.wait(self.reconnect_period_s)
+
+    # The caller's thread ----------------------------------------------------------------
 
     def send_velocity(self, forward: float, yaw_rate: float) -> None:
         """Send PLAYER_POSITION2D_CMD_VEL (m/s, rad/s), motors on; record a failure."""
@@ -288,7 +374,7 @@ class PlayerConnection:
         except OSError as error:
             self._close(f'command not sent: {error}')
 
-    def send_request(self, subtype: int, body: bytes = b'') -> _PendingReply:
+    def send_request(self, subtype: int, body: bytes = b'') -> PendingReply:
         """Send a position2d request from the caller's thread; ``wait_reply`` gets its answer.
 
         Raises:
@@ -299,7 +385,7 @@ class PlayerConnection:
         link = self._link
         if link is None:
             raise PlayerRequestError(f'robot {self.robot_id} is not connected ({self.error})')
-        pending = _PendingReply(subtype)
+        pending = PendingReply(subtype)
         with self._pending_lock:
             if subtype in self._pending:
                 raise PlayerRequestError(
@@ -316,7 +402,7 @@ class PlayerConnection:
                 f'robot {self.robot_id}: request {subtype} not sent: {error}') from error
         return pending
 
-    def wait_reply(self, pending: _PendingReply, deadline_s: float) -> str:
+    def wait_reply(self, pending: PendingReply, deadline_s: float) -> str:
         """Wait until ``deadline_s`` (monotonic, s); return '' for an ACK, else the problem."""
         if not pending.done.wait(max(0.0, deadline_s - time.monotonic())):
             with self._pending_lock:
@@ -330,112 +416,3 @@ class PlayerConnection:
             return (f'robot {self.robot_id}: request {pending.subtype} refused '
                     f'({_REPLY_NAMES.get(pending.msg_type, pending.msg_type)})')
         return ''
-
-
-class Khepera3Driver:
-    """Differential-drive Khepera IIIs, each through its own Player server."""
-
-    name = 'khepera3'
-    actuation_names = ('left_mps', 'right_mps')
-
-    def __init__(self, config: DriverConfig) -> None:
-        """One Player connection per robot, ``config.hosts`` in ``robot_ids`` order."""
-        if len(config.hosts) != len(config.robot_ids):
-            raise DriverError(f'khepera3 driver needs one Player host per robot: '
-                              f'{len(config.hosts)} hosts for {len(config.robot_ids)} robots')
-        if config.initial_poses and len(config.initial_poses) != len(config.robot_ids):
-            raise DriverError(
-                f'{len(config.initial_poses)} initial poses for {len(config.robot_ids)} robots')
-        self._config = config
-        self._max_wheel_speed = config.differential.max_wheel_speed_mps
-        self._axle_length = config.differential.axle_length_m
-        poses: list[tuple[float, float, float] | None] = (
-            list(config.initial_poses) if config.initial_poses else [None] * len(config.hosts))
-        self.connections = {
-            robot_id: PlayerConnection(robot_id, parse_host(host), config.player_index,
-                                       config.reconnect_period_s, config.connect_timeout_s,
-                                       config.reset_odometry_on_connect, pose)
-            for robot_id, host, pose in zip(config.robot_ids, config.hosts, poses)}
-
-    def connect(self) -> None:
-        """Start every robot's connection thread."""
-        for connection in self.connections.values():
-            connection.start()
-
-    def close(self) -> None:
-        """Send zero velocity to every robot, then disconnect."""
-        self.send(dict.fromkeys(self.connections))
-        for connection in self.connections.values():
-            connection.stop()
-
-    def convert(self, robot_id: int, vx: float, vy: float, theta: float) -> Actuation:
-        """Return (left, right) wheel speeds, m/s, within the wheel limit."""
-        return to_differential(vx, vy, theta, self._config.differential, self._config.tracking)
-
-    def send(self, actuations: Mapping[int, Actuation | None]) -> None:
-        """Send each robot its velocity (zero for None), wheel limits enforced again."""
-        connections = self.connections
-        max_wheel_speed = self._max_wheel_speed
-        axle_length = self._axle_length
-        for robot_id, actuation in actuations.items():
-            connection = connections.get(robot_id)
-            if connection is None:
-                continue
-            if actuation is None:
-                connection.send_velocity(0.0, 0.0)
-                continue
-            left, right = clamp_wheels(actuation[0], actuation[1], max_wheel_speed)
-            connection.send_velocity(*differential_to_body(left, right, axle_length))
-
-    def reset_odometry(self) -> dict[int, str]:
-        """Reset every robot's odometry to (0, 0, 0) (PLAYER_POSITION2D_REQ_RESET_ODOM).
-
-        The requests go out together; the replies are awaited until one
-        ``connect_timeout_s`` after the last was sent.
-
-        Returns:
-            Robot id -> '' when its server acknowledged, else what went wrong.
-
-        """
-        results: dict[int, str] = {}
-        pending = {}
-        for robot_id, connection in self.connections.items():
-            try:
-                pending[robot_id] = connection.send_request(pp.POSITION2D_REQ_RESET_ODOM)
-            except PlayerRequestError as error:
-                results[robot_id] = str(error)
-        deadline_s = time.monotonic() + self._config.connect_timeout_s
-        for robot_id, reply in pending.items():
-            results[robot_id] = self.connections[robot_id].wait_reply(reply, deadline_s)
-        return {robot_id: results[robot_id] for robot_id in self.connections}
-
-    def relay_fixes(self, fixes: Mapping[int, tuple[float, float, float, float]]) -> None:
-        """Ignore fixes: Khepera IIIs use their odometry."""
-
-    def link(self, robot_id: int) -> LinkState:
-        """Return whether ``robot_id``'s Player connection is subscribed, with its last error."""
-        connection = self.connections.get(robot_id)
-        if connection is None:
-            return LinkState(False, f'robot {robot_id} has no Player host')
-        return LinkState(connection.connected, connection.error)
-
-    def feedback(self) -> Mapping[int, Feedback]:
-        """Return each robot's latest odometry, velocity rotated into the odometry frame."""
-        reports = {}
-        for robot_id, connection in self.connections.items():
-            odometry = connection.odometry
-            if odometry is None:
-                continue
-            cos, sin = math.cos(odometry.yaw), math.sin(odometry.yaw)
-            reports[robot_id] = Feedback(
-                odometry.x, odometry.y, odometry.yaw,
-                cos * odometry.vx - sin * odometry.vy, sin * odometry.vx + cos * odometry.vy,
-                connection.odometry_s)
-        return reports
-
-    def diagnostics(self) -> Mapping[str, int]:
-        """Return connection and command counters summed over the robots."""
-        connections = self.connections.values()
-        return {'connects': sum(c.connects for c in connections),
-                'commands_sent': sum(c.commands_sent for c in connections),
-                'odometry_resets': sum(c.odometry_resets for c in connections)}

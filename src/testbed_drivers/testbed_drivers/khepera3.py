@@ -1,0 +1,143 @@
+"""Khepera III driver: differential-drive robots, each through its own Player server.
+
+Pure module. Each Khepera III runs a Player server (TCP, default port 6665); the driver keeps
+one ``player_connection.PlayerConnection`` per robot (its own thread: subscription, odometry,
+reconnection) and turns arena-frame velocity commands into PLAYER_POSITION2D_CMD_VEL (forward
+speed and yaw rate from the differential-drive wheel speeds, wheel limits enforced).
+
+Odometry: with ``reset_odometry_on_connect``, each robot's odometry is set to its
+``initial_poses`` entry (or reset to zero) on the first subscription; ``reset_odometry``
+resets every robot's on demand. ``link_events`` reports each robot's link failing and
+recovering, once each.
+
+No ROS here; the driver node calls it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+import math
+import time
+
+from swarm_msgs_py.kinematics import clamp_wheels, differential_to_body, to_differential
+
+from testbed_drivers import player_protocol as pp
+from testbed_drivers.errors import DriverConfigError, PlayerRequestError
+from testbed_drivers.player_connection import parse_host, PendingReply, PlayerConnection
+from testbed_drivers.registry import Actuation, DriverConfig, Feedback, LinkEvent, LinkState
+
+
+class Khepera3Driver:
+    """Differential-drive Khepera IIIs, each through its own Player server."""
+
+    name = 'khepera3'
+    actuation_names = ('left_mps', 'right_mps')
+
+    def __init__(self, config: DriverConfig) -> None:
+        """One Player connection per robot, ``config.hosts`` in ``robot_ids`` order."""
+        if len(config.hosts) != len(config.robot_ids):
+            raise DriverConfigError(
+                f'khepera3 driver needs one Player host per robot: {len(config.hosts)} hosts '
+                f'for {len(config.robot_ids)} robots')
+        if config.initial_poses and len(config.initial_poses) != len(config.robot_ids):
+            raise DriverConfigError(
+                f'{len(config.initial_poses)} initial poses for {len(config.robot_ids)} robots')
+        self._config = config
+        self._max_wheel_speed = config.differential.max_wheel_speed_mps
+        self._axle_length = config.differential.axle_length_m
+        poses: list[tuple[float, float, float] | None] = (
+            list(config.initial_poses) if config.initial_poses else [None] * len(config.hosts))
+        self.connections = {
+            robot_id: PlayerConnection(robot_id, parse_host(host), config.player_index,
+                                       config.reconnect_period_s, config.connect_timeout_s,
+                                       config.reset_odometry_on_connect, pose)
+            for robot_id, host, pose in zip(config.robot_ids, config.hosts, poses)}
+
+    def connect(self) -> None:
+        """Start every robot's connection thread."""
+        for connection in self.connections.values():
+            connection.start()
+
+    def close(self) -> None:
+        """Send zero velocity to every robot, then disconnect."""
+        self.send(dict.fromkeys(self.connections))
+        for connection in self.connections.values():
+            connection.stop()
+
+    def convert(self, robot_id: int, vx: float, vy: float, theta: float) -> Actuation:
+        """Return (left, right) wheel speeds, m/s, within the wheel limit."""
+        return to_differential(vx, vy, theta, self._config.differential, self._config.tracking)
+
+    def send(self, actuations: Mapping[int, Actuation | None]) -> None:
+        """Send each robot its velocity (zero for None), wheel limits enforced again."""
+        connections = self.connections
+        max_wheel_speed = self._max_wheel_speed
+        axle_length = self._axle_length
+        for robot_id, actuation in actuations.items():
+            connection = connections.get(robot_id)
+            if connection is None:
+                continue
+            if actuation is None:
+                connection.send_velocity(0.0, 0.0)
+                continue
+            left, right = clamp_wheels(actuation[0], actuation[1], max_wheel_speed)
+            connection.send_velocity(*differential_to_body(left, right, axle_length))
+
+    def reset_odometry(self) -> dict[int, str]:
+        """Reset every robot's odometry to (0, 0, 0) (PLAYER_POSITION2D_REQ_RESET_ODOM).
+
+        The requests go out together; the replies are awaited until one
+        ``connect_timeout_s`` after the last was sent.
+
+        Returns:
+            Robot id -> '' when its server acknowledged, else what went wrong.
+
+        """
+        results: dict[int, str] = {}
+        pending: dict[int, PendingReply] = {}
+        for robot_id, connection in self.connections.items():
+            try:
+                pending[robot_id] = connection.send_request(pp.POSITION2D_REQ_RESET_ODOM)
+            except PlayerRequestError as error:
+                results[robot_id] = str(error)
+        deadline_s = time.monotonic() + self._config.connect_timeout_s
+        for robot_id, reply in pending.items():
+            results[robot_id] = self.connections[robot_id].wait_reply(reply, deadline_s)
+        return {robot_id: results[robot_id] for robot_id in self.connections}
+
+    def relay_fixes(self, fixes: Mapping[int, tuple[float, float, float, float]]) -> None:
+        """Ignore fixes: Khepera IIIs use their odometry."""
+
+    def link(self, robot_id: int) -> LinkState:
+        """Return whether ``robot_id``'s Player connection is subscribed, with its last error."""
+        connection = self.connections.get(robot_id)
+        if connection is None:
+            return LinkState(False, f'robot {robot_id} has no Player host')
+        return LinkState(connection.connected, connection.error)
+
+    def link_events(self) -> list[LinkEvent]:
+        """Return, and forget, every robot's link failures and recoveries (each oldest first)."""
+        return [event for connection in self.connections.values()
+                for event in connection.link_events()]
+
+    def feedback(self) -> Mapping[int, Feedback]:
+        """Return each robot's latest odometry, velocity rotated into the odometry frame."""
+        reports = {}
+        for robot_id, connection in self.connections.items():
+            odometry = connection.odometry
+            if odometry is None:
+                continue
+            cos, sin = math.cos(odometry.yaw), math.sin(odometry.yaw)
+            reports[robot_id] = Feedback(
+                odometry.x, odometry.y, odometry.yaw,
+                cos * odometry.vx - sin * odometry.vy, sin * odometry.vx + cos * odometry.vy,
+                connection.odometry_s)
+        return reports
+
+    def diagnostics(self) -> Mapping[str, int]:
+        """Return connection and command counters summed over the robots."""
+        connections = self.connections.values()
+        return {'connects': sum(c.connects for c in connections),
+                'connect_failures': sum(c.connect_failures for c in connections),
+                'commands_sent': sum(c.commands_sent for c in connections),
+                'odometry_resets': sum(c.odometry_resets for c in connections)}
