@@ -10,13 +10,13 @@ import threading
 import pytest
 import serial
 import serial.rfc2217
+from swarm_msgs_py.kinematics import BicycleLimits, Pose
+from swarm_testing.waiting import wait_for
 
 from testbed_drivers import microcar_protocol as mp
+from testbed_drivers.errors import FakeDeviceError
 from testbed_drivers.fake_microcar import FakeFirmware, FakeMicrocarServer
-from swarm_msgs_py.kinematics import BicycleLimits, Pose
 from testbed_drivers.registry import create_driver, DriverConfig
-
-from waiting import wait_for
 
 LIMITS = BicycleLimits(wheelbase_m=0.1, max_speed_mps=0.3, max_steering_rad=0.5)
 
@@ -217,7 +217,7 @@ def test_a_car_is_connected_only_while_its_telemetry_is_fresh():
 
 
 def test_silent_cars_must_exist():
-    with pytest.raises(ValueError, match=r'silent cars \[7\] are not among the cars \[1\]'):
+    with pytest.raises(FakeDeviceError, match=r'silent cars \[7\] are not among the cars \[1\]'):
         FakeFirmware.create({1: Pose(0.0, 0.0, 0.0)}, silent=[7])
 
 
@@ -391,4 +391,56 @@ def test_noisy_radio_never_lets_a_corrupt_command_through():
     finally:
         driver.close()
         radio.close()
+        server.stop()
+
+
+class BurstOnConnect(FakeMicrocarServer):
+    """Fake firmware that sends five rounds of telemetry the moment the host connects."""
+
+    def _accept(self):
+        super()._accept()
+        for _ in range(5):
+            self._send(self.firmware.telemetry())
+
+
+def test_telemetry_at_the_moment_of_connecting_is_all_counted():
+    """Issue 18: data at the earliest moment, while the reader thread has just opened the port.
+
+    No other telemetry is sent: the five rounds (ten frames) must all be parsed.
+    """
+    firmware = FakeFirmware.create({1: Pose(0.5, 0.5, 0.0), 2: Pose(1.0, 0.5, 0.0)}, LIMITS)
+    server = BurstOnConnect(firmware, transport='tcp', telemetry_hz=0.0).start()
+    driver = create_driver('microcar', DriverConfig(robot_ids=(1, 2), port=server.url))
+    driver.connect()
+    try:
+        wait_for(lambda: driver.diagnostics()['frames_received'] == 10, 5.0, 'the burst')
+        assert set(driver.feedback()) == {1, 2}
+        counters = driver.diagnostics()
+        assert counters['crc_errors'] == counters['discarded_bytes'] == 0
+        assert counters['decode_errors'] == counters['foreign_frames'] == 0
+    finally:
+        driver.close()
+        server.stop()
+
+
+@pytest.mark.parametrize('transport', ['pty', 'tcp'])
+def test_commands_written_before_the_firmware_starts_reach_the_car(transport):
+    """Issue 18: the host already writing when the fake firmware's thread starts."""
+    firmware = FakeFirmware.create({1: Pose(0.5, 0.5, 0.0)}, LIMITS)
+    server = FakeMicrocarServer(firmware, transport=transport)  # transport open, not started
+    if transport == 'pty':
+        host = serial.Serial(server.url, timeout=1.0)
+        write = host.write
+    else:
+        address, port = server.url.removeprefix('socket://').rsplit(':', 1)
+        host = socket.create_connection((address, int(port)), timeout=5.0)
+        write = host.sendall
+    try:
+        write(mp.encode_frame(1, mp.Drive(0.2, 0.1)))
+        server.start()
+        car = firmware.cars[1]
+        wait_for(lambda: car.drives == 1, 5.0, 'the drive frame sent before the start')
+        assert (car.target_speed, car.target_steering) == pytest.approx((0.2, 0.1))
+    finally:
+        host.close()
         server.stop()

@@ -32,10 +32,13 @@ import time
 import tty
 from typing import Any
 
-from swarm_msgs_py.kinematics import (approach, BicycleLimits, clamp, Pose, step_bicycle)
+from swarm_msgs_py.errors import SwarmnetError
+from swarm_msgs_py.kinematics import approach, BicycleLimits, clamp, Pose, step_bicycle
+
+from testbed_drivers.errors import FakeDeviceError, RadioFrameError
 from testbed_drivers.microcar_protocol import (BROADCAST, Drive, encode_frame,
-                                               FLAG_WATCHDOG_STOPPED, FrameParser, Gps,
-                                               ProtocolError, Stop, Telemetry)
+                                               FLAG_WATCHDOG_STOPPED, FrameParser, Gps, Stop,
+                                               Telemetry)
 
 
 @dataclass
@@ -84,8 +87,8 @@ class FakeFirmware:
         silent = set(silent)
         unknown = silent - set(poses)
         if unknown:
-            raise ValueError(f'silent cars {sorted(unknown)} are not among the cars '
-                             f'{sorted(poses)}')
+            raise FakeDeviceError(f'silent cars {sorted(unknown)} are not among the cars '
+                                  f'{sorted(poses)}')
         return cls(limits or BicycleLimits(), watchdog_timeout_s,
                    {address: FakeCar(address, pose) for address, pose in poses.items()},
                    silent=silent)
@@ -97,7 +100,7 @@ class FakeFirmware:
                        else [self.cars[frame.address]] if frame.address in self.cars else [])
             try:
                 message = frame.decode()
-            except ProtocolError:
+            except RadioFrameError:
                 self.decode_errors += 1
                 continue
             for car in targets:
@@ -153,9 +156,18 @@ class FakeMicrocarServer:
     def __init__(self, firmware: FakeFirmware, transport: str = 'pty',
                  listen: tuple[str, int] = ('127.0.0.1', 0), link: str | None = None,
                  rate_hz: float = 50.0, telemetry_hz: float = 10.0) -> None:
-        """Create the transport now (so ``url`` is known); ``start`` runs it."""
+        """Create the transport now (so ``url`` is known); ``start`` runs it.
+
+        Raises:
+            FakeDeviceError: Unknown transport, a rate out of range, or the pty, the link or
+                the listener could not be made (the message names it).
+
+        """
         if transport not in ('pty', 'tcp'):
-            raise ValueError(f'transport must be pty or tcp, got {transport!r}')
+            raise FakeDeviceError(f'transport must be pty or tcp, got {transport!r}')
+        if not rate_hz > 0.0 or not telemetry_hz >= 0.0:
+            raise FakeDeviceError(f'rate_hz must be > 0 and telemetry_hz >= 0, got {rate_hz} '
+                                  f'and {telemetry_hz}')
         self.firmware = firmware
         self.transport = transport
         self._period = 1.0 / rate_hz
@@ -170,23 +182,32 @@ class FakeMicrocarServer:
         self._slave = -1
         self._listener: socket.socket | None = None
         self.connections = 0
-        if transport == 'pty':
-            self._master, self._slave = os.openpty()
-            tty.setraw(self._slave)
-            os.set_blocking(self._master, False)
-            path = os.ttyname(self._slave)
-            if link:
-                if os.path.lexists(link):
-                    os.unlink(link)
-                os.symlink(path, link)
-            self.url = link or path
-            self._selector.register(self._master, selectors.EVENT_READ, 'master')
-        else:
-            self._listener = socket.create_server(listen, reuse_port=False)
-            self._listener.setblocking(False)
-            host, port = self._listener.getsockname()[:2]
-            self.url = f'socket://{host}:{port}'
-            self._selector.register(self._listener, selectors.EVENT_READ, 'listener')
+        try:
+            self.url = self._open_pty(link) if transport == 'pty' else self._listen(listen)
+        except (OSError, OverflowError) as error:
+            self._close_transport()
+            where = (f'pty{f" with link {link}" if link else ""}' if transport == 'pty'
+                     else f'listener on {listen[0]}:{listen[1]}')
+            raise FakeDeviceError(f'cannot open the {where}: {error}') from error
+
+    def _open_pty(self, link: str | None) -> str:
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        os.set_blocking(self._master, False)
+        path = os.ttyname(self._slave)
+        if link:
+            if os.path.lexists(link):
+                os.unlink(link)
+            os.symlink(path, link)
+        self._selector.register(self._master, selectors.EVENT_READ, 'master')
+        return link or path
+
+    def _listen(self, listen: tuple[str, int]) -> str:
+        self._listener = socket.create_server(listen, reuse_port=False)
+        self._listener.setblocking(False)
+        host, port = self._listener.getsockname()[:2]
+        self._selector.register(self._listener, selectors.EVENT_READ, 'listener')
+        return f'socket://{host}:{port}'
 
     def start(self) -> FakeMicrocarServer:
         """Start the firmware thread; return self."""
@@ -199,6 +220,9 @@ class FakeMicrocarServer:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+        self._close_transport()
+
+    def _close_transport(self) -> None:
         self._selector.close()
         for fd in (self._master, self._slave):
             if fd >= 0:
@@ -282,18 +306,32 @@ def parse_poses(text: str, count: int) -> list[Pose]:
         return [Pose(0.3 * k, 0.0, 0.0) for k in range(count)]
     poses = []
     for item in text.split(';'):
-        values = [float(value) for value in item.split(',')]
+        try:
+            values = [float(value) for value in item.split(',')]
+        except ValueError:
+            values = []
         if len(values) != 3:
-            raise ValueError(f'pose {item!r} is not x,y,theta')
+            raise FakeDeviceError(f'--poses: {item!r} is not x,y,theta')
         poses.append(Pose(*values))
     if len(poses) != count:
-        raise ValueError(f'{len(poses)} poses for {count} robots')
+        raise FakeDeviceError(f'--poses: {len(poses)} poses for {count} robots')
     return poses
 
 
-def parse_ids(text: str) -> list[int]:
-    """Parse ``'1,2,3'`` into robot ids."""
-    return [int(value) for value in text.split(',') if value.strip()]
+def parse_ids(text: str, option: str = '--robots') -> list[int]:
+    """Parse ``'1,2,3'`` into robot ids (``option`` names the option in the error)."""
+    try:
+        return [int(value) for value in text.split(',') if value.strip()]
+    except ValueError:
+        raise FakeDeviceError(f'{option}: {text!r} is not a list of integer ids') from None
+
+
+def parse_address(text: str, option: str) -> tuple[str, int]:
+    """Parse ``host:port`` (port 0: any free one)."""
+    host, _, port = text.rpartition(':')
+    if not port.isdigit() or int(port) > 65535:
+        raise FakeDeviceError(f'{option}: {text!r} is not host:port')
+    return host, int(port)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -317,15 +355,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         poses = parse_poses(args.poses, len(ids))
         limits = BicycleLimits(wheelbase_m=args.wheelbase, max_speed_mps=args.max_speed,
                                max_steering_rad=args.max_steering)
-        host, _, port = args.listen.rpartition(':')
         server = FakeMicrocarServer(
             FakeFirmware.create(dict(zip(ids, poses)), limits, args.watchdog,
-                                parse_ids(args.silent)),
-            transport=args.transport, listen=(host, int(port)), link=args.link,
-            telemetry_hz=args.telemetry_hz)
-    except (ValueError, OSError) as error:
+                                parse_ids(args.silent, '--silent')),
+            transport=args.transport, listen=parse_address(args.listen, '--listen'),
+            link=args.link, telemetry_hz=args.telemetry_hz)
+    except SwarmnetError as error:
         print(f'fake_microcar: {error}', file=sys.stderr)
-        return 2
+        return 1
     done = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: done.set())

@@ -25,11 +25,15 @@ import sys
 import threading
 import time
 
-from testbed_drivers import player_protocol as pp
-from testbed_drivers.fake_microcar import parse_ids, parse_poses
+from swarm_msgs_py.angles import wrap_angle
+from swarm_msgs_py.errors import SwarmnetError
 from swarm_msgs_py.kinematics import (approach, body_to_differential, clamp_wheels,
-                                        differential_to_body, DifferentialLimits, Pose,
-                                        step_unicycle, wrap_angle)
+                                      differential_to_body, DifferentialLimits, Pose,
+                                      step_unicycle)
+
+from testbed_drivers import player_protocol as pp
+from testbed_drivers.errors import FakeDeviceError, PlayerProtocolError
+from testbed_drivers.fake_microcar import parse_ids, parse_poses
 
 
 class _Client:
@@ -63,7 +67,16 @@ class FakePlayerServer:
     def __init__(self, pose: Pose, limits: DifferentialLimits | None = None,
                  listen: tuple[str, int] = ('127.0.0.1', 0), index: int = 0,
                  rate_hz: float = 50.0, data_hz: float = 10.0) -> None:
-        """Bind the listener now (``address`` is known); ``start`` runs the robot."""
+        """Bind the listener now (``address`` is known); ``start`` runs the robot.
+
+        Raises:
+            FakeDeviceError: A rate that is not positive, or the listener could not be bound
+                (address in use, port out of range, ...).
+
+        """
+        if not rate_hz > 0.0 or not data_hz > 0.0:
+            raise FakeDeviceError(f'rates must be > 0 Hz, got rate_hz={rate_hz}, '
+                                  f'data_hz={data_hz}')
         self.pose = pose
         self.limits = limits or DifferentialLimits()
         self.index = index
@@ -77,7 +90,11 @@ class FakePlayerServer:
         self._odom_x = self._odom_y = self._odom_a = 0.0
         self._period = 1.0 / rate_hz
         self._data_period = 1.0 / data_hz
-        self._listener = socket.create_server(listen)
+        try:
+            self._listener = socket.create_server(listen)
+        except (OSError, OverflowError) as error:
+            raise FakeDeviceError(
+                f'cannot listen on {listen[0]}:{listen[1]}: {error}') from error
         self.address: tuple[str, int] = self._listener.getsockname()[:2]
         self._clients: list[_Client] = []
         self._lock = threading.Lock()
@@ -177,7 +194,7 @@ class FakePlayerServer:
                     break
                 for header, body in client.reader.feed(chunk):
                     self._dispatch(client, header, body)
-        except (OSError, pp.PlayerProtocolError):
+        except (OSError, PlayerProtocolError):
             pass
         with self._lock:
             if client in self._clients:
@@ -249,15 +266,18 @@ class FakePlayerServer:
             self.odometry_requests += 1
             self._reply(client, header, pp.MSGTYPE_RESP_ACK, b'')
 
+    def _data_message(self) -> bytes:
+        """Return PLAYER_POSITION2D_DATA_STATE with the odometry now (lock held)."""
+        forward, yaw_rate = differential_to_body(*self.wheels, self.limits.axle_length_m)
+        odometry = self._odometry()
+        return pp.message(
+            pp.Header(self._my_addr(), pp.MSGTYPE_DATA, pp.POSITION2D_DATA_STATE, time.time()),
+            pp.Position2dState(odometry.x, odometry.y, odometry.theta, forward, 0.0, yaw_rate,
+                               0).pack())
+
     def _send_data(self, client: _Client) -> None:
         with self._lock:
-            forward, yaw_rate = differential_to_body(*self.wheels, self.limits.axle_length_m)
-            odometry = self._odometry()
-            client.send(pp.message(
-                pp.Header(self._my_addr(), pp.MSGTYPE_DATA, pp.POSITION2D_DATA_STATE,
-                          time.time()),
-                pp.Position2dState(odometry.x, odometry.y, odometry.theta, forward, 0.0,
-                                   yaw_rate, 0).pack()))
+            client.send(self._data_message())
 
     def _sim_loop(self) -> None:
         last = time.monotonic()
@@ -292,9 +312,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--axle-length', type=float, default=0.0888, help='m')
     parser.add_argument('--data-hz', type=float, default=10.0)
     args = parser.parse_args(argv)
-    ids = parse_ids(args.robots)
     servers = []
     try:
+        ids = parse_ids(args.robots)
         poses = parse_poses(args.poses, len(ids))
         limits = DifferentialLimits(axle_length_m=args.axle_length,
                                     max_wheel_speed_mps=args.max_wheel_speed)
@@ -302,11 +322,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             port = args.base_port + k if args.base_port else 0
             servers.append(FakePlayerServer(pose, limits, (args.host, port),
                                             data_hz=args.data_hz))
-    except (ValueError, OSError) as error:
+    except SwarmnetError as error:
         print(f'fake_player: {error}', file=sys.stderr)
         for server in servers:
             server.stop()
-        return 2
+        return 1
     done = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: done.set())
