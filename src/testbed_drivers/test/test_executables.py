@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pathlib
 import re
@@ -15,15 +16,12 @@ import pytest
 import rclpy
 from swarm_msgs.msg import CommandArray, RobotCommand, StateMatrix
 from swarm_msgs_py import qos
-from swarm_testing.ros import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
-                                   test_domain_id)
+from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until
+from swarm_testing.waiting import wait_for
 
 from testbed_drivers.registry import create_driver, DriverConfig
 
-from waiting import wait_for
-
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[1]
-DOMAIN_OFFSET = 7
 
 
 class Running:
@@ -79,18 +77,25 @@ def running():
         child.stop()
 
 
+@contextlib.contextmanager
+def connected_driver(name, **config):
+    """Yield a driver ``name`` of ``DriverConfig(**config)``, connecting; close it after."""
+    driver = create_driver(name, DriverConfig(**config))
+    driver.connect()
+    try:
+        yield driver
+    finally:
+        driver.close()
+
+
 @pytest.mark.parametrize('transport', ['pty', 'tcp'])
 def test_fake_microcar_prints_a_port_the_driver_can_use(running, transport):
     fake = running('testbed_drivers.fake_microcar', '--robots', '4,5', '--transport',
                    transport, '--poses', '0.5,0.5,0;1,1,1.5')
     url = fake.wait_line(r'on port (\S+)', 10.0).group(1)
-    driver = create_driver('microcar', DriverConfig(robot_ids=(4, 5), port=url))
-    driver.connect()
-    try:
+    with connected_driver('microcar', robot_ids=(4, 5), port=url) as driver:
         wait_for(lambda: set(driver.feedback()) == {4, 5}, 5.0, 'telemetry from the process')
         assert driver.feedback()[5].theta == pytest.approx(1.5)
-    finally:
-        driver.close()
     assert fake.stop() == 0
 
 
@@ -98,54 +103,51 @@ def test_fake_player_prints_one_address_per_robot(running):
     fake = running('testbed_drivers.fake_player', '--robots', '7,8', '--base-port', '0')
     fake.wait_line(r'robot 8 at \S+', 10.0)
     hosts = tuple(re.findall(r'robot \d+ at (\S+)', fake.output))
-    driver = create_driver('khepera3', DriverConfig(robot_ids=(7, 8), hosts=hosts,
-                                                    reset_odometry_on_connect=False))
-    driver.connect()
-    try:
+    with connected_driver('khepera3', robot_ids=(7, 8), hosts=hosts,
+                          reset_odometry_on_connect=False) as driver:
         wait_for(lambda: set(driver.feedback()) == {7, 8}, 5.0, 'odometry from the process')
         assert driver.feedback()[8].x == pytest.approx(0.3)  # the fake's default row
-    finally:
-        driver.close()
     assert fake.stop() == 0
 
 
 def test_fake_microcar_rejects_bad_arguments(running):
     fake = running('testbed_drivers.fake_microcar', '--robots', '1,2', '--poses', '0,0,0')
-    fake.wait_line(r'1 poses for 2 robots', 10.0)
-    assert fake.process.wait(timeout=10.0) == 2
+    fake.wait_line(r'fake_microcar: --poses: 1 poses for 2 robots', 10.0)
+    assert fake.process.wait(timeout=10.0) == 1
     fake = running('testbed_drivers.fake_microcar', '--robots', '1,2', '--silent', '3')
     fake.wait_line(r'silent cars \[3\] are not among the cars \[1, 2\]', 10.0)
-    assert fake.process.wait(timeout=10.0) == 2
+    assert fake.process.wait(timeout=10.0) == 1
+    fake = running('testbed_drivers.fake_microcar', '--robots', '1,x')
+    fake.wait_line(r"--robots: '1,x' is not a list of integer ids", 10.0)
+    assert fake.process.wait(timeout=10.0) == 1
+    fake = running('testbed_drivers.fake_microcar', '--transport', 'serial')
+    fake.wait_line(r'invalid choice', 10.0)
+    assert fake.process.wait(timeout=10.0) == 2  # argparse's own usage error
 
 
 def test_fake_microcar_silent_option_mutes_one_car(running):
     fake = running('testbed_drivers.fake_microcar', '--robots', '4,5', '--silent', '5')
     url = fake.wait_line(r'on port (\S+) \(silent, no telemetry: \[5\]\)', 10.0).group(1)
-    driver = create_driver('microcar', DriverConfig(robot_ids=(4, 5), port=url,
-                                                    telemetry_timeout_s=0.3))
-    driver.connect()
-    try:
+    with connected_driver('microcar', robot_ids=(4, 5), port=url,
+                          telemetry_timeout_s=0.3) as driver:
         wait_for(lambda: driver.link(4).connected, 5.0, 'telemetry of car 4')
         wait_for(lambda: time.monotonic() - driver.feedback()[4].received_s < 0.2
                  and 'since the radio opened' in driver.link(5).error, 5.0,
                  'car 5 reported silent while car 4 talks')
         assert not driver.link(5).connected and 5 not in driver.feedback()
-    finally:
-        driver.close()
     assert fake.stop() == 0
 
 
-def test_mixed_experiment_site_real_driver_path_publishes_states(running):
+def test_mixed_experiment_site_real_driver_path_publishes_states(running, ros_domain):
     """Experiment 3's real side: fake firmware + driver executable, no tracker."""
     fake = running('testbed_drivers.fake_microcar', '--robots', '1,2', '--poses',
                    '0.5,0.5,0;1.0,0.5,0')
     url = fake.wait_line(r'on port (\S+)', 10.0).group(1)
-    domain = test_domain_id(DOMAIN_OFFSET)
-    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain)}
+    env = {**os.environ, 'ROS_DOMAIN_ID': str(ros_domain)}
     running('testbed_drivers.driver_node', '--ros-args', '-r', '__ns:=/mixed', '-p',
             'site:=ucla', '-p', 'driver:=microcar', '-p', 'robot_ids:=[1, 2]', '-p',
             f'port:={url}', '-p', 'feedback_states:=true', '-p', 'leader_id:=1', env=env)
-    with ros_context(domain) as context, executor_for(context) as executor:
+    with ros_context(ros_domain) as context, executor_for(context) as executor:
         probe = rclpy.create_node('probe', context=context, namespace='/mixed')
         states: list[StateMatrix] = []
         probe.create_subscription(StateMatrix, 'states', states.append, qos.STATE_QOS)
@@ -159,3 +161,35 @@ def test_mixed_experiment_site_real_driver_path_publishes_states(running):
         assert last.site == 'ucla' and last.leader_id == 1
         assert last.x[1] == pytest.approx(1.0, abs=0.01)  # car 2 was never commanded
         probe.destroy_node()
+
+
+def test_driver_start_up_error_is_one_log_line_and_status_1(running, ros_domain):
+    env = {**os.environ, 'ROS_DOMAIN_ID': str(ros_domain)}
+    driver = running('testbed_drivers.driver_node', '--ros-args', '-p', 'driver:=roomba',
+                     env=env)
+    driver.wait_line(r"cannot start: driver 'roomba': unknown driver 'roomba'; available: "
+                     r'fake, khepera3, microcar', 20.0)
+    assert driver.process.wait(timeout=20.0) == 1
+    assert 'Traceback' not in driver.output
+
+
+def test_a_killed_player_server_is_logged_once_when_lost_and_once_back(running, ros_domain):
+    """Issue 17: a killed fake Player server: one line when lost, one when back, not per retry."""
+    fake = running('testbed_drivers.fake_player', '--robots', '7', '--base-port', '0')
+    host = fake.wait_line(r'robot 7 at (\S+)', 10.0).group(1)
+    env = {**os.environ, 'ROS_DOMAIN_ID': str(ros_domain)}
+    driver = running('testbed_drivers.driver_node', '--ros-args', '-p', 'driver:=khepera3',
+                     '-p', 'robot_ids:=[7]', '-p', f"hosts:=['{host}']", '-p',
+                     'reconnect_period_s:=0.05', env=env)
+    driver.wait_line(rf'robot 7: Player {host} subscribed \(position2d:0, Player v3.0.2\)',
+                     20.0)
+    fake.process.kill()
+    driver.wait_line(rf'robot 7: Player {host} lost: .*; reconnecting every 0.05 s', 20.0)
+    port = host.rsplit(':', 1)[1]
+    fake = running('testbed_drivers.fake_player', '--robots', '7', '--base-port', port)
+    fake.wait_line(r'robot 7 at ', 10.0)
+    back = driver.wait_line(rf'robot 7: Player {host} subscribed again after [0-9.]+ s '
+                            r'without a link \((\d+) failed attempts?\)', 20.0)
+    assert int(back.group(1)) >= 1
+    # Subscribed, lost, back: not one line per retry.
+    assert driver.output.count(f'robot 7: Player {host}') == 3

@@ -9,22 +9,20 @@ import rclpy
 from rclpy.parameter import Parameter
 from swarm_msgs.msg import CommandArray, RobotCommand, StateMatrix
 from swarm_msgs_py import qos
-from swarm_testing.ros import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
-                                   test_domain_id)
+from swarm_msgs_py.errors import ParameterError
+from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until
 
-from testbed_drivers.fleet import FleetError
+from testbed_drivers.errors import FleetError
 from testbed_drivers.fleet_sim_node import FleetSimNode
 
-DOMAIN_OFFSET = 6
 POSES = [0.5, 0.5, 0.0, 1.0, 0.5, math.pi / 2, 1.5, 0.5, math.pi]
 
 
 @pytest.fixture
-def graph(request):
+def graph(request, ros_domain):
     mode = 'ground_truth' if 'ground_truth' in request.node.name else 'states'
     namespace = f'/sim_{request.node.name[:24]}'
-    domain = test_domain_id(DOMAIN_OFFSET)
-    with ros_context(domain) as sim_context, ros_context(domain) as probe_context, \
+    with ros_context(ros_domain) as sim_context, ros_context(ros_domain) as probe_context, \
             executor_for(sim_context) as sim_executor, \
             executor_for(probe_context) as probe_executor:
         sim = FleetSimNode(context=sim_context, namespace=namespace, parameter_overrides=[
@@ -83,8 +81,8 @@ def test_ground_truth_mode_publishes_true_poses_on_ground_truth(graph):
     assert list(received[0].x) == [0.5, 1.0, 1.5]  # no noise in ground truth
 
 
-def test_bad_configuration_fails_with_a_clear_error():
-    with ros_context(test_domain_id(DOMAIN_OFFSET)) as context:
+def test_bad_configuration_fails_with_a_clear_error(ros_domain):
+    with ros_context(ros_domain) as context:
         with pytest.raises(FleetError, match='leader_id 5 is not one of robot_ids'):
             FleetSimNode(context=context, parameter_overrides=[
                 Parameter('robot_ids', value=[1, 2]), Parameter('leader_id', value=5)])
@@ -92,6 +90,48 @@ def test_bad_configuration_fails_with_a_clear_error():
             FleetSimNode(context=context, parameter_overrides=[
                 Parameter('robot_ids', value=[1, 2]),
                 Parameter('initial_poses', value=[0.0, 0.0, 0.0, 1.0])])
-        with pytest.raises(FleetError, match='publish_topic_mode'):
+        with pytest.raises(FleetError, match=r'arena_min must be \[x, y\]'):
+            FleetSimNode(context=context, parameter_overrides=[
+                Parameter('arena_min', value=[0.0, 0.0, 0.0])])
+        with pytest.raises(ParameterError, match='publish_topic_mode is .camera.; expected '
+                           'one of states, ground_truth'):
             FleetSimNode(context=context, parameter_overrides=[
                 Parameter('publish_topic_mode', value='camera')])
+        with pytest.raises(ParameterError, match='kinematics is .tank.'):
+            FleetSimNode(context=context, parameter_overrides=[
+                Parameter('kinematics', value='tank')])
+
+
+def test_node_built_while_commands_already_flow_fast(ros_domain):
+    """Issue 18: commands at 200 Hz before the simulator exists; it starts and obeys them."""
+    with ros_context(ros_domain) as sim_context, ros_context(ros_domain) as probe_context, \
+            executor_for(sim_context) as sim_executor, \
+            executor_for(probe_context) as probe_executor:
+        probe = rclpy.create_node('probe', context=probe_context, namespace='/early')
+        received: list[StateMatrix] = []
+        probe.create_subscription(StateMatrix, 'states', received.append, qos.STATE_QOS)
+        commands = probe.create_publisher(CommandArray, 'commands', qos.COMMAND_QOS)
+        published = []
+
+        def publish():
+            commands.publish(CommandArray(site='uc', commands=[
+                RobotCommand(id=12, vx=0.0, vy=0.2)]))
+            published.append(True)
+
+        probe.create_timer(0.005, publish)
+        probe_executor.add_node(probe)
+        # The commands flow (into nothing yet) before the simulator is built.
+        spin_until(probe_executor, lambda: len(published) >= 10, 10.0, 'commands flowing')
+        sim = FleetSimNode(context=sim_context, namespace='/early', parameter_overrides=[
+            Parameter('site', value='uc'), Parameter('robot_ids', value=[11, 12, 13]),
+            Parameter('initial_poses', value=POSES), Parameter('rate_hz', value=100.0)])
+        sim_executor.add_node(sim)
+        try:
+            spin_until([sim_executor, probe_executor],
+                       lambda: received and received[-1].y[1] > 0.6,
+                       DISCOVERY_TIMEOUT_S + 10, 'robot 12 driving north')
+            seqs = [m.seq for m in received]
+            assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+        finally:
+            sim.destroy_node()
+            probe.destroy_node()

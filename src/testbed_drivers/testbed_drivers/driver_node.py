@@ -8,8 +8,10 @@ for micro-cars, relays each car's fix as a GPS frame. Publishes ``driver/status`
 (RobotStatusArray, STATUS_QOS) at ``status_rate_hz``. With ``feedback_states`` it publishes
 ``states`` itself, from what the robots report (fake firmware telemetry, Player odometry):
 the mixed experiment's site without a tracker. Serves ``driver/reset_odometry``
-(std_srvs/Trigger): resets every robot's odometry, for drivers that have it (khepera3). The
-logic is in ``driver_core``; the driver implementation is chosen by name from ``registry``.
+(std_srvs/Trigger): resets every robot's odometry, for drivers that have it (khepera3). Logs
+each robot link that starts failing, and its recovery, once (drivers with ``link_events``).
+The logic is in ``driver_core``; the driver implementation is chosen by name from
+``registry``.
 """
 
 from __future__ import annotations
@@ -18,9 +20,6 @@ import math
 import time
 from typing import Any
 
-from rcl_interfaces.msg import ParameterType, SetParametersResult
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
@@ -28,12 +27,13 @@ from swarm_msgs.msg import CommandArray, RobotStatus, RobotStatusArray, StateMat
 from swarm_msgs_py import commands as command_arrays
 from swarm_msgs_py import qos
 from swarm_msgs_py import state_matrix
+from swarm_msgs_py.errors import SwarmnetError
+from swarm_msgs_py.kinematics import BicycleLimits, DifferentialLimits, HeadingTracking
+from swarm_msgs_py.node_kit import declare, Param, run, Values
 
-from testbed_drivers import params
 from testbed_drivers.driver_core import DriverCore, freeze_startup_objects
-from swarm_msgs_py.kinematics import (BicycleLimits, DifferentialLimits, HeadingTracking,
-                                        KinematicsError)
-from testbed_drivers.registry import (create_driver, driver_names, DriverConfig, DriverError,
+from testbed_drivers.errors import DriverConfigError
+from testbed_drivers.registry import (create_driver, DriverConfig, LinkEvent, LinkEvents,
                                       OdometryReset)
 
 # Counters whose increase is a problem worth showing in driver/status and the log.
@@ -41,69 +41,126 @@ _ERROR_COUNTERS = ('crc_errors', 'length_errors', 'truncated_frames', 'decode_er
                    'write_errors', 'link_losses')
 _LIVE = ('watchdog_timeout_s', 'heading_timeout_s')
 
+PARAMETERS = (
+    Param('site', 'ucla', 'This site (CommandArray.site); commands for another are rejected'),
+    Param('driver', 'fake', 'Driver implementation: microcar, khepera3, fake (or a registered '
+          'one)'),
+    Param('robot_ids', [0], 'Robots served (tag ids; micro-car radio addresses 0..254)'),
+    Param('watchdog_timeout_s', 0.5, 'A robot with no command for this long is stopped, s',
+          low=0.01, high=60.0, live=True),
+    Param('heading_timeout_s', 0.5,
+          'Oldest heading (states or robot self-report) a command may use, s',
+          low=0.01, high=60.0, live=True),
+    Param('rate_hz', 20.0, 'Watchdog checks and actuation re-sends per second, Hz',
+          low=0.5, high=200.0),
+    Param('status_rate_hz', 1.0, 'driver/status messages per second, Hz', low=0.1, high=50.0),
+    Param('feedback_states', False,
+          "Publish states from the robots' own reports (no tracker on this site)"),
+    Param('feedback_rate_hz', 20.0, 'states messages per second in feedback mode, Hz',
+          low=0.5, high=200.0),
+    Param('leader_id', -1, 'Leader robot id for feedback states (-1: none)',
+          low=-1, high=2**31 - 1),
+    Param('gps_relay', True, "Relay each micro-car's fix from states over the radio"),
+    Param('port', '', 'microcar: radio serial URL (/dev/ttyUSB0, socket://h:p, rfc2217://h:p, '
+          'loop://, a pty)'),
+    Param('baudrate', 115200, 'microcar: serial baud rate, bit/s', low=1200, high=4000000),
+    Param('telemetry_timeout_s', 1.0,
+          'microcar: a car is connected only while its last telemetry is this fresh, s',
+          low=0.05, high=60.0),
+    Param('wheelbase_m', 0.1, 'microcar: wheelbase, m', low=0.01, high=2.0),
+    Param('max_speed_mps', 0.3, 'microcar: top speed, m/s', low=0.01, high=10.0),
+    Param('max_steering_rad', 0.5, 'microcar: steering limit either way, rad',
+          low=0.01, high=1.5),
+    Param('hosts', Parameter.Type.STRING_ARRAY,
+          'khepera3: Player server host[:port] of each robot, robot_ids order'),
+    Param('player_index', 0, 'khepera3: position2d device index', low=0, high=65535),
+    Param('axle_length_m', 0.0888, 'khepera3: axle length, m', low=0.01, high=2.0),
+    Param('max_wheel_speed_mps', 0.3, 'khepera3: wheel speed limit, m/s', low=0.01, high=10.0),
+    Param('reset_odometry_on_connect', True,
+          'khepera3: on the first connection to each robot, set its odometry to its '
+          'initial_poses entry, or reset it to (0, 0, 0) without initial_poses'),
+    Param('initial_poses', Parameter.Type.DOUBLE_ARRAY,
+          'Start poses x, y, theta (m, m, rad) per robot, flat: fake: where the robots '
+          'start (empty: a row); khepera3: what each odometry is set to on connecting'),
+    Param('heading_gain', 3.0, 'Yaw rate per rad of heading error, 1/s', low=0.01, high=100.0),
+    Param('allow_reverse', False, 'Drive backwards to commands behind the robot'),
+    Param('reconnect_period_s', 0.5, 'Pause between reopening attempts of a lost link, s',
+          low=0.01, high=60.0),
+    Param('connect_timeout_s', 1.0, 'Bound on a connection attempt or a blocking write, s',
+          low=0.01, high=60.0),
+)
+
+
+def driver_config(values: Values) -> DriverConfig:
+    """Return the driver's configuration from the declared parameters.
+
+    Raises:
+        DriverConfigError: ``initial_poses`` not 3 values per robot; a limit that cannot
+            describe a robot (the message names it).
+
+    """
+    poses = values.initial_poses
+    if len(poses) % 3:
+        raise DriverConfigError(f'initial_poses has {len(poses)} values, not 3 per robot')
+    try:
+        return DriverConfig(
+            robot_ids=tuple(values.robot_ids), port=values.port, baudrate=values.baudrate,
+            hosts=tuple(values.hosts), player_index=values.player_index,
+            bicycle=BicycleLimits(wheelbase_m=values.wheelbase_m,
+                                  max_speed_mps=values.max_speed_mps,
+                                  max_steering_rad=values.max_steering_rad),
+            differential=DifferentialLimits(axle_length_m=values.axle_length_m,
+                                            max_wheel_speed_mps=values.max_wheel_speed_mps),
+            tracking=HeadingTracking(heading_gain=values.heading_gain,
+                                     allow_reverse=values.allow_reverse),
+            reconnect_period_s=values.reconnect_period_s,
+            connect_timeout_s=values.connect_timeout_s,
+            initial_poses=tuple(tuple(poses[k:k + 3]) for k in range(0, len(poses), 3)),
+            reset_odometry_on_connect=values.reset_odometry_on_connect,
+            telemetry_timeout_s=values.telemetry_timeout_s)
+    except SwarmnetError as error:
+        raise DriverConfigError(str(error)) from error
+
+
+def _no_link_events() -> list[LinkEvent]:
+    return []
+
 
 class DriverNode(Node):
     """Applies the site's commands to its robots through one driver implementation."""
 
     def __init__(self, **kwargs: Any) -> None:
-        """Declare parameters, create the driver, subscriptions, publishers and timers."""
-        super().__init__('driver', **kwargs)
-        self._site = params.declare_string(self, 'site', 'ucla', 'This site (CommandArray.site)')
-        if not self._site:
-            raise DriverError('parameter site must not be empty')
-        name = params.declare_string(
-            self, 'driver', 'fake', f'Driver implementation: {", ".join(driver_names())}')
-        robot_ids = [int(v) for v in params.declare_array(
-            self, 'robot_ids', [0], ParameterType.PARAMETER_INTEGER_ARRAY,
-            'Robots served (tag ids; micro-car radio addresses 0..254)')]
-        watchdog_s = params.declare_float(
-            self, 'watchdog_timeout_s', 0.5,
-            'A robot with no command for this long is stopped, s', 0.01, 60.0)
-        heading_s = params.declare_float(
-            self, 'heading_timeout_s', 0.5,
-            'Oldest heading (states or robot self-report) a command may use, s', 0.01, 60.0)
-        rate_hz = params.declare_float(
-            self, 'rate_hz', 20.0, 'Watchdog checks and actuation re-sends per second, Hz',
-            0.5, 200.0, read_only=True)
-        status_hz = params.declare_float(
-            self, 'status_rate_hz', 1.0, 'driver/status messages per second, Hz', 0.1, 50.0,
-            read_only=True)
-        self._feedback_states = params.declare_bool(
-            self, 'feedback_states', False,
-            "Publish states from the robots' own reports (no tracker on this site)")
-        feedback_hz = params.declare_float(
-            self, 'feedback_rate_hz', 20.0, 'states messages per second in feedback mode, Hz',
-            0.5, 200.0, read_only=True)
-        self._leader_id = params.declare_int(
-            self, 'leader_id', -1, 'Leader robot id for feedback states (-1: none)', -1,
-            2**31 - 1)
-        self._gps_relay = params.declare_bool(
-            self, 'gps_relay', True, "Relay each micro-car's fix from states over the radio")
-        try:
-            config = self._driver_config(robot_ids)
-            self._driver = create_driver(name, config)
-        except (DriverError, KinematicsError, ValueError) as error:
-            raise DriverError(f'driver {name!r}: {error}') from error
-        self._core = DriverCore(self._driver, robot_ids, watchdog_s, heading_s,
-                                resend_period_s=1.0 / rate_hz)
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
+        """Declare parameters, build the driver and its core, then start serving.
 
+        Everything is built before anything can call back: subscriptions, timers and the
+        service come after the state they use, and the driver's threads start last.
+        """
+        super().__init__('driver', **kwargs)
+        values = declare(self, PARAMETERS)
+        if not values.site:
+            raise DriverConfigError('parameter site must not be empty')
+        self._site = values.site
+        try:
+            config = driver_config(values)
+            self._driver = create_driver(values.driver, config)
+        except SwarmnetError as error:
+            raise DriverConfigError(f'driver {values.driver!r}: {error}') from error
+        self._core = DriverCore(self._driver, values.robot_ids, values.watchdog_timeout_s,
+                                values.heading_timeout_s,
+                                resend_period_s=1.0 / values.rate_hz)
+        self._link_events = (self._driver.link_events if isinstance(self._driver, LinkEvents)
+                             else _no_link_events)
+        self._feedback_states = values.feedback_states
+        self._leader_id = values.leader_id
+        self._gps_relay = values.gps_relay
         self._last_counters: dict[str, int] = {}
         self._rejected = 0
         self._seq = 0
         self._reported_unknown: set[int] = set()
         self._status_pub = self.create_publisher(RobotStatusArray, 'driver/status',
                                                  qos.STATUS_QOS)
-        self.create_subscription(CommandArray, 'commands', self._on_commands, qos.COMMAND_QOS)
-        if self._feedback_states:
-            self._states_pub = self.create_publisher(StateMatrix, 'states', qos.STATE_QOS)
-            self.create_timer(1.0 / feedback_hz, self._publish_feedback_states)
-        else:
-            self.create_subscription(StateMatrix, 'states', self._on_states, qos.STATE_QOS)
-        self.create_timer(1.0 / rate_hz, self._tick)
-        self.create_timer(1.0 / status_hz, self._publish_status)
-        self.create_service(Trigger, 'driver/reset_odometry', self._reset_odometry)
+        self._states_pub = (self.create_publisher(StateMatrix, 'states', qos.STATE_QOS)
+                            if self._feedback_states else None)
         if (self._feedback_states and isinstance(self._driver, OdometryReset)
                 and config.reset_odometry_on_connect and not config.initial_poses):
             self.get_logger().warning(
@@ -111,82 +168,30 @@ class DriverNode(Node):
                 "robot's odometry is reset to (0, 0, 0) where it stands, so the states put "
                 'every robot at the origin; give initial_poses (arena poses) to set the '
                 'odometry to, or reset_odometry_on_connect:=false')
-        self._driver.connect()
+
+        # What may call back, now that the state it uses exists.
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self.create_subscription(CommandArray, 'commands', self._on_commands, qos.COMMAND_QOS)
+        if self._feedback_states:
+            self.create_timer(1.0 / values.feedback_rate_hz, self._publish_feedback_states)
+        else:
+            self.create_subscription(StateMatrix, 'states', self._on_states, qos.STATE_QOS)
+        self.create_timer(1.0 / values.rate_hz, self._tick)
+        self.create_timer(1.0 / values.status_rate_hz, self._publish_status)
+        self.create_service(Trigger, 'driver/reset_odometry', self._reset_odometry)
         self.get_logger().info(
-            f'driver {name} for site {self._site}: robots {robot_ids}, watchdog '
-            f'{watchdog_s:g} s, states from '
+            f'driver {values.driver} for site {self._site}: robots {values.robot_ids}, '
+            f'watchdog {values.watchdog_timeout_s:g} s, states from '
             f'{"the robots (feedback_states)" if self._feedback_states else "the tracker"}')
-
-    def _driver_config(self, robot_ids: list[int]) -> DriverConfig:
-        port = params.declare_string(
-            self, 'port', '', 'micro-car radio: serial URL (/dev/ttyUSB0, socket://h:p, '
-            'rfc2217://h:p, loop://)')
-        baudrate = params.declare_int(self, 'baudrate', 115200, 'Serial baud rate, bit/s',
-                                      1200, 4000000)
-        hosts = params.declare_array(
-            self, 'hosts', [], ParameterType.PARAMETER_STRING_ARRAY,
-            'khepera3: Player server host[:port] of each robot, robot_ids order')
-        player_index = params.declare_int(self, 'player_index', 0,
-                                          'khepera3: position2d device index', 0, 65535)
-        poses = params.declare_array(
-            self, 'initial_poses', [], ParameterType.PARAMETER_DOUBLE_ARRAY,
-            'Start poses x, y, theta (m, m, rad) per robot, flat: fake: where the robots '
-            'start (empty: a row); khepera3: what each odometry is set to on connecting')
-        reset_odometry = params.declare_bool(
-            self, 'reset_odometry_on_connect', True,
-            'khepera3: on the first connection to each robot, set its odometry to its '
-            'initial_poses entry, or reset it to (0, 0, 0) without initial_poses')
-        telemetry_timeout_s = params.declare_float(
-            self, 'telemetry_timeout_s', 1.0,
-            'microcar: a car is connected only while its last telemetry is this fresh, s',
-            0.05, 60.0, read_only=True)
-        if len(poses) % 3:
-            raise DriverError(f'initial_poses has {len(poses)} values, not 3 per robot')
-
-        def limit(name: str, default: float, description: str, low: float,
-                  high: float) -> float:
-            return params.declare_float(self, name, default, description, low, high,
-                                        read_only=True)
-
-        bicycle = BicycleLimits(
-            wheelbase_m=limit('wheelbase_m', 0.1, 'micro-car wheelbase, m', 0.01, 2.0),
-            max_speed_mps=limit('max_speed_mps', 0.3, 'micro-car top speed, m/s', 0.01, 10.0),
-            max_steering_rad=limit('max_steering_rad', 0.5,
-                                   'micro-car steering limit either way, rad', 0.01, 1.5))
-        differential = DifferentialLimits(
-            axle_length_m=limit('axle_length_m', 0.0888, 'Khepera III axle length, m',
-                                0.01, 2.0),
-            max_wheel_speed_mps=limit('max_wheel_speed_mps', 0.3,
-                                      'Khepera III wheel speed limit, m/s', 0.01, 10.0))
-        tracking = HeadingTracking(
-            heading_gain=limit('heading_gain', 3.0, 'Yaw rate per rad of heading error, 1/s',
-                               0.01, 100.0),
-            allow_reverse=params.declare_bool(self, 'allow_reverse', False,
-                                              'Drive backwards to commands behind the robot'))
-        return DriverConfig(
-            robot_ids=tuple(robot_ids), port=port, baudrate=baudrate, hosts=tuple(hosts),
-            player_index=player_index, bicycle=bicycle, differential=differential,
-            tracking=tracking,
-            reconnect_period_s=limit('reconnect_period_s', 0.5,
-                                     'Pause between reopening attempts of a lost link, s',
-                                     0.01, 60.0),
-            connect_timeout_s=limit('connect_timeout_s', 1.0,
-                                    'Bound on a connection attempt or a blocking write, s',
-                                    0.01, 60.0),
-            initial_poses=tuple(tuple(poses[k:k + 3]) for k in range(0, len(poses), 3)),
-            reset_odometry_on_connect=reset_odometry, telemetry_timeout_s=telemetry_timeout_s)
+        self._driver.connect()  # the driver's threads: last
+        # Start-up objects (imports, parameters, the driver) out of the collector's way: no
+        # full collection stalls a command in the middle (see freeze_startup_objects).
+        freeze_startup_objects()
 
     # Parameters -------------------------------------------------------------------------
 
-    def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
-        for parameter in parameters:
-            if parameter.name in _LIVE and not (
-                    isinstance(parameter.value, float) and parameter.value > 0.0):
-                return SetParametersResult(
-                    successful=False, reason=f'{parameter.name} must be a number > 0 s')
-        return SetParametersResult(successful=True)
-
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
+        # The descriptors' ranges have been checked: every live value here is valid.
         for parameter in parameters:
             if parameter.name in _LIVE:
                 setattr(self._core, parameter.name, float(parameter.value))
@@ -256,6 +261,11 @@ class DriverNode(Node):
 
     def _tick(self) -> None:
         self._core.tick(time.monotonic())
+        for event in self._link_events():
+            if event.failing:
+                self.get_logger().warning(event.text)
+            else:
+                self.get_logger().info(event.text)
 
     def _counter_changes(self) -> str:
         counters = dict(self._driver.diagnostics())
@@ -309,19 +319,8 @@ class DriverNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    """Run the driver node until shutdown."""
-    rclpy.init(args=args)
-    node = DriverNode()
-    # Start-up objects (imports, parameters, the driver) out of the collector's way: no
-    # full collection stalls a command in the middle (see freeze_startup_objects).
-    freeze_startup_objects()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    """Run the driver node until shutdown (start-up errors: one log line, exit status 1)."""
+    run(DriverNode, args)
 
 
 if __name__ == '__main__':
