@@ -10,19 +10,22 @@
   <maintainer email="swarmnet@example.com">swarmnet maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Nodes: rclpy, rcl_interfaces, std_srvs; messages, swarm_msgs_py (node_kit, kinematics,
+       angles, errors): swarm_msgs. Pure modules: numpy, pyserial. -->
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>swarm_msgs</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
-  <exec_depend>std_srvs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>swarm_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-serial</exec_depend>
 
+  <!-- Tests: std_msgs (Header), swarm_testing (domains, waits, lint policy), the linters. -->
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
-  <test_depend>python3-pytest</test_depend>
-  <test_depend>swarm_testing</test_depend>
   <test_depend>python3-mypy</test_depend>
+  <test_depend>python3-pytest</test_depend>
+  <test_depend>std_msgs</test_depend>
+  <test_depend>swarm_testing</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
