@@ -1,5 +1,8 @@
 """One Khepera III's Player 3 connection: subscription, odometry reader, velocity commands.
 
+About 420 lines, one job: the connection thread and the caller's commands and requests share
+one link, its locks and its failure bookkeeping; split, each half would reach into the other.
+
 Pure module. ``PlayerConnection`` keeps one robot's connection to its Player server, in its
 own thread: connect (TCP_NODELAY), read the 32-byte banner, subscribe to
 ``position2d:<index>`` (PLAYER_PLAYER_REQ_DEV, open mode), ask for push data mode, then read
