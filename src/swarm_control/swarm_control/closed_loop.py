@@ -1,13 +1,14 @@
-"""Offline closed loop of the live system: per-site controllers, ideal robots, delayed links.
+"""Offline closed loop of the live system: per-site controllers, simulated robots, delayed links.
 
 Pure module. Where ``scenario.run`` integrates the model alone, this runs what the ROS graph
-runs, with the same core code: every site has its own ``control.StateBook`` and calls
+runs, with the same core code: every site has its own ``state_book.StateBook`` and calls
 ``control.follower_commands`` at ``rate_hz`` on its local states and on the other sites'
 states delayed by ``delay_s`` (the bridge's one-way transfer delay); the leader robot is
-steered by ``control.leader_velocity``. Robots are ideal: each moves at its last command for
-one period, or unicycles that drive along their heading and turn toward the command (as
-testbed_drivers' fleet_sim robots). It answers "does the controller, with its
-limits and scales and a link delay, still reproduce the paper's behaviour?".
+steered by ``control.leader_velocity``. Robots are ``ideal`` (each moves at its last command
+for one period) or ``unicycle``: fleet_sim's unicycle robots, driven by the same physics
+(``swarm_msgs_py.kinematics``, as ``testbed_drivers.fleet.Fleet.step``) without its arena
+walls. It answers "does the controller, with its limits and scales and a link delay, still
+reproduce the paper's behaviour?".
 """
 
 from __future__ import annotations
@@ -18,9 +19,15 @@ import math
 
 import numpy as np
 import numpy.typing as npt
-
 from swarm_control import control, scenario
+from swarm_control.errors import ScenarioError
+from swarm_control.limits import TurnLimiter
 from swarm_control.scenario import LoopSettings
+from swarm_control.state_book import StateBook
+from swarm_msgs_py.angles import wrap_angle
+from swarm_msgs_py.errors import KinematicsError
+from swarm_msgs_py.kinematics import (approach, HeadingTracking, Pose, step_unicycle,
+                                      to_unicycle, UnicycleLimits)
 from swarm_msgs_py.state_matrix import NO_LEADER, SiteStates
 
 FloatArray = npt.NDArray[np.float64]
@@ -36,27 +43,46 @@ class _Site:
 
 
 class _Unicycles:
-    """Robots that drive forward along their heading and turn toward the command."""
+    """fleet_sim's unicycle robots: each steers toward its command and drives along its heading.
 
-    def __init__(self, settings: LoopSettings, headings: FloatArray) -> None:
-        self.settings = settings
-        self.headings = headings.copy()
-        self.speeds = np.zeros_like(headings)
+    ``testbed_drivers.fleet.Fleet.step``'s unicycle branch: ``to_unicycle`` (heading gain,
+    no reversing, yaw-rate limit), the speed changed by at most ``max_accel_mps2`` per
+    second (``approach``), then ``step_unicycle`` over the period. Their speed limit is the
+    largest speed any node commands (the controllers' or the leader's), so it never binds:
+    the commands are already limited.
+    """
 
-    def drive(self, positions: FloatArray, commands: FloatArray, period: float) -> FloatArray:
-        """Apply the commands for one period; return the new positions."""
-        s = self.settings
-        asked = np.hypot(commands[:, 0], commands[:, 1])
-        error = np.where(asked > 0.0, control.wrap_angle(
-            np.arctan2(commands[:, 1], commands[:, 0]) - self.headings), 0.0)
-        forward = np.maximum(asked * np.cos(error), 0.0)
-        step = s.robot_max_accel_mps2 * period
-        self.speeds = self.speeds + np.clip(forward - self.speeds, -step, step)
-        yaw = np.clip(s.robot_heading_gain * error, -s.robot_max_turn_rate_rps,
-                      s.robot_max_turn_rate_rps)
-        self.headings = control.wrap_angle(self.headings + yaw * period)
-        return positions + period * self.speeds[:, None] * np.column_stack(
-            (np.cos(self.headings), np.sin(self.headings)))
+    def __init__(self, settings: LoopSettings, positions: FloatArray,
+                 headings: FloatArray) -> None:
+        """Place the robots at ``positions`` (N, 2) facing ``headings`` (N,), at rest."""
+        try:
+            self.limits = UnicycleLimits(
+                max_speed_mps=max(settings.limits.max_speed_mps, settings.leader_max_speed_mps),
+                max_turn_rate_rps=settings.robot_max_turn_rate_rps,
+                max_accel_mps2=settings.robot_max_accel_mps2)
+            self.tracking = HeadingTracking(heading_gain=settings.robot_heading_gain)
+        except KinematicsError as error:
+            raise ScenarioError(f'closed_loop: {error}') from None
+        self.poses = [Pose(float(x), float(y), float(theta))
+                      for (x, y), theta in zip(positions, headings)]
+        self.speeds = [0.0] * len(self.poses)
+
+    @property
+    def headings(self) -> FloatArray:
+        """Return every robot's heading, (N,), rad."""
+        return np.array([pose.theta for pose in self.poses])
+
+    def drive(self, commands: FloatArray, period: float) -> FloatArray:
+        """Apply the commands (N, 2), m/s, for one period; return the new positions (N, 2)."""
+        limits = self.limits
+        for row, (vx, vy) in enumerate(commands):
+            pose = self.poses[row]
+            target_speed, yaw_rate = to_unicycle(float(vx), float(vy), pose.theta, limits,
+                                                 self.tracking)
+            self.speeds[row] = approach(self.speeds[row], target_speed, limits.max_accel_mps2,
+                                        period)
+            self.poses[row] = step_unicycle(pose, self.speeds[row], yaw_rate, period)
+        return np.array([[pose.x, pose.y] for pose in self.poses]).reshape(-1, 2)
 
 
 def _snapshot(site: _Site, seq: int, stamp_ns: int, positions: FloatArray,
@@ -66,7 +92,7 @@ def _snapshot(site: _Site, seq: int, stamp_ns: int, positions: FloatArray,
                       leader_id=site.leader_id, ids=site.ids,
                       positions=positions[site.rows].copy(),
                       velocities=velocities[site.rows].copy(),
-                      theta=control.wrap_angle(headings[site.rows]))
+                      theta=wrap_angle(headings[site.rows]))
 
 
 def run_closed_loop(spec: scenario.Scenario, settings: LoopSettings | None = None
@@ -77,7 +103,7 @@ def run_closed_loop(spec: scenario.Scenario, settings: LoopSettings | None = Non
     """
     settings = settings or spec.closed_loop or LoopSettings()
     if not (math.isfinite(settings.delay_s) and settings.delay_s >= 0.0):
-        raise scenario.ScenarioError(f'delay_s must be >= 0, got {settings.delay_s}')
+        raise ScenarioError(f'delay_s must be >= 0, got {settings.delay_s}')
     start = scenario.start_state(spec)
     positions = start.positions[0].copy()
     velocities = start.velocities[0].copy()
@@ -92,9 +118,10 @@ def run_closed_loop(spec: scenario.Scenario, settings: LoopSettings | None = Non
         if start.leader_index is not None and start.leader_index in rows:
             leader_id = int(start.ids[start.leader_index])
         sites.append(_Site(spec_site.name, rows, start.ids[rows], leader_id))
-    unicycles = _Unicycles(settings, np.arctan2(velocities[:, 1], velocities[:, 0]))
-    books = {site.name: control.StateBook(site.name) for site in sites}
-    limiters = {site.name: control.TurnLimiter() for site in sites}
+    unicycles = _Unicycles(settings, positions,
+                           np.arctan2(velocities[:, 1], velocities[:, 0]))
+    books = {site.name: StateBook(site.name) for site in sites}
+    limiters = {site.name: TurnLimiter() for site in sites}
     in_flight: deque[tuple[int, list[SiteStates]]] = deque()
     steps = int(round(spec.duration_s * spec.rate_hz))
     trajectory_x = np.empty((steps + 1, *positions.shape))
@@ -131,7 +158,7 @@ def run_closed_loop(spec: scenario.Scenario, settings: LoopSettings | None = Non
                 spec.leader_path, k * period, positions[start.leader_index],
                 settings.leader_gain_per_s, settings.leader_max_speed_mps)
         if settings.robot == 'unicycle':
-            moved = unicycles.drive(positions, commands, period)
+            moved = unicycles.drive(commands, period)
             velocities = (moved - positions) / period
             positions = moved
         else:

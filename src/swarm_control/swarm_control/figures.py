@@ -17,15 +17,12 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402, I100 (the backend must be chosen first)
 import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
+from swarm_control.errors import FigureError  # noqa: E402
 
 FloatArray = npt.NDArray[np.float64]
 
 SITE_COLORS: dict[str, str] = {'ucla': 'blue', 'uc': 'red'}
 _EXTRA_COLORS = ('green', 'orange', 'purple', 'brown', 'magenta', 'olive')
-
-
-class FigureError(ValueError):
-    """Arrays that do not fit together for a figure."""
 
 
 def site_colors(sites: Sequence[str], colors: Mapping[str, str] | None = None

@@ -13,12 +13,9 @@ import math
 import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
+from swarm_control.errors import MetricsError
 
 FloatArray = npt.NDArray[np.float64]
-
-
-class MetricsError(ValueError):
-    """Arrays of the wrong shape for a metric."""
 
 
 def _points(name: str, values: FloatArray) -> FloatArray:

@@ -41,6 +41,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
+from swarm_control.errors import ModelError
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -50,10 +51,6 @@ _DENSE_BLOCK_ELEMENTS = 131_072
 
 Integrator = Literal['semi_implicit', 'rk4']
 INTEGRATORS: tuple[str, ...] = ('semi_implicit', 'rk4')
-
-
-class ModelError(ValueError):
-    """Invalid model parameters or arrays; the message names the offending one."""
 
 
 @dataclass(frozen=True)

@@ -15,12 +15,9 @@ from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
+from swarm_control.errors import PathError
 
 FloatArray = npt.NDArray[np.float64]
-
-
-class PathError(ValueError):
-    """A path that cannot be built from the given parameters; the message names the problem."""
 
 
 class LeaderPath(Protocol):

@@ -15,14 +15,12 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from swarm_control import control, model, paths, units
+from swarm_control import model, paths, units
+from swarm_control.errors import ModelError, PathError, ScaleError, ScenarioError, SettingsError
+from swarm_control.limits import Limits
 import yaml
 
 FloatArray = npt.NDArray[np.float64]
-
-
-class ScenarioError(ValueError):
-    """A scenario file that cannot be run; the message names the key."""
 
 
 @dataclass(frozen=True)
@@ -61,7 +59,7 @@ class LoopSettings:
     """
 
     delay_s: float = 0.124
-    limits: control.Limits = control.Limits()
+    limits: Limits = Limits()
     stale_timeout_s: float = 0.5
     extrapolate: bool = True
     leader_gain_per_s: float = 1.0
@@ -149,14 +147,14 @@ def parse_scenario(data: Mapping[str, Any]) -> Scenario:
         scale = units.ModelScale(
             _number(data, 'length_scale_m', units.DEFAULT_LENGTH_SCALE_M),
             _number(data, 'time_scale_s', units.DEFAULT_TIME_SCALE_S))
-    except units.ScaleError as error:
+    except ScaleError as error:
         raise ScenarioError(str(error)) from None
     gains = data.get('gains') or {}
     if not isinstance(gains, Mapping):
         raise ScenarioError('gains must be a mapping of MorseParams fields')
     try:
         params = model.MorseParams().replace(**gains)
-    except (model.ModelError, TypeError) as error:
+    except (ModelError, TypeError) as error:
         raise ScenarioError(f'gains: {error}') from None
     integrator = data.get('integrator', 'rk4')
     if integrator not in model.INTEGRATORS:
@@ -180,9 +178,11 @@ def parse_scenario(data: Mapping[str, Any]) -> Scenario:
                 radius=leader.get('radius_m', 1.0), speed=leader.get('speed_mps', 0.2),
                 phase=leader.get('phase_rad', 0.0), clockwise=bool(leader.get('clockwise')),
                 waypoints=leader.get('waypoints', []), loop=bool(leader.get('loop', True)))
-        except (paths.PathError, TypeError, ValueError) as error:
+        except (PathError, TypeError, ValueError) as error:
             raise ScenarioError(f'leader: {error}') from None
     start = data.get('start') or {}
+    if not isinstance(start, Mapping):
+        raise ScenarioError('start must be a mapping of region, min_separation_m, speed_mps')
     region = start.get('region', [0.0, 0.0, 2.0, 2.0])
     if (not isinstance(region, list) or len(region) != 4
             or not all(isinstance(v, (int, float)) for v in region)
@@ -220,15 +220,15 @@ def _loop_settings(data: Any) -> LoopSettings | None:
     unknown = set(data) - known
     if unknown:
         raise ScenarioError(f'closed_loop: unknown keys {sorted(unknown)}; known: {sorted(known)}')
-    defaults = control.Limits()
+    defaults = Limits()
     try:
-        limits = control.Limits(
+        limits = Limits(
             max_speed_mps=_number(data, 'max_speed_mps', defaults.max_speed_mps),
             max_turn_rate_rps=_number(data, 'max_turn_rate_rps', defaults.max_turn_rate_rps),
             arena_min=tuple(data.get('arena_min', defaults.arena_min)),
             arena_max=tuple(data.get('arena_max', defaults.arena_max)),
             arena_margin_m=_number(data, 'arena_margin_m', defaults.arena_margin_m))
-    except (control.ControlError, TypeError, ValueError) as error:
+    except (SettingsError, TypeError, ValueError) as error:
         raise ScenarioError(f'closed_loop: {error}') from None
     robot = data.get('robot', 'ideal')
     if robot not in ('ideal', 'unicycle'):

@@ -20,12 +20,27 @@ import sys
 
 import numpy as np
 from swarm_control import closed_loop, figures, metrics, scenario
+from swarm_control.errors import ControlError, OutputError
 import yaml
 
 
 def write_outputs(result: scenario.Run, spec: scenario.Scenario,
                   out_dir: pathlib.Path) -> dict[str, float]:
-    """Write trajectories, figures and summary of ``result`` to ``out_dir``; return the summary."""
+    """Write trajectories, figures and summary of ``result`` to ``out_dir``; return the summary.
+
+    Raises:
+        OutputError: ``out_dir`` or a file in it cannot be written (the message names it).
+
+    """
+    try:
+        return _write_outputs(result, spec, out_dir)
+    except OSError as error:
+        where = error.filename or out_dir
+        raise OutputError(f'cannot write {where}: {error.strerror or error}') from None
+
+
+def _write_outputs(result: scenario.Run, spec: scenario.Scenario,
+                   out_dir: pathlib.Path) -> dict[str, float]:
     out_dir.mkdir(parents=True, exist_ok=True)
     leader = -1 if result.leader_index is None else result.leader_index
     np.savez_compressed(out_dir / 'trajectories.npz', t=result.times,
@@ -55,7 +70,10 @@ def write_outputs(result: scenario.Run, spec: scenario.Scenario,
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Parse the command line, run the scenario and write the outputs; return the exit code."""
+    """Run the scenario and write the outputs; return 0, or 1 on a bad scenario or output.
+
+    argparse's own usage errors exit with status 2.
+    """
     parser = argparse.ArgumentParser(
         prog='simulate', description='Run the swarm model offline and write trajectories '
         'and figures.')
@@ -68,10 +86,10 @@ def main(argv: list[str] | None = None) -> int:
             result = scenario.run(spec)
         else:
             result = closed_loop.run_closed_loop(spec)
-    except (scenario.ScenarioError, ValueError) as error:
-        print(f'simulate: {error}', file=sys.stderr)
-        return 2
-    summary = write_outputs(result, spec, args.out)
+        summary = write_outputs(result, spec, args.out)
+    except ControlError as error:
+        print(f'{parser.prog}: {error}', file=sys.stderr)
+        return 1
     mode = 'model' if spec.closed_loop is None else (
         f'closed loop, {spec.closed_loop.delay_s:g} s link delay')
     print(f'simulate: {len(result.sites)} robots, {len(result.times) - 1} steps ({mode}), '

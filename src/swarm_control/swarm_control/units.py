@@ -18,15 +18,12 @@ import math
 
 import numpy as np
 import numpy.typing as npt
+from swarm_control.errors import ScaleError
 
 FloatArray = npt.NDArray[np.float64]
 
 DEFAULT_LENGTH_SCALE_M = 0.05
 DEFAULT_TIME_SCALE_S = 0.25
-
-
-class ScaleError(ValueError):
-    """A non-positive or non-finite scale."""
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ import pathlib
 import numpy as np
 import pytest
 from swarm_control import closed_loop, metrics, scenario
+from swarm_control.errors import ScenarioError
 
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config'
 SETTLED_S = 30.0
@@ -62,7 +63,7 @@ def test_bad_closed_loop_settings(edit, match):
     import yaml
     data = yaml.safe_load((CONFIG / 'experiment2_closed_loop.yaml').read_text())
     data['closed_loop'].update(edit)
-    with pytest.raises(scenario.ScenarioError, match=match):
+    with pytest.raises(ScenarioError, match=match):
         scenario.parse_scenario(data)
 
 

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 from swarm_control import metrics
+from swarm_control.errors import MetricsError
 
 
 def test_speed_spread_leader_distances_and_closest_pair():
@@ -39,9 +40,9 @@ def test_metrics_over_time_and_errors():
     series = metrics.metrics_over_time(positions, velocities, leader_index=1)
     assert series['closest_pair'].shape == (4,)
     assert (series['leader_distance_max'] == 1.0).all()
-    with pytest.raises(metrics.MetricsError, match=r'shape \(S, N, 2\)'):
+    with pytest.raises(MetricsError, match=r'shape \(S, N, 2\)'):
         metrics.metrics_over_time(positions, velocities[:2], None)
-    with pytest.raises(metrics.MetricsError, match='out of range'):
+    with pytest.raises(MetricsError, match='out of range'):
         metrics.swarm_metrics(positions[0], velocities[0], leader_index=3)
-    with pytest.raises(metrics.MetricsError, match=r'must have shape \(N, 2\)'):
+    with pytest.raises(MetricsError, match=r'must have shape \(N, 2\)'):
         metrics.speeds(np.zeros(3))

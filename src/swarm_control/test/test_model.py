@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 from swarm_control import model
+from swarm_control.errors import ModelError
 from swarm_control.model import accelerations, MorseParams, SwarmState
 
 PAPER = MorseParams()
@@ -29,15 +30,15 @@ def test_defaults_are_the_papers_constants():
     ('Cl', True, 'Cl must be a number'),
 ])
 def test_invalid_params_are_rejected(field, value, match):
-    with pytest.raises(model.ModelError, match=match):
+    with pytest.raises(ModelError, match=match):
         MorseParams(**{field: value})
 
 
 def test_replace_validates_and_rejects_unknown_fields():
     assert PAPER.replace(C0=0.5).C0 == 0.5
-    with pytest.raises(model.ModelError, match='unknown MorseParams fields'):
+    with pytest.raises(ModelError, match='unknown MorseParams fields'):
         PAPER.replace(gamma=1.0)
-    with pytest.raises(model.ModelError, match='lr must be > 0'):
+    with pytest.raises(ModelError, match='lr must be > 0'):
         PAPER.replace(lr=0.0)
 
 
@@ -108,13 +109,13 @@ def test_coincident_robots_give_finite_accelerations():
 
 
 def test_bad_shapes_are_rejected():
-    with pytest.raises(model.ModelError, match=r'positions must have shape \(N, 2\)'):
+    with pytest.raises(ModelError, match=r'positions must have shape \(N, 2\)'):
         accelerations(np.zeros((3, 3)), np.zeros((3, 3)), None, PAPER)
-    with pytest.raises(model.ModelError, match='velocities have shape'):
+    with pytest.raises(ModelError, match='velocities have shape'):
         accelerations(np.zeros((3, 2)), np.zeros((2, 2)), None, PAPER)
-    with pytest.raises(model.ModelError, match='leader_position must have shape'):
+    with pytest.raises(ModelError, match='leader_position must have shape'):
         accelerations(np.zeros((3, 2)), np.zeros((3, 2)), np.zeros(3), PAPER)
-    with pytest.raises(model.ModelError, match='cutoff must be > 0'):
+    with pytest.raises(ModelError, match='cutoff must be > 0'):
         accelerations(np.zeros((3, 2)), np.zeros((3, 2)), None, PAPER, cutoff=0.0)
 
 
@@ -196,20 +197,20 @@ def test_integrators_converge_at_their_order(method, order):
 
 def test_step_rejects_bad_arguments():
     state = SwarmState(0.0, np.zeros((2, 2)), np.zeros((2, 2)))
-    with pytest.raises(model.ModelError, match='dt must be finite and > 0'):
+    with pytest.raises(ModelError, match='dt must be finite and > 0'):
         model.step(state, 0.0, PAPER)
-    with pytest.raises(model.ModelError, match='unknown integrator'):
+    with pytest.raises(ModelError, match='unknown integrator'):
         model.step(state, 0.1, PAPER, method='euler')
-    with pytest.raises(model.ModelError, match='leader_index 5 out of range'):
+    with pytest.raises(ModelError, match='leader_index 5 out of range'):
         model.step(state, 0.1, PAPER, leader=circle_leader(), leader_index=5)
-    with pytest.raises(model.ModelError, match='leader_index given without'):
+    with pytest.raises(ModelError, match='leader_index given without'):
         model.step(state, 0.1, PAPER, leader_index=0)
 
 
 def test_simulate_reports_divergence():
     # A step far beyond stability from two nearly coincident robots.
     state = SwarmState(0.0, np.array([[0.0, 0.0], [0.01, 0.0]]), np.zeros((2, 2)))
-    with pytest.raises(model.ModelError, match='diverged at step'):
+    with pytest.raises(ModelError, match='diverged at step'):
         model.simulate(state, 50.0, 50, PAPER, method='semi_implicit')
 
 

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 from swarm_control import paths
+from swarm_control.errors import PathError
 
 
 def numeric_velocity(path, t, h=1e-6):
@@ -80,7 +81,7 @@ def test_hold_stays_put():
     ('hold', {'center': [1.0]}, 'center must be two'),
 ])
 def test_bad_paths_are_rejected(kind, params, match):
-    with pytest.raises(paths.PathError, match=match):
+    with pytest.raises(PathError, match=match):
         paths.make_path(kind, **params)
 
 
@@ -94,7 +95,7 @@ def test_path_from_parameters_builds_every_kind():
     np.testing.assert_allclose(waypoints.position(0.0), waypoints.position(0.0))
     for kind in paths.PATH_KINDS:
         assert paths.path_from_parameters({**values, 'path': kind}) is not None
-    with pytest.raises(paths.PathError, match='x, y pairs'):
+    with pytest.raises(PathError, match='x, y pairs'):
         paths.path_from_parameters({**values, 'path': 'waypoints', 'waypoints': [1.0, 2.0, 3.0]})
 
 

@@ -5,6 +5,7 @@ import csv
 import numpy as np
 import pytest
 from swarm_control import scenario, simulate
+from swarm_control.errors import ScenarioError
 import yaml
 
 SMALL = """
@@ -70,21 +71,40 @@ def test_the_shipped_experiment_loads():
 ])
 def test_bad_scenarios_name_the_problem(tmp_path, capsys, edit, match):
     data = {**yaml.safe_load(SMALL), **edit}
-    with pytest.raises(scenario.ScenarioError, match=match):
+    with pytest.raises(ScenarioError, match=match):
         scenario.run(scenario.parse_scenario(data))
     spec = tmp_path / 'bad.yaml'
     spec.write_text(yaml.safe_dump(data))
-    assert simulate.main([str(spec), '--out', str(tmp_path / 'out')]) == 2
-    assert 'simulate:' in capsys.readouterr().err
+    assert simulate.main([str(spec), '--out', str(tmp_path / 'out')]) == 1
+    assert capsys.readouterr().err.startswith('simulate: ')
 
 
 def test_missing_and_invalid_files(tmp_path):
-    with pytest.raises(scenario.ScenarioError, match='cannot read scenario'):
+    with pytest.raises(ScenarioError, match='cannot read scenario'):
         scenario.load_scenario(tmp_path / 'absent.yaml')
     broken = tmp_path / 'broken.yaml'
     broken.write_text('sites: [unclosed')
-    with pytest.raises(scenario.ScenarioError, match='not valid YAML'):
+    with pytest.raises(ScenarioError, match='not valid YAML'):
         scenario.load_scenario(broken)
+
+
+def test_usage_errors_exit_2_and_unwritable_outputs_return_1(tmp_path, capsys):
+    with pytest.raises(SystemExit) as usage:
+        simulate.main(['--out', str(tmp_path / 'out')])
+    assert usage.value.code == 2
+    assert 'required: scenario' in capsys.readouterr().err
+    spec = tmp_path / 'small.yaml'
+    spec.write_text(SMALL)
+    blocker = tmp_path / 'a_file'
+    blocker.write_text('not a directory')
+    assert simulate.main([str(spec), '--out', str(blocker / 'out')]) == 1
+    error = capsys.readouterr().err
+    assert error.startswith('simulate: cannot write ') and 'a_file' in error
+
+
+def test_a_start_that_is_not_a_mapping_is_refused():
+    with pytest.raises(ScenarioError, match='start must be a mapping'):
+        scenario.parse_scenario({**yaml.safe_load(SMALL), 'start': [1, 2]})
 
 
 def test_random_starts_keep_their_separation():
