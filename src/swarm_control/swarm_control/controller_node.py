@@ -4,7 +4,8 @@ Subscribes to ``states`` (this site's robots) and ``remote/states`` (other sites
 bridge republishes them), merges them by (site, id), leaves out matrices older than
 ``stale_timeout_s``, steps the paper's model at ``rate_hz`` and publishes ``commands`` for this
 site's followers only (never the leader). Publishes ``controller/status`` at 1 Hz and
-``swarm/markers`` at ``markers_rate_hz``. The math lives in ``swarm_control.control``.
+``swarm/markers`` at ``markers_rate_hz``. The math lives in the pure modules ``state_book``
+(merging), ``control`` (the model step) and ``limits`` (command limits).
 """
 
 from __future__ import annotations
@@ -13,20 +14,67 @@ from typing import Any
 
 from geometry_msgs.msg import Point
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from swarm_control import control, model, ros_params, units
+from swarm_control import control, model, units
+from swarm_control.errors import ControlError, SettingsError
+from swarm_control.limits import TurnLimiter
+from swarm_control.state_book import MergedSwarm, StateBook
 from swarm_msgs.msg import CommandArray, ControllerStatus, StateMatrix
 from swarm_msgs_py import commands as command_arrays
 from swarm_msgs_py import qos
 from swarm_msgs_py import state_matrix
+from swarm_msgs_py.node_kit import declare, Param, run
 from visualization_msgs.msg import Marker, MarkerArray
 
-_LIVE_SETTINGS = (*control.GAIN_NAMES, 'length_scale_m', 'time_scale_s', 'max_speed_mps',
-                  'max_turn_rate_rps', 'arena_min', 'arena_max', 'arena_margin_m',
-                  'integrator', 'cutoff', 'stale_timeout_s', 'extrapolate_states')
+_GAINS = model.MorseParams()
+_GAIN_HELP = {
+    'C0': 'velocity alignment gain, 1/model time',
+    'Cl': 'leader attraction gain, 1/model time^2',
+    'Cr': 'Morse repulsion strength, model length^2/time^2',
+    'Ca': 'Morse attraction strength, model length^2/time^2',
+    'lr': 'Morse repulsion length, model length',
+    'la': 'Morse attraction length, model length',
+    'alpha': 'self-propulsion gain, 1/model time',
+    'beta': 'nonlinear friction gain, model time/length^2'}
+
+PARAMETERS = (
+    Param('site', 'ucla', 'This site, as in StateMatrix.site of the local states'),
+    Param('rate_hz', 20.0, 'Model steps (and command messages) per second, Hz',
+          low=1.0, high=200.0),
+    Param('markers_rate_hz', 5.0, 'swarm/markers messages per second, Hz', low=0.1, high=50.0),
+    *(Param(name, getattr(_GAINS, name), f'Model gain {name}: {_GAIN_HELP[name]}',
+            low=1e-6 if name in ('lr', 'la') else 0.0, high=1e4, live=True)
+      for name in control.GAIN_NAMES),
+    Param('length_scale_m', units.DEFAULT_LENGTH_SCALE_M, 'Arena metres per model length unit',
+          low=1e-4, high=100.0, live=True),
+    Param('time_scale_s', units.DEFAULT_TIME_SCALE_S, 'Seconds per model time unit',
+          low=1e-3, high=100.0, live=True),
+    Param('stale_timeout_s', 0.5,
+          'States older than this (header stamp vs node clock) are left out, s',
+          low=0.01, high=60.0, live=True),
+    Param('max_speed_mps', 0.3, 'Largest commanded speed, m/s', low=0.001, high=10.0,
+          live=True),
+    Param('max_turn_rate_rps', 3.0,
+          "Largest heading change of the commands per second (from the robot's previous "
+          'command), rad/s', low=0.01, high=1000.0, live=True),
+    Param('arena_min', (0.0, 0.0),
+          'Lower-left corner [x, y] of the allowed area, arena frame, m', live=True),
+    Param('arena_max', (3.0, 3.0),
+          'Upper-right corner [x, y] of the allowed area, arena frame, m', live=True),
+    Param('arena_margin_m', 0.1,
+          'Within this distance of a wall, velocity toward it is removed, m',
+          low=0.0, high=10.0, live=True),
+    Param('integrator', 'rk4', 'Model integrator over one control period',
+          choices=model.INTEGRATORS, live=True),
+    Param('extrapolate_states', True,
+          'Predict every state to now at its measured velocity (x + v age), compensating '
+          'tracker and link delay', live=True),
+    Param('cutoff', 0.0, 'Morse interaction cutoff, model length units; 0 = all pairs',
+          low=0.0, high=1e6, live=True),
+)
+"""The controller's parameters; the live ones are ``control.SETTING_NAMES``."""
+
 # Marker colours (RGB) per site, as in the paper's figures; other sites get the next ones.
 _SITE_RGB = {'ucla': (0.1, 0.3, 1.0), 'uc': (1.0, 0.15, 0.1)}
 _EXTRA_RGB = ((0.1, 0.7, 0.2), (1.0, 0.6, 0.0), (0.6, 0.2, 0.8), (0.5, 0.3, 0.1))
@@ -37,115 +85,70 @@ class ControllerNode(Node):
     """Steps the swarm model over local and remote robots and commands the local followers."""
 
     def __init__(self, **kwargs: Any) -> None:
-        """Declare the parameters, create the subscriptions, publishers and timers."""
-        super().__init__('controller', **kwargs)
-        self._site = ros_params.declare_string(
-            self, 'site', 'ucla', 'This site, as in StateMatrix.site of the local states',
-            read_only=True)
-        if not self._site:
-            raise ValueError('parameter site must not be empty')
-        rate_hz = ros_params.declare_float(
-            self, 'rate_hz', 20.0, 'Model steps (and command messages) per second, Hz',
-            1.0, 200.0, read_only=True)
-        markers_rate_hz = ros_params.declare_float(
-            self, 'markers_rate_hz', 5.0, 'swarm/markers messages per second, Hz', 0.1, 50.0,
-            read_only=True)
-        self._declare_live_settings()
-        self._config = control.ControllerConfig.from_values(self._live_values({}))
-        self._period_s = 1.0 / rate_hz
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
+        """Declare the parameters and build the state, then the publishers, then the callbacks.
 
-        self._book = control.StateBook(self._site)
-        self._limiter = control.TurnLimiter()
+        Raises:
+            ControlError: ``site`` is empty, or the settings are inconsistent.
+            ParameterError: A parameter is out of its range or of the wrong type.
+
+        """
+        super().__init__('controller', **kwargs)
+        values = declare(self, PARAMETERS)
+        if not values.site:
+            raise SettingsError('parameter site must not be empty')
+        self._site: str = values.site
+        self._config = control.ControllerConfig.from_values(
+            {name: values[name] for name in control.SETTING_NAMES})
+        self._period_s = 1.0 / values.rate_hz
+        self._book = StateBook(self._site)
+        self._limiter = TurnLimiter()
         self._steps = 0
         self._skipped_steps = 0
         self._rejected = 0
         self._stale_reported: set[str] = set()
         self._leader_known: bool | None = None
         self._waiting_reported = False
-        self._last_swarm: control.MergedSwarm | None = None
+        self._last_swarm: MergedSwarm | None = None
 
-        self._commands_pub = self.create_publisher(
-            CommandArray, 'commands', qos.COMMAND_QOS)
+        self._commands_pub = self.create_publisher(CommandArray, 'commands', qos.COMMAND_QOS)
         self._status_pub = self.create_publisher(
             ControllerStatus, 'controller/status', qos.STATUS_QOS)
         self._markers_pub = self.create_publisher(MarkerArray, 'swarm/markers', qos.STATUS_QOS)
+
+        # Last: everything that can call back, once every piece of state above exists.
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
         self.create_subscription(StateMatrix, 'states', self._on_local_states, qos.STATE_QOS)
         self.create_subscription(
             StateMatrix, 'remote/states', self._on_remote_states, qos.STATE_QOS)
         self.create_timer(self._period_s, self._step)
         self.create_timer(1.0, self._publish_status)
-        self.create_timer(1.0 / markers_rate_hz, self._publish_markers)
+        self.create_timer(1.0 / values.markers_rate_hz, self._publish_markers)
         self.get_logger().info(
-            f'controller of site {self._site}: {rate_hz:g} Hz, '
+            f'controller of site {self._site}: {values.rate_hz:g} Hz, '
             f'{self._config.scale.length_scale_m:g} m and {self._config.scale.time_scale_s:g} s '
             f'per model unit, {self._config.integrator}')
 
     # Parameters -------------------------------------------------------------------------
 
-    def _declare_live_settings(self) -> None:
-        defaults = model.MorseParams()
-        gain_help = {
-            'C0': 'velocity alignment gain, 1/model time',
-            'Cl': 'leader attraction gain, 1/model time^2',
-            'Cr': 'Morse repulsion strength, model length^2/time^2',
-            'Ca': 'Morse attraction strength, model length^2/time^2',
-            'lr': 'Morse repulsion length, model length',
-            'la': 'Morse attraction length, model length',
-            'alpha': 'self-propulsion gain, 1/model time',
-            'beta': 'nonlinear friction gain, model time/length^2'}
-        for name in control.GAIN_NAMES:
-            low = 1e-6 if name in ('lr', 'la') else 0.0
-            ros_params.declare_float(self, name, getattr(defaults, name),
-                                     f'Model gain {name}: {gain_help[name]}', low, 1e4)
-        ros_params.declare_float(self, 'length_scale_m', units.DEFAULT_LENGTH_SCALE_M,
-                                 'Arena metres per model length unit', 1e-4, 100.0)
-        ros_params.declare_float(self, 'time_scale_s', units.DEFAULT_TIME_SCALE_S,
-                                 'Seconds per model time unit', 1e-3, 100.0)
-        ros_params.declare_float(self, 'stale_timeout_s', 0.5,
-                                 'States older than this (header stamp vs node clock) are left '
-                                 'out, s', 0.01, 60.0)
-        ros_params.declare_float(self, 'max_speed_mps', 0.3,
-                                 'Largest commanded speed, m/s', 0.001, 10.0)
-        ros_params.declare_float(self, 'max_turn_rate_rps', 3.0,
-                                 'Largest heading change of a command per second relative to '
-                                 "the robot's heading, rad/s", 0.01, 1000.0)
-        ros_params.declare_floats(self, 'arena_min', [0.0, 0.0],
-                                  'Lower-left corner [x, y] of the allowed area, arena frame, m')
-        ros_params.declare_floats(self, 'arena_max', [3.0, 3.0],
-                                  'Upper-right corner [x, y] of the allowed area, arena frame, m')
-        ros_params.declare_float(self, 'arena_margin_m', 0.1,
-                                 'Within this distance of a wall, velocity toward it is '
-                                 'removed, m', 0.0, 10.0)
-        ros_params.declare_string(self, 'integrator', 'rk4',
-                                  'Model integrator over one control period: rk4 or '
-                                  'semi_implicit')
-        ros_params.declare_bool(self, 'extrapolate_states', True,
-                                'Predict every state to now at its measured velocity '
-                                '(x + v age), compensating tracker and link delay')
-        ros_params.declare_float(self, 'cutoff', 0.0,
-                                 'Morse interaction cutoff, model length units; 0 = all pairs',
-                                 0.0, 1e6)
-
-    def _live_values(self, changes: dict[str, Any]) -> dict[str, Any]:
-        values = {name: self.get_parameter(name).value for name in _LIVE_SETTINGS}
+    def _settings(self, changes: dict[str, Any]) -> dict[str, Any]:
+        values = {name: self.get_parameter(name).value for name in control.SETTING_NAMES}
         values.update(changes)
         return values
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
-        changes = {p.name: p.value for p in parameters if p.name in _LIVE_SETTINGS}
+        changes = {p.name: p.value for p in parameters if p.name in control.SETTING_NAMES}
         if not changes:
             return SetParametersResult(successful=True)
         try:
-            control.ControllerConfig.from_values(self._live_values(changes))
-        except (control.ControlError, TypeError, ValueError) as error:
+            control.ControllerConfig.from_values(self._settings(changes))
+        except ControlError as error:
             return SetParametersResult(successful=False, reason=str(error))
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
-        if any(p.name in _LIVE_SETTINGS for p in parameters):
-            self._config = control.ControllerConfig.from_values(self._live_values({}))
+        if any(p.name in control.SETTING_NAMES for p in parameters):
+            self._config = control.ControllerConfig.from_values(self._settings({}))
             self.get_logger().info(
                 'settings changed: ' + ', '.join(f'{p.name}={p.value}' for p in parameters))
 
@@ -305,18 +308,8 @@ def _site_palette(sites: tuple[str, ...]) -> dict[str, tuple[float, float, float
 
 
 def main(args: list[str] | None = None) -> None:
-    """Run the controller node until shutdown."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ControllerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    """Run the controller node until shutdown (a start-up error: one log line, exit 1)."""
+    run(ControllerNode, args)
 
 
 if __name__ == '__main__':

@@ -17,65 +17,66 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from swarm_control import control, paths, ros_params
+from swarm_control import control, paths
+from swarm_control.errors import PathError
 from swarm_msgs.msg import CommandArray, StateMatrix
 from swarm_msgs_py import commands as command_arrays
 from swarm_msgs_py import qos
 from swarm_msgs_py import state_matrix
+from swarm_msgs_py.node_kit import declare, Param, run
 
-_LIVE = (*paths.PATH_PARAMETERS, 'gain_per_s', 'max_speed_mps', 'stale_timeout_s')
+PARAMETERS = (
+    Param('site', 'ucla', "The leader's site (StateMatrix.site of its states)"),
+    Param('leader_id', 0, 'Id of the leader robot in its site', low=0, high=2**31 - 1),
+    Param('rate_hz', 20.0, 'Commands and references per second, Hz', low=1.0, high=200.0),
+    Param('frame_id', 'arena', 'Frame of the path and the reference'),
+    Param('path_points', 200, 'Poses in leader/path', low=2, high=100_000),
+    Param('path', 'circle', 'Path kind', choices=tuple(sorted(paths.PATH_KINDS)), live=True),
+    Param('radius_m', 1.0, 'Circle radius, or half-width of the figure-eight, m',
+          low=0.001, high=1000.0, live=True),
+    Param('speed_mps', 0.2, 'Speed along the path (mean speed of a figure-eight), m/s',
+          low=0.001, high=10.0, live=True),
+    Param('center', (1.5, 1.5), 'Centre [x, y] of the circle / eight, or the hold point, m',
+          live=True),
+    Param('phase_rad', 0.0,
+          'Start angle on the circle / eight (for waypoints, / 2 pi: fraction of a lap), rad',
+          low=-1000.0, high=1000.0, live=True),
+    Param('clockwise', False, 'Circle direction', live=True),
+    Param('waypoints', (0.5, 0.5, 2.5, 0.5, 2.5, 2.5, 0.5, 2.5),
+          'Waypoint polyline [x0, y0, x1, y1, ...], m', live=True),
+    Param('loop', True, 'Waypoints: close the polyline and repeat', live=True),
+    Param('gain_per_s', 1.0, 'Proportional gain toward the reference point, 1/s',
+          low=0.0, high=100.0, live=True),
+    Param('max_speed_mps', 0.3, 'Largest commanded leader speed, m/s', low=0.001, high=10.0,
+          live=True),
+    Param('stale_timeout_s', 0.5, 'A leader state older than this is not steered from, s',
+          low=0.01, high=60.0, live=True),
+)
+"""The leader node's parameters; ``paths.PATH_PARAMETERS`` and the steering ones are live."""
+
+_LIVE = tuple(param.name for param in PARAMETERS if param.live)
 
 
 class LeaderNode(Node):
     """Publishes the leader's path and reference and commands the leader robot along it."""
 
     def __init__(self, **kwargs: Any) -> None:
-        """Declare the parameters, build the path, create publishers, subscription and timer."""
+        """Declare the parameters and build the path, then the publishers, then the callbacks.
+
+        Raises:
+            PathError: The path parameters do not make a path.
+            ParameterError: A parameter is out of its range, of the wrong type or not a choice.
+
+        """
         super().__init__('leader', **kwargs)
-        self._site = ros_params.declare_string(
-            self, 'site', 'ucla', "The leader's site (StateMatrix.site of its states)",
-            read_only=True)
-        self._leader_id = ros_params.declare_int(
-            self, 'leader_id', 0, 'Id of the leader robot in its site', 0, 2**31 - 1,
-            read_only=True)
-        rate_hz = ros_params.declare_float(
-            self, 'rate_hz', 20.0, 'Commands and references per second, Hz', 1.0, 200.0,
-            read_only=True)
-        self._frame_id = ros_params.declare_string(
-            self, 'frame_id', 'arena', 'Frame of the path and the reference', read_only=True)
-        self._path_points = ros_params.declare_int(
-            self, 'path_points', 200, 'Poses in leader/path', 2, 100_000, read_only=True)
-        ros_params.declare_string(
-            self, 'path', 'circle', 'Path kind: ' + ', '.join(sorted(paths.PATH_KINDS)))
-        ros_params.declare_float(self, 'radius_m', 1.0,
-                                 'Circle radius, or half-width of the figure-eight, m',
-                                 0.001, 1000.0)
-        ros_params.declare_float(self, 'speed_mps', 0.2,
-                                 'Speed along the path (mean speed of a figure-eight), m/s',
-                                 0.001, 10.0)
-        ros_params.declare_floats(self, 'center', [1.5, 1.5],
-                                  'Centre [x, y] of the circle / eight, or the hold point, m')
-        ros_params.declare_float(self, 'phase_rad', 0.0,
-                                 'Start angle on the circle / eight (for waypoints, / 2 pi: '
-                                 'fraction of a lap), rad', -1000.0, 1000.0)
-        ros_params.declare_bool(self, 'clockwise', False, 'Circle direction')
-        ros_params.declare_floats(self, 'waypoints', [0.5, 0.5, 2.5, 0.5, 2.5, 2.5, 0.5, 2.5],
-                                  'Waypoint polyline [x0, y0, x1, y1, ...], m')
-        ros_params.declare_bool(self, 'loop', True, 'Waypoints: close the polyline and repeat')
-        ros_params.declare_float(self, 'gain_per_s', 1.0,
-                                 'Proportional gain toward the reference point, 1/s', 0.0, 100.0)
-        ros_params.declare_float(self, 'max_speed_mps', 0.3,
-                                 'Largest commanded leader speed, m/s', 0.001, 10.0)
-        ros_params.declare_float(self, 'stale_timeout_s', 0.5,
-                                 'A leader state older than this is not steered from, s',
-                                 0.01, 60.0)
-        self._path = paths.path_from_parameters(self._values({}))
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
+        values = declare(self, PARAMETERS)
+        self._site: str = values.site
+        self._leader_id: int = values.leader_id
+        self._frame_id: str = values.frame_id
+        self._path_points: int = values.path_points
+        self._path = paths.path_from_parameters(values)
         self._start_ns = self.get_clock().now().nanoseconds
         self._measured: tuple[int, np.ndarray] | None = None
         self._tracking: bool | None = None
@@ -84,11 +85,14 @@ class LeaderNode(Node):
         self._path_pub = self.create_publisher(Path, 'leader/path', qos.LATCHED_QOS)
         self._reference_pub = self.create_publisher(
             PoseStamped, 'leader/reference', qos.STATE_QOS)
-        self.create_subscription(StateMatrix, 'states', self._on_states, qos.STATE_QOS)
-        self.create_timer(1.0 / rate_hz, self._tick)
         self._publish_path()
-        self.get_logger().info(
-            f'leader {self._site}/{self._leader_id}: {self.get_parameter("path").value} path')
+
+        # Last: everything that can call back, once every piece of state above exists.
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self.create_subscription(StateMatrix, 'states', self._on_states, qos.STATE_QOS)
+        self.create_timer(1.0 / values.rate_hz, self._tick)
+        self.get_logger().info(f'leader {self._site}/{self._leader_id}: {values.path} path')
 
     def _values(self, changes: dict[str, Any]) -> dict[str, Any]:
         values = {name: self.get_parameter(name).value for name in _LIVE}
@@ -101,7 +105,7 @@ class LeaderNode(Node):
             return SetParametersResult(successful=True)
         try:
             paths.path_from_parameters(self._values(changes))
-        except (paths.PathError, TypeError, ValueError) as error:
+        except PathError as error:
             return SetParametersResult(successful=False, reason=str(error))
         return SetParametersResult(successful=True)
 
@@ -188,18 +192,8 @@ class LeaderNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    """Run the leader node until shutdown."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = LeaderNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    """Run the leader node until shutdown (a start-up error: one log line, exit 1)."""
+    run(LeaderNode, args)
 
 
 if __name__ == '__main__':

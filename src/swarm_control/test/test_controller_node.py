@@ -7,16 +7,16 @@ import math
 import numpy as np
 import pytest
 import rclpy
-from rclpy.exceptions import InvalidParameterValueException
 from rclpy.parameter import Parameter
-from swarm_control.controller_node import ControllerNode
+from swarm_control import control
+from swarm_control.controller_node import ControllerNode, PARAMETERS
+from swarm_control.errors import SettingsError
 from swarm_msgs.msg import CommandArray, ControllerStatus, StateMatrix
 from swarm_msgs_py import qos, state_matrix
-from swarm_testing.ros import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
-                                   test_domain_id)
+from swarm_msgs_py.errors import ParameterError
+from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until
+from two_contexts import two_contexts
 from visualization_msgs.msg import MarkerArray
-
-DOMAIN_OFFSET = 3
 
 
 def matrix(site, ids, positions, stamp, leader_id=state_matrix.NO_LEADER, x_extra=()):
@@ -36,7 +36,7 @@ REMOTE = [[1.3, 1.3], [1.5, 1.1], [0.8, 1.4]]
 class Probe:
     """A test node on its own context: plays the tracker and the bridge, records outputs."""
 
-    def __init__(self, context, namespace):
+    def __init__(self, context, namespace, period_s=0.05):
         self.node = rclpy.create_node('probe', context=context, namespace=namespace)
         self.local_pub = self.node.create_publisher(StateMatrix, 'states', qos.STATE_QOS)
         self.remote_pub = self.node.create_publisher(
@@ -52,9 +52,11 @@ class Probe:
                                       qos.STATUS_QOS)
         self.send_remote = True
         self.send_malformed = False
-        self.node.create_timer(0.05, self.publish)
+        self.published = 0
+        self.node.create_timer(period_s, self.publish)
 
     def publish(self):
+        self.published += 1
         stamp = self.node.get_clock().now().to_msg()
         if self.send_malformed:
             self.local_pub.publish(matrix('ucla', [0, 1, 2], LOCAL, stamp, x_extra=[5.0]))
@@ -64,12 +66,10 @@ class Probe:
 
 
 @pytest.fixture
-def graph(request):
-    namespace = f'/ctrl_{request.node.name[:20].replace("[", "_").replace("]", "")}'
-    domain = test_domain_id(DOMAIN_OFFSET)
-    with ros_context(domain) as node_context, ros_context(domain) as probe_context, \
-            executor_for(node_context) as node_executor, \
-            executor_for(probe_context) as probe_executor:
+def graph(ros_domain):
+    namespace = '/ctrl'
+    with two_contexts(ros_domain) as (node_context, probe_context, node_executor,
+                                      probe_executor):
         controller = ControllerNode(
             context=node_context, namespace=namespace,
             parameter_overrides=[Parameter('site', value='ucla'),
@@ -129,9 +129,8 @@ def test_malformed_matrices_are_rejected_and_the_node_keeps_serving(graph):
     assert sorted(c.id for c in probe.commands[-1].commands) == [1, 2]
 
 
-def test_no_states_means_no_commands_and_skipped_steps():
-    domain = test_domain_id(DOMAIN_OFFSET)
-    with ros_context(domain) as context, executor_for(context) as executor:
+def test_no_states_means_no_commands_and_skipped_steps(ros_domain):
+    with ros_context(ros_domain) as context, executor_for(context) as executor:
         controller = ControllerNode(context=context, namespace='/ctrl_idle')
         executor.add_node(controller)
         try:
@@ -141,8 +140,8 @@ def test_no_states_means_no_commands_and_skipped_steps():
             controller.destroy_node()
 
 
-def test_gains_change_live_and_bad_values_are_refused():
-    with ros_context(test_domain_id(DOMAIN_OFFSET)) as context:
+def test_gains_change_live_and_bad_values_are_refused(ros_domain):
+    with ros_context(ros_domain) as context:
         controller = ControllerNode(context=context, namespace='/ctrl_params')
         try:
             assert controller.set_parameters([Parameter('C0', value=0.05)])[0].successful
@@ -164,8 +163,43 @@ def test_gains_change_live_and_bad_values_are_refused():
             controller.destroy_node()
 
 
-def test_out_of_range_parameter_at_start_is_an_error():
-    with ros_context(test_domain_id(DOMAIN_OFFSET)) as context:
-        with pytest.raises(InvalidParameterValueException, match='rate_hz'):
-            ControllerNode(context=context, namespace='/ctrl_bad',
-                           parameter_overrides=[Parameter('rate_hz', value=0.0)])
+@pytest.mark.parametrize(('override', 'error', 'match'), [
+    (Parameter('rate_hz', value=0.0), ParameterError, r'rate_hz is out of its range'),
+    (Parameter('integrator', value='euler'), ParameterError, 'integrator is .euler.'),
+    (Parameter('site', value=''), SettingsError, 'parameter site must not be empty'),
+    (Parameter('arena_min', value=[5.0, 0.0]), SettingsError, 'must be below arena_max'),
+])
+def test_bad_parameters_at_start_are_errors_naming_them(ros_domain, override, error, match):
+    with ros_context(ros_domain) as context:
+        with pytest.raises(error, match=match):
+            ControllerNode(context=context, namespace='/ctrl_bad', parameter_overrides=[override])
+
+
+def test_the_live_parameters_are_the_controller_settings():
+    assert {p.name for p in PARAMETERS if p.live} == set(control.SETTING_NAMES)
+    assert {p.name for p in PARAMETERS if not p.live} == {'site', 'rate_hz', 'markers_rate_hz'}
+
+
+def test_states_already_flowing_fast_when_the_controller_starts(ros_domain):
+    # Issue 18: a state source publishing at 500 Hz before the node exists; the node's first
+    # callbacks (states, timers, a parameter change) must find it fully built.
+    with two_contexts(ros_domain) as (node_context, probe_context, node_executor,
+                                      probe_executor):
+        probe = Probe(probe_context, '/ctrl_fast', period_s=0.002)
+        probe_executor.add_node(probe.node)
+        try:
+            spin_until(probe_executor, lambda: probe.published >= 50, 10.0, 'the probe running')
+            controller = ControllerNode(context=node_context, namespace='/ctrl_fast')
+            try:
+                assert controller.set_parameters([Parameter('C0', value=0.02)])[0].successful
+                node_executor.add_node(controller)
+                # A callback that raises ends spin_until with its exception.
+                spin_until([node_executor, probe_executor],
+                           lambda: controller._steps >= 3 and len(probe.commands) >= 3,
+                           DISCOVERY_TIMEOUT_S + 5, 'commands while states pour in')
+                assert controller._rejected == 0
+                assert controller._config.params.C0 == 0.02
+            finally:
+                controller.destroy_node()
+        finally:
+            probe.node.destroy_node()

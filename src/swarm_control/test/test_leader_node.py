@@ -11,13 +11,14 @@ import pytest
 import rclpy
 from rclpy.parameter import Parameter
 from swarm_control import paths
+from swarm_control.errors import PathError
 from swarm_control.leader_node import LeaderNode
 from swarm_msgs.msg import CommandArray, StateMatrix
 from swarm_msgs_py import qos
-from swarm_testing.ros import (DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until,
-                                   test_domain_id)
+from swarm_msgs_py.errors import ParameterError
+from swarm_testing.ros import DISCOVERY_TIMEOUT_S, ros_context, spin_until
+from two_contexts import two_contexts
 
-DOMAIN_OFFSET = 4
 PARAMETERS = [Parameter('site', value='ucla'), Parameter('leader_id', value=7),
               Parameter('center', value=[1.5, 1.5]), Parameter('radius_m', value=1.0),
               Parameter('speed_mps', value=0.2), Parameter('max_speed_mps', value=0.3),
@@ -25,12 +26,10 @@ PARAMETERS = [Parameter('site', value='ucla'), Parameter('leader_id', value=7),
 
 
 @pytest.fixture
-def graph(request):
-    namespace = f'/lead_{request.node.name[:24]}'
-    domain = test_domain_id(DOMAIN_OFFSET)
-    with ros_context(domain) as node_context, ros_context(domain) as probe_context, \
-            executor_for(node_context) as node_executor, \
-            executor_for(probe_context) as probe_executor:
+def graph(ros_domain):
+    namespace = '/lead'
+    with two_contexts(ros_domain) as (node_context, probe_context, node_executor,
+                                      probe_executor):
         leader = LeaderNode(context=node_context, namespace=namespace,
                             parameter_overrides=PARAMETERS)
         probe = rclpy.create_node('probe', context=probe_context, namespace=namespace)
@@ -88,8 +87,8 @@ def test_commands_stop_without_a_state_and_steer_with_one(graph):
     assert last.commands[0].speed == pytest.approx(0.3)
 
 
-def test_path_changes_live_and_bad_paths_are_refused():
-    with ros_context(test_domain_id(DOMAIN_OFFSET)) as context:
+def test_path_changes_live_and_bad_paths_are_refused(ros_domain):
+    with ros_context(ros_domain) as context:
         leader = LeaderNode(context=context, namespace='/lead_params',
                             parameter_overrides=PARAMETERS)
         try:
@@ -107,3 +106,56 @@ def test_path_changes_live_and_bad_paths_are_refused():
             np.testing.assert_allclose(leader._path.position(100.0), [1.5, 1.5])
         finally:
             leader.destroy_node()
+
+
+@pytest.mark.parametrize(('overrides', 'error', 'match'), [
+    ([Parameter('path', value='spiral')], ParameterError, 'path is .spiral.; expected one of'),
+    ([Parameter('rate_hz', value=500.0)], ParameterError, 'rate_hz is out of its range'),
+    ([Parameter('path', value='waypoints'), Parameter('waypoints', value=[1.0, 2.0, 3.0])],
+     PathError, 'x, y pairs'),
+    ([Parameter('center', value=[1.0])], PathError, 'center must be two finite numbers'),
+])
+def test_bad_parameters_at_start_are_errors_naming_them(ros_domain, overrides, error, match):
+    with ros_context(ros_domain) as context:
+        with pytest.raises(error, match=match):
+            LeaderNode(context=context, namespace='/lead_bad', parameter_overrides=overrides)
+
+
+def test_states_already_flowing_fast_when_the_leader_starts(ros_domain):
+    # Issue 18: the leader's states at 500 Hz before the node exists; its first callbacks
+    # (states, the tick, a path change) must find it fully built.
+    with two_contexts(ros_domain) as (node_context, probe_context, node_executor,
+                                      probe_executor):
+        probe = rclpy.create_node('probe', context=probe_context, namespace='/lead_fast')
+        publisher = probe.create_publisher(StateMatrix, 'states', qos.STATE_QOS)
+        commands: list[CommandArray] = []
+        probe.create_subscription(CommandArray, 'commands', commands.append, qos.COMMAND_QOS)
+        published = []
+
+        def publish_state():
+            msg = StateMatrix(site='ucla', leader_id=7, ids=[7], x=[2.5], y=[1.5], vx=[0.0],
+                              vy=[0.0], theta=[0.0])
+            msg.header.stamp = probe.get_clock().now().to_msg()
+            publisher.publish(msg)
+            published.append(True)
+
+        probe.create_timer(0.002, publish_state)
+        probe_executor.add_node(probe)
+        try:
+            spin_until(probe_executor, lambda: len(published) >= 50, 10.0, 'the probe running')
+            leader = LeaderNode(context=node_context, namespace='/lead_fast',
+                                parameter_overrides=PARAMETERS)
+            try:
+                assert leader.set_parameters([Parameter('speed_mps', value=0.1)])[0].successful
+                node_executor.add_node(leader)
+                # A callback that raises ends spin_until with its exception. On the path at
+                # t ~ 0, measured there: the command is the path's velocity, not a stop.
+                spin_until([node_executor, probe_executor],
+                           lambda: any(math.hypot(c.commands[0].vx, c.commands[0].vy) > 0.05
+                                       for c in commands),
+                           DISCOVERY_TIMEOUT_S + 5, 'steering commands while states pour in')
+                assert leader._measured is not None and leader._path.speed == 0.1
+            finally:
+                leader.destroy_node()
+        finally:
+            probe.destroy_node()
