@@ -19,6 +19,8 @@ import time
 
 import numpy as np
 from swarm_control import control, model, units
+from swarm_control.limits import Limits
+from swarm_control.state_book import StateBook
 from swarm_msgs_py.state_matrix import SiteStates
 
 PARAMS = model.MorseParams()
@@ -94,7 +96,7 @@ def main() -> None:
 
     print('controller step: 10 + 10 robots + leader, RK4 over one 20 Hz period')
     ids = np.arange(11, dtype=np.int32)
-    book = control.StateBook('ucla')
+    book = StateBook('ucla')
     positions = rng.uniform(0.5, 2.5, (21, 2))
 
     def site(name, rows, leader_id):
@@ -105,7 +107,7 @@ def main() -> None:
 
     book.update_local(site('ucla', list(range(11)), 0))
     book.update_remote(site('uc', list(range(11, 21)), -1))
-    limits = control.Limits()
+    limits = Limits()
     scale_units = units.ModelScale()
 
     def controller_step():

@@ -23,11 +23,11 @@ Cutoff error: every neighbour j beyond the cutoff rc whose force is dropped woul
 contributed a force of magnitude at most ``Ca/la e^{-rc/la} + Cr/lr e^{-rc/lr}``
 (``cutoff_force_bound``), so the acceleration error of robot i is at most that bound times the
 number of robots beyond rc. With the paper's constants and rc = 36 (3 la) the bound is
-0.021 per far robot; rc = 60 gives 0.0028. Measured (bench/bench_control_model.py, 10,000
-robots spread at the Morse equilibrium spacing): median error 26 %, 12 % and 3 % of the median
-Morse force at rc = 24, 36 and 60. The alignment and leader terms are unaffected by the
-cutoff. Compact swarms (the paper's constants pull them into a blob of radius about 5-15
-units) gain nothing from a cutoff: use it for spread-out swarms of thousands of robots.
+0.021 per far robot; rc = 60 gives 0.0028 (bench/bench_control_model.py measures the
+actual error of a spread-out swarm; figures in bench/RESULTS.md). The alignment and leader
+terms are unaffected by the cutoff. Compact swarms (the paper's constants pull them into a
+blob of radius about 5-15 units) gain nothing from a cutoff: use it for spread-out swarms of
+thousands of robots.
 """
 
 from __future__ import annotations

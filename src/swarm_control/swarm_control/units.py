@@ -4,11 +4,10 @@ Pure module. One model length unit is ``length_scale_m`` metres; one model time 
 ``time_scale_s`` seconds. Positions: x_m = L x_model; velocities: v_mps = (L / T) v_model;
 times: t_s = T t_model.
 
-Defaults (see the package README, "Units and the choice of scales"): L = 0.05 m and
-T = 0.25 s. Two robots at rest settle 5.71 units (0.29 m) apart; a 10 + 10 robot swarm packs
-into a disc of radius about 0.3 m (closest pair about 2 units, 0.1 m) and converges and follows
-a leader circling at 1 m radius and 0.2 m/s within 10-15 s of wall time. A 20 Hz controller
-steps 0.2 model time units per period, well inside RK4's stability.
+Defaults (see the package README, "Units"): L = 0.05 m and T = 0.25 s, chosen with
+``simulate`` on config/experiment2.yaml (figures in bench/RESULTS.md). Two robots at rest
+settle 5.71 units (0.29 m) apart; a 20 Hz controller steps 0.2 model time units per period,
+well inside RK4's stability.
 """
 
 from __future__ import annotations
