@@ -34,12 +34,12 @@ from overhead_tracker.arena import Arena, parse_arena
 from overhead_tracker.calibration import estimate_calibration, ReferenceAccumulator
 from overhead_tracker.detection import Detections, TagDetector
 from overhead_tracker.filtering import FilterSettings
-from overhead_tracker.measurement import (measure_tags, MeasurementSettings, robot_measurements,
-                                          wrap_angle)
+from overhead_tracker.measurement import measure_tags, MeasurementSettings, robot_measurements
 from overhead_tracker.pipeline import CameraFrame, PipelineSettings, TrackingPipeline
 from overhead_tracker.synthetic import (CircleFleet, Effects, overhead_view, reference_poses,
                                         robot_tag_poses, SceneRenderer)
 from pupil_apriltags import Detector
+from swarm_msgs_py.angles import wrap_angle
 
 FPS = 60.0
 WARMUP = 10

@@ -1,14 +1,16 @@
-"""Typed errors of the overhead tracker, one per kind of problem."""
+"""Errors of overhead_tracker: one base, ``TrackerError``, and one class per kind of problem."""
 
 from __future__ import annotations
 
+from swarm_msgs_py.errors import SwarmnetError
 
-class TrackerError(Exception):
+
+class TrackerError(SwarmnetError):
     """Base class of every error the tracker raises on purpose."""
 
 
 class ArenaError(TrackerError):
-    """An arena or calibration file that is missing, malformed or inconsistent."""
+    """An arena or calibration file that is missing, malformed, inconsistent or unwritable."""
 
 
 class CalibrationError(TrackerError):

@@ -20,7 +20,8 @@ import numpy as np
 import numpy.typing as npt
 
 from overhead_tracker.errors import TrackerError
-from overhead_tracker.measurement import RobotMeasurement, wrap_angle
+from overhead_tracker.measurement import RobotMeasurement
+from swarm_msgs_py.angles import wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
 MOTION_MODELS = ('constant_velocity', 'constant_acceleration')

@@ -15,7 +15,8 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from overhead_tracker.measurement import RobotMeasurement, wrap_angle
+from overhead_tracker.measurement import RobotMeasurement
+from swarm_msgs_py.angles import wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
 # Velocity (2,) and its covariance (2, 2) of a robot by id, or None when it is not tracked.

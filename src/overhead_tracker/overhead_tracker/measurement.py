@@ -20,14 +20,9 @@ import numpy.typing as npt
 from overhead_tracker.arena import Arena
 from overhead_tracker.calibration import apply_homography, CameraCalibration
 from overhead_tracker.detection import Detections
+from swarm_msgs_py.angles import wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
-
-
-def wrap_angle(angle: float) -> float:
-    """Wrap an angle to (-pi, pi], rad."""
-    wrapped = math.remainder(angle, 2.0 * math.pi)
-    return math.pi if wrapped == -math.pi else wrapped
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from conftest import EXAMPLE_ARENA, make_arena
+from arenas import EXAMPLE_ARENA, make_arena
 import numpy as np
 from overhead_tracker.arena import load_arena, parse_arena, tag_corners
 from overhead_tracker.errors import ArenaError

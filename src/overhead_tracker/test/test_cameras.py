@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from conftest import make_arena
+from arenas import make_arena
 import cv2
 import numpy as np
 from overhead_tracker.cameras import (camera_kind, ImageFolderCamera, open_source,

@@ -7,8 +7,9 @@ import math
 import numpy as np
 from overhead_tracker.errors import TrackerError
 from overhead_tracker.filtering import FilterSettings, MOTION_MODELS, RobotTrack, TrackSet
-from overhead_tracker.measurement import RobotMeasurement, wrap_angle
+from overhead_tracker.measurement import RobotMeasurement
 import pytest
+from swarm_msgs_py.angles import wrap_angle
 
 
 def measurement(robot_id, t, x, y, theta=0.0, sigma=3e-4, theta_sigma=0.01):

@@ -8,10 +8,10 @@ import numpy as np
 from overhead_tracker.arena import parse_arena, tag_corners
 from overhead_tracker.calibration import estimate_calibration
 from overhead_tracker.detection import Detections
-from overhead_tracker.measurement import (measure_tags, MeasurementSettings, robot_measurements,
-                                          wrap_angle)
+from overhead_tracker.measurement import measure_tags, MeasurementSettings, robot_measurements
 from overhead_tracker.synthetic import overhead_view
 import pytest
+from swarm_msgs_py.angles import wrap_angle
 
 
 def calibrated(arena, tilt_deg=10.0):

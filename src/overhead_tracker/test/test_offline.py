@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 import math
 
-from conftest import make_arena
+from arenas import make_arena
 import cv2
 import numpy as np
 from overhead_tracker.calibration import load_calibrations
