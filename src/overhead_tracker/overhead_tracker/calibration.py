@@ -234,7 +234,12 @@ def load_calibrations(path: str | pathlib.Path) -> dict[str, CameraCalibration]:
 
 def save_calibrations(path: str | pathlib.Path,
                       calibrations: Sequence[CameraCalibration]) -> None:
-    """Write calibrations, keeping other cameras already in the file (atomic replace)."""
+    """Write calibrations, keeping other cameras already in the file (atomic replace).
+
+    Raises:
+        ArenaError: The file exists but is malformed, or it cannot be written.
+
+    """
     file = pathlib.Path(path)
     existing: dict[str, Any] = {}
     if file.exists():
@@ -242,6 +247,45 @@ def save_calibrations(path: str | pathlib.Path,
     for calibration in calibrations:
         existing[calibration.camera] = calibration_to_dict(calibration)
     temporary = file.with_name(file.name + '.tmp')
-    temporary.write_text(yaml.safe_dump({'cameras': existing}, sort_keys=True),
-                         encoding='utf-8')
-    temporary.replace(file)
+    try:
+        temporary.write_text(yaml.safe_dump({'cameras': existing}, sort_keys=True),
+                             encoding='utf-8')
+        temporary.replace(file)
+    except OSError as error:
+        raise ArenaError(f'cannot write calibration file {file}: {error.strerror}') from error
+
+
+class CalibrationStore:
+    """A tracker's calibration file: read at start if it exists, rewritten after calibrations.
+
+    Args:
+        path: The file; empty: none (nothing is read or written).
+
+    """
+
+    def __init__(self, path: str | pathlib.Path) -> None:
+        self.path = pathlib.Path(path) if str(path) else None
+
+    @property
+    def exists(self) -> bool:
+        """Whether the file exists now."""
+        return self.path is not None and self.path.exists()
+
+    def load(self) -> dict[str, CameraCalibration]:
+        """Return the file's calibrations; {} without a file or before it is first written.
+
+        Raises:
+            ArenaError: The file exists but cannot be read or is malformed.
+
+        """
+        return load_calibrations(self.path) if self.path is not None and self.exists else {}
+
+    def save(self, calibrations: Sequence[CameraCalibration]) -> None:
+        """Write ``calibrations`` into the file (other cameras kept); nothing without a file.
+
+        Raises:
+            ArenaError: The file cannot be written (the message names it).
+
+        """
+        if self.path is not None:
+            save_calibrations(self.path, calibrations)

@@ -3,8 +3,8 @@
 V4L2 devices, video files, image folders and stream URLs (whatever ``cv2.VideoCapture``
 opens).
 
-Pure module. Every source implements the ``Camera`` protocol; ``CAMERA_KINDS`` maps a kind to
-its class and ``camera_kind`` picks the kind of a source string:
+Pure module. Every source implements the ``Camera`` protocol; ``camera_kind`` picks the kind
+of a source string and ``open_source`` builds its camera (all kinds but the synthetic one):
 
 * ``synthetic``: the synthetic camera (``SyntheticCamera``: renders robots at poses given with
   ``set_robots``);
@@ -20,6 +20,12 @@ stamp frame k with its media time, k / fps (``fps`` given, else the file's own r
 from 0; the caller moves that onto its clock. ``read`` returns None at the end of a finite
 source and raises CameraError when a source cannot be opened or stops delivering frames;
 ``RetryingCamera`` reopens such a source after a delay.
+
+No read blocks for long: files and folders do not wait; OpenCV bounds a V4L2 grab (its select
+timeout, 10 s unless ``OPENCV_VIDEOIO_V4L_SELECT_TIMEOUT`` says otherwise) and a stream read
+(FFmpeg's read timeout, 30 s); the synthetic camera's waits (pacing, newer poses) end at
+once on ``cancel``. A camera is read, started and stopped by one thread (its capture
+thread); ``cancel`` is the one method another thread may call.
 """
 
 from __future__ import annotations
@@ -59,9 +65,15 @@ class Camera(Protocol):
     def stop(self) -> None:
         """Release the source (idempotent)."""
 
+    def cancel(self) -> None:
+        """End a wait inside ``read`` now, and every later one (thread-safe; for shutdown)."""
+
 
 def camera_kind(source: str) -> str:
-    """Return the kind of camera a source string names (a key of CAMERA_KINDS)."""
+    """Return the kind of camera a source string names.
+
+    One of ``synthetic``, ``v4l2``, ``stream``, ``folder`` and ``video``.
+    """
     if source == 'synthetic':
         return 'synthetic'
     if re.fullmatch(r'\d+', source) or source.startswith('/dev/video'):
@@ -149,6 +161,9 @@ class VideoCaptureCamera:
             self._capture.release()
             self._capture = None
 
+    def cancel(self) -> None:
+        """Nothing to do: OpenCV bounds every read (see the module docstring)."""
+
 
 class ImageFolderCamera:
     """The images of a folder, sorted by file name, at a fixed media rate (finite).
@@ -197,11 +212,14 @@ class ImageFolderCamera:
         """Nothing to release."""
         self._files = []
 
+    def cancel(self) -> None:
+        """Nothing to do: reading a file does not wait."""
+
 
 class SyntheticCamera:
     """Renders the arena's reference tags and the robots last given to ``set_robots``.
 
-    Frames are paced at ``fps`` (``read`` blocks until the next frame is due) and stamped with
+    Frames are paced at ``fps`` (``read`` waits until the next frame is due) and stamped with
     the time of the robot poses when given (``set_robots(..., stamp_ns)``), else the clock.
     Stamped poses are rendered once: the next frame waits for newer poses, and after
     ``stale_timeout_s`` without any ``read`` raises CameraError (the poses' source is gone;
@@ -239,6 +257,7 @@ class SyntheticCamera:
         self._robots_stamp: int | None = None
         self._next_due = 0
         self._index = 0
+        self._cancelled = False
 
     def set_robots(self, ids: Sequence[int], x: Sequence[float], y: Sequence[float],
                    theta: Sequence[float], stamp_ns: int | None = None) -> None:
@@ -254,15 +273,19 @@ class SyntheticCamera:
         self._index = 0
 
     def read(self) -> CameraFrame:
-        """Render the next frame once it is due."""
+        """Render the next frame once it is due; CameraError once cancelled."""
         now = self._clock()
-        if self._period_ns and now < self._next_due:
-            time.sleep((self._next_due - now) / 1e9)
+        with self._lock:
+            if self._period_ns and now < self._next_due:
+                self._lock.wait_for(lambda: self._cancelled, timeout=(self._next_due - now) / 1e9)
+            self._raise_if_cancelled()
         self._next_due = max(self._next_due + self._period_ns, self._clock())
         with self._lock:
             fresh = self._lock.wait_for(
-                lambda: self._robots_stamp is None or self._robots_stamp != self._rendered_stamp,
+                lambda: self._cancelled or self._robots_stamp is None
+                or self._robots_stamp != self._rendered_stamp,
                 timeout=self._stale_timeout_s)
+            self._raise_if_cancelled()
             if not fresh:
                 raise CameraError(f'camera {self.name}: no new robot poses (ground_truth) for '
                                   f'{self._stale_timeout_s:.1f} s')
@@ -277,8 +300,18 @@ class SyntheticCamera:
         self._index += 1
         return frame
 
+    def _raise_if_cancelled(self) -> None:
+        if self._cancelled:
+            raise CameraError(f'camera {self.name}: cancelled')
+
     def stop(self) -> None:
         """Nothing to release."""
+
+    def cancel(self) -> None:
+        """End the current and every later wait for a due frame or newer poses."""
+        with self._lock:
+            self._cancelled = True
+            self._lock.notify_all()
 
 
 class RetryingCamera:
@@ -340,14 +373,9 @@ class RetryingCamera:
         self._open = False
         self.camera.stop()
 
-
-CAMERA_KINDS: dict[str, type] = {
-    'v4l2': VideoCaptureCamera,
-    'stream': VideoCaptureCamera,
-    'video': VideoCaptureCamera,
-    'folder': ImageFolderCamera,
-    'synthetic': SyntheticCamera,
-}
+    def cancel(self) -> None:
+        """End a wait of the camera's ``read`` (thread-safe)."""
+        self.camera.cancel()
 
 
 def open_source(name: str, source: str, fps: float = 0.0, width: int = 0, height: int = 0,

@@ -142,6 +142,10 @@ class TrackingPipeline:
         """Return the calibration in use for a camera, or None."""
         return self._calibrations.get(camera)
 
+    def calibrations(self) -> list[CameraCalibration]:
+        """Return the calibrations in use, in camera order (cameras without one left out)."""
+        return [self._calibrations[n] for n in self.cameras if n in self._calibrations]
+
     def set_calibration(self, calibration: CameraCalibration) -> None:
         """Use a calibration (for example one loaded from a file) for its camera."""
         if calibration.camera not in self.cameras:
@@ -172,6 +176,23 @@ class TrackingPipeline:
             dist_coeffs=None if previous is None else previous.dist_coeffs)
         self.set_calibration(calibration)
         return calibration
+
+    def calibrate_all(self) -> tuple[bool, str]:
+        """Re-estimate every camera's homography now (``calibrate``); return (all ok, report).
+
+        The report gives, per camera, the reprojection error in mm or why it failed.
+        """
+        reports, ok = [], True
+        for camera in self.cameras:
+            try:
+                calibration = self.calibrate(camera)
+                reports.append(f'{camera}: {calibration.reprojection_rms_mm:.3f} mm RMS, '
+                               f'{calibration.reprojection_max_mm:.3f} mm max over tags '
+                               f'{list(calibration.reference_ids)}')
+            except CalibrationError as error:
+                ok = False
+                reports.append(str(error))
+        return ok, '; '.join(reports)
 
     def _reference_only(self, detections: Detections) -> Detections:
         keep = np.isin(detections.ids, list(self.arena.reference_tags))

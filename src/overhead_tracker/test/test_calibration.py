@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from overhead_tracker.calibration import (apply_homography, estimate_calibration,
-                                          load_calibrations, ReferenceAccumulator,
-                                          save_calibrations)
+from overhead_tracker.calibration import (apply_homography, CalibrationStore,
+                                          estimate_calibration, load_calibrations,
+                                          ReferenceAccumulator, save_calibrations)
 from overhead_tracker.detection import TagDetector
 from overhead_tracker.errors import ArenaError, CalibrationError
 from overhead_tracker.synthetic import Effects, overhead_view, reference_poses, SceneRenderer
@@ -120,3 +120,28 @@ def test_malformed_calibration_files_are_rejected(tmp_path, text, match):
 def test_missing_calibration_file_is_named(tmp_path):
     with pytest.raises(ArenaError, match='cannot read calibration file .*absent.yaml'):
         load_calibrations(tmp_path / 'absent.yaml')
+
+
+def test_the_calibration_store_reads_an_existing_file_and_writes_after_calibrations(tmp_path,
+                                                                                    arena):
+    view = overhead_view(1280, 720, arena.size_m)
+    calibration = estimate_calibration('top', (1280, 720), true_reference_corners(arena, view),
+                                       arena)
+    none = CalibrationStore('')
+    assert none.path is None and not none.exists and none.load() == {}
+    none.save([calibration])                                # no file: nothing written
+    assert list(tmp_path.iterdir()) == []
+    store = CalibrationStore(tmp_path / 'calibration.yaml')
+    assert not store.exists and store.load() == {}          # not written yet
+    store.save([calibration])
+    assert store.exists and sorted(store.load()) == ['top']
+    np.testing.assert_allclose(store.load()['top'].image_to_arena, calibration.image_to_arena)
+
+
+def test_an_unwritable_calibration_file_is_named(tmp_path, arena):
+    view = overhead_view(1280, 720, arena.size_m)
+    calibration = estimate_calibration('top', (1280, 720), true_reference_corners(arena, view),
+                                       arena)
+    store = CalibrationStore(tmp_path / 'no_such_dir' / 'calibration.yaml')
+    with pytest.raises(ArenaError, match='cannot write calibration file .*calibration.yaml'):
+        store.save([calibration])

@@ -4,18 +4,20 @@ from __future__ import annotations
 
 from dataclasses import replace
 import math
+import re
 
-from conftest import make_arena
+from arenas import make_arena
 import numpy as np
 from overhead_tracker.calibration import CameraCalibration
 from overhead_tracker.detection import TagDetector
 from overhead_tracker.errors import TrackerError
 from overhead_tracker.filtering import FilterSettings
-from overhead_tracker.measurement import MeasurementSettings, wrap_angle
+from overhead_tracker.measurement import MeasurementSettings
 from overhead_tracker.pipeline import CameraFrame, PipelineSettings, TrackingPipeline
 from overhead_tracker.synthetic import Effects, GroundTruth, Occluder, overhead_view
 import pytest
 from scenes import circle_fleet, record
+from swarm_msgs_py.angles import wrap_angle
 
 FPS = 60.0
 HARSH = Effects(blur_sigma_px=0.8, noise_sigma=3.0, light_gradient=0.4, vignetting=0.4)
@@ -185,6 +187,24 @@ def test_uncalibrated_and_wrong_size_frames_are_reported_not_tracked():
     assert 'not newer than the previous one' in repeated.cameras[0].error
     unknown = pipeline.process([CameraFrame('side', recording.frames[2], 4)])
     assert unknown.cameras[0].error == 'unknown camera "side"'
+
+
+def test_calibrate_all_reports_every_camera_and_uses_the_new_calibrations():
+    arena = make_arena(robots=2)
+    view = overhead_view(1280, 720, arena.size_m)
+    recording = record(arena, view, circle_fleet(2).at, count=2, fps=30.0)
+    pipeline = TrackingPipeline(arena, ['top', 'side'], TagDetector(),
+                                settings=PipelineSettings(calibration_frames=5))
+    assert pipeline.calibrations() == []
+    run(pipeline, recording)
+    ok, report = pipeline.calibrate_all()
+    assert not ok
+    top, side = report.split('; ')
+    assert re.fullmatch(r'top: \d+\.\d{3} mm RMS, \d+\.\d{3} mm max over tags '
+                        r'\[500, 501, 502, 503\]', top)
+    assert side == 'camera side: no frame seen yet'
+    assert [c.camera for c in pipeline.calibrations()] == ['top']
+    assert pipeline.calibrations()[0].reprojection_rms_mm < 0.5
 
 
 def test_frames_without_reference_tags_explain_why_there_is_no_calibration():
