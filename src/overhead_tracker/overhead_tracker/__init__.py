@@ -1,1 +1,43 @@
-"""overhead_tracker: overhead cameras to arena poses and velocities of every robot."""
+"""overhead_tracker: overhead cameras to arena poses and velocities of every robot.
+
+Pure modules (no rclpy, no messages):
+
+- ``arena``: the arena file (reference tags, robot tags);
+- ``detection``: tag detection with edge-fit corners;
+- ``calibration``: the image-to-floor homography and the calibration file;
+- ``measurement``: tag and robot poses with covariance;
+- ``fusion``: one measurement per robot from several cameras;
+- ``filtering``: the per-robot Kalman filters;
+- ``pipeline``: one fusion step, frames in, filtered states out;
+- ``cameras``: camera sources (V4L2, streams, files, folders, synthetic);
+- ``capture``: one capture thread per camera (retries, pacing, drops);
+- ``fusion_window``: when a fusion step runs, and the tracking thread;
+- ``problems``: problems logged once when they start and once when they end;
+- ``settings``: the node's parameter values as the core's settings;
+- ``synthetic``: rendered scenes with ground truth;
+- ``offline``: the ``track`` and ``calibrate`` commands;
+- ``errors``: ``TrackerError`` and its subclasses.
+
+Node module (imports rclpy): ``tracker_node``, the ``tracker`` node.
+"""
+
+from overhead_tracker.arena import Arena, load_arena, parse_arena
+from overhead_tracker.calibration import (CalibrationStore, CameraCalibration,
+                                          estimate_calibration, load_calibrations,
+                                          save_calibrations)
+from overhead_tracker.detection import Detections, TagDetector
+from overhead_tracker.errors import (ArenaError, CalibrationError, CameraError, DetectionError,
+                                     TrackerError)
+from overhead_tracker.filtering import FilterSettings, RobotEstimate
+from overhead_tracker.measurement import MeasurementSettings, RobotMeasurement, TagPose
+from overhead_tracker.pipeline import (CameraFrame, CameraResult, PipelineSettings, StepResult,
+                                       TrackingPipeline)
+
+__all__ = [
+    'Arena', 'ArenaError', 'CalibrationError', 'CalibrationStore', 'CameraCalibration',
+    'CameraError', 'CameraFrame', 'CameraResult', 'DetectionError', 'Detections',
+    'FilterSettings', 'MeasurementSettings', 'PipelineSettings', 'RobotEstimate',
+    'RobotMeasurement', 'StepResult', 'TagDetector', 'TagPose', 'TrackerError',
+    'TrackingPipeline', 'estimate_calibration', 'load_arena', 'load_calibrations',
+    'parse_arena', 'save_calibrations',
+]
