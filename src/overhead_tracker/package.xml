@@ -12,7 +12,6 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>swarm_msgs</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
@@ -23,6 +22,7 @@
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>swarm_testing</test_depend>
   <test_depend>python3-mypy</test_depend>
 

@@ -12,6 +12,7 @@ Pure modules (no rclpy, no messages):
 - ``cameras``: camera sources (V4L2, streams, files, folders, synthetic);
 - ``capture``: one capture thread per camera (retries, pacing, drops);
 - ``fusion_window``: when a fusion step runs, and the tracking thread;
+- ``workers``: the threads' common shape (started last) and ``stop_all`` (one deadline);
 - ``problems``: problems logged once when they start and once when they end;
 - ``settings``: the node's parameter values as the core's settings;
 - ``synthetic``: rendered scenes with ground truth;

@@ -18,6 +18,7 @@ Example (see config/arena_example.yaml)::
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 import math
 import pathlib
@@ -169,6 +170,21 @@ def _robot(entry: dict[str, Any], where: str, defaults: dict[str, Any],
         tag_offset_m=_pair(merged, 'tag_offset_m', where, (0.0, 0.0)))
 
 
+def _tag_entries(document: dict[str, Any], key: str, source: str,
+                 what: str) -> Iterator[tuple[int, dict[str, Any], str]]:
+    """Yield (id, entry, where) per entry of a tag list; ArenaError if one is bad or repeated."""
+    seen: set[int] = set()
+    for index, entry in enumerate(document.get(key) or []):
+        where = f'{source}: {key}[{index}]'
+        if not isinstance(entry, dict):
+            raise ArenaError(f'{where}: expected a mapping')
+        tag_id = _tag_id(entry, where)
+        if tag_id in seen:
+            raise ArenaError(f'{where}: duplicate {what} id {tag_id}')
+        seen.add(tag_id)
+        yield tag_id, entry, where
+
+
 def parse_arena(document: Any, source: str = 'arena') -> Arena:
     """Build an Arena from a parsed YAML document; raise ArenaError naming the problem."""
     if not isinstance(document, dict):
@@ -181,13 +197,8 @@ def parse_arena(document: Any, source: str = 'arena') -> Arena:
         raise ArenaError(f'{source}: arena.size_m must be two positive lengths, got {size}')
     dictionary = str(header.get('dictionary', 'apriltag_36h11'))
     references: dict[int, ReferenceTag] = {}
-    for index, entry in enumerate(document.get('reference_tags') or []):
-        where = f'{source}: reference_tags[{index}]'
-        if not isinstance(entry, dict):
-            raise ArenaError(f'{where}: expected a mapping')
-        tag_id = _tag_id(entry, where)
-        if tag_id in references:
-            raise ArenaError(f'{where}: duplicate reference tag id {tag_id}')
+    for tag_id, entry, where in _tag_entries(document, 'reference_tags', source,
+                                             'reference tag'):
         references[tag_id] = ReferenceTag(
             tag_id=tag_id, x=_number(entry, 'x', where), y=_number(entry, 'y', where),
             theta=_number(entry, 'theta', where, default=0.0),
@@ -198,13 +209,7 @@ def parse_arena(document: Any, source: str = 'arena') -> Arena:
     if not isinstance(defaults, dict):
         raise ArenaError(f'{source}: robot_defaults must be a mapping')
     robots: dict[int, RobotTag] = {}
-    for index, entry in enumerate(document.get('robots') or []):
-        where = f'{source}: robots[{index}]'
-        if not isinstance(entry, dict):
-            raise ArenaError(f'{where}: expected a mapping')
-        tag_id = _tag_id(entry, where)
-        if tag_id in robots:
-            raise ArenaError(f'{where}: duplicate robot id {tag_id}')
+    for tag_id, entry, where in _tag_entries(document, 'robots', source, 'robot'):
         if tag_id in references:
             raise ArenaError(f'{where}: id {tag_id} is also a reference tag')
         robots[tag_id] = _robot(entry, where, defaults, tag_id)

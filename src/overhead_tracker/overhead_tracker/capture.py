@@ -7,15 +7,14 @@ to the fusion window, reporting what happens through ``CaptureEvents``. The thre
 camera: it opens, reads and releases it; other threads only ``request_stop``.
 
 Nothing starts in a constructor: the owner builds every piece of state first and calls
-``start`` last. ``stop_all`` stops threads within one deadline.
+``start`` last (``workers.Worker``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 import threading
-import time
 from typing import Protocol
 
 from overhead_tracker.arena import Arena
@@ -24,6 +23,7 @@ from overhead_tracker.cameras import (Camera, camera_kind, Clock, open_source, R
 from overhead_tracker.errors import CameraError
 from overhead_tracker.pipeline import CameraFrame
 from overhead_tracker.synthetic import Effects, overhead_view
+from overhead_tracker.workers import Worker
 
 # Longest wait of a capture thread for a failed camera's retry before it looks at its stop
 # request again, s.
@@ -120,8 +120,10 @@ class MediaPacer:
         return max(due_ns - self._clock(), 0) / 1e9
 
 
-class CaptureThread:
-    """One camera's capture thread: frames to ``deliver`` until stopped or the source ends.
+class CaptureThread(Worker):
+    """One camera's capture thread (``capture-<camera>``): frames to ``deliver`` until stopped.
+
+    The thread also ends at the end of a finite source that does not loop.
 
     Args:
         camera: The camera, reopened after failures.
@@ -137,7 +139,8 @@ class CaptureThread:
     def __init__(self, camera: RetryingCamera, deliver: Callable[[CameraFrame], bool],
                  dropped: Callable[[], dict[str, int]], events: CaptureEvents, clock: Clock,
                  loop: bool = False) -> None:
-        self.name = camera.name
+        super().__init__(f'capture-{camera.name}')
+        self.camera_name = camera.name
         self._camera = camera
         self._deliver = deliver
         self._dropped = dropped
@@ -145,23 +148,11 @@ class CaptureThread:
         self._loop = loop
         self._pacer = MediaPacer(clock)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name=f'capture-{camera.name}',
-                                        daemon=True)
-
-    def start(self) -> None:
-        """Start the thread (once, after everything it reports to exists)."""
-        self._thread.start()
 
     def request_stop(self) -> None:
-        """Ask the thread to end (thread-safe; returns at once)."""
+        """Ask the thread to end, cancelling a wait of its camera (thread-safe)."""
         self._stop.set()
         self._camera.cancel()
-
-    def join(self, timeout_s: float) -> bool:
-        """Wait up to ``timeout_s`` for the thread to end; return whether it has ended."""
-        if self._thread.ident is not None:
-            self._thread.join(timeout=max(timeout_s, 0.0))
-        return not self._thread.is_alive()
 
     def _run(self) -> None:
         try:
@@ -181,14 +172,14 @@ class CaptureThread:
             frame = camera.read()
         except CameraError as error:
             if not self._stop.is_set():
-                self._events.camera_problem(self.name, str(error))
+                self._events.camera_problem(self.camera_name, str(error))
             return True
         if frame is None:
-            self._events.source_ended(self.name)
+            self._events.source_ended(self.camera_name)
             camera.stop()
             self._pacer.restart()
             return self._loop
-        self._events.camera_problem(self.name, None)
+        self._events.camera_problem(self.camera_name, None)
         if not camera.live:
             due = self._pacer.due(frame.stamp_ns)
             if self._stop.wait(self._pacer.wait_s(due)):
@@ -197,30 +188,3 @@ class CaptureThread:
         if self._deliver(frame):
             self._events.frames_dropped(self._dropped())
         return True
-
-
-class Stoppable(Protocol):
-    """A thread owner that ``stop_all`` can stop."""
-
-    name: str
-
-    def request_stop(self) -> None:
-        """Ask the thread to end; return at once."""
-
-    def join(self, timeout_s: float) -> bool:
-        """Wait up to ``timeout_s``; return whether the thread has ended."""
-
-
-def stop_all(workers: Sequence[Stoppable], timeout_s: float,
-             monotonic: Callable[[], float] = time.monotonic) -> list[str]:
-    """Ask every worker to stop, then join them all within one deadline.
-
-    Returns:
-        The names of the workers still running at the deadline (their daemon threads are left
-        to end on their own or with the process).
-
-    """
-    deadline = monotonic() + timeout_s
-    for worker in workers:
-        worker.request_stop()
-    return [worker.name for worker in workers if not worker.join(deadline - monotonic())]

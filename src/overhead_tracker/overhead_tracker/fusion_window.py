@@ -16,6 +16,7 @@ import threading
 import time
 
 from overhead_tracker.pipeline import CameraFrame
+from overhead_tracker.workers import Worker
 
 # A camera whose last frame arrived longer ago than this is not waited for, s.
 DELIVERING_S = 0.5
@@ -90,8 +91,8 @@ class FusionWindow:
             self._ready.notify_all()
 
 
-class StepThread:
-    """The tracking thread: one ``step`` per fusion window until stopped.
+class StepThread(Worker):
+    """The tracking thread (``tracking``): one ``step`` per fusion window until stopped.
 
     Args:
         window: Where the frames come from.
@@ -102,30 +103,18 @@ class StepThread:
 
     """
 
-    name = 'tracking'
-
     def __init__(self, window: FusionWindow, step: Callable[[list[CameraFrame]], None],
                  window_s: Callable[[], float],
                  on_failure: Callable[[Exception], None]) -> None:
+        super().__init__('tracking')
         self._window = window
         self._step = step
         self._window_s = window_s
         self._on_failure = on_failure
-        self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
-
-    def start(self) -> None:
-        """Start the thread (once, after everything ``step`` uses exists)."""
-        self._thread.start()
 
     def request_stop(self) -> None:
         """Close the window: the thread ends after the step it may be running."""
         self._window.close()
-
-    def join(self, timeout_s: float) -> bool:
-        """Wait up to ``timeout_s`` for the thread to end; return whether it has ended."""
-        if self._thread.ident is not None:
-            self._thread.join(timeout=max(timeout_s, 0.0))
-        return not self._thread.is_alive()
 
     def _run(self) -> None:
         try:

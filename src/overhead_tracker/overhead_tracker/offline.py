@@ -1,5 +1,9 @@
 """Offline commands, without a ROS graph: ``track`` and ``calibrate``.
 
+Both have the command-line shape of the project: ``*_main(argv=None) -> int``, a package
+error printed as ``<prog>: <error>`` with status 1, argparse's usage errors with status 2
+(and ``calibrate``'s error above ``--max-error-mm`` also with 2).
+
 ``calibrate`` estimates a camera's homography from the reference tags, writes the calibration
 file and reports the reprojection error in mm.
 
@@ -44,8 +48,12 @@ def _common_arguments(parser: argparse.ArgumentParser) -> None:
                         help='corner refinement (default: edge)')
 
 
-def _detector(arena: Arena, dictionary: str, refine: str) -> TagDetector:
-    return TagDetector(dictionary or arena.dictionary, refine=refine)
+def _open(args: argparse.Namespace, source: str) -> tuple[Arena, TagDetector, Camera]:
+    """Load the arena and build the detector and the camera (not opened) the arguments name."""
+    cv2.setNumThreads(1)
+    arena = load_arena(args.arena)
+    detector = TagDetector(args.dictionary or arena.dictionary, refine=args.refine)
+    return arena, detector, open_source(args.camera, source, fps=args.fps)
 
 
 def _calibrate_from(camera: Camera, arena: Arena, detector: TagDetector, frames: int,
@@ -78,7 +86,12 @@ def _report(calibration: CameraCalibration) -> str:
 
 
 def _load_intrinsics(path: str) -> tuple[np.ndarray, np.ndarray]:
-    document = yaml.safe_load(pathlib.Path(path).read_text(encoding='utf-8'))
+    try:
+        document = yaml.safe_load(pathlib.Path(path).read_text(encoding='utf-8'))
+    except OSError as error:
+        raise ArenaError(f'cannot read intrinsics file {path}: {error.strerror}') from error
+    except yaml.YAMLError as error:
+        raise ArenaError(f'intrinsics file {path} is not valid YAML: {error}') from error
     try:
         matrix = np.asarray(document['camera_matrix'], dtype=np.float64).reshape(3, 3)
         coefficients = np.asarray(document['dist_coeffs'], dtype=np.float64).ravel()
@@ -101,11 +114,8 @@ def track_main(argv: list[str] | None = None) -> int:
                         help='time unseen after which a robot is lost, s (default 0.5)')
     _common_arguments(parser)
     args = parser.parse_args(argv)
-    cv2.setNumThreads(1)
     try:
-        arena = load_arena(args.arena)
-        detector = _detector(arena, args.dictionary, args.refine)
-        camera = open_source(args.camera, args.video, fps=args.fps)
+        arena, detector, camera = _open(args, args.video)
         if args.calibration:
             calibrations = load_calibrations(args.calibration)
             if args.camera not in calibrations:
@@ -131,7 +141,11 @@ def _track(camera: Camera, pipeline: TrackingPipeline, out: pathlib.Path) -> int
     started = time.perf_counter()
     camera.start()
     try:
-        with out.open('w', newline='', encoding='utf-8') as file:
+        try:
+            file = out.open('w', newline='', encoding='utf-8')
+        except OSError as error:
+            raise TrackerError(f'cannot write {out}: {error.strerror}') from error
+        with file:
             writer = csv.writer(file)
             writer.writerow(CSV_COLUMNS)
             while True:
@@ -184,14 +198,11 @@ def calibrate_main(argv: list[str] | None = None) -> int:
                         help='fail (exit 2) if the RMS error is larger; 0 accepts any')
     _common_arguments(parser)
     args = parser.parse_args(argv)
-    cv2.setNumThreads(1)
     try:
-        arena = load_arena(args.arena)
-        detector = _detector(arena, args.dictionary, args.refine)
-        camera = open_source(args.camera, args.source, fps=args.fps)
+        arena, detector, camera = _open(args, args.source)
         intrinsics = _load_intrinsics(args.intrinsics) if args.intrinsics else None
         calibration = _calibrate_from(camera, arena, detector, args.frames, intrinsics)
-    except (TrackerError, OSError) as error:
+    except TrackerError as error:
         print(f'calibrate: {error}', file=sys.stderr)
         return 1
     print(_report(calibration))
@@ -201,8 +212,8 @@ def calibrate_main(argv: list[str] | None = None) -> int:
         return 2
     try:
         save_calibrations(args.out, [calibration])
-    except (TrackerError, OSError) as error:
-        print(f'calibrate: cannot write {args.out}: {error}', file=sys.stderr)
+    except TrackerError as error:
+        print(f'calibrate: {error}', file=sys.stderr)
         return 1
     print(f'wrote {args.out}')
     return 0

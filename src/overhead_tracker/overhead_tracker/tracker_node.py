@@ -23,7 +23,7 @@ import cv2
 from overhead_tracker.arena import Arena, load_arena
 from overhead_tracker.calibration import CalibrationStore
 from overhead_tracker.cameras import RetryingCamera, SyntheticCamera
-from overhead_tracker.capture import build_camera, CaptureThread, stop_all, Stoppable
+from overhead_tracker.capture import build_camera, CaptureThread
 from overhead_tracker.detection import DICTIONARIES, REFINEMENTS, TagDetector
 from overhead_tracker.errors import ArenaError, TrackerError
 from overhead_tracker.filtering import MOTION_MODELS
@@ -33,6 +33,7 @@ from overhead_tracker.problems import ProblemLatch
 from overhead_tracker.settings import (camera_settings, FILTER_PARAMETERS, filter_settings,
                                        MEASUREMENT_PARAMETERS, measurement_settings,
                                        pipeline_settings, relation_problem)
+from overhead_tracker.workers import stop_all, Stoppable
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -185,10 +186,10 @@ class TrackerNode(Node):
                                      qos.STATE_QOS)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
+        started = sorted(capture.camera_name for capture in captures)
         self.get_logger().info(
-            f'tracking site {self._site} with cameras {sorted(c.name for c in captures)}, '
-            f'{len(arena.robots)} robots and {len(arena.reference_tags)} reference tags, '
-            f'dictionary {dictionary}')
+            f'tracking site {self._site} with cameras {started}, {len(arena.robots)} robots '
+            f'and {len(arena.reference_tags)} reference tags, dictionary {dictionary}')
         # Last: from here on frames arrive and steps run.
         for worker in self._workers:
             worker.start()

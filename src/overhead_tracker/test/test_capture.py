@@ -8,11 +8,11 @@ import time
 from arenas import make_arena
 import numpy as np
 from overhead_tracker.cameras import ImageFolderCamera, RetryingCamera, SyntheticCamera
-from overhead_tracker.capture import (build_camera, CameraSettings, CaptureThread, MediaPacer,
-                                      stop_all)
+from overhead_tracker.capture import build_camera, CameraSettings, CaptureThread, MediaPacer
 from overhead_tracker.errors import CameraError
 from overhead_tracker.pipeline import CameraFrame
 from overhead_tracker.synthetic import Effects, overhead_view
+from overhead_tracker.workers import stop_all
 import pytest
 from swarm_testing.waiting import wait_for
 

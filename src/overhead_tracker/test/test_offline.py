@@ -102,3 +102,13 @@ def test_commands_fail_with_a_message_on_bad_input(tmp_path, recorded, capsys):
     assert track_main(['--video', str(folder), '--arena', str(arena_file), '--out',
                        str(tmp_path / 'p.csv'), '--calibration', str(tmp_path / 'c.yaml')]) == 1
     assert 'cannot read calibration file' in capsys.readouterr().err
+    assert calibrate_main(['--source', str(folder), '--arena', str(arena_file), '--out',
+                           str(tmp_path / 'c.yaml'), '--frames', '2', '--intrinsics',
+                           str(tmp_path / 'no_intrinsics.yaml')]) == 1
+    assert 'cannot read intrinsics file' in capsys.readouterr().err
+    assert calibrate_main(['--source', str(folder), '--arena', str(arena_file), '--out',
+                           str(tmp_path / 'no_dir' / 'c.yaml'), '--frames', '2']) == 1
+    assert 'cannot write calibration file' in capsys.readouterr().err
+    assert track_main(['--video', str(folder), '--arena', str(arena_file), '--out',
+                       str(tmp_path / 'no_dir' / 'p.csv')]) == 1
+    assert 'cannot write' in capsys.readouterr().err
