@@ -17,7 +17,7 @@
         latency_s: 0.0        # exposure to delivery, subtracted from live stamps
     dictionary: ''            # empty: the arena file's
     refine: edge
-    threshold_windows: [5, 15]   # [5] alone: about 35 % faster
+    threshold_windows: [5, 15]   # [5] alone: faster, slightly fewer tags in poor light
     lost_timeout_s: 0.5
     reset_distance_m: 0.15
     motion_model: constant_velocity   # or constant_acceleration (less lag when turning)

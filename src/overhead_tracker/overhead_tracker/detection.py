@@ -229,7 +229,7 @@ class TagDetector:
         min_perimeter_px: Smallest tag perimeter searched, px (small tags are the norm
             overhead: 40 mm at 2 mm/px is 20 px a side).
         threshold_windows: Adaptive threshold window sizes, odd px >= 3 (one pass each: a
-            single window 5 is about 35 % faster and finds a few tags fewer in poor light).
+            single window 5 is faster and finds a few tags fewer in poor light).
 
     """
 

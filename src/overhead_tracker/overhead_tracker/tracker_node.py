@@ -62,7 +62,7 @@ PARAMETERS = (
           'arena file.'),
     Param('refine', 'edge', 'Corner refinement.', choices=REFINEMENTS),
     Param('threshold_windows', [5, 15], 'Adaptive threshold windows of the detector, odd px, '
-          'evenly spaced ([5] alone is about 35 % faster).'),
+          'evenly spaced ([5] alone is faster, finds slightly fewer tags in poor light).'),
     Param('lost_timeout_s', 0.5, 'A robot unseen this long is lost and left out of states, s.',
           low=0.01, high=60.0, live=True),
     Param('reset_distance_m', 0.15, 'A jump this large restarts the track of a robot, m.',
