@@ -1,10 +1,8 @@
 """Camera sources with frame timestamps, and the synthetic camera.
 
-V4L2 devices, video files, image folders and stream URLs (whatever ``cv2.VideoCapture``
-opens).
-
-Pure module. Every source implements the ``Camera`` protocol; ``camera_kind`` picks the kind
-of a source string and ``open_source`` builds its camera (all kinds but the synthetic one):
+Pure module. Every source (whatever ``cv2.VideoCapture`` opens, image folders, the synthetic
+camera) implements the ``Camera`` protocol; ``camera_kind`` picks the kind of a source string
+and ``open_source`` builds its camera (all kinds but the synthetic one):
 
 * ``synthetic``: the synthetic camera (``SyntheticCamera``: renders robots at poses given with
   ``set_robots``);
@@ -15,17 +13,16 @@ of a source string and ``open_source`` builds its camera (all kinds but the synt
 
 Live sources stamp each frame with ``clock()`` (ns) right after it is grabbed, minus the
 camera's known latency (exposure to delivery; measure it once, e.g. by filming a clock on a
-screen). Finite sources
-stamp frame k with its media time, k / fps (``fps`` given, else the file's own rate, else 30),
-from 0; the caller moves that onto its clock. ``read`` returns None at the end of a finite
-source and raises CameraError when a source cannot be opened or stops delivering frames;
-``RetryingCamera`` reopens such a source after a delay.
+screen). Finite sources stamp frame k with its media time, k / fps (``fps`` given, else the
+file's own rate, else 30), from 0; the caller moves that onto its clock. ``read`` returns
+None at the end of a finite source and raises CameraError when a source cannot be opened or
+stops delivering frames; ``RetryingCamera`` reopens such a source after a delay.
 
 No read blocks for long: files and folders do not wait; OpenCV bounds a V4L2 grab (its select
-timeout, 10 s unless ``OPENCV_VIDEOIO_V4L_SELECT_TIMEOUT`` says otherwise) and a stream read
-(FFmpeg's read timeout, 30 s); the synthetic camera's waits (pacing, newer poses) end at
-once on ``cancel``. A camera is read, started and stopped by one thread (its capture
-thread); ``cancel`` is the one method another thread may call.
+timeout, 10 s unless ``OPENCV_VIDEOIO_V4L_SELECT_TIMEOUT`` says otherwise); a stream is opened
+with ``STREAM_OPEN_TIMEOUT_S`` and read with ``STREAM_READ_TIMEOUT_S``; the synthetic camera's
+waits (pacing, newer poses) end at once on ``cancel``. A camera is started, read and stopped
+by one thread (its capture thread); ``cancel`` is the one method another thread may call.
 """
 
 from __future__ import annotations
@@ -47,6 +44,10 @@ from overhead_tracker.synthetic import (Effects, PinholeView, reference_poses, r
                                         SceneRenderer)
 
 Clock = Callable[[], int]
+# Longest wait for a stream URL to open, and for its next frame, s (a silent stream is then a
+# failed camera, reopened after the retry delay).
+STREAM_OPEN_TIMEOUT_S = 10.0
+STREAM_READ_TIMEOUT_S = 5.0
 IMAGE_SUFFIXES = ('.png', '.jpg', '.jpeg', '.bmp', '.tif', '.tiff', '.pgm', '.ppm')
 
 
@@ -97,12 +98,18 @@ class VideoCaptureCamera:
         height: Requested height of a live source, px; 0 for the default.
         clock: Time source of live stamps, ns.
         latency_s: Subtracted from live stamps: exposure to delivery of a frame, s.
+        open_timeout_s: Stream URLs: longest wait for the stream to open, s.
+        read_timeout_s: Stream URLs: longest wait for a frame, s.
 
     """
 
     def __init__(self, name: str, source: str, live: bool, fps: float = 0.0, width: int = 0,
-                 height: int = 0, clock: Clock = time.time_ns, latency_s: float = 0.0) -> None:
+                 height: int = 0, clock: Clock = time.time_ns, latency_s: float = 0.0,
+                 open_timeout_s: float = STREAM_OPEN_TIMEOUT_S,
+                 read_timeout_s: float = STREAM_READ_TIMEOUT_S) -> None:
         self.name = name
+        self._timeouts_ms = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, int(open_timeout_s * 1000),
+                             cv2.CAP_PROP_READ_TIMEOUT_MSEC, int(read_timeout_s * 1000)]
         self.source = source
         self.live = live
         self._fps = fps
@@ -120,8 +127,10 @@ class VideoCaptureCamera:
             capture = cv2.VideoCapture(int(self.source), cv2.CAP_V4L2)
         elif self.source.startswith('/dev/video'):
             capture = cv2.VideoCapture(self.source, cv2.CAP_V4L2)
+        elif self.live:
+            capture = cv2.VideoCapture(self.source, cv2.CAP_ANY, self._timeouts_ms)
         else:
-            if not self.live and not pathlib.Path(self.source).is_file():
+            if not pathlib.Path(self.source).is_file():
                 raise CameraError(f'camera {self.name}: no such video file {self.source}')
             capture = cv2.VideoCapture(self.source)
         if not capture.isOpened():

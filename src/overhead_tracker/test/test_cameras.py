@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import socket
+import threading
+
 from arenas import make_arena
 import cv2
 import numpy as np
@@ -81,6 +84,23 @@ def test_missing_video_file_and_device_fail_with_a_clear_error(tmp_path):
         open_source('top', str(tmp_path / 'absent.mp4')).start()
     with pytest.raises(CameraError, match='cannot open /dev/video99'):
         open_source('top', '/dev/video99').start()
+
+
+def test_a_stream_that_never_answers_fails_to_open_within_its_timeout():
+    server = socket.create_server(('127.0.0.1', 0))          # accepts, never answers
+    accepted: list[socket.socket] = []
+    acceptor = threading.Thread(target=lambda: accepted.append(server.accept()[0]), daemon=True)
+    acceptor.start()
+    url = f'http://127.0.0.1:{server.getsockname()[1]}/stream'
+    camera = VideoCaptureCamera('cam', url, live=True, open_timeout_s=0.5, read_timeout_s=0.5)
+    try:
+        with pytest.raises(CameraError, match=f'cannot open {url}'):
+            camera.start()          # returns (does not hang) once the open timeout is over
+    finally:
+        server.close()
+        for connection in accepted:
+            connection.close()
+    assert accepted, 'OpenCV did not connect to the stream'
 
 
 class FlakyCamera:
