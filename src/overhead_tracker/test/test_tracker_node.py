@@ -269,7 +269,10 @@ def test_a_dead_camera_is_reported_while_the_others_are_served(arena_file, tmp_p
 
 
 class InstantCamera:
-    """A live camera with a frame of the robots ready the moment it is built, at every read."""
+    """A live camera with a frame of the robots ready the moment it is built, at every read.
+
+    It notes, at its first read, what the node it serves (its clock's owner) has built by then.
+    """
 
     live = True
 
@@ -278,11 +281,18 @@ class InstantCamera:
         self.image = image
         self.clock = clock
         self.reads = 0
+        self.built_at_first_read = None
 
     def start(self):
         pass
 
     def read(self):
+        if self.reads == 0:
+            node = self.clock.__self__
+            self.built_at_first_read = (
+                {p.topic_name for p in node.publishers} >= {'/states', '/detections'}
+                and 'tracker/calibrate' in {s.srv_name.lstrip('/') for s in node.services}
+                and 'ground_truth' in {s.topic_name.lstrip('/') for s in node.subscriptions})
         self.reads += 1
         time.sleep(0.002)          # a fast camera (500 fps), not a busy loop holding the GIL
         return CameraFrame(self.name, self.image, self.clock(), self.reads)
@@ -342,6 +352,7 @@ def test_cameras_delivering_from_the_moment_they_are_built_meet_a_fully_built_no
                            f'states of {site}')
                 assert tracker.context.ok()
                 assert cameras[-1].reads > 0
+                assert cameras[-1].built_at_first_read, 'a frame was read from a half-built node'
                 seqs = [msg.seq for msg in states()]
                 assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
     logged = capfd.readouterr().err
