@@ -420,7 +420,9 @@ def test_the_tracker_stops_soon_after_sigint(arena_file, tmp_path, ros_domain, a
         output.wait_for(r'tracking site', 60.0)
         output.wait_for(r'camera dead: no such video file', 30.0)   # the threads run
         process.send_signal(signal.SIGINT)
+        signalled = time.monotonic()
         status = process.wait(timeout=SIGINT_DEADLINE_S)
+        print(f'attempt {attempt}: stopped {time.monotonic() - signalled:.2f} s after SIGINT')
     finally:
         if process.poll() is None:
             process.kill()
