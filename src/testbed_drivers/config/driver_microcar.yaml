@@ -13,7 +13,7 @@
     heading_timeout_s: 0.5
     rate_hz: 20.0
     status_rate_hz: 1.0
-    wheelbase_m: 0.1
+    wheelbase_m: 0.075          # the microcar profile (testbed_drivers/profiles.py)
     max_speed_mps: 0.3
     max_steering_rad: 0.5
     heading_gain: 6.0

@@ -1,14 +1,15 @@
-"""The fleet simulator core: placement, commands, latency, watchdog, walls, noise."""
+"""The fleet simulator core: placement, commands, latency, watchdog, walls, noise, bodies."""
 
 import math
 
 import numpy as np
 import pytest
 
-from swarm_msgs_py.kinematics import BicycleLimits, Pose, UnicycleLimits
+from swarm_msgs_py.kinematics import BicycleLimits, Pose
 
 from testbed_drivers.errors import FleetError
 from testbed_drivers.fleet import Fleet, FleetConfig, random_poses
+from testbed_drivers.profiles import customised, PROFILES
 
 DT = 0.05
 
@@ -51,7 +52,8 @@ def test_unicycle_robot_drives_to_the_commanded_velocity():
 
 
 def test_speed_and_turn_limits_hold():
-    config = FleetConfig(unicycle=UnicycleLimits(max_speed_mps=0.1, max_turn_rate_rps=0.5))
+    config = FleetConfig(profile=customised(PROFILES['ideal'], overrides={
+        'max_speed_mps': 0.1, 'max_turn_rate_rps': 0.5}))
     fleet = Fleet(config, {1: Pose(1.5, 1.0, 0.0)})
     run(fleet, 0.0, 0.5, ([1], np.array([[0.0, 5.0]])))
     robot = fleet.robots[1]
@@ -62,8 +64,10 @@ def test_speed_and_turn_limits_hold():
 
 def test_bicycle_cannot_turn_tighter_than_its_steering_allows():
     car = BicycleLimits(wheelbase_m=0.1, max_speed_mps=0.2, max_steering_rad=0.3)
-    fleet = Fleet(FleetConfig(kinematics='bicycle', bicycle=car, arena_max=(10.0, 10.0)),
-                  {1: Pose(5.0, 5.0, 0.0)})
+    robot = customised(PROFILES['ideal'], 'bicycle', {
+        'wheelbase_m': 0.1, 'max_speed_mps': 0.2, 'max_steering_rad': 0.3})
+    assert robot.limits == BicycleLimits(wheelbase_m=0.1, max_speed_mps=0.2, max_steering_rad=0.3)
+    fleet = Fleet(FleetConfig(profile=robot, arena_max=(10.0, 10.0)), {1: Pose(5.0, 5.0, 0.0)})
     run(fleet, 0.0, 1.0, ([1], np.array([[0.0, -0.2]])))  # still turning: at full lock
     robot = fleet.robots[1]
     assert robot.steering == pytest.approx(-0.3)
@@ -89,11 +93,11 @@ def test_robot_without_fresh_command_brakes_to_a_stop():
 
 
 def test_walls_hold_robots_inside_the_arena():
-    config = FleetConfig(arena_min=(0.0, 0.0), arena_max=(1.0, 1.0), robot_radius_m=0.05)
+    config = FleetConfig(arena_min=(0.0, 0.0), arena_max=(1.0, 1.0))  # ideal: 50 mm radius
     fleet = Fleet(config, {1: Pose(0.9, 0.5, 0.0)})
     run(fleet, 0.0, 2.0, ([1], np.array([[0.3, 0.0]])))
     assert fleet.robots[1].pose.x == pytest.approx(0.95)
-    assert fleet.wall_contacts > 0
+    assert fleet.wall_contacts == 1  # one episode, however many steps it pushes
     assert fleet.measure(DT).vx[0] == pytest.approx(0.0)
 
 
@@ -118,10 +122,11 @@ def test_noise_has_the_configured_spread_and_ground_truth_has_none():
 
 
 @pytest.mark.parametrize('kwargs, match', [
-    ({'kinematics': 'hovercraft'}, 'kinematics must be one of'),
+    ({'position_noise_m': -0.01}, 'position_noise_m'),
     ({'command_latency_s': -0.1}, 'command_latency_s'),
     ({'watchdog_timeout_s': 0.0}, 'watchdog_timeout_s'),
-    ({'arena_max': (0.05, 2.0)}, 'too small')])
+    ({'arena_max': (0.05, 2.0)}, 'too small for a circle 100 mm across'),
+    ({'profile': PROFILES['microcar'], 'arena_max': (0.1, 2.0)}, 'too small for a rectangle')])
 def test_config_rejects_impossible_values(kwargs, match):
     with pytest.raises(FleetError, match=match):
         FleetConfig(**kwargs)

@@ -33,6 +33,7 @@ from swarm_msgs_py.node_kit import declare, Param, run, Values
 
 from testbed_drivers.driver_core import DriverCore, freeze_startup_objects
 from testbed_drivers.errors import DriverConfigError
+from testbed_drivers.profiles import KHEPERA3_LIMITS, MICROCAR_LIMITS
 from testbed_drivers.registry import (create_driver, DriverConfig, LinkEvent, LinkEvents,
                                       OdometryReset)
 
@@ -67,15 +68,21 @@ PARAMETERS = (
     Param('telemetry_timeout_s', 1.0,
           'microcar: a car is connected only while its last telemetry is this fresh, s',
           low=0.05, high=60.0),
-    Param('wheelbase_m', 0.1, 'microcar: wheelbase, m', low=0.01, high=2.0),
-    Param('max_speed_mps', 0.3, 'microcar: top speed, m/s', low=0.01, high=10.0),
-    Param('max_steering_rad', 0.5, 'microcar: steering limit either way, rad',
+    # Kinematic defaults: the microcar and khepera3 profiles (testbed_drivers.profiles).
+    Param('wheelbase_m', MICROCAR_LIMITS.wheelbase_m, 'microcar: wheelbase, m',
+          low=0.01, high=2.0),
+    Param('max_speed_mps', MICROCAR_LIMITS.max_speed_mps, 'microcar: top speed, m/s',
+          low=0.01, high=10.0),
+    Param('max_steering_rad', MICROCAR_LIMITS.max_steering_rad,
+          'microcar: steering limit either way, rad',
           low=0.01, high=1.5),
     Param('hosts', Parameter.Type.STRING_ARRAY,
           'khepera3: Player server host[:port] of each robot, robot_ids order'),
     Param('player_index', 0, 'khepera3: position2d device index', low=0, high=65535),
-    Param('axle_length_m', 0.0888, 'khepera3: axle length, m', low=0.01, high=2.0),
-    Param('max_wheel_speed_mps', 0.3, 'khepera3: wheel speed limit, m/s', low=0.01, high=10.0),
+    Param('axle_length_m', KHEPERA3_LIMITS.axle_length_m, 'khepera3: axle length, m',
+          low=0.01, high=2.0),
+    Param('max_wheel_speed_mps', KHEPERA3_LIMITS.max_wheel_speed_mps,
+          'khepera3: wheel speed limit, m/s', low=0.01, high=10.0),
     Param('reset_odometry_on_connect', True,
           'khepera3: on the first connection to each robot, set its odometry to its '
           'initial_poses entry, or reset it to (0, 0, 0) without initial_poses'),

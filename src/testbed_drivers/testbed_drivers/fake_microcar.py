@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import os
 import selectors
 import signal
@@ -39,6 +39,7 @@ from testbed_drivers.errors import FakeDeviceError, RadioFrameError
 from testbed_drivers.microcar_protocol import (BROADCAST, Drive, encode_frame,
                                                FLAG_WATCHDOG_STOPPED, FrameParser, Gps, Stop,
                                                Telemetry)
+from testbed_drivers.profiles import MICROCAR_LIMITS
 
 
 @dataclass
@@ -64,7 +65,7 @@ class FakeFirmware:
     """The cars behind one radio, without any transport: feed bytes in, take bytes out.
 
     Attributes:
-        limits: Every car's geometry and limits.
+        limits: Every car's geometry and limits (default: the ``microcar`` profile's).
         watchdog_timeout_s: The firmware stops a car with no DRIVE for this long, s.
         cars: The simulated cars by address.
         parser: Frame parser of the host-to-car stream (its stats count CRC errors, ...).
@@ -89,7 +90,7 @@ class FakeFirmware:
         if unknown:
             raise FakeDeviceError(f'silent cars {sorted(unknown)} are not among the cars '
                                   f'{sorted(poses)}')
-        return cls(limits or BicycleLimits(), watchdog_timeout_s,
+        return cls(limits or MICROCAR_LIMITS, watchdog_timeout_s,
                    {address: FakeCar(address, pose) for address, pose in poses.items()},
                    silent=silent)
 
@@ -342,9 +343,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--listen', default='127.0.0.1:0', help='tcp: host:port')
     parser.add_argument('--link', default=None, help='pty: also make this symlink to it')
     parser.add_argument('--poses', default='', help="'x,y,theta;...' per car (m, m, rad)")
-    parser.add_argument('--wheelbase', type=float, default=0.1, help='m')
-    parser.add_argument('--max-speed', type=float, default=0.3, help='m/s')
-    parser.add_argument('--max-steering', type=float, default=0.5, help='rad')
+    parser.add_argument('--wheelbase', type=float, default=MICROCAR_LIMITS.wheelbase_m,
+                        help='m (default: the microcar profile)')
+    parser.add_argument('--max-speed', type=float, default=MICROCAR_LIMITS.max_speed_mps,
+                        help='m/s')
+    parser.add_argument('--max-steering', type=float,
+                        default=MICROCAR_LIMITS.max_steering_rad, help='rad')
     parser.add_argument('--watchdog', type=float, default=0.5, help='firmware watchdog, s')
     parser.add_argument('--telemetry-hz', type=float, default=10.0)
     parser.add_argument('--silent', default='',
@@ -353,8 +357,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         ids = parse_ids(args.robots)
         poses = parse_poses(args.poses, len(ids))
-        limits = BicycleLimits(wheelbase_m=args.wheelbase, max_speed_mps=args.max_speed,
-                               max_steering_rad=args.max_steering)
+        limits = replace(MICROCAR_LIMITS, wheelbase_m=args.wheelbase,
+                         max_speed_mps=args.max_speed, max_steering_rad=args.max_steering)
         server = FakeMicrocarServer(
             FakeFirmware.create(dict(zip(ids, poses)), limits, args.watchdog,
                                 parse_ids(args.silent, '--silent')),

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
+from dataclasses import replace
 import math
 import signal
 import socket
@@ -34,6 +35,7 @@ from swarm_msgs_py.kinematics import (approach, body_to_differential, clamp_whee
 from testbed_drivers import player_protocol as pp
 from testbed_drivers.errors import FakeDeviceError, PlayerProtocolError
 from testbed_drivers.fake_microcar import parse_ids, parse_poses
+from testbed_drivers.profiles import KHEPERA3_LIMITS
 
 
 class _Client:
@@ -78,7 +80,7 @@ class FakePlayerServer:
             raise FakeDeviceError(f'rates must be > 0 Hz, got rate_hz={rate_hz}, '
                                   f'data_hz={data_hz}')
         self.pose = pose
-        self.limits = limits or DifferentialLimits()
+        self.limits = limits or KHEPERA3_LIMITS
         self.index = index
         self.wheels = (0.0, 0.0)
         self.target_wheels = (0.0, 0.0)
@@ -308,16 +310,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--base-port', type=int, default=pp.DEFAULT_PORT,
                         help='first port; robot k listens on base-port + k (0: any free)')
     parser.add_argument('--poses', default='', help="'x,y,theta;...' per robot (m, m, rad)")
-    parser.add_argument('--max-wheel-speed', type=float, default=0.3, help='m/s')
-    parser.add_argument('--axle-length', type=float, default=0.0888, help='m')
+    parser.add_argument('--max-wheel-speed', type=float,
+                        default=KHEPERA3_LIMITS.max_wheel_speed_mps,
+                        help='m/s (default: the khepera3 profile)')
+    parser.add_argument('--axle-length', type=float, default=KHEPERA3_LIMITS.axle_length_m,
+                        help='m')
     parser.add_argument('--data-hz', type=float, default=10.0)
     args = parser.parse_args(argv)
     servers = []
     try:
         ids = parse_ids(args.robots)
         poses = parse_poses(args.poses, len(ids))
-        limits = DifferentialLimits(axle_length_m=args.axle_length,
-                                    max_wheel_speed_mps=args.max_wheel_speed)
+        limits = replace(KHEPERA3_LIMITS, axle_length_m=args.axle_length,
+                         max_wheel_speed_mps=args.max_wheel_speed)
         for k, pose in enumerate(poses):
             port = args.base_port + k if args.base_port else 0
             servers.append(FakePlayerServer(pose, limits, (args.host, port),

@@ -1,15 +1,26 @@
-"""The virtual testbed: a fleet of kinematic robots that obey velocity commands.
+"""The virtual testbed: a fleet of kinematic robots with bodies that obey velocity commands.
 
 Pure module. Positions are arena-frame metres, headings radians, velocities m/s, times
 seconds of the simulation clock (the fleet_sim node passes its node clock).
 
-Each robot is a unicycle (differential drive: forward speed and yaw rate, limited) or a
-bicycle (car: speed and steering angle, servo slew and wheelbase). Commands are delayed by
-``command_latency_s`` before they take effect (a radio), converted with the same functions
-the real drivers use, limited in acceleration, integrated exactly for each step, and kept
-inside the arena walls. A robot with no command fresher than ``watchdog_timeout_s`` brakes
-to a stop. What the fleet reports is what a tracker would measure: positions and headings
-with Gaussian noise, and velocities from the motion over the last step, with noise.
+Every robot of a fleet has one profile (``profiles.RobotProfile``): a unicycle (forward
+speed and yaw rate, limited), a differential drive (wheel speeds and wheel acceleration
+limited, as the Khepera III and the fake Player server) or a bicycle (car: speed and
+steering angle, servo slew and wheelbase, as the micro-car and its fake firmware), and a
+body (``bodies.Footprint``). Commands are delayed by ``command_latency_s`` before they take
+effect (a radio), converted with the same functions the real drivers use, limited in
+acceleration and integrated exactly for each step. A robot with no command fresher than
+``watchdog_timeout_s`` brakes to a stop.
+
+Bodies: after the motion each body is put back inside the arena walls (the shortest move),
+then, with ``separate_bodies`` (default), overlapping bodies are pushed apart along the
+shortest separating direction, half each (a robot is stopped by the one it runs into; the
+push is the simple stand-in for that, and the measured velocities show the stall). Without
+it bodies pass through each other. Either way contacts are counted
+(``bodies.ContactTracker``: episodes between pairs and with the walls, smallest clearances).
+
+What the fleet reports is what a tracker would measure: positions and headings with
+Gaussian noise, and velocities from the motion over the last step, with noise.
 """
 
 from __future__ import annotations
@@ -21,13 +32,17 @@ import math
 
 import numpy as np
 from swarm_msgs_py.angles import wrap_angle
-from swarm_msgs_py.kinematics import (approach, BicycleLimits, clamp, HeadingTracking, Pose,
-                                      step_bicycle, step_unicycle, to_bicycle, to_unicycle,
+from swarm_msgs_py.kinematics import (approach, BicycleLimits, differential_to_body,
+                                      DifferentialLimits, HeadingTracking, Pose, step_bicycle,
+                                      step_unicycle, to_bicycle, to_differential, to_unicycle,
                                       UnicycleLimits)
 
+from testbed_drivers.bodies import (Body, ContactEvents, ContactTracker, inside_walls,
+                                    push_apart)
 from testbed_drivers.errors import FleetError
+from testbed_drivers.profiles import KINEMATICS, PROFILES, RobotProfile
 
-KINEMATICS = ('unicycle', 'bicycle')
+__all__ = ['Fleet', 'FleetConfig', 'KINEMATICS', 'Measurement', 'random_poses', 'SimRobot']
 
 
 @dataclass(frozen=True)
@@ -35,9 +50,7 @@ class FleetConfig:
     """How the simulated fleet moves and is measured.
 
     Attributes:
-        kinematics: ``unicycle`` or ``bicycle``.
-        unicycle: Speed, turn-rate and acceleration limits of unicycle robots.
-        bicycle: Geometry and limits of car robots.
+        profile: Every robot's kinematics, limits and body (``profiles.PROFILES``).
         tracking: Heading gain of the command conversion.
         command_latency_s: Delay between a command's arrival and its effect, s.
         watchdog_timeout_s: A robot with no command this fresh stops, s.
@@ -46,13 +59,12 @@ class FleetConfig:
         velocity_noise_mps: Standard deviation of reported velocities, m/s.
         arena_min: Lower-left arena corner (x, y), m.
         arena_max: Upper-right arena corner (x, y), m.
-        robot_radius_m: Robots stay this far inside the walls, m.
+        separate_bodies: Push overlapping bodies apart (else they pass through each other;
+            contacts are counted either way).
 
     """
 
-    kinematics: str = 'unicycle'
-    unicycle: UnicycleLimits = field(default_factory=UnicycleLimits)
-    bicycle: BicycleLimits = field(default_factory=BicycleLimits)
+    profile: RobotProfile = field(default_factory=lambda: PROFILES['ideal'])
     tracking: HeadingTracking = field(default_factory=HeadingTracking)
     command_latency_s: float = 0.0
     watchdog_timeout_s: float = 0.5
@@ -61,31 +73,37 @@ class FleetConfig:
     velocity_noise_mps: float = 0.0
     arena_min: tuple[float, float] = (0.0, 0.0)
     arena_max: tuple[float, float] = (3.0, 2.0)
-    robot_radius_m: float = 0.05
+    separate_bodies: bool = True
 
     def __post_init__(self) -> None:
-        """Reject unknown kinematics, negative delays or noise, and an empty arena."""
-        if self.kinematics not in KINEMATICS:
-            raise FleetError(f'kinematics must be one of {KINEMATICS}, got {self.kinematics!r}')
+        """Reject negative delays or noise, and an arena a body cannot turn round in."""
         for name in ('command_latency_s', 'position_noise_m', 'heading_noise_rad',
-                     'velocity_noise_mps', 'robot_radius_m'):
+                     'velocity_noise_mps'):
             if not getattr(self, name) >= 0.0:
                 raise FleetError(f'{name} must be >= 0, got {getattr(self, name)}')
         if not self.watchdog_timeout_s > 0.0:
             raise FleetError(f'watchdog_timeout_s must be > 0, got {self.watchdog_timeout_s}')
+        reach = self.profile.footprint.bounding_radius_m
         for axis in (0, 1):
-            if self.arena_max[axis] - self.arena_min[axis] <= 2 * self.robot_radius_m:
-                raise FleetError(f'arena {self.arena_min}..{self.arena_max} is too small')
+            if self.arena_max[axis] - self.arena_min[axis] <= 2 * reach:
+                raise FleetError(f'arena {self.arena_min}..{self.arena_max} is too small for '
+                                 f'a {self.profile.footprint.describe()}')
+
+    @property
+    def kinematics(self) -> str:
+        """Name the robots' kinematics: the profile's."""
+        return self.profile.kinematics
 
 
 @dataclass
 class SimRobot:
-    """One simulated robot: true pose, actual speed and steering / yaw rate, latest command."""
+    """One simulated robot: true pose, actual speed, steering or yaw rate, wheels, command."""
 
     robot_id: int
     pose: Pose
     speed: float = 0.0
     steering: float = 0.0
+    wheels: tuple[float, float] = (0.0, 0.0)
     command: tuple[float, float] | None = None
     command_s: float = -math.inf
 
@@ -126,10 +144,19 @@ def random_poses(ids: Sequence[int], area_min: tuple[float, float],
 
 
 class Fleet:
-    """The simulated robots of one site."""
+    """The simulated robots of one site.
+
+    Attributes:
+        contacts: Contact episodes and smallest clearances so far (``bodies.ContactTracker``).
+
+    """
 
     def __init__(self, config: FleetConfig, poses: dict[int, Pose], seed: int = 0) -> None:
-        """Start every robot at rest at its pose (ids must be unique, poses inside the arena)."""
+        """Start every robot at rest at its pose (ids must be unique).
+
+        Start poses are taken as given, even where bodies overlap or cross a wall: that is
+        counted as a contact at once, and the first step moves the bodies apart and inside.
+        """
         if not poses:
             raise FleetError('a fleet needs at least one robot')
         self.config = config
@@ -138,7 +165,19 @@ class Fleet:
         self._rng = np.random.default_rng(seed)
         self._pending: deque[tuple[float, int, tuple[float, float]]] = deque()
         self._previous = {robot_id: (r.pose.x, r.pose.y) for robot_id, r in self.robots.items()}
-        self.wall_contacts = 0
+        self.contacts = ContactTracker()
+        self.contacts.update(self.bodies(), config.arena_min, config.arena_max)
+
+    @property
+    def wall_contacts(self) -> int:
+        """Return the body-wall contact episodes so far."""
+        return self.contacts.wall_contacts
+
+    def bodies(self) -> dict[int, Body]:
+        """Return every robot's body where it is now, by id."""
+        footprint = self.config.profile.footprint
+        return {robot_id: Body.at_pose(footprint, r.pose.x, r.pose.y, r.pose.theta)
+                for robot_id, r in self.robots.items()}
 
     def command(self, ids: Iterable[int], velocities: np.ndarray, now_s: float) -> list[int]:
         """Queue commands (arena m/s) arriving now; return ids that are not in the fleet."""
@@ -152,42 +191,64 @@ class Fleet:
                                                            float(velocity[1]))))
         return unknown
 
-    def step(self, now_s: float, dt: float) -> None:
-        """Advance the fleet by ``dt`` seconds, ending at simulation time ``now_s``."""
+    def step(self, now_s: float, dt: float) -> ContactEvents:
+        """Advance the fleet by ``dt`` seconds, ending at simulation time ``now_s``.
+
+        Returns:
+            The contact episodes that started in this step.
+
+        """
         config = self.config
         while self._pending and self._pending[0][0] <= now_s:
             _, robot_id, velocity = self._pending.popleft()
             robot = self.robots[robot_id]
             robot.command = velocity
             robot.command_s = now_s
-        low = (config.arena_min[0] + config.robot_radius_m,
-               config.arena_min[1] + config.robot_radius_m)
-        high = (config.arena_max[0] - config.robot_radius_m,
-                config.arena_max[1] - config.robot_radius_m)
         for robot in self.robots.values():
             self._previous[robot.robot_id] = (robot.pose.x, robot.pose.y)
             fresh = (robot.command is not None
                      and now_s - robot.command_s <= config.watchdog_timeout_s)
             vx, vy = robot.command if fresh and robot.command is not None else (0.0, 0.0)
-            if config.kinematics == 'unicycle':
-                limits = config.unicycle
-                target_speed, yaw_rate = to_unicycle(vx, vy, robot.pose.theta, limits,
-                                                     config.tracking)
-                robot.speed = approach(robot.speed, target_speed, limits.max_accel_mps2, dt)
-                robot.steering = yaw_rate
-                pose = step_unicycle(robot.pose, robot.speed, yaw_rate, dt)
-            else:
-                car = config.bicycle
-                target_speed, target_steering = to_bicycle(vx, vy, robot.pose.theta, car,
-                                                           config.tracking)
-                robot.speed = approach(robot.speed, target_speed, car.max_accel_mps2, dt)
-                robot.steering = approach(robot.steering, target_steering,
-                                          car.max_steering_rate_rps, dt)
-                pose = step_bicycle(robot.pose, robot.speed, robot.steering, car.wheelbase_m, dt)
-            x, y = clamp(pose.x, low[0], high[0]), clamp(pose.y, low[1], high[1])
-            if (x, y) != (pose.x, pose.y):
-                self.wall_contacts += 1
-            robot.pose = Pose(x, y, pose.theta)
+            robot.pose = self._move(robot, vx, vy, dt)
+        bodies = {robot_id: inside_walls(body, config.arena_min, config.arena_max)
+                  for robot_id, body in self.bodies().items()}
+        if config.separate_bodies:
+            bodies = push_apart(bodies, config.arena_min, config.arena_max)
+        for robot_id, body in bodies.items():
+            robot = self.robots[robot_id]
+            # A body moves without turning: shift the pose's point by the body's move.
+            before = Body.at_pose(body.footprint, robot.pose.x, robot.pose.y, robot.pose.theta)
+            robot.pose = Pose(robot.pose.x + body.x - before.x, robot.pose.y + body.y - before.y,
+                              robot.pose.theta)
+        return self.contacts.update(bodies, config.arena_min, config.arena_max)
+
+    def _move(self, robot: SimRobot, vx: float, vy: float, dt: float) -> Pose:
+        """Apply command (vx, vy) through the robot's kinematics and limits for ``dt``."""
+        profile, tracking = self.config.profile, self.config.tracking
+        limits = profile.limits
+        if isinstance(limits, UnicycleLimits):
+            target_speed, yaw_rate = to_unicycle(vx, vy, robot.pose.theta, limits, tracking)
+            robot.speed = approach(robot.speed, target_speed, limits.max_accel_mps2, dt)
+            robot.steering = yaw_rate
+            return step_unicycle(robot.pose, robot.speed, yaw_rate, dt)
+        if isinstance(limits, DifferentialLimits):
+            # As the fake Player server: each wheel approaches its target at the wheel
+            # acceleration limit.
+            left, right = to_differential(vx, vy, robot.pose.theta, limits, tracking)
+            rate = limits.max_accel_mps2
+            robot.wheels = (approach(robot.wheels[0], left, rate, dt),
+                            approach(robot.wheels[1], right, rate, dt))
+            robot.speed, robot.steering = differential_to_body(*robot.wheels,
+                                                               limits.axle_length_m)
+            return step_unicycle(robot.pose, robot.speed, robot.steering, dt)
+        if isinstance(limits, BicycleLimits):
+            target_speed, target_steering = to_bicycle(vx, vy, robot.pose.theta, limits,
+                                                       tracking)
+            robot.speed = approach(robot.speed, target_speed, limits.max_accel_mps2, dt)
+            robot.steering = approach(robot.steering, target_steering,
+                                      limits.max_steering_rate_rps, dt)
+            return step_bicycle(robot.pose, robot.speed, robot.steering, limits.wheelbase_m, dt)
+        raise FleetError(f'no motion model for limits {limits!r}')
 
     def measure(self, dt: float, noisy: bool = True) -> Measurement:
         """Return positions, headings and velocities over the last ``dt`` seconds.

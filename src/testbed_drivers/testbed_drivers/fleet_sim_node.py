@@ -5,13 +5,18 @@ Subscribes ``commands`` (CommandArray, COMMAND_QOS), steps the fleet (``fleet.Fl
 simulation time: on ``states`` (default ``publish_topic_mode``: it stands in for the
 tracker, with the configured measurement noise) or on ``ground_truth`` (true poses, no
 noise: the tracker's synthetic camera renders them and the tracker publishes ``states``).
+The robots are of one profile (``robot_profile``, ``profiles.PROFILES``); their body
+contacts go out on ``fleet_sim/contacts`` (DiagnosticArray) at ``contacts_rate_hz``, and
+each contact episode that starts is logged (one line per pair at most every 10 s).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -21,11 +26,13 @@ from swarm_msgs_py import commands as command_arrays
 from swarm_msgs_py import qos
 from swarm_msgs_py import state_matrix
 from swarm_msgs_py.errors import KinematicsError
-from swarm_msgs_py.kinematics import BicycleLimits, HeadingTracking, Pose, UnicycleLimits
+from swarm_msgs_py.kinematics import HeadingTracking, Pose
 from swarm_msgs_py.node_kit import declare, Param, run, Values
 
+from testbed_drivers.bodies import ContactEvents
 from testbed_drivers.errors import FleetError
-from testbed_drivers.fleet import Fleet, FleetConfig, KINEMATICS, random_poses
+from testbed_drivers.fleet import Fleet, FleetConfig, random_poses
+from testbed_drivers.profiles import customised, KINEMATICS, limit_names, PROFILE_NAMES, profile
 
 _MODES = ('states', 'ground_truth')
 _LIVE = ('command_latency_s', 'position_noise_m', 'heading_noise_rad', 'velocity_noise_mps',
@@ -41,18 +48,37 @@ PARAMETERS = (
           'states: publish noisy states (stand-in tracker); ground_truth: true poses on '
           "ground_truth for the tracker's synthetic camera", choices=_MODES),
     Param('seed', 0, 'Random seed (initial poses, noise)', low=0, high=2**31 - 1),
-    Param('kinematics', 'unicycle', 'Robot kinematics', choices=KINEMATICS),
+    Param('robot_profile', 'ideal',
+          "Every robot's kinematics, limits and body (testbed_drivers.profiles)",
+          choices=PROFILE_NAMES),
+    Param('kinematics', '', "Robot kinematics; '': the profile's", choices=('', *KINEMATICS)),
     Param('arena_min', [0.0, 0.0], 'Arena lower-left corner [x, y], m'),
     Param('arena_max', [3.0, 2.0], 'Arena upper-right corner [x, y], m'),
-    Param('robot_radius_m', 0.05, 'Robots stay this far inside the walls, m', low=0.0, high=1.0),
-    Param('max_speed_mps', 0.3, 'Top speed, m/s', low=0.001, high=10.0),
-    Param('max_accel_mps2', 1.0, 'Largest acceleration, m/s^2', low=0.001, high=100.0),
-    Param('max_turn_rate_rps', 3.0, 'unicycle: largest yaw rate, rad/s', low=0.01, high=100.0),
-    Param('wheelbase_m', 0.1, 'bicycle: wheelbase, m', low=0.01, high=2.0),
-    Param('max_steering_rad', 0.5, 'bicycle: steering limit either way, rad',
-          low=0.01, high=1.5),
-    Param('max_steering_rate_rps', 4.0, 'bicycle: steering servo slew rate, rad/s',
-          low=0.01, high=100.0),
+    Param('robot_radius_m', 0.0,
+          "A round body of this radius instead of the profile's footprint, m; 0: the profile's",
+          low=0.0, high=1.0),
+    Param('separate_bodies', True,
+          'Push overlapping bodies apart (false: they pass through; contacts are counted '
+          'either way)'),
+    Param('contacts_rate_hz', 2.0, 'fleet_sim/contacts publications per second, Hz',
+          low=0.1, high=50.0),
+    # Limits: 0 = the profile's value. Each applies to the kinematics that has it.
+    Param('max_speed_mps', 0.0, "unicycle, bicycle: top speed, m/s; 0: the profile's",
+          low=0.0, high=10.0),
+    Param('max_accel_mps2', 0.0,
+          "Largest acceleration (differential: of each wheel), m/s^2; 0: the profile's",
+          low=0.0, high=100.0),
+    Param('max_turn_rate_rps', 0.0, "unicycle: largest yaw rate, rad/s; 0: the profile's",
+          low=0.0, high=100.0),
+    Param('wheelbase_m', 0.0, "bicycle: wheelbase, m; 0: the profile's", low=0.0, high=2.0),
+    Param('max_steering_rad', 0.0,
+          "bicycle: steering limit either way, rad; 0: the profile's", low=0.0, high=1.5),
+    Param('max_steering_rate_rps', 0.0,
+          "bicycle: steering servo slew rate, rad/s; 0: the profile's", low=0.0, high=100.0),
+    Param('axle_length_m', 0.0, "differential: axle length, m; 0: the profile's",
+          low=0.0, high=2.0),
+    Param('max_wheel_speed_mps', 0.0,
+          "differential: wheel speed limit, m/s; 0: the profile's", low=0.0, high=10.0),
     Param('heading_gain', 3.0, 'Yaw rate per rad of heading error, 1/s', low=0.01, high=100.0),
     Param('command_latency_s', 0.0, 'Delay before a command takes effect, s',
           low=0.0, high=5.0, live=True),
@@ -70,7 +96,8 @@ PARAMETERS = (
           'Random start area lower-left [x, y], m; empty: the arena'),
     Param('spawn_max', Parameter.Type.DOUBLE_ARRAY,
           'Random start area upper-right [x, y], m; empty: the arena'),
-    Param('min_separation_m', 0.15, 'Smallest distance between random start poses, m',
+    Param('min_separation_m', 0.15,
+          'Smallest distance between random start poses (at least two body reaches), m',
           low=0.0, high=10.0),
 )
 
@@ -82,19 +109,20 @@ def _corner(values: Values, name: str) -> tuple[float, float]:
     return float(corner[0]), float(corner[1])
 
 
+_LIMIT_PARAMETERS = ('max_speed_mps', 'max_accel_mps2', 'max_turn_rate_rps', 'wheelbase_m',
+                     'max_steering_rad', 'max_steering_rate_rps', 'axle_length_m',
+                     'max_wheel_speed_mps')
+_CONTACT_LOG_PERIOD_S = 10.0
+
+
 def fleet_config(values: Values) -> FleetConfig:
     """Return the fleet's configuration from the declared parameters (FleetError if bad)."""
+    robot = customised(profile(values.robot_profile), values.kinematics,
+                       {name: values[name] for name in _LIMIT_PARAMETERS},
+                       values.robot_radius_m)
     try:
         return FleetConfig(
-            kinematics=values.kinematics,
-            unicycle=UnicycleLimits(max_speed_mps=values.max_speed_mps,
-                                    max_turn_rate_rps=values.max_turn_rate_rps,
-                                    max_accel_mps2=values.max_accel_mps2),
-            bicycle=BicycleLimits(wheelbase_m=values.wheelbase_m,
-                                  max_speed_mps=values.max_speed_mps,
-                                  max_steering_rad=values.max_steering_rad,
-                                  max_accel_mps2=values.max_accel_mps2,
-                                  max_steering_rate_rps=values.max_steering_rate_rps),
+            profile=robot,
             tracking=HeadingTracking(heading_gain=values.heading_gain),
             command_latency_s=values.command_latency_s,
             watchdog_timeout_s=values.watchdog_timeout_s,
@@ -102,9 +130,15 @@ def fleet_config(values: Values) -> FleetConfig:
             heading_noise_rad=values.heading_noise_rad,
             velocity_noise_mps=values.velocity_noise_mps,
             arena_min=_corner(values, 'arena_min'), arena_max=_corner(values, 'arena_max'),
-            robot_radius_m=values.robot_radius_m)
+            separate_bodies=values.separate_bodies)
     except KinematicsError as error:
         raise FleetError(str(error)) from error
+
+
+def ignored_limits(values: Values, config: FleetConfig) -> list[str]:
+    """Return the limit parameters set (non-zero) that the fleet's kinematics does not have."""
+    own = limit_names(config.kinematics)
+    return [name for name in _LIMIT_PARAMETERS if values[name] and name not in own]
 
 
 def initial_poses(values: Values, config: FleetConfig) -> dict[int, Pose]:
@@ -115,12 +149,13 @@ def initial_poses(values: Values, config: FleetConfig) -> dict[int, Pose]:
             raise FleetError(f'initial_poses has {len(flat)} values for {len(robot_ids)} '
                              'robots (3 each)')
         return {robot_id: Pose(*flat[3 * k:3 * k + 3]) for k, robot_id in enumerate(robot_ids)}
-    margin = config.robot_radius_m
+    reach = config.profile.footprint.reach_m
+    margin = reach
     low = (_corner(values, 'spawn_min') if values.spawn_min
            else (config.arena_min[0] + margin, config.arena_min[1] + margin))
     high = (_corner(values, 'spawn_max') if values.spawn_max
             else (config.arena_max[0] - margin, config.arena_max[1] - margin))
-    return random_poses(robot_ids, low, high, values.min_separation_m,
+    return random_poses(robot_ids, low, high, max(values.min_separation_m, 2 * reach),
                         np.random.default_rng(values.seed))
 
 
@@ -151,17 +186,27 @@ class FleetSimNode(Node):
         self._last_ns: int | None = None
         self._seq = 0
         self._reported_unknown: set[int] = set()
+        self._contact_logged: dict[object, tuple[float, int]] = {}
         topic = 'states' if self._mode == 'states' else 'ground_truth'
         self._pub = self.create_publisher(StateMatrix, topic, qos.STATE_QOS)
+        self._contacts_pub = self.create_publisher(DiagnosticArray, 'fleet_sim/contacts', 10)
+        robot = config.profile
+        ignored = ignored_limits(values, config)
+        if ignored:
+            self.get_logger().warning(
+                f'{", ".join(ignored)} set but not used: {robot.kinematics} robots do not have '
+                'them')
 
         # What may call back, now that the state it uses exists.
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.create_subscription(CommandArray, 'commands', self._on_commands, qos.COMMAND_QOS)
         self.create_timer(self._period_s, self._step)
+        self.create_timer(1.0 / values.contacts_rate_hz, self._publish_contacts)
         self.get_logger().info(
-            f'fleet_sim of site {self._site}: {len(robot_ids)} {config.kinematics} robots at '
-            f'{values.rate_hz:g} Hz, publishing {topic}')
+            f'fleet_sim of site {self._site}: {len(robot_ids)} robots of profile {robot.name} '
+            f'({robot.kinematics}, {robot.limits}, {robot.footprint.describe()}) at '
+            f'{values.rate_hz:g} Hz, publishing {topic} and fleet_sim/contacts')
 
     # Parameters -------------------------------------------------------------------------
 
@@ -204,7 +249,7 @@ class FleetSimNode(Node):
         else:
             dt = (now_ns - self._last_ns) * 1e-9
         self._last_ns = now_ns
-        self._fleet.step(now_ns * 1e-9, dt)
+        self._log_contacts(self._fleet.step(now_ns * 1e-9, dt))
         measurement = self._fleet.measure(dt, noisy=self._mode == 'states')
         states = state_matrix.SiteStates.from_columns(
             site=self._site, seq=self._seq, stamp_ns=now_ns, frame_id='arena',
@@ -212,6 +257,45 @@ class FleetSimNode(Node):
             vx=measurement.vx, vy=measurement.vy, theta=measurement.theta)
         self._seq += 1
         self._pub.publish(state_matrix.to_msg(states))
+
+
+    def _log_contacts(self, events: ContactEvents) -> None:
+        """Log each contact that starts; a pair (or a robot at a wall) at most every 10 s."""
+        if not events.pairs and not events.walls:
+            return
+        tracker = self._fleet.contacts
+        now = time.monotonic()
+        started: list[tuple[object, str]] = [
+            ((a, b), f'robots {a} and {b} touch') for a, b in events.pairs]
+        started += [(robot_id, f'robot {robot_id} touches an arena wall')
+                    for robot_id in events.walls]
+        for key, text in started:
+            last, skipped = self._contact_logged.get(key, (-float('inf'), 0))
+            if now - last < _CONTACT_LOG_PERIOD_S:
+                self._contact_logged[key] = (last, skipped + 1)
+                continue
+            more = f'; {skipped} more such contacts not logged' if skipped else ''
+            self.get_logger().warning(
+                f'contact: {text} ({tracker.pair_contacts} pair, {tracker.wall_contacts} wall '
+                f'contacts so far; smallest clearance {tracker.min_clearance_m:.4f} m{more})')
+            self._contact_logged[key] = (now, 0)
+
+    def _publish_contacts(self) -> None:
+        tracker = self._fleet.contacts
+        summary = tracker.summary()
+        robot = self._fleet.config.profile
+        summary.update(robot_profile=robot.name, footprint=robot.footprint.describe(),
+                       separate_bodies=str(self._fleet.config.separate_bodies).lower())
+        touching = len(tracker.touching_pairs), len(tracker.touching_walls)
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.WARN if any(touching) else DiagnosticStatus.OK,
+            name='fleet_sim: body contacts', hardware_id=self._site,
+            message=(f'{touching[0]} pairs in contact, {touching[1]} robots at a wall'
+                     if any(touching) else 'no contact'),
+            values=[KeyValue(key=key, value=value) for key, value in summary.items()])
+        message = DiagnosticArray(status=[status])
+        message.header.stamp = self.get_clock().now().to_msg()
+        self._contacts_pub.publish(message)
 
 
 def main(args: list[str] | None = None) -> None:
