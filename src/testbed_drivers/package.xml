@@ -10,10 +10,12 @@
   <maintainer email="swarmnet@example.com">swarmnet maintainers</maintainer>
   <license>Apache-2.0</license>
 
-  <!-- Nodes: rclpy, rcl_interfaces, std_srvs; messages, swarm_msgs_py (node_kit, kinematics,
-       angles, errors): swarm_msgs. Pure modules: numpy, pyserial. -->
+  <!-- Nodes: rclpy, rcl_interfaces, std_srvs, diagnostic_msgs (fleet_sim/contacts); messages,
+       swarm_msgs_py (node_kit, kinematics, angles, errors): swarm_msgs. Pure modules: numpy,
+       pyserial. -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>swarm_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

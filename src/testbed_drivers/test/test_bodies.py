@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from testbed_drivers.bodies import (Body, Circle, ContactTracker, clearance, inside_walls,
+from testbed_drivers.bodies import (Body, Circle, clearance, ContactTracker, inside_walls,
                                     push_apart, Rectangle, RELEASE_M, separation,
                                     wall_clearance)
 from testbed_drivers.errors import FleetError

@@ -1,4 +1,4 @@
-"""Fleets of profiled robots: bodies, contacts, push-out, and motion within each profile's limits."""
+"""Fleets of profiled robots: bodies, contacts, push-out, motion within the profiles' limits."""
 
 import math
 
@@ -12,7 +12,7 @@ from testbed_drivers.errors import FleetError
 from testbed_drivers.fake_microcar import FakeFirmware
 from testbed_drivers.fake_player import FakePlayerServer
 from testbed_drivers.fleet import Fleet, FleetConfig
-from testbed_drivers.profiles import customised, PROFILES, profile
+from testbed_drivers.profiles import customised, profile, PROFILES
 
 DT = 0.05
 ARENA = {'arena_min': (0.0, 0.0), 'arena_max': (3.0, 3.0)}

@@ -1,9 +1,10 @@
-"""The fleet_sim node on a live graph: states, commands, leader, ground-truth mode."""
+"""The fleet_sim node on a live graph: states, commands, leader, ground-truth mode, contacts."""
 
 from __future__ import annotations
 
 import math
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
@@ -100,6 +101,78 @@ def test_bad_configuration_fails_with_a_clear_error(ros_domain):
         with pytest.raises(ParameterError, match='kinematics is .tank.'):
             FleetSimNode(context=context, parameter_overrides=[
                 Parameter('kinematics', value='tank')])
+        with pytest.raises(ParameterError, match='robot_profile is .roomba.; expected one of '
+                           'ideal, microcar, khepera3'):
+            FleetSimNode(context=context, parameter_overrides=[
+                Parameter('robot_profile', value='roomba')])
+        with pytest.raises(FleetError, match='too small for a rectangle 101.6 x 50.8 mm'):
+            FleetSimNode(context=context, parameter_overrides=[
+                Parameter('robot_profile', value='microcar'),
+                Parameter('arena_max', value=[0.1, 2.0])])
+
+
+def test_profile_and_overrides_make_the_fleet(ros_domain):
+    with ros_context(ros_domain) as context:
+        sim = FleetSimNode(context=context, parameter_overrides=[
+            Parameter('robot_profile', value='microcar'), Parameter('wheelbase_m', value=0.08),
+            Parameter('max_turn_rate_rps', value=10.0)])  # unicycle only: ignored, warned
+        try:
+            robot = sim._fleet.config.profile
+            assert robot.name == 'microcar' and robot.kinematics == 'bicycle'
+            assert robot.limits.wheelbase_m == 0.08 and robot.limits.max_steering_rad == 0.5
+            # Random start poses keep the car bodies apart.
+            bodies = sim._fleet.bodies()
+            assert sim._fleet.contacts.min_clearance_m > 0.0 and len(bodies) == 4
+        finally:
+            sim.destroy_node()
+
+
+def _contacts(message):
+    return {kv.key: kv.value for kv in message.status[0].values}
+
+
+def test_two_robots_driven_into_each_other_report_a_contact(ros_domain):
+    """Two Khepera IIIs commanded head-on: one contact on fleet_sim/contacts, no overlap."""
+    with ros_context(ros_domain) as sim_context, ros_context(ros_domain) as probe_context, \
+            executor_for(sim_context) as sim_executor, \
+            executor_for(probe_context) as probe_executor:
+        sim = FleetSimNode(context=sim_context, namespace='/bump', parameter_overrides=[
+            Parameter('site', value='uc'), Parameter('robot_ids', value=[11, 12]),
+            Parameter('robot_profile', value='khepera3'),
+            Parameter('initial_poses', value=[1.0, 1.0, 0.0, 1.4, 1.0, math.pi]),
+            Parameter('contacts_rate_hz', value=5.0)])
+        probe = rclpy.create_node('probe', context=probe_context, namespace='/bump')
+        reports: list[DiagnosticArray] = []
+        states: list[StateMatrix] = []
+        probe.create_subscription(DiagnosticArray, 'fleet_sim/contacts', reports.append, 10)
+        probe.create_subscription(StateMatrix, 'states', states.append, qos.STATE_QOS)
+        commands = probe.create_publisher(CommandArray, 'commands', qos.COMMAND_QOS)
+
+        def command():
+            commands.publish(CommandArray(site='uc', commands=[
+                RobotCommand(id=11, vx=0.2, vy=0.0), RobotCommand(id=12, vx=-0.2, vy=0.0)]))
+
+        probe.create_timer(0.05, command)
+        sim_executor.add_node(sim)
+        probe_executor.add_node(probe)
+        executors = [sim_executor, probe_executor]
+        try:
+            spin_until(executors, lambda: reports, DISCOVERY_TIMEOUT_S + 5, 'a contacts report')
+            first = _contacts(reports[0])
+            assert first['robot_profile'] == 'khepera3' and first['separate_bodies'] == 'true'
+            spin_until(executors, lambda: _contacts(reports[-1])['pairs_in_contact'] == '11-12',
+                       DISCOVERY_TIMEOUT_S + 10, 'robots 11 and 12 in contact')
+            report = reports[-1]
+            values = _contacts(report)
+            assert values['pair_contacts'] == '1' and values['contacts'] == '1'
+            assert values['wall_contacts'] == '0'
+            assert -1e-6 <= float(values['min_clearance_m']) <= 1e-6  # touching, not through
+            assert report.status[0].level == DiagnosticStatus.WARN
+            assert report.status[0].hardware_id == 'uc'
+            assert states[-1].x[0] < states[-1].x[1] - 0.129  # 130 mm bodies stay apart
+        finally:
+            sim.destroy_node()
+            probe.destroy_node()
 
 
 def test_node_built_while_commands_already_flow_fast(ros_domain):

@@ -32,7 +32,7 @@ from swarm_msgs_py.node_kit import declare, Param, run, Values
 from testbed_drivers.bodies import ContactEvents
 from testbed_drivers.errors import FleetError
 from testbed_drivers.fleet import Fleet, FleetConfig, random_poses
-from testbed_drivers.profiles import customised, KINEMATICS, limit_names, PROFILE_NAMES, profile
+from testbed_drivers.profiles import customised, KINEMATICS, limit_names, profile, PROFILE_NAMES
 
 _MODES = ('states', 'ground_truth')
 _LIVE = ('command_latency_s', 'position_noise_m', 'heading_noise_rad', 'velocity_noise_mps',
@@ -257,7 +257,6 @@ class FleetSimNode(Node):
             vx=measurement.vx, vy=measurement.vy, theta=measurement.theta)
         self._seq += 1
         self._pub.publish(state_matrix.to_msg(states))
-
 
     def _log_contacts(self, events: ContactEvents) -> None:
         """Log each contact that starts; a pair (or a robot at a wall) at most every 10 s."""
