@@ -20,7 +20,8 @@ Node modules (import rclpy): ``driver_node`` (executable ``driver``) and ``fleet
 (executable ``fleet_sim``).
 
 This package imports the registry, the core, the profiles, the bodies, the fleet and the
-errors; the drivers and the fakes are imported when asked for (``create_driver`` imports a driver's module on first use).
+errors; the drivers and the fakes are imported when asked for (``create_driver`` imports a
+driver's module on first use).
 """
 
 from testbed_drivers.bodies import (Body, Circle, clearance, ContactEvents, ContactTracker,
