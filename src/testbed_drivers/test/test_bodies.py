@@ -4,9 +4,9 @@ import math
 
 import pytest
 
-from testbed_drivers.bodies import (Body, Circle, clearance, ContactTracker, inside_walls,
-                                    push_apart, Rectangle, RELEASE_M, separation,
-                                    wall_clearance)
+from testbed_drivers.bodies import (Body, Circle, clearance, inside_walls, push_apart, Rectangle,
+                                    separation, wall_clearance)
+from testbed_drivers.contacts import ContactEvents, ContactLog, ContactTracker, RELEASE_M
 from testbed_drivers.errors import FleetError
 
 ROUND = Circle(0.05)
@@ -160,3 +160,17 @@ def test_wall_contacts_count_episodes_and_the_summary_names_them():
 def test_impossible_footprints_are_rejected(make, match):
     with pytest.raises(FleetError, match=match):
         make()
+
+
+def test_contact_log_holds_back_repeats_of_a_pair_within_its_period():
+    log, tracker = ContactLog(10.0), ContactTracker(pair_contacts=1, min_clearance_m=-0.002)
+    pair = ContactEvents(pairs=((1, 2),))
+    assert log.lines(pair, tracker, 0.0) == [
+        'contact: robots 1 and 2 touch (1 pair, 0 wall contacts so far; smallest clearance '
+        '-0.0020 m)']
+    assert log.lines(pair, tracker, 4.0) == []
+    assert log.lines(ContactEvents(walls=(3,)), tracker, 5.0) == [
+        'contact: robot 3 touches an arena wall (1 pair, 0 wall contacts so far; smallest '
+        'clearance -0.0020 m)']  # another key: not held back
+    assert log.lines(pair, tracker, 9.0) == []
+    assert log.lines(pair, tracker, 10.5)[0].endswith('; 2 more of these not logged)')

@@ -11,7 +11,8 @@ Pure modules (no rclpy, no messages):
 - ``fake_driver``: the in-memory ``fake`` driver;
 - ``profiles``: the kinematic profiles (``ideal``, ``microcar``, ``khepera3``): kinematics,
   limits and body of each robot type, the one table of robot numbers;
-- ``bodies``: footprints, exact clearances, walls, push-out, contact episodes;
+- ``bodies``: footprints, exact clearances, walls, push-out;
+- ``contacts``: contact episodes and smallest clearances (``ContactTracker``), their log lines;
 - ``fleet``: the fleet simulator's core;
 - ``fake_microcar``, ``fake_player``: fake devices behind the real wire protocols (and the
   executables of the same names).
@@ -19,13 +20,13 @@ Pure modules (no rclpy, no messages):
 Node modules (import rclpy): ``driver_node`` (executable ``driver``) and ``fleet_sim_node``
 (executable ``fleet_sim``).
 
-This package imports the registry, the core, the profiles, the bodies, the fleet and the
-errors; the drivers and the fakes are imported when asked for (``create_driver`` imports a
-driver's module on first use).
+This package imports the registry, the core, the profiles, bodies and contacts, the fleet
+and the errors; the drivers and the fakes are imported when asked for (``create_driver``
+imports a driver's module on first use).
 """
 
-from testbed_drivers.bodies import (Body, Circle, clearance, ContactEvents, ContactTracker,
-                                    Footprint, Rectangle)
+from testbed_drivers.bodies import Body, Circle, clearance, Footprint, Rectangle
+from testbed_drivers.contacts import ContactEvents, ContactTracker
 from testbed_drivers.driver_core import DriverCore
 from testbed_drivers.errors import (DriverConfigError, DriverError, FakeDeviceError,
                                     FleetError, PlayerProtocolError, PlayerRequestError,

@@ -17,7 +17,7 @@ then, with ``separate_bodies`` (default), overlapping bodies are pushed apart al
 shortest separating direction, half each (a robot is stopped by the one it runs into; the
 push is the simple stand-in for that, and the measured velocities show the stall). Without
 it bodies pass through each other. Either way contacts are counted
-(``bodies.ContactTracker``: episodes between pairs and with the walls, smallest clearances).
+(``contacts.ContactTracker``: episodes between pairs and with the walls, smallest clearances).
 
 What the fleet reports is what a tracker would measure: positions and headings with
 Gaussian noise, and velocities from the motion over the last step, with noise.
@@ -37,8 +37,8 @@ from swarm_msgs_py.kinematics import (approach, BicycleLimits, differential_to_b
                                       step_unicycle, to_bicycle, to_differential, to_unicycle,
                                       UnicycleLimits)
 
-from testbed_drivers.bodies import (Body, ContactEvents, ContactTracker, inside_walls,
-                                    push_apart)
+from testbed_drivers.bodies import Body, inside_walls, push_apart
+from testbed_drivers.contacts import ContactEvents, ContactTracker
 from testbed_drivers.errors import FleetError
 from testbed_drivers.profiles import KINEMATICS, PROFILES, RobotProfile
 
@@ -147,7 +147,7 @@ class Fleet:
     """The simulated robots of one site.
 
     Attributes:
-        contacts: Contact episodes and smallest clearances so far (``bodies.ContactTracker``).
+        contacts: Contact episodes and smallest clearances so far (``contacts.ContactTracker``).
 
     """
 

@@ -29,7 +29,7 @@ from swarm_msgs_py.errors import KinematicsError
 from swarm_msgs_py.kinematics import HeadingTracking, Pose
 from swarm_msgs_py.node_kit import declare, Param, run, Values
 
-from testbed_drivers.bodies import ContactEvents
+from testbed_drivers.contacts import ContactEvents, ContactLog
 from testbed_drivers.errors import FleetError
 from testbed_drivers.fleet import Fleet, FleetConfig, random_poses
 from testbed_drivers.profiles import customised, KINEMATICS, limit_names, profile, PROFILE_NAMES
@@ -186,7 +186,7 @@ class FleetSimNode(Node):
         self._last_ns: int | None = None
         self._seq = 0
         self._reported_unknown: set[int] = set()
-        self._contact_logged: dict[object, tuple[float, int]] = {}
+        self._contact_log = ContactLog(_CONTACT_LOG_PERIOD_S)
         topic = 'states' if self._mode == 'states' else 'ground_truth'
         self._pub = self.create_publisher(StateMatrix, topic, qos.STATE_QOS)
         self._contacts_pub = self.create_publisher(DiagnosticArray, 'fleet_sim/contacts', 10)
@@ -260,24 +260,9 @@ class FleetSimNode(Node):
 
     def _log_contacts(self, events: ContactEvents) -> None:
         """Log each contact that starts; a pair (or a robot at a wall) at most every 10 s."""
-        if not events.pairs and not events.walls:
-            return
-        tracker = self._fleet.contacts
-        now = time.monotonic()
-        started: list[tuple[object, str]] = [
-            ((a, b), f'robots {a} and {b} touch') for a, b in events.pairs]
-        started += [(robot_id, f'robot {robot_id} touches an arena wall')
-                    for robot_id in events.walls]
-        for key, text in started:
-            last, skipped = self._contact_logged.get(key, (-float('inf'), 0))
-            if now - last < _CONTACT_LOG_PERIOD_S:
-                self._contact_logged[key] = (last, skipped + 1)
-                continue
-            more = f'; {skipped} more such contacts not logged' if skipped else ''
-            self.get_logger().warning(
-                f'contact: {text} ({tracker.pair_contacts} pair, {tracker.wall_contacts} wall '
-                f'contacts so far; smallest clearance {tracker.min_clearance_m:.4f} m{more})')
-            self._contact_logged[key] = (now, 0)
+        if events.pairs or events.walls:
+            for line in self._contact_log.lines(events, self._fleet.contacts, time.monotonic()):
+                self.get_logger().warning(line)
 
     def _publish_contacts(self) -> None:
         tracker = self._fleet.contacts
