@@ -7,6 +7,8 @@ Pure modules (numpy, scipy, yaml, matplotlib; no rclpy, no messages):
 - ``paths``: the leader's paths (circle, figure-eight, waypoints, hold);
 - ``state_book``: the newest states of every site, merged by (site, id) (``StateBook``);
 - ``limits``: command limits: turn rate, speed, arena walls (``Limits``, ``TurnLimiter``);
+- ``safety``: the safety filter's core: barrier certificates between bodies and walls, the
+  speed limit (``filter_velocities``, ``SafetySettings``, ``body_radius``);
 - ``control``: one model step per control period for the followers, the leader's steering,
   the controller's settings (``ControllerConfig``);
 - ``scenario``: offline scenarios (YAML), their start and a run of the model alone;
@@ -16,8 +18,8 @@ Pure modules (numpy, scipy, yaml, matplotlib; no rclpy, no messages):
 - ``simulate``: the ``simulate`` command;
 - ``errors``: ``ControlError``, the base of every error of the package, and its errors.
 
-Node modules (import rclpy): ``controller_node`` (executable ``controller``) and
-``leader_node`` (executable ``leader``). Importing this package never imports rclpy (nor
+Node modules (import rclpy): ``controller_node`` (executable ``controller``),
+``leader_node`` (executable ``leader``) and ``safety_filter_node`` (``safety_filter``). Importing this package never imports rclpy (nor
 matplotlib: ``figures`` and ``simulate`` are imported on demand).
 """
 
@@ -25,21 +27,24 @@ from swarm_control.closed_loop import run_closed_loop
 from swarm_control.control import (Commands, ControllerConfig, follower_commands,
                                    leader_velocity)
 from swarm_control.errors import (ControlError, FigureError, MetricsError, ModelError,
-                                  OutputError, PathError, ScaleError, ScenarioError,
-                                  SettingsError)
+                                  OutputError, PathError, SafetyError, ScaleError,
+                                  ScenarioError, SettingsError)
 from swarm_control.limits import limit_commands, Limits, TurnLimiter
 from swarm_control.metrics import metrics_over_time, swarm_metrics, SwarmMetrics
 from swarm_control.model import MorseParams, SwarmState
 from swarm_control.paths import LeaderPath, make_path
+from swarm_control.safety import (body_radius, filter_velocities, Intervention,
+                                  SafetyResult, SafetySettings)
 from swarm_control.scenario import load_scenario, LoopSettings, Run, Scenario
 from swarm_control.state_book import MergedSwarm, StateBook
 from swarm_control.units import ModelScale
 
 __all__ = [
-    'Commands', 'ControlError', 'ControllerConfig', 'FigureError', 'LeaderPath', 'Limits',
-    'LoopSettings', 'MergedSwarm', 'MetricsError', 'ModelError', 'ModelScale', 'MorseParams',
-    'OutputError', 'PathError', 'Run', 'ScaleError', 'Scenario', 'ScenarioError',
-    'SettingsError', 'StateBook', 'SwarmMetrics', 'SwarmState', 'TurnLimiter',
-    'follower_commands', 'leader_velocity', 'limit_commands', 'load_scenario', 'make_path',
-    'metrics_over_time', 'run_closed_loop', 'swarm_metrics',
+    'Commands', 'ControlError', 'ControllerConfig', 'FigureError', 'Intervention',
+    'LeaderPath', 'Limits', 'LoopSettings', 'MergedSwarm', 'MetricsError', 'ModelError',
+    'ModelScale', 'MorseParams', 'OutputError', 'PathError', 'Run', 'SafetyError',
+    'SafetyResult', 'SafetySettings', 'ScaleError', 'Scenario', 'ScenarioError',
+    'SettingsError', 'StateBook', 'SwarmMetrics', 'SwarmState', 'TurnLimiter', 'body_radius',
+    'filter_velocities', 'follower_commands', 'leader_velocity', 'limit_commands',
+    'load_scenario', 'make_path', 'metrics_over_time', 'run_closed_loop', 'swarm_metrics',
 ]

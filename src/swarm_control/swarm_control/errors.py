@@ -45,3 +45,7 @@ class MetricsError(ControlError, ValueError):
 
 class FigureError(ControlError, ValueError):
     """Trajectories or snapshot times that cannot be drawn."""
+
+
+class SafetyError(ControlError):
+    """Inputs or settings of the safety filter that cannot be used; the message names them."""
