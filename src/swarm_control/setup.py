@@ -29,6 +29,7 @@ setup(
         'console_scripts': [
             'controller = swarm_control.controller_node:main',
             'leader = swarm_control.leader_node:main',
+            'safety_filter = swarm_control.safety_filter_node:main',
             'simulate = swarm_control.simulate:main',
         ],
     },

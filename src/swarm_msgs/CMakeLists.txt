@@ -16,6 +16,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RobotStatus.msg"
   "msg/RobotStatusArray.msg"
   "msg/ControllerStatus.msg"
+  "msg/SafetyStatus.msg"
   DEPENDENCIES std_msgs
 )
 

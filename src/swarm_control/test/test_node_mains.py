@@ -1,4 +1,4 @@
-"""Both nodes' mains: a start-up error is one log line naming it and exit status 1."""
+"""The nodes' mains: a start-up error is one log line naming it and exit status 1."""
 
 import os
 import pathlib
@@ -15,6 +15,8 @@ PACKAGE = pathlib.Path(__file__).resolve().parents[1]
     ('swarm_control.controller_node', ['arena_margin_m:=2.0'], 'leaves no room'),
     ('swarm_control.controller_node', ['rate_hz:=0.5'], 'rate_hz is out of its range'),
     ('swarm_control.leader_node', ['path:=spiral'], 'path is .spiral.; expected one of'),
+    ('swarm_control.safety_filter_node', ['arena_min:=[2.0, 0.0]', 'arena_max:=[1.0, 3.0]'],
+     'must be below arena_max'),
 ])
 def test_a_start_up_error_ends_in_one_log_line_and_status_1(ros_domain, tmp_path, module,
                                                             arguments, message):
