@@ -19,8 +19,9 @@ Pure modules (numpy, scipy, yaml, matplotlib; no rclpy, no messages):
 - ``errors``: ``ControlError``, the base of every error of the package, and its errors.
 
 Node modules (import rclpy): ``controller_node`` (executable ``controller``),
-``leader_node`` (executable ``leader``) and ``safety_filter_node`` (``safety_filter``). Importing this package never imports rclpy (nor
-matplotlib: ``figures`` and ``simulate`` are imported on demand).
+``leader_node`` (executable ``leader``) and ``safety_filter_node`` (``safety_filter``).
+Importing this package never imports rclpy (nor matplotlib: ``figures`` and ``simulate`` are
+imported on demand).
 """
 
 from swarm_control.closed_loop import run_closed_loop

@@ -179,16 +179,16 @@ def test_no_robots_is_no_commands():
 
 
 @pytest.mark.parametrize(('arguments', 'message'), [
-    (dict(ids=[0, 0]), r'ids must be unique; repeated: \[0\]'),
-    (dict(positions=[[0.0, 0.0]]), r'positions must have shape \(2, 2\)'),
-    (dict(radii=[0.05, -0.1]), r'radii must be > 0; ids \[1\]'),
-    (dict(desired=[[0.0, math.nan], [0.0, 0.0]]), r'desired is not finite for ids \[0\]'),
-    (dict(controlled=[1, 0]), 'controlled must be a boolean array'),
-    (dict(ids=[0.5, 1.5]), 'ids must be a 1-D array of integers'),
+    ({'ids': [0, 0]}, r'ids must be unique; repeated: \[0\]'),
+    ({'positions': [[0.0, 0.0]]}, r'positions must have shape \(2, 2\)'),
+    ({'radii': [0.05, -0.1]}, r'radii must be > 0; ids \[1\]'),
+    ({'desired': [[0.0, math.nan], [0.0, 0.0]]}, r'desired is not finite for ids \[0\]'),
+    ({'controlled': [1, 0]}, 'controlled must be a boolean array'),
+    ({'ids': [0.5, 1.5]}, 'ids must be a 1-D array of integers'),
 ])
 def test_bad_inputs_raise_a_control_error_naming_the_problem(arguments, message):
-    inputs = dict(ids=[0, 1], positions=[[1.0, 1.0], [2.0, 2.0]], radii=[0.05, 0.05],
-                  desired=[[0.0, 0.0], [0.0, 0.0]])
+    inputs = {'ids': [0, 1], 'positions': [[1.0, 1.0], [2.0, 2.0]], 'radii': [0.05, 0.05],
+              'desired': [[0.0, 0.0], [0.0, 0.0]]}
     inputs.update(arguments)
     controlled = inputs.pop('controlled', None)
     with pytest.raises(ControlError, match=message):
@@ -197,11 +197,11 @@ def test_bad_inputs_raise_a_control_error_naming_the_problem(arguments, message)
 
 
 @pytest.mark.parametrize(('settings', 'message'), [
-    (dict(margin_m=-0.01), 'margin_m must be finite and >= 0'),
-    (dict(gamma=0.0), 'gamma must be finite and > 0'),
-    (dict(barrier='quadratic'), "barrier 'quadratic' is unknown"),
-    (dict(max_speed_mps=math.inf), 'max_speed_mps must be finite'),
-    (dict(arena_min=(1.0, 0.0), arena_max=(1.0, 3.0)), 'must be below arena_max'),
+    ({'margin_m': -0.01}, 'margin_m must be finite and >= 0'),
+    ({'gamma': 0.0}, 'gamma must be finite and > 0'),
+    ({'barrier': 'quadratic'}, "barrier 'quadratic' is unknown"),
+    ({'max_speed_mps': math.inf}, 'max_speed_mps must be finite'),
+    ({'arena_min': (1.0, 0.0), 'arena_max': (1.0, 3.0)}, 'must be below arena_max'),
 ])
 def test_bad_settings_raise_a_safety_error(settings, message):
     with pytest.raises(SafetyError, match=message):

@@ -194,4 +194,3 @@ def test_an_unknown_robot_type_is_refused_at_start(ros_domain):
         with pytest.raises((ParameterError, rclpy.exceptions.ParameterException)):
             SafetyFilterNode(context=context, namespace='/safety_bad',
                              parameter_overrides=[Parameter('robot_type', value='roomba')])
-
