@@ -10,7 +10,8 @@ import time
 from swarm_bridge.link import LinkConfig, LinkEngine, LinkSnapshot, PeerSpec, Received
 
 FAST = {'heartbeat_period_s': 0.05, 'dead_timeout_s': 0.5, 'connect_timeout_s': 0.5,
-        'handshake_timeout_s': 0.5, 'backoff_initial_s': 0.02, 'backoff_max_s': 0.1}
+        'handshake_timeout_s': 0.5, 'pre_handshake_timeout_s': 0.25, 'backoff_initial_s': 0.02,
+        'backoff_max_s': 0.1}
 
 
 class Collector:

@@ -145,11 +145,12 @@ def _hello(site: str) -> bytes:
 
 
 @pytest.mark.parametrize('garbage, expected', [
-    (struct.pack('!I', 1 << 30), 'exceeds the limit of 1048576'),
-    (b'GET / HTTP/1.1\r\nHost: x\r\n\r\n', 'exceeds the limit'),
+    (struct.pack('!I', 1 << 30), f'exceeds the limit of {protocol.HANDSHAKE_FRAME_BYTES}'),
+    (b'GET / HTTP/1.1\r\nHost: x\r\n\r\n', 'protocol version 47 is not supported'),
     (protocol.PREFIX.pack(2) + bytes([1, 1]), 'protocol version 1 is not supported'),
     (protocol.encode_state(0, 0, 0, cdr.serialize(make_states('ucla'))),
-     'expected HELLO, got StateFrame'),
+     'STATE frame before the handshake (expected HELLO): not decoded'),
+    (protocol.encode_ready(), 'READY frame before the handshake'),
     (_hello('ucla') + protocol.PREFIX.pack(3) + bytes([protocol.PROTOCOL_VERSION, 42, 0]),
      'unknown frame kind 42'),
     (_hello('ucla') + protocol.encode_state(0, 0, 0, cdr.serialize(make_states('ucla'))),
@@ -169,18 +170,20 @@ def test_malformed_frames_disconnect_with_a_clear_reason(certs, caplog, garbage,
         wait_for(lambda: at_server.items, 5, 'the good peer still served')
 
 
-@pytest.mark.parametrize('use_tls, expected', [
-    (False, 'sent no hello within 0.5 s'),
-    (True, 'TLS authentication failed'),
+@pytest.mark.parametrize('use_tls, first_bytes, expected', [
+    (False, b'', 'sent nothing within 0.25 s of connecting'),
+    (True, b'', 'sent nothing within 0.25 s of connecting'),
+    (False, protocol.PREFIX.pack(40), 'sent no hello within 0.5 s'),
+    (True, bytes([22, 3, 1]), 'TLS authentication failed: handshake not finished within 0.5 s'),
 ])
-def test_silent_peer_is_dropped(certs, caplog, use_tls, expected):
+def test_silent_or_stalled_peer_is_dropped(certs, caplog, use_tls, first_bytes, expected):
     caplog.set_level(logging.INFO, logger='swarm_bridge.link')
     with engine('uc', ['ucla'], certs['uc'] if use_tls else None, listen=True) as (server, _):
         with _raw(server.bound_port) as sock:
-            started = time.monotonic()
-            _read_until_closed(sock)
-            assert time.monotonic() - started < 3.0
+            sock.sendall(first_bytes)
+            _read_until_closed(sock)  # A hang shows as the 5 s socket timeout.
         _expect_log(caplog, expected)
+        assert server.failures.counts == {f'connection refused: {expected}': 1}
 
 
 def test_reconnects_after_the_server_restarts(certs):

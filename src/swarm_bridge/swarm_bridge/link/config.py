@@ -56,7 +56,8 @@ class LinkConfig:
     """Everything the engine needs; times in seconds.
 
     ``listen_port`` None: do not listen (pure client); 0: any free port (tests). ``tls`` None
-    disables TLS (plain TCP, only on explicit request).
+    disables TLS (plain TCP, only on explicit request). ``pre_handshake_timeout_s`` and the
+    ``max_pending_*`` bound the connections not yet authenticated (``swarm_bridge.link.lobby``).
     """
 
     site: str
@@ -68,6 +69,9 @@ class LinkConfig:
     dead_timeout_s: float = 1.0
     connect_timeout_s: float = 0.5
     handshake_timeout_s: float = 2.0
+    pre_handshake_timeout_s: float = 0.5
+    max_pending_connections: int = 64
+    max_pending_per_source: int = 8
     backoff_initial_s: float = 0.05
     backoff_max_s: float = 0.5
     send_queue_size: int = 100
@@ -96,5 +100,11 @@ class LinkConfig:
                             f'periods ({self.heartbeat_period_s} s)')
         if self.backoff_max_s < self.backoff_initial_s:
             raise LinkError('backoff_max_s is below backoff_initial_s')
+        if self.pre_handshake_timeout_s > self.handshake_timeout_s:
+            raise LinkError(f'pre_handshake_timeout_s {self.pre_handshake_timeout_s} exceeds '
+                            f'handshake_timeout_s {self.handshake_timeout_s}')
+        if not 1 <= self.max_pending_per_source <= self.max_pending_connections:
+            raise LinkError(f'max_pending_per_source {self.max_pending_per_source} must be '
+                            f'1..max_pending_connections ({self.max_pending_connections})')
         if self.max_frame_bytes < 1024:
             raise LinkError(f'max_frame_bytes {self.max_frame_bytes} is below 1024')

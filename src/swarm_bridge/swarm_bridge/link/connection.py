@@ -16,6 +16,7 @@ import time
 from typing import NoReturn
 
 from swarm_bridge import protocol
+from swarm_bridge.accounting import ClockOffsetEstimator
 from swarm_bridge.errors import AccountingError, LinkClosed, ProtocolError
 from swarm_bridge.link.config import LinkConfig
 from swarm_bridge.link.framing import Channel
@@ -34,7 +35,9 @@ class Connection:
     ``run`` (the establishing thread) reads frames until the link ends; a housekeeping thread
     sends heartbeats, writes what the socket could not take at once and declares the link
     dead when the peer goes silent. Each received matrix goes to ``deliver`` on the reader
-    thread; ``clock_ns`` is the wall clock every frame is stamped with.
+    thread; ``clock_ns`` is the wall clock every frame is stamped with. ``clock`` is this
+    connection's own offset estimate (the peer's ``clock`` while it is the peer's connection):
+    a connection being replaced never sees the newer one's, still empty.
     """
 
     def __init__(self, config: LinkConfig, peer: Peer, channel: Channel, epoch: int,
@@ -54,6 +57,7 @@ class Connection:
         self.echo_id = 0
         self.echo_replies = 0
         self.outstanding: dict[int, int] = {}
+        self.clock = ClockOffsetEstimator()
         self.closed_reason = ''
         self._wake = threading.Event()
         self._closed = threading.Event()
@@ -76,13 +80,16 @@ class Connection:
             self._wake.set()
             housekeeper.join()
 
-    def close(self, reason: str) -> None:
-        """End the link from outside (replaced by a newer connection, engine stopping)."""
+    def close(self, reason: str, linger_s: float = 0.2) -> None:
+        """End the link from outside (replaced by a newer connection, engine stopping).
+
+        The bye gets ``linger_s`` to leave (0: only what the socket takes at once).
+        """
         if not self.closed_reason:
             self.closed_reason = reason
-        with contextlib.suppress(OSError):
+        with contextlib.suppress(OSError):  # TimeoutError included: the path may be dead.
             self.channel.send(protocol.encode_bye(reason))
-            self.channel.flush(time.monotonic() + 0.2)
+            self.channel.flush(time.monotonic() + linger_s)
         self.channel.shutdown()
 
     def flush_states(self) -> None:
@@ -142,12 +149,13 @@ class Connection:
             raise ProtocolError(
                 f'STATE of site {frame.layout.site!r} on the link of {peer.name!r}: a bridge '
                 'sends only its own site')
-        offset_s = peer.clock.offset_s
+        # Finite: READY (hence any STATE) follows the first echoes of this very connection.
+        offset_s = self.clock.offset_s
         delay_s = (recv_ns - frame.send_ns) * 1e-9 + offset_s
         received = Received(
             peer=peer.name, payload=frame.payload, layout=frame.layout, link_seq=frame.link_seq,
             send_ns=frame.send_ns, recv_ns=recv_ns, source_ns=frame.source_ns,
-            delay_s=delay_s, rtt_s=peer.clock.rtt_s, clock_offset_s=offset_s,
+            delay_s=delay_s, rtt_s=self.clock.rtt_s, clock_offset_s=offset_s,
             connected_epoch=self.epoch)
         self.deliver(received)
         # The statistics after the republication, which they would only delay.
@@ -165,8 +173,8 @@ class Connection:
             raise ProtocolError(
                 f'echo {frame.echo_id} came back with t1 {frame.t1_ns}, sent {sent_ns}')
         try:
-            with self.peer.lock:
-                self.peer.clock.add(frame.t1_ns, frame.t2_ns, frame.t3_ns, recv_ns)
+            with self.peer.lock:  # The snapshot reads it.
+                self.clock.add(frame.t1_ns, frame.t2_ns, frame.t3_ns, recv_ns)
         except AccountingError as error:
             raise ProtocolError(f'echo {frame.echo_id}: {error}') from None
         self.echo_replies += 1

@@ -7,14 +7,16 @@ never blocks. Each connection's reader thread reads, decrypts and decodes frames
 ``on_receive`` after each matrix. So a matrix crosses no thread hand-off inside the bridge:
 each hand-off is a wake-up, 0.1-0.3 ms on an idle machine.
 
-The engine listens for peers (server role) and/or dials them (client role), runs the
+The engine listens for peers (server role: accepted connections wait in the lobby,
+``swarm_bridge.link.lobby``, until authenticated) and/or dials them (client role), runs the
 handshake (``swarm_bridge.link.handshake``), then serves each link as a ``Connection``
 (heartbeats that double as clock echoes, a dead link after ``dead_timeout_s`` of silence,
-redials with a capped backoff). See the package README for the protocol.
+redials with a capped backoff). A second connection claiming a site whose link is healthy is
+refused. See the package README for the protocol.
 
 The engine is the bridge's one seam to the network: the node uses only ``start``, ``stop``,
-``submit_serialized``, ``inbound`` with ``on_receive``, ``snapshot``, ``peer_names`` and
-``bound_port``; the per-peer bookkeeping (``swarm_bridge.link.peer``) and the accounting do
+``submit_serialized``, ``skip``, ``inbound`` with ``on_receive``, ``snapshot``, ``peer_names``
+and ``bound_port``; the per-peer bookkeeping (``swarm_bridge.link.peer``) and the accounting do
 not depend on how bytes travel, the TLS/TCP transport is the listening, dialling and
 ``_establish`` below.
 """
@@ -26,7 +28,6 @@ import contextlib
 import logging
 import random
 import socket
-import ssl
 import threading
 import time
 
@@ -36,8 +37,10 @@ from swarm_bridge.certs import client_context, server_context
 from swarm_bridge.errors import LinkClosed, LinkError, ProtocolError
 from swarm_bridge.link.config import LinkConfig
 from swarm_bridge.link.connection import Connection
+from swarm_bridge.link.failures import FailureLog
 from swarm_bridge.link.framing import Channel, tune_socket
-from swarm_bridge.link.handshake import handshake
+from swarm_bridge.link.handshake import Handshake, handshake
+from swarm_bridge.link.lobby import Lobby
 from swarm_bridge.link.peer import LinkSnapshot, Outgoing, Peer, Received
 from swarm_msgs_py import cdr
 from swarm_msgs_py.state_matrix import SiteStates
@@ -50,12 +53,12 @@ class LinkEngine:
 
     ``submit`` and ``snapshot`` may be called from any thread; ``on_receive`` is called on a
     connection's reader thread after each received matrix is put on ``inbound`` (it must
-    not block for long: it delays that link's next frame).
+    not block for long: it delays that link's next frame). ``failures`` counts every refused
+    or failed connection by cause (and logs them, one line per cause per period).
     """
 
-    # Connections still in their TLS handshake or hello at once; more are refused, so that
-    # a flood of idle connections cannot make the bridge start a thread for each.
-    MAX_HANDSHAKING = 16
+    # The listen backlog: the lobby empties it at once, so it only has to hold a burst.
+    LISTEN_BACKLOG = 1024
 
     def __init__(self, config: LinkConfig, on_receive: Callable[[], None],
                  clock_ns: Callable[[], int] = time.time_ns) -> None:
@@ -69,18 +72,23 @@ class LinkEngine:
         self.clock_ns = clock_ns
         self.session_id = random.getrandbits(64)
         self.inbound: DropOldestQueue[Received] = DropOldestQueue(config.receive_queue_size)
+        self.failures = FailureLog(LOGGER)
         self._peers = {
             spec.name: Peer(spec=spec, queue=DropOldestQueue(config.send_queue_size),
                             delays=DelayWindow(config.delay_window))
             for spec in config.peers}
         self._server_tls = server_context(config.tls) if config.tls else None
         self._client_tls = client_context(config.tls) if config.tls else None
+        self._own_hello = protocol.Hello(site=config.site, session_id=self.session_id,
+                                         capabilities=int(protocol.REQUIRED_CAPABILITIES),
+                                         max_frame_bytes=config.max_frame_bytes)
         self._stopping = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._channels: set[Channel] = set()  # Every open connection, handshaking or not.
+        self._channels: set[Channel] = set()  # Dialled handshakes and established links.
         self._threads_lock = threading.Lock()
-        self._handshaking = threading.BoundedSemaphore(self.MAX_HANDSHAKING)
+        self._claims_lock = threading.Lock()  # One connection at a time becomes a peer's.
         self._listener: socket.socket | None = None
+        self._lobby: Lobby | None = None
         self.bound_port: int | None = None
 
     @property
@@ -99,16 +107,18 @@ class LinkEngine:
             try:
                 listener = socket.create_server((config.listen_host, config.listen_port),
                                                 family=_family(config.listen_host),
-                                                reuse_port=False, backlog=16)
+                                                reuse_port=False, backlog=self.LISTEN_BACKLOG)
             except OSError as error:
                 raise LinkError(f'cannot listen on {config.listen_host}:'
                                 f'{config.listen_port}: {error}') from None
             self._listener = listener
             self.bound_port = listener.getsockname()[1]
+            self._lobby = Lobby(listener, config, self._accepted_handshake, self._take_accepted,
+                                self.failures, self.clock_ns)
             LOGGER.info('site %s listening on %s:%d (%s)', config.site, config.listen_host,
                         self.bound_port,
                         'TLS, mutual authentication' if self._server_tls else 'PLAIN TCP')
-            self._spawn('swarm_bridge_accept', self._accept_loop)
+            self._spawn('swarm_bridge_accept', self._lobby.run)
         for peer in self._peers.values():
             if peer.spec.dials:
                 self._spawn(f'swarm_bridge_dial_{peer.name}', self._dial_loop, peer)
@@ -116,9 +126,8 @@ class LinkEngine:
     def stop(self, timeout_s: float = 5.0) -> None:
         """Close every connection and end every thread (bounded by ``timeout_s``)."""
         self._stopping.set()
-        if self._listener is not None:
-            with contextlib.suppress(OSError):
-                self._listener.shutdown(socket.SHUT_RDWR)
+        if self._lobby is not None:
+            self._lobby.stop()
         for peer in self._peers.values():
             connection = peer.connection
             if connection is not None:
@@ -126,7 +135,7 @@ class LinkEngine:
         with self._threads_lock:
             threads = list(self._threads)
             channels = list(self._channels)
-        for channel in channels:  # Those still handshaking end now too.
+        for channel in channels:  # Dialled handshakes end now too.
             channel.shutdown()
         deadline = time.monotonic() + timeout_s
         for thread in threads:
@@ -164,8 +173,23 @@ class LinkEngine:
                 except OSError as error:  # A broken socket: its reader sees it and ends.
                     LOGGER.debug('link %s: write failed: %s', peer.name, error)
 
+    def skip(self, count: int) -> None:
+        """Count ``count`` local matrices the bridge never got as sent and lost.
+
+        Every peer linked before gets a gap of ``count`` in its ``link_seq``, so its receiver
+        counts them lost as it does a matrix dropped from a full queue: the sequence covers
+        every matrix the site published, not only those that reached the link.
+        """
+        if count <= 0:
+            return
+        for peer in self._peers.values():
+            if peer.connects:
+                with peer.lock:
+                    peer.next_seq += count
+
     def snapshot(self) -> list[LinkSnapshot]:
         """Return the counters and estimates of every link, in configuration order."""
+        self.failures.tick()
         snapshots = []
         for peer in self._peers.values():
             with peer.lock:
@@ -177,7 +201,8 @@ class LinkEngine:
                     received=sequence.received, lost=sequence.lost,
                     duplicates=sequence.duplicates, reordered=sequence.reordered,
                     dropped_overflow=peer.queue.dropped + peer.inbound_dropped,
-                    oversize=peer.oversize, connects=peer.connects, delay=delay,
+                    oversize=peer.oversize, connects=peer.connects,
+                    refused_claims=peer.refused_claims, delay=delay,
                     rtt_s=rtt_s, clock_offset_s=offset_s))
         return snapshots
 
@@ -187,25 +212,6 @@ class LinkEngine:
             self._threads = [t for t in self._threads if t.is_alive()]
             self._threads.append(thread)
         thread.start()
-
-    def _accept_loop(self) -> None:
-        listener = self._listener
-        if listener is None:
-            return
-        while not self._stopping.is_set():
-            try:
-                sock, address = listener.accept()
-            except OSError:
-                if self._stopping.is_set():
-                    return
-                self._stopping.wait(0.05)  # EMFILE and the like: let the system breathe.
-                continue
-            if not self._handshaking.acquire(blocking=False):
-                LOGGER.warning('connection from %s:%d refused: %d others still handshaking',
-                               address[0], address[1], self.MAX_HANDSHAKING)
-                sock.close()
-                continue
-            self._spawn(f'swarm_bridge_accepted_{address[1]}', self._serve, sock, None)
 
     def _report_failure(self, peer: Peer, message: str) -> None:
         # A peer that stays away would fill the log: say each distinct failure once.
@@ -227,19 +233,118 @@ class LinkEngine:
                 self._report_failure(
                     peer, f'cannot connect to {host}:{port}: {error or "timed out"}')
             else:
-                self._handshaking.acquire()
-                if self._serve(sock, peer):
-                    backoff = config.backoff_initial_s
-                    started = 0.0
+                with sock:
+                    if self._dial_once(sock, peer):
+                        backoff = config.backoff_initial_s
+                        started = 0.0
             self._stopping.wait(max(0.0, started + backoff - time.monotonic()))
             backoff = min(backoff * 2, config.backoff_max_s)
 
-    def _serve(self, sock: socket.socket, dialled: Peer | None) -> bool:
-        """Secure, handshake and serve one connection; return True if it got established."""
+    def _dial_once(self, sock: socket.socket, dialled: Peer) -> bool:
+        """Secure, handshake and serve one dialled connection; True if it got established."""
+        where = _address(sock)
+        channel = Channel(sock, self.config.max_frame_bytes, self.clock_ns)
+        with self._threads_lock:
+            self._channels.add(channel)
         try:
-            return self._establish(sock, dialled)
+            tune_socket(sock, self.config.dead_timeout_s)
+            hello, peer = handshake(channel, self._own_hello, self._client_tls, dialled,
+                                    self._peers, self.config.handshake_timeout_s, where)
+            connection = self._claim(channel, hello, peer, where)
+        except ProtocolError as error:
+            self._report_failure(dialled, f'protocol error from {where}: {error}')
+            self._say_bye(channel, str(error))
+            self._close(channel)
+            return False
+        except (LinkClosed, OSError) as error:
+            self._report_failure(dialled, f'{where}: {error or type(error).__name__}')
+            self._close(channel)
+            return False
+        self._run(connection, where)
+        return True
+
+    def _accepted_handshake(self, channel: Channel, where: str) -> Handshake:
+        tune_socket(channel.sock, self.config.dead_timeout_s)
+        return Handshake(channel, self._own_hello, self._server_tls, None, self._peers, where)
+
+    def _take_accepted(self, steps: Handshake, hello: protocol.Hello, peer: Peer,
+                       where: str) -> None:
+        """Take the lobby's hand-off: claim the peer's link (or raise), answer, serve it."""
+        connection = self._claim(steps.channel, hello, peer, where)
+        try:
+            steps.reply()
+        except OSError:
+            self._unclaim(connection)
+            raise
+        with self._threads_lock:
+            self._channels.add(steps.channel)
+        self._spawn(f'swarm_bridge_link_{peer.name}', self._serve_accepted, connection, where)
+
+    def _serve_accepted(self, connection: Connection, where: str) -> None:
+        with connection.channel.sock:
+            self._run(connection, where)
+
+    def _claim(self, channel: Channel, hello: protocol.Hello, peer: Peer,
+               where: str) -> Connection:
+        """Make a new connection the peer's, unless its current one is healthy.
+
+        Two live connections claiming one site (a stolen or copied key, or two bridges
+        configured as one site): the older one stays while it has been heard from within
+        ``dead_timeout_s``, the newer is refused (ProtocolError), logged and counted.
+        """
+        config = self.config
+        with self._claims_lock:
+            if self._stopping.is_set():
+                raise LinkClosed('bridge shutting down')
+            current = peer.connection
+            if current is not None:
+                silent_s = time.monotonic() - current.last_rx
+                if silent_s <= config.dead_timeout_s:
+                    with peer.lock:
+                        peer.refused_claims += 1
+                    raise ProtocolError(
+                        f'site {peer.name} already has a healthy link: a second connection '
+                        'claiming it is refused (two endpoints with its key?)')
+                # Silent past the dead timeout: its housekeeper is about to drop it anyway.
+                current.close(f'replaced by a newer connection (silent for {silent_s:.2f} s)',
+                              linger_s=0.0)
+            if peer.remote_session != hello.session_id:
+                with peer.lock:
+                    peer.sequence.restart()
+                peer.remote_session = hello.session_id
+            with peer.lock:
+                peer.connects += 1
+            connection = Connection(config, peer, channel, peer.connects, hello.max_frame_bytes,
+                                    self.clock_ns, self._deliver)
+            with peer.lock:
+                peer.clock = connection.clock
+            peer.connection = connection
+            peer.last_failure = ''
+        LOGGER.info('link %s up (%s, connection %d, %s)', peer.name, where, peer.connects,
+                    'TLS' if config.tls else 'plain TCP')
+        return connection
+
+    def _run(self, connection: Connection, where: str) -> None:
+        """Serve an established connection to its end (this thread), then clean up."""
+        peer, channel = connection.peer, connection.channel
+        try:
+            if self._stopping.is_set():
+                connection.close('bridge shutting down')
+            LOGGER.warning('link %s down: %s', peer.name, connection.run())
+        except ProtocolError as error:
+            self.failures.report(f'link {peer.name} closed: protocol error: {error}'[:300],
+                                 where)
+            self._say_bye(channel, str(error))
+        except OSError as error:
+            LOGGER.warning('link %s down: %s', peer.name, error or type(error).__name__)
         finally:
-            sock.close()
+            self._unclaim(connection)
+            self._close(channel)
+
+    def _unclaim(self, connection: Connection) -> None:
+        with self._claims_lock:
+            if connection.peer.connection is connection:
+                connection.peer.connection = None
 
     def _deliver(self, received: Received) -> None:
         # On a reader thread: hand the matrix to ROS first, count a drop after.
@@ -248,84 +353,24 @@ class LinkEngine:
         if dropped is not None:
             self._peers[dropped.peer].inbound_dropped += 1
 
-    def _establish(self, sock: socket.socket, dialled: Peer | None) -> bool:
-        config = self.config
-        try:
-            address = sock.getpeername()
-            where = f'{address[0]}:{address[1]}'
-        except OSError:
-            where = 'unknown address'
-        label = dialled.name if dialled is not None else where
-        channel = Channel(sock, config.max_frame_bytes, self.clock_ns)
-        with self._threads_lock:
-            self._channels.add(channel)
-        peer: Peer | None = None
-        connection: Connection | None = None
-        handshaking = True
-        graceful = False  # Let a bye reach a rejected peer; drop a dead path at once.
-        try:
-            tune_socket(sock, config.dead_timeout_s)
-            tls = self._client_tls if dialled is not None else self._server_tls
-            own = protocol.Hello(site=config.site, session_id=self.session_id,
-                                 capabilities=int(protocol.REQUIRED_CAPABILITIES),
-                                 max_frame_bytes=config.max_frame_bytes)
-            hello, peer = handshake(channel, own, tls, dialled, self._peers,
-                                    config.handshake_timeout_s, where)
-            label = peer.name
-            if peer.connection is not None:
-                peer.connection.close('replaced by a newer connection')
-            if peer.remote_session != hello.session_id:
-                with peer.lock:
-                    peer.sequence.restart()
-                peer.remote_session = hello.session_id
-            with peer.lock:
-                peer.connects += 1
-                peer.clock.reset()
-            connection = Connection(config, peer, channel, peer.connects, hello.max_frame_bytes,
-                                    self.clock_ns, self._deliver)
-            peer.connection = connection
-            peer.last_failure = ''
-            self._handshaking.release()
-            handshaking = False
-            LOGGER.info('link %s up (%s, connection %d, %s)', peer.name, where, peer.connects,
-                        'TLS' if tls else 'plain TCP')
-            if self._stopping.is_set():
-                connection.close('bridge shutting down')
-            reason = connection.run()
-            LOGGER.warning('link %s down: %s', peer.name, reason)
-        except ProtocolError as error:
-            message = f'protocol error from {where}: {error}; disconnecting'
-            self._reject(channel, label, message, str(error))
-            graceful = True
-        except LinkClosed as error:
-            if connection is None:
-                self._reject(channel, label, str(error), str(error))
-                graceful = True
-            else:
-                LOGGER.warning('link %s down: %s', label, error)
-        except (ConnectionError, OSError) as error:
-            LOGGER.warning('link %s down: %s', label, error or type(error).__name__)
-        finally:
-            if handshaking:
-                self._handshaking.release()
-            if peer is not None and connection is not None and peer.connection is connection:
-                peer.connection = None
-            if graceful:
-                with contextlib.suppress(OSError):
-                    channel.flush(time.monotonic() + 0.2)
-            channel.shutdown()
-            with self._threads_lock:
-                self._channels.discard(channel)
-        return connection is not None
-
-    def _reject(self, channel: Channel, label: str, message: str, reason: str) -> None:
-        peer = self._peers.get(label)
-        if peer is not None and peer.spec.dials:
-            self._report_failure(peer, message)
-        else:
-            LOGGER.warning('link %s rejected: %s', label, message)
-        with contextlib.suppress(OSError, ssl.SSLError):
+    @staticmethod
+    def _say_bye(channel: Channel, reason: str) -> None:
+        with contextlib.suppress(OSError, LinkClosed):
             channel.send(protocol.encode_bye(reason))
+            channel.flush(time.monotonic() + 0.2)  # Let it reach a peer we reject.
+
+    def _close(self, channel: Channel) -> None:
+        channel.shutdown()
+        with self._threads_lock:
+            self._channels.discard(channel)
+
+
+def _address(sock: socket.socket) -> str:
+    try:
+        address = sock.getpeername()
+    except OSError:
+        return 'unknown address'
+    return f'{address[0]}:{address[1]}'
 
 
 def _family(host: str) -> socket.AddressFamily:

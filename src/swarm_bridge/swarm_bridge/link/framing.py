@@ -52,12 +52,15 @@ class Channel:
 
     def __init__(self, sock: socket.socket, max_frame_bytes: int,
                  clock_ns: Callable[[], int]) -> None:
+        """Frame ``sock`` (made blocking: waits are polls, writes never block)."""
+        sock.settimeout(None)
         self.sock = sock
         self.clock_ns = clock_ns
         self.max_frame_bytes = max_frame_bytes
         self.lock = threading.RLock()
         self.pending = bytearray()
-        self._tls: ssl.SSLObject | None = None
+        self._tls: ssl.SSLObject | None = None  # Set once its handshake is done.
+        self._tls_handshake: ssl.SSLObject | None = None
         self._incoming = ssl.MemoryBIO()
         self._outgoing = ssl.MemoryBIO()
         self._frames = bytearray()
@@ -65,36 +68,94 @@ class Channel:
         self._arrived_ns = 0
         self._shut = False
 
-    def secure(self, context: ssl.SSLContext, server_hostname: str | None,
-               deadline: float) -> None:
-        """Run the TLS handshake (blocking, until ``deadline``); raise ssl or OS errors."""
-        tls = context.wrap_bio(self._incoming, self._outgoing,
-                               server_side=server_hostname is None,
-                               server_hostname=server_hostname)
-        while True:
-            try:
-                tls.do_handshake()
-                break
-            except ssl.SSLWantReadError:
-                self._send_blocking(self._outgoing.read(), deadline)
-                self._incoming.write(self._receive_raw(deadline))
-            except ssl.SSLError:
-                # Let the peer see the alert (unknown CA, bad certificate) before we close.
-                with contextlib.suppress(OSError):
-                    self._send_blocking(self._outgoing.read(), time.monotonic() + 0.2)
-                raise
-        self._send_blocking(self._outgoing.read(), deadline)
+    def start_tls(self, context: ssl.SSLContext, server_hostname: str | None) -> bool:
+        """Begin the TLS handshake (a client writes its hello); return True once it is done.
+
+        Then ``continue_tls`` after each ``receive_nowait``; raise ssl errors as they come.
+        """
+        self._tls_handshake = context.wrap_bio(self._incoming, self._outgoing,
+                                               server_side=server_hostname is None,
+                                               server_hostname=server_hostname)
+        return self.continue_tls()
+
+    def continue_tls(self) -> bool:
+        """Take the TLS handshake as far as what has arrived allows; True once it is done."""
+        tls = self._tls_handshake
+        if tls is None:
+            raise LinkClosed('no TLS handshake started')
+        try:
+            tls.do_handshake()
+        except ssl.SSLWantReadError:
+            self._write_tls_output()
+            return False
+        except ssl.SSLError:
+            # Let the peer see the alert (unknown CA, bad certificate) before we close.
+            with contextlib.suppress(OSError):
+                self._write_tls_output()
+            raise
+        self._write_tls_output()
         self._tls = tls
+        return True
+
+    def _write_tls_output(self) -> None:
+        with self.lock:
+            if self._outgoing.pending:
+                self._write(self._outgoing.read())
+
+    def receive_nowait(self) -> bool:
+        """Take what the socket holds now, without waiting; False if nothing.
+
+        For the handshake (``take_handshake_frame`` next). Raise LinkClosed at the end of the
+        stream, OSError if the socket broke.
+        """
+        try:
+            count = self.sock.recv_into(self._read_buffer, 0, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            return False
+        if count == 0:
+            raise LinkClosed('connection closed by the peer')
+        self._arrived_ns = self.clock_ns()
+        chunk = memoryview(self._read_buffer)[:count]
+        if self._tls_handshake is None:
+            self._frames += chunk
+        else:
+            with self.lock:
+                self._incoming.write(chunk)
+        return True
+
+    def take_handshake_frame(self, kinds: frozenset[protocol.FrameKind]) -> protocol.Frame | None:
+        """Return the first frame once it is whole, None until then.
+
+        Its head is checked as soon as it arrives (``protocol.check_handshake_head``): a frame
+        of another kind, or longer than a hello, is refused (ProtocolError) before its body is
+        read, and never decoded.
+        """
+        tls = self._tls
+        if tls is not None and (self._incoming.pending or tls.pending()):
+            with self.lock:
+                self._frames += self._decrypt(tls)
+        frames = self._frames
+        head = protocol.PREFIX.size + protocol.HEAD.size
+        if len(frames) < protocol.PREFIX.size:
+            return None
+        protocol.check_handshake_head(bytes(frames[:head]), kinds)
+        end = protocol.PREFIX.size + protocol.frame_length(
+            bytes(frames[:protocol.PREFIX.size]), protocol.HANDSHAKE_FRAME_BYTES)
+        if len(frames) < end:
+            return None
+        payload = bytes(frames[protocol.PREFIX.size:end])
+        del frames[:end]
+        return protocol.decode(payload)
 
     def peer_certificate(self) -> dict[str, Any] | None:
         """Return the peer's certificate as ``ssl.SSLSocket.getpeercert`` does; None if plain."""
         return self._tls.getpeercert() if self._tls is not None else None
 
-    def read_frame(self, deadline: float | None = None) -> tuple[protocol.Frame, int]:
-        """Read one whole frame and the wall-clock ns its last bytes arrived.
+    def read_frame(self) -> tuple[protocol.Frame, int]:
+        """Read one whole frame and the wall-clock ns its last bytes arrived (after the hellos).
 
-        Raise ProtocolError if the frame is bad, LinkClosed at the end of the stream,
-        TimeoutError past ``deadline`` (None: block until a frame or a ``shutdown``).
+        Block until a frame or a ``shutdown``; raise ProtocolError if the frame is bad,
+        LinkClosed at the end of the stream.
         """
         prefix = protocol.PREFIX.size
         while True:
@@ -107,7 +168,7 @@ class Channel:
                     return protocol.decode(payload), self._arrived_ns
             tls = self._tls
             if tls is None:
-                self._frames += self._receive_raw(deadline)
+                self._frames += self._receive_raw()
                 continue
             with self.lock:
                 # Records already read (several arrived in one chunk); most often none, and
@@ -115,16 +176,14 @@ class Channel:
                 data = (self._decrypt(tls) if self._incoming.pending or tls.pending()
                         else b'')
             if not data:
-                chunk = self._receive_raw(deadline)
+                chunk = self._receive_raw()
                 with self.lock:
                     self._incoming.write(chunk)
                     data = self._decrypt(tls)
             self._frames += data
 
-    def _receive_raw(self, deadline: float | None) -> memoryview:
-        """One blocking socket read (bounded by ``deadline`` when given); stamps its arrival."""
-        if deadline is not None:
-            self.sock.settimeout(remaining(deadline))
+    def _receive_raw(self) -> memoryview:
+        """One blocking socket read; stamps its arrival."""
         count = self.sock.recv_into(self._read_buffer)
         self._arrived_ns = self.clock_ns()
         if count == 0:
@@ -195,12 +254,6 @@ class Channel:
         while self.pending:
             if self.wait_writable(remaining(deadline)):
                 self.write_pending()
-
-    def _send_blocking(self, data: bytes, deadline: float) -> None:
-        if data:
-            with self.lock:
-                self._write(data)
-        self.flush(deadline)
 
     def shutdown(self) -> None:
         """Wake a blocked reader and stop the connection (from any thread)."""

@@ -71,6 +71,7 @@ class LinkSnapshot:
     dropped_overflow: int
     oversize: int
     connects: int
+    refused_claims: int
     delay: DelaySummary
     rtt_s: float
     clock_offset_s: float
@@ -78,7 +79,11 @@ class LinkSnapshot:
 
 @dataclass
 class Peer:
-    """The bookkeeping of one configured peer; ``lock`` guards the counters and estimates."""
+    """The bookkeeping of one configured peer; ``lock`` guards the counters and estimates.
+
+    ``clock`` is the estimate of the current (or last) connection; ``refused_claims`` counts
+    connections refused because another, healthy, already held this peer's site.
+    """
 
     spec: PeerSpec
     queue: DropOldestQueue[Outgoing]
@@ -89,6 +94,7 @@ class Peer:
     next_seq: int = 0
     sent: int = 0
     connects: int = 0
+    refused_claims: int = 0
     inbound_dropped: int = 0
     oversize: int = 0
     remote_session: int | None = None
