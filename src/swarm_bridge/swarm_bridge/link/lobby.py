@@ -11,19 +11,20 @@ the engine takes it. Unauthenticated connections must never crowd out a listed p
   address only ever push out each other, and a listed peer elsewhere always gets in.
 - A connection that sends nothing within ``pre_handshake_timeout_s``, or is not through its
   handshake within ``handshake_timeout_s``, is closed.
-- An idle connection pushed out is parked: kept open, unread, until its pre-handshake timeout
-  (closing it at once would only invite the flood's next connection at once), up to
-  ``PARKED_PER_PLACE`` per place in the lobby.
+- A connection pushed out is parked: kept open, unread, until it would have timed out
+  (closing it at once would only invite the flood's next connection at once, and a TLS
+  handshake each), up to ``PARKED_PER_PLACE`` per place in the lobby.
 - Nothing of a pre-handshake frame is decoded but a hello (``Channel.take_handshake_frame``);
   every failure goes to a ``FailureLog`` (one line per cause per period).
 """
 
 from __future__ import annotations
 
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable
 import contextlib
 from dataclasses import dataclass
+import heapq
 import itertools
 import selectors
 import socket
@@ -68,8 +69,8 @@ class Admission:
         self.sources: Counter[str] = Counter()
 
     def admit(self, key: int, source: str, now: float,
-              idle: Callable[[int], bool]) -> tuple[int, bool] | None:
-        """Take ``key`` in; return the one it replaces (removed) and whether it had spoken.
+              idle: Callable[[int], bool]) -> tuple[int, float, bool] | None:
+        """Take ``key`` in; return the one it replaces (removed): key, arrival, had it spoken.
 
         ``idle(key)`` tells whether a connection not known to be active is still silent
         (the caller may look at its socket and ``activate`` it).
@@ -83,7 +84,8 @@ class Admission:
             victim = self._choose(lambda entry: entry.source in crowded, idle)
         pushed_out = None
         if victim is not None:
-            pushed_out = (victim, self.entries[victim].active)
+            entry = self.entries[victim]
+            pushed_out = (victim, entry.accepted_at, entry.active)
             self.remove(victim)
         self.entries[key] = Entry(source, now)
         self.sources[source] += 1
@@ -167,7 +169,7 @@ class Lobby:
         self._take_link = take_link
         self._clock_ns = clock_ns
         self._waiting: dict[int, _Waiting] = {}
-        self._parked: deque[tuple[float, socket.socket]] = deque()
+        self._parked: list[tuple[float, int, socket.socket]] = []  # A heap, soonest first.
         self._keys = itertools.count()
         self._selector = selectors.DefaultSelector()
         self._wake_read, self._wake_write = socket.socketpair()
@@ -198,8 +200,8 @@ class Lobby:
         finally:
             for waiting_key in list(self._waiting):
                 self._drop(waiting_key)
-            while self._parked:
-                self._parked.popleft()[1].close()
+            for _, _, sock in self._parked:
+                sock.close()
             selector.close()
             self._wake_read.close()
             self._wake_write.close()
@@ -225,7 +227,7 @@ class Lobby:
                 return
             except OSError as error:  # Out of file descriptors or buffers.
                 if self._parked:
-                    self._parked.popleft()[1].close()
+                    heapq.heappop(self._parked)[2].close()
                     continue
                 self.failures.report(f'cannot accept connections: {error.strerror or error}',
                                      'listener')
@@ -244,7 +246,8 @@ class Lobby:
             self.failures.report(f'connection refused: {error}'[:300], where)
             return
         key = next(self._keys)
-        pushed_out = self.admission.admit(key, source, time.monotonic(), self._still_idle)
+        now = time.monotonic()
+        pushed_out = self.admission.admit(key, source, now, self._still_idle)
         if pushed_out is not None:
             self._push_out(*pushed_out)
         self._waiting[key] = _Waiting(steps, where)
@@ -263,26 +266,29 @@ class Lobby:
         self.admission.activate(key)
         return False
 
-    def _push_out(self, key: int, spoken: bool) -> None:
+    def _push_out(self, key: int, accepted_at: float, spoken: bool) -> None:
         waiting = self._waiting.pop(key)
         sock = waiting.steps.channel.sock
         self._selector.unregister(sock)
+        config = self.config
         if spoken:
             self.failures.report('pushed out mid-handshake by newer connections from its '
-                                 'address', waiting.where)
-            waiting.steps.channel.shutdown()
-            sock.close()
-            return
-        self.failures.report('pushed out unheard by newer connections from its address '
-                             '(kept open, unread, until its pre-handshake timeout)',
-                             waiting.where)
-        if len(self._parked) >= PARKED_PER_PLACE * self.config.max_pending_connections:
-            self._parked.popleft()[1].close()
-        self._parked.append(
-            (time.monotonic() + self.config.pre_handshake_timeout_s, sock))
+                                 'address (parked: kept open, unread, until its handshake '
+                                 'timeout)', waiting.where)
+            until = accepted_at + config.handshake_timeout_s
+        else:
+            self.failures.report('pushed out unheard by newer connections from its address '
+                                 '(parked: kept open, unread, until its pre-handshake '
+                                 'timeout)', waiting.where)
+            until = accepted_at + config.pre_handshake_timeout_s
+        if len(self._parked) >= PARKED_PER_PLACE * config.max_pending_connections:
+            heapq.heappop(self._parked)[2].close()
+        heapq.heappush(self._parked, (until, key, sock))
 
     def _serve(self, key: int, events: int) -> None:
-        waiting = self._waiting[key]
+        waiting = self._waiting.get(key)
+        if waiting is None:
+            return  # Pushed out by a newcomer accepted in this same round.
         steps = waiting.steps
         try:
             if events & selectors.EVENT_WRITE:
@@ -314,7 +320,7 @@ class Lobby:
     def _expire(self, now: float) -> None:
         config = self.config
         while self._parked and self._parked[0][0] <= now:
-            self._parked.popleft()[1].close()
+            heapq.heappop(self._parked)[2].close()
         if self._listening_again is not None and now >= self._listening_again:
             self._listening_again = None
             self._selector.register(self._listener, selectors.EVENT_READ, 'listener')
