@@ -56,7 +56,7 @@ class FakePeer:
         self._reader.start()
 
     def clock_ns(self) -> int:
-        """The peer's clock: local wall clock plus ``offset_ns``."""
+        """Return the peer's clock: local wall clock plus ``offset_ns``."""
         return time.time_ns() + self.offset_ns
 
     def _read_frame(self) -> protocol.Frame:

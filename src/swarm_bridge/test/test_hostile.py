@@ -186,8 +186,8 @@ def test_a_listed_peer_reconnects_within_a_second_during_a_flood(certs):
     assert snap(server, 'ucla').connects == 3
 
 
-def test_a_second_endpoint_with_the_sites_key_is_refused_and_counted(certs, caplog,
-                                                                    thread_failures):
+def test_a_second_endpoint_with_the_sites_key_is_refused_and_counted(
+        certs, caplog, thread_failures):
     caplog.set_level(logging.INFO, logger='swarm_bridge.link')
     with legit_link(certs) as link, engine(
             'ucla', [f'uc@127.0.0.1:{link.server.bound_port}'], certs['ucla']) as (impostor, _):
@@ -196,7 +196,7 @@ def test_a_second_endpoint_with_the_sites_key_is_refused_and_counted(certs, capl
         during = rate_hz(link.at_server)
         refused = snap(link.server, 'ucla').refused_claims
         assert not connected(impostor, 'uc')
-    print(f'\nsecond endpoint with ucla\'s key: legit link {during:.1f} matrices/s, '
+    print(f"\nsecond endpoint with ucla's key: legit link {during:.1f} matrices/s, "
           f'{refused} claims refused')
     assert during > MIN_RATE_HZ
     stats = snap(link.server, 'ucla')
