@@ -19,6 +19,7 @@ the intake thread, so that no callback ever sees a half-built node.
 from __future__ import annotations
 
 from collections.abc import Callable
+import contextlib
 import logging
 import math
 import os
@@ -30,6 +31,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.timer import Timer
+from swarm_bridge import protocol
 from swarm_bridge.certs import TlsFiles
 from swarm_bridge.errors import BridgeError, CertificateError, HostTuningError, LinkError
 from swarm_bridge.host_tuning import CpuLatencyRequest, DEVICE, FifoScheduling
@@ -66,6 +68,13 @@ PARAMETERS = (
           low=0.05, high=60.0),
     Param('handshake_timeout_s', 2.0, 'TLS handshake and hello must finish within, s',
           low=0.1, high=60.0),
+    Param('pre_handshake_timeout_s', 0.5, 'an accepted connection that sends nothing for this '
+          'long is closed, s (at most handshake_timeout_s)', low=0.05, high=60.0),
+    Param('max_pending_connections', 64, 'accepted connections not yet authenticated, at '
+          'most; a newcomer pushes one out (from the address holding the most)',
+          low=1, high=4096),
+    Param('max_pending_per_source', 8, 'of those, at most this many from one address; a '
+          "newcomer pushes out one of its own address's", low=1, high=4096),
     Param('backoff_initial_s', 0.05, 'first wait between failed dials, s', low=0.0, high=60.0),
     Param('backoff_max_s', 0.5, 'longest wait between dials (doubling from initial), s',
           low=0.0, high=300.0),
@@ -86,6 +95,11 @@ PARAMETERS = (
           low=0, high=99),
 )
 LINK_LOGGER = 'swarm_bridge.link'
+# A local seq jumping further ahead than this is a restarted counter, not that many lost
+# (at 50 Hz, over half an hour of matrices).
+MAX_LOCAL_GAP = 100_000
+CSV_FLUSH_PERIOD_S = 0.1
+_UINT64_MAX = 2**64 - 1
 _Held = TypeVar('_Held', CpuLatencyRequest, FifoScheduling)
 
 
@@ -147,6 +161,8 @@ class BridgeNode(Node):
         self._republish_lock = threading.Lock()
         self._rejected_local = 0
         self._missed_local = 0
+        self._unpublishable = 0
+        self._csv_errors = 0
         self._last_local_seq: int | None = None
         # With send_rate_hz > 0: the newest local matrix, from the intake thread to the timer.
         self._latest: tuple[bytes, cdr.Layout, int] | None = None
@@ -176,7 +192,7 @@ class BridgeNode(Node):
         # Timers and parameter changes run only under the executor, once this returns.
         self._set_send_rate(values.send_rate_hz)
         self.create_timer(values.stats_period_s, self._publish_stats)
-        self.create_timer(1.0, self._flush_logs)
+        self.create_timer(CSV_FLUSH_PERIOD_S, self._flush_logs)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         try:
             self._engine.start()
@@ -219,6 +235,9 @@ class BridgeNode(Node):
             dead_timeout_s=values.dead_timeout_s,
             connect_timeout_s=values.connect_timeout_s,
             handshake_timeout_s=values.handshake_timeout_s,
+            pre_handshake_timeout_s=values.pre_handshake_timeout_s,
+            max_pending_connections=values.max_pending_connections,
+            max_pending_per_source=values.max_pending_per_source,
             backoff_initial_s=values.backoff_initial_s, backoff_max_s=values.backoff_max_s,
             send_queue_size=values.send_queue_size,
             receive_queue_size=values.receive_queue_size,
@@ -281,26 +300,43 @@ class BridgeNode(Node):
         # publish-to-publish delay; a middleware that gives none falls back to now.
         source_ns = info.get('source_timestamp') or time.time_ns()
         try:
-            layout = cdr.check(data)
+            layout = protocol.check_matrix(data)
             check_site(layout.site, self.site)
         except MalformedStateMatrix as error:
             self._rejected_local += 1
             self.get_logger().error(f'local states not sent: {error} '
                                     f'({self._rejected_local} rejected so far)',
                                     throttle_duration_sec=5.0)
+            with contextlib.suppress(MalformedStateMatrix):
+                found = cdr.layout(data)
+                if found.site == self.site:  # This site's, refused: the peers count it lost.
+                    self._follow_local_seq(found.seq)
+                    self._engine.skip(1)
             return
-        last, self._last_local_seq = self._last_local_seq, layout.seq
-        if last is not None and layout.seq > last + 1:
-            # Lost before the bridge saw them (DDS history overflow, a slow bridge): say so.
-            self._missed_local += layout.seq - last - 1
-            self.get_logger().warning(
-                f'local states seq {last + 1}..{layout.seq - 1} never reached the bridge '
-                f'({self._missed_local} so far)', throttle_duration_sec=5.0)
+        self._follow_local_seq(layout.seq)
         if self._send_timer is None:
             self._engine.submit_serialized(data, layout, source_ns)
         else:
             with self._latest_lock:
                 self._latest = (data, layout, source_ns)
+
+    def _follow_local_seq(self, seq: int) -> None:
+        """Count the local matrices the bridge never got, before ``seq``, as lost."""
+        last, self._last_local_seq = self._last_local_seq, seq
+        if last is not None and last + 1 < seq <= last + 1 + MAX_LOCAL_GAP:
+            # Lost before the bridge saw them (DDS history overflow, a slow or paused
+            # bridge): say so, and let the peers count them lost too.
+            missed = seq - last - 1
+            self._missed_local += missed
+            self._engine.skip(missed)
+            self.get_logger().warning(
+                f'local states seq {last + 1}..{seq - 1} never reached the bridge '
+                f'({self._missed_local} so far; counted lost by the peers)',
+                throttle_duration_sec=5.0)
+        elif last is not None and seq > last + 1:
+            self.get_logger().warning(
+                f'local states seq jumped from {last} to {seq}: taken as a restarted '
+                'counter, not as lost matrices', throttle_duration_sec=5.0)
 
     def _send_latest(self) -> None:
         with self._latest_lock:
@@ -329,8 +365,26 @@ class BridgeNode(Node):
     def _republish(self, item: Received) -> None:
         offset_ns = round(item.clock_offset_s * 1e9)
         # Move the measurement stamp into the local clock: peer stamp minus offset.
-        self._remote_pub.publish(cdr.restamp(item.payload, item.layout.stamp_ns - offset_ns))
+        try:
+            restamped = cdr.restamp(item.payload, item.layout.stamp_ns - offset_ns)
+        except MalformedStateMatrix as error:  # A peer clock decades off: no ROS stamp.
+            self._unpublishable += 1
+            self.get_logger().error(
+                f'matrix {item.link_seq} of {item.peer} not republished: {error} (clock offset '
+                f'{item.clock_offset_s:.3f} s; {self._unpublishable} so far)',
+                throttle_duration_sec=5.0)
+            return
+        self._remote_pub.publish(restamped)
         publish_ns = time.time_ns()
+        try:
+            self._write_row(item, offset_ns, publish_ns)
+        except OSError as error:  # Disk full, say: the link carries on.
+            self._csv_errors += 1
+            self.get_logger().error(
+                f'CSV log of {item.peer}: {error} ({self._csv_errors} rows lost so far)',
+                throttle_duration_sec=5.0)
+
+    def _write_row(self, item: Received, offset_ns: int, publish_ns: int) -> None:
         self._logs[item.peer].write(DelayRecord(
             seq=item.link_seq, send_ns=item.send_ns, recv_ns=item.recv_ns,
             stamp_ns=item.layout.stamp_ns, delay_s=item.delay_s,
@@ -360,10 +414,12 @@ class BridgeNode(Node):
             msg.site = self.site
             msg.peer = snap.peer
             msg.connected = snap.connected
-            msg.sent, msg.received = snap.sent, snap.received
-            msg.lost, msg.duplicates, msg.reordered = snap.lost, snap.duplicates, snap.reordered
-            msg.dropped_overflow = snap.dropped_overflow
-            msg.connects = snap.connects
+            # Saturated: a peer's link_seq jumps could push a total past uint64.
+            msg.sent, msg.received = _u64(snap.sent), _u64(snap.received)
+            msg.lost, msg.duplicates = _u64(snap.lost), _u64(snap.duplicates)
+            msg.reordered = _u64(snap.reordered)
+            msg.dropped_overflow = _u64(snap.dropped_overflow)
+            msg.connects = min(snap.connects, 2**32 - 1)
             msg.delay_last, msg.delay_mean = snap.delay.last, snap.delay.mean
             msg.delay_p50, msg.delay_p95 = snap.delay.p50, snap.delay.p95
             msg.delay_max = snap.delay.maximum
@@ -382,6 +438,10 @@ class BridgeNode(Node):
         self._republish_received()  # What arrived while the engine stopped.
         self._release()
         super().destroy_node()
+
+
+def _u64(value: int) -> int:
+    return min(value, _UINT64_MAX)
 
 
 def main(args: list[str] | None = None) -> None:

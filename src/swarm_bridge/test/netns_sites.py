@@ -93,7 +93,7 @@ class NetnsSites:
                 raise RuntimeError(f'{name} exited with {process.returncode}:\n{log[-3000:]}')
 
     def records(self, site: str, peer: str) -> list[DelayRecord]:
-        """Rows of ``site``'s CSV log of the link from ``peer`` (flushed once a second)."""
+        """Rows of ``site``'s CSV log of the link from ``peer`` (flushed every 0.1 s)."""
         path = self.log_dirs[site] / link_log_name(site, peer)
         return read_link_log(path) if path.exists() else []
 

@@ -9,83 +9,23 @@ import os
 import socket
 import threading
 import time
-from types import SimpleNamespace
 
+from bridge_helpers import bridge_pair, bridge_parameters, lone_server
 from link_helpers import connected, engine, snap
 import pytest
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from states import make_states
 from swarm_bridge import bridge_node, host_tuning
 from swarm_bridge.bridge_node import BridgeNode
 from swarm_bridge.errors import BridgeError, HostTuningError
-from swarm_msgs.msg import LinkStats, StateMatrix
+from swarm_msgs.msg import StateMatrix
 from swarm_msgs_py.errors import ParameterError
 from swarm_msgs_py.link_log import read_link_log
-from swarm_msgs_py.qos import STATE_QOS, STATUS_QOS
+from swarm_msgs_py.qos import STATE_QOS
 from swarm_msgs_py.state_matrix import to_msg
 from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until
 from swarm_testing.waiting import wait_for
-
-
-def bridge_parameters(site: str, role: str, peers: list[str], files, log_dir,
-                      port: int = 0) -> list[Parameter]:
-    return [Parameter('site', value=site), Parameter('role', value=role),
-            Parameter('listen_host', value='127.0.0.1'), Parameter('listen_port', value=port),
-            Parameter('peers', value=peers), Parameter('tls.ca', value=files.ca),
-            Parameter('tls.cert', value=files.cert), Parameter('tls.key', value=files.key),
-            Parameter('log_dir', value=str(log_dir)),
-            Parameter('stats_period_s', value=0.2)]
-
-
-@contextlib.contextmanager
-def lone_server(domain: int, certs, tmp_path, *extra: Parameter) -> Iterator[BridgeNode]:
-    """Yield bridge uc alone (server, on ``domain``) with ``extra`` parameters; destroy it."""
-    with ros_context(domain) as context:
-        node = BridgeNode(context=context, parameter_overrides=bridge_parameters(
-            'uc', 'server', ['ucla'], certs['uc'], tmp_path) + list(extra))
-        try:
-            yield node
-        finally:
-            node.destroy_node()
-
-
-@contextlib.contextmanager
-def bridge_pair(certs, tmp_path, ctx_a, ctx_b,
-                client_extra: tuple[Parameter, ...] = ()) -> Iterator[SimpleNamespace]:
-    """Bridge uc (server, domain b) and ucla (client, domain a), a source and a sink node."""
-    pair = SimpleNamespace(remote=[], stats=[], client_stats=[], server_alive=True)
-    pair.server = BridgeNode(context=ctx_b, parameter_overrides=bridge_parameters(
-        'uc', 'server', ['ucla'], certs['uc'], tmp_path / 'uc'))
-    pair.client = BridgeNode(context=ctx_a, parameter_overrides=bridge_parameters(
-        'ucla', 'client', [f'uc@127.0.0.1:{pair.server.engine.bound_port}'], certs['ucla'],
-        tmp_path / 'ucla') + list(client_extra))
-    pair.source = Node('source', context=ctx_a)
-    pair.sink = Node('sink', context=ctx_b)
-    pair.publisher = pair.source.create_publisher(StateMatrix, 'states', STATE_QOS)
-    pair.sink.create_subscription(StateMatrix, 'remote/states', pair.remote.append, STATE_QOS)
-    pair.sink.create_subscription(LinkStats, 'bridge/link_stats', pair.stats.append,
-                                  STATUS_QOS)
-    pair.source.create_subscription(LinkStats, 'bridge/link_stats', pair.client_stats.append,
-                                    STATUS_QOS)
-    pair.executors = []
-    for context, nodes in ((ctx_a, (pair.client, pair.source)),
-                           (ctx_b, (pair.server, pair.sink))):
-        executor = SingleThreadedExecutor(context=context)
-        for node in nodes:
-            executor.add_node(node)
-        pair.executors.append(executor)
-    try:
-        yield pair
-    finally:
-        for executor in pair.executors:
-            executor.shutdown()
-        pair.client.destroy_node()
-        if pair.server_alive:
-            pair.server.destroy_node()
-        pair.source.destroy_node()
-        pair.sink.destroy_node()
 
 
 def test_states_cross_the_bridge_with_stats_and_log(certs, tmp_path, ros_domains):
@@ -96,22 +36,26 @@ def test_states_cross_the_bridge_with_stats_and_log(certs, tmp_path, ros_domains
         remote, stats, client_stats, executors = (pair.remote, pair.stats, pair.client_stats,
                                                   pair.executors)
         sent: dict[int, StateMatrix] = {}
+        refused: list[int] = []
 
         def publish() -> None:
             seq = len(sent)
             msg = to_msg(make_states('ucla', seq, stamp_ns=time.time_ns()))
-            if seq == 3:
+            if len(remote) >= 3 and not refused:  # Once linked: the receiver sees its gap.
                 msg.x[0] = math.nan  # Malformed: must be refused, not forwarded.
+                refused.append(seq)
             sent[seq] = msg
             publisher.publish(msg)
 
-        spin_until(executors, lambda: len(remote) >= 10, DISCOVERY_TIMEOUT_S + 10,
-                   'ten remote states', every=publish)
-        spin_until(executors, lambda: any(s.received >= 10 for s in stats), 5,
-                   'link stats counting them')
+        spin_until(executors, lambda: len(remote) >= 10 and refused
+                   and remote[-1].seq > refused[0], DISCOVERY_TIMEOUT_S + 10,
+                   'ten remote states, some after the refused one', every=publish)
+        # The refused matrix never reached the link: the receiver counts it lost (issue 17).
+        spin_until(executors, lambda: stats and stats[-1].received >= 10
+                   and stats[-1].lost == 1, 5, 'link stats counting them')
         for msg in remote:
             original = sent[msg.seq]
-            assert msg.site == 'ucla' and msg.seq != 3
+            assert msg.site == 'ucla' and msg.seq != refused[0]
             assert list(msg.x) == list(original.x)
             stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
             original_stamp = (original.header.stamp.sec * 10**9
@@ -122,7 +66,7 @@ def test_states_cross_the_bridge_with_stats_and_log(certs, tmp_path, ros_domains
         last = stats[-1]
         assert (last.site, last.peer, last.connected, last.connects) == (
             'uc', 'ucla', True, 1)
-        assert last.lost == 0 and last.duplicates == 0 and last.reordered == 0
+        assert last.lost == 1 and last.duplicates == 0 and last.reordered == 0
         assert -0.005 < last.delay_p50 < 0.5 and 0 < last.rtt < 0.5
 
         result = client.set_parameters([Parameter('send_rate_hz', value=25.0)])
@@ -140,7 +84,7 @@ def test_states_cross_the_bridge_with_stats_and_log(certs, tmp_path, ros_domains
     records = read_link_log(tmp_path / 'uc' / 'link_uc_from_ucla.csv')
     assert len(records) >= len(remote)
     seqs = [record.seq for record in records]
-    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    assert [b - a for a, b in zip(seqs, seqs[1:]) if b - a != 1] == [2]  # The refused one.
     assert all(record.connected_epoch == 1 for record in records)
     assert all(-0.005 < record.delay_s <= record.publish_delay_s < 0.5 for record in records)
     assert (tmp_path / 'ucla' / 'link_ucla_from_uc.csv').exists()

@@ -90,3 +90,20 @@ def test_a_cut_drops_the_link_at_once_and_restore_brings_it_back(certs):
         path.restore()
         _link_back(client, server, at_server, 'restore')
         assert snap(client, 'uc').connects == 2
+
+
+def test_matrices_dropped_from_a_full_queue_are_lost_at_the_same_receiver(certs):
+    # Issue 17 item 3: 12 matrices queued for a cut path with room for 5: the 7 pushed out
+    # never reach the link, and the receiver (the same bridge, the same session) counts them.
+    with forwarded_link(certs, send_queue_size=5) as (server, at_server, client, _, path):
+        _flows(client, at_server, 0)
+        path.cut()
+        wait_for(lambda: not connected(client, 'uc'), 5, 'the cut seen by the client')
+        for seq in range(1, 13):
+            client.submit(make_states('ucla', seq), time.time_ns())
+        path.restore()
+        wait_for(lambda: len(at_server.items) == 6, 10, 'the five kept after the restore')
+        assert [item.states.seq for item in at_server.items] == [0, 8, 9, 10, 11, 12]
+        stats = snap(server, 'ucla')
+        assert (stats.received, stats.lost) == (6, 7)
+        assert snap(client, 'uc').dropped_overflow == 7

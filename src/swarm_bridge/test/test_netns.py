@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import statistics
 import time
 
@@ -96,3 +97,32 @@ def test_one_percent_loss_shows_in_the_tail_not_as_lost_states(sites):
     seqs = [record.seq for record in records]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), 'TCP lost a state'
     assert 0.028 < p50 < MEDIAN_BOUND_S
+
+
+def test_matrices_missed_while_the_client_bridge_is_paused_are_lost_at_the_receiver(sites):
+    # Issue 17 item 3: ucla's bridge stopped 2 s (SIGSTOP) while its site publishes on. Every
+    # matrix published between two rows of uc's CSV (counted from their stamps, 50 Hz) is
+    # either one of them or a gap in link_seq: counted lost at the receiver, not only logged
+    # by the sender.
+    bridge = dict(sites.processes)['ucla_bridge_node']
+    before = sites.records('uc', 'ucla')[-1]
+    bridge.send_signal(signal.SIGSTOP)
+    paused_until = time.monotonic() + 2.0
+    try:
+        wait_for(lambda: time.monotonic() >= paused_until, 5, 'the end of the 2 s pause')
+    finally:
+        bridge.send_signal(signal.SIGCONT)
+    resumed_ns = time.time_ns()
+    wait_for(lambda: len(_since(sites.records('uc', 'ucla'), resumed_ns)) >= 50, 20,
+             '50 matrices after the pause')
+    rows = [row for row in sites.records('uc', 'ucla') if row.seq >= before.seq]
+    lost = published = 0
+    for earlier, later in zip(rows, rows[1:]):
+        lost += later.seq - earlier.seq - 1
+        published += round((later.stamp_ns - earlier.stamp_ns) * 50e-9) - 1
+    print(f'2 s SIGSTOP of the client bridge: {lost} matrices lost at the receiver, '
+          f'{published} published and not received (by their stamps)')
+    assert lost >= 50  # About 2 s of them never reached the paused bridge.
+    # The stamps overcount a little when the loaded source's timer skips a tick; nothing
+    # can be lost that was not published.
+    assert 0.9 * published - 2 <= lost <= published + 2
