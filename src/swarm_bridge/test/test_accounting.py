@@ -35,6 +35,30 @@ def test_offset_comes_from_the_smallest_rtt():
     assert estimator.rtt_s == pytest.approx(0.060)
 
 
+def _echo(estimator: ClockOffsetEstimator, k: int, rtt_ms: float, offset_ms: float) -> None:
+    """Add echo ``k`` of a symmetric path: ``rtt_ms`` round trip, the peer ``offset_ms`` ahead."""
+    t1 = k * 1000 * MS
+    one_way = int(rtt_ms * MS / 2)
+    t2 = t1 + one_way + int(offset_ms * MS)
+    t3 = t2 + 1 * MS  # The peer takes 1 ms to answer: not part of the RTT.
+    estimator.add(t1, t2, t3, t3 - int(offset_ms * MS) + one_way)
+
+
+def test_offset_is_the_best_samples_even_in_the_middle_of_the_window():
+    # Issue 20 item 2: the smallest RTT is neither the first nor the last echo, and each echo
+    # has its own offset, so only the min-RTT filter gives 3 ms.
+    estimator = ClockOffsetEstimator(window=5)
+    for k, (rtt_ms, offset_ms) in enumerate([(60, 12), (45, -7), (20, 3), (35, 9), (50, -4)]):
+        _echo(estimator, k, rtt_ms, offset_ms)
+    assert estimator.offset_s == pytest.approx(0.003)
+    assert estimator.rtt_s == pytest.approx(0.050)  # The last echo's RTT.
+    _echo(estimator, 5, 40, 1)
+    _echo(estimator, 6, 55, 2)
+    assert estimator.offset_s == pytest.approx(0.003)  # Still in the last five.
+    _echo(estimator, 7, 65, 0)  # Pushes the 20 ms echo out: now the 35 ms one is best.
+    assert estimator.offset_s == pytest.approx(0.009)
+
+
 def test_inconsistent_echo_is_rejected():
     estimator = ClockOffsetEstimator()
     with pytest.raises(AccountingError, match='returned before it was sent'):
@@ -84,6 +108,28 @@ def test_delay_window_summary():
     assert summary.maximum == pytest.approx(0.2)
     with pytest.raises(AccountingError, match='not finite'):
         window.add(math.inf)
+
+
+def test_delay_window_mean_median_p95_and_max_on_a_known_window():
+    # Issue 20 item 2: sorted, the window is 10 .. 90 ms and 500 ms, so
+    # mean = (450 + 500) / 10 = 95 ms; median = (50 + 60) / 2 = 55 ms;
+    # p95 (numpy's linear interpolation): rank 0.95 x 9 = 8.55, 90 + 0.55 x 410 = 315.5 ms
+    # (p90 would be rank 8.1: 131 ms); max 500 ms; last 30 ms (the last added).
+    window = DelayWindow(size=10)
+    for delay_ms in (40, 10, 90, 500, 20, 70, 50, 80, 60, 30):
+        window.add(delay_ms / 1000)
+    summary = window.summary()
+    assert summary.mean == pytest.approx(0.095)
+    assert summary.p50 == pytest.approx(0.055)
+    assert summary.p95 == pytest.approx(0.3155)
+    assert summary.maximum == pytest.approx(0.5)
+    assert summary.last == pytest.approx(0.03)
+    window.add(0.2)  # Pushes out the oldest (40 ms): 10 .. 90 but 40, 200, 500.
+    summary = window.summary()
+    assert summary.mean == pytest.approx((0.45 - 0.04 + 0.2 + 0.5) / 10)
+    assert summary.p50 == pytest.approx((0.06 + 0.07) / 2)
+    assert summary.p95 == pytest.approx(0.2 + 0.55 * 0.3)
+    assert summary.last == pytest.approx(0.2)
 
 
 def test_drop_oldest_queue_keeps_the_newest():
