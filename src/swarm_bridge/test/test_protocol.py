@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import random
 import struct
+import time
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from states import make_states
 from swarm_bridge import protocol
 from swarm_bridge.errors import ProtocolError
 from swarm_msgs_py import cdr
+from swarm_msgs_py.errors import MalformedStateMatrix
 
 
 def state_frame(link_seq: int, send_ns: int, source_ns: int, states) -> bytes:
@@ -135,3 +137,78 @@ def test_fuzzed_frames_raise_only_protocol_errors():
             pass
     # Flipping a float byte still decodes; the fuzz must also reach the error paths.
     assert 0 < decoded < 3000
+
+
+def _with_ids(states, ids: list[int], leader_id: int | None = None) -> bytes:
+    """Serialize ``states`` with its ids (and leader) overwritten: invalid on purpose."""
+    payload = bytearray(cdr.serialize(states))
+    layout = cdr.layout(bytes(payload))
+    struct.pack_into(f'<{len(ids)}i', payload, layout.ids_offset, *ids)
+    if leader_id is not None:  # seq (uint64) then leader_id (int32) precede the ids' count.
+        struct.pack_into('<i', payload, layout.ids_offset - 8, leader_id)
+    return bytes(payload)
+
+
+def test_repeated_ids_in_a_1_mib_matrix_are_named_in_linear_time():
+    # Issue 17: 23,800 robots, one id repeated: cdr.check's ids.count per id took 8-22 s.
+    count = 23_800
+    ids = list(range(100, 100 + count))
+    ids[-1] = ids[7] = 100
+    payload = _with_ids(make_states(count=count), ids)
+    started = time.monotonic()
+    with pytest.raises(ProtocolError, match=r'StateMatrix.ids: 2 repeated ids among 23800 '
+                                            r'\(1 distinct: 100\)'):
+        protocol.decode(_payload(protocol.encode_state(0, 0, 0, payload)))
+    assert time.monotonic() - started < 2.0  # A hang guard: linear is milliseconds.
+
+
+def test_a_missing_leader_in_a_large_matrix_is_named_without_every_id():
+    payload = _with_ids(make_states(count=100), list(range(100, 200)), leader_id=7)
+    with pytest.raises(ProtocolError, match=r'leader_id: 7 is not one of the 100 ids$'):
+        protocol.decode(_payload(protocol.encode_state(0, 0, 0, payload)))
+
+
+@pytest.mark.parametrize('count', [3, 64, 65, 300])
+def test_check_matrix_agrees_with_cdr_check(count):
+    ids = list(range(100, 100 + count))
+    ids[-1] = 100
+    for payload in (cdr.serialize(make_states(count=count)), _with_ids(make_states(count=count),
+                                                                       ids)):
+        try:
+            expected = cdr.check(payload)
+        except MalformedStateMatrix as error:
+            with pytest.raises(MalformedStateMatrix) as raised:
+                protocol.check_matrix(payload)
+            assert raised.value.field == error.field == 'ids'
+        else:
+            assert protocol.check_matrix(payload) == expected
+
+
+HELLO = protocol.FrameKind.HELLO
+BYE = protocol.FrameKind.BYE
+
+
+@pytest.mark.parametrize('head, kinds, expected', [
+    (protocol.encode_state(0, 0, 0, b'x' * 600)[:6], {HELLO},
+     r'^STATE frame before the handshake \(expected HELLO\): not decoded$'),
+    (protocol.encode_bye('no')[:6], {HELLO}, 'BYE frame before the handshake'),
+    (protocol.PREFIX.pack(9) + bytes([protocol.PROTOCOL_VERSION, 99]), {HELLO, BYE},
+     r'unknown kind 99 frame before the handshake \(expected BYE or HELLO\)'),
+    (protocol.PREFIX.pack(1 << 20), {HELLO}, 'frame of 1048576 bytes exceeds the limit of'),
+    (protocol.PREFIX.pack(1 << 20) + bytes([protocol.PROTOCOL_VERSION, 1]), {HELLO},
+     'frame of 1048576 bytes exceeds the limit of'),
+    (b'GET / ', {HELLO}, 'protocol version 47 is not supported'),
+])
+def test_only_a_hello_may_come_first_and_is_judged_on_its_head(head, kinds, expected):
+    with pytest.raises(ProtocolError, match=expected):
+        protocol.check_handshake_head(head, frozenset(kinds))
+
+
+def test_a_hello_and_a_bye_pass_the_head_check_whole():
+    longest_site = 'a' * protocol.MAX_NAME_BYTES
+    hello = protocol.encode_hello(protocol.Hello(longest_site, 1, 7, 1 << 20))
+    bye = protocol.encode_bye('x' * 2000)  # Cut to 512 bytes.
+    assert max(len(hello), len(bye)) - 4 == protocol.HANDSHAKE_FRAME_BYTES
+    protocol.check_handshake_head(hello[:6], frozenset({HELLO}))
+    protocol.check_handshake_head(bye, frozenset({HELLO, BYE}))
+    protocol.check_handshake_head(hello[:4], frozenset({HELLO}))  # Too early to judge.

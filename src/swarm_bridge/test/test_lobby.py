@@ -1,0 +1,120 @@
+"""The lobby's admission policy and the failure log, as plain objects."""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+from swarm_bridge.link.failures import FailureLog
+from swarm_bridge.link.lobby import Admission
+
+
+def _never_spoke(key: int) -> bool:
+    return True
+
+
+def test_a_newcomer_from_an_address_at_its_quota_pushes_out_its_oldest_idle():
+    admission = Admission(capacity=10, per_source=3)
+    for key in range(3):
+        assert admission.admit(key, 'flood', float(key), _never_spoke) is None
+    admission.activate(0)  # Mid-handshake: kept while an idle one can go.
+    assert admission.admit(3, 'flood', 3.0, _never_spoke) == (1, 1.0, False)
+    assert admission.admit(4, 'peer', 4.0, _never_spoke) is None  # Another address: room.
+    assert list(admission.entries) == [0, 2, 3, 4]
+
+
+def test_one_that_spoke_since_is_not_taken_for_idle():
+    admission = Admission(capacity=10, per_source=2)
+    admission.admit(0, 'a', 0.0, _never_spoke)
+    admission.admit(1, 'a', 1.0, _never_spoke)
+    asked = []
+
+    def idle(key: int) -> bool:  # Key 0's bytes have arrived, not yet read.
+        asked.append(key)
+        if key == 0:
+            admission.activate(0)
+            return False
+        return True
+
+    assert admission.admit(2, 'a', 2.0, idle) == (1, 1.0, False)
+    assert asked == [0, 1]
+
+
+def test_when_all_have_spoken_the_oldest_goes():
+    admission = Admission(capacity=10, per_source=2)
+    for key in range(2):
+        admission.admit(key, 'a', float(key), _never_spoke)
+        admission.activate(key)
+    assert admission.admit(2, 'a', 2.0, _never_spoke) == (0, 0.0, True)
+
+
+def test_a_full_lobby_takes_the_place_from_the_address_holding_most():
+    # A listed peer from its own address always gets in, whoever fills the lobby.
+    admission = Admission(capacity=4, per_source=3)
+    admission.admit(0, 'b', 0.0, _never_spoke)
+    for key in range(1, 4):
+        admission.admit(key, 'flood', float(key), _never_spoke)
+    assert admission.admit(4, 'peer', 4.0, _never_spoke) == (1, 1.0, False)
+    assert admission.sources == {'b': 1, 'flood': 2, 'peer': 1}
+    admission.remove(4)
+    admission.remove(0)
+    assert admission.sources == {'flood': 2}
+
+
+def test_expiry_and_the_next_deadline():
+    admission = Admission(capacity=10, per_source=10)
+    admission.admit(0, 'a', 0.0, _never_spoke)
+    admission.admit(1, 'a', 1.0, _never_spoke)
+    admission.activate(1)
+    admission.admit(2, 'a', 5.0, _never_spoke)
+    assert admission.next_deadline(idle_s=0.5, total_s=2.0) == pytest.approx(0.5)
+    assert admission.expired(1.6, 0.5, 2.0) == [(0, True)]  # 1 spoke: 2 s for it.
+    assert admission.expired(3.1, 0.5, 2.0) == [(0, True), (1, False)]
+    admission.remove(0)
+    admission.remove(1)
+    assert admission.next_deadline(0.5, 2.0) == pytest.approx(5.5)
+    admission.remove(2)
+    assert admission.next_deadline(0.5, 2.0) is None
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_failures_are_one_line_per_cause_per_period_with_a_count(caplog):
+    caplog.set_level(logging.WARNING)
+    clock = _Clock()
+    failures = FailureLog(logging.getLogger('test_failures'), period_s=10.0, clock=clock)
+    for port in range(1000):
+        failures.report('sent nothing', f'10.0.0.1:{port}')
+    failures.report('TLS failed', '10.0.0.2:1')
+    assert [r.getMessage() for r in caplog.records] == [
+        'sent nothing [10.0.0.1:0]; repeats are counted, one line per 10 s',
+        'TLS failed [10.0.0.2:1]; repeats are counted, one line per 10 s']
+    clock.now = 110.0
+    failures.tick()
+    assert caplog.records[-1].getMessage() == (
+        'sent nothing: 999 more in the last 10 s (last [10.0.0.1:999])')
+    assert len(caplog.records) == 3  # TLS failed came once: its first line said it all.
+    failures.report('sent nothing', '10.0.0.1:5000')
+    clock.now = 120.0
+    failures.tick()
+    assert caplog.records[-1].getMessage() == (
+        'sent nothing: 1 more in the last 10 s (last [10.0.0.1:5000])')
+    clock.now = 130.0
+    failures.tick()
+    assert caplog.records[-1].getMessage() == (
+        'sent nothing: ended, none in the last 10 s (1001 in all)')
+    assert failures.counts == {'sent nothing': 1001, 'TLS failed': 1}
+    assert len(caplog.records) == 5
+
+
+def test_too_many_distinct_causes_are_counted_together():
+    failures = FailureLog(logging.getLogger('test_failures'), clock=_Clock())
+    for cause in range(100):
+        failures.report(f'garbage {cause}', 'x')
+    assert len(failures.counts) == 33 and failures.counts['other failures'] == 68
