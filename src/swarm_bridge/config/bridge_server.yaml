@@ -20,6 +20,10 @@
     dead_timeout_s: 1.0
     connect_timeout_s: 0.5
     handshake_timeout_s: 2.0
+    # Connections not yet authenticated (README, "Hostile and broken peers").
+    pre_handshake_timeout_s: 0.5
+    max_pending_connections: 64
+    max_pending_per_source: 8
     backoff_initial_s: 0.05
     backoff_max_s: 0.5
     send_queue_size: 100

@@ -1,5 +1,7 @@
 """ROS 2 node ``bridge``: this site's ``states`` to every peer site, theirs to ``remote/states``.
 
+(Over 400 lines: one node, whose parameter table alone takes 80 of them.)
+
 The network runs on the link engine's threads (swarm_bridge.link). This node converts
 messages, owns parameters, timers and QoS, and never blocks on the network: matrices go into
 bounded drop-oldest queues. No matrix crosses a thread inside the bridge: each hand-off costs
@@ -9,8 +11,10 @@ them to the peers' sockets. Received matrices are republished and logged to CSV 
 link's reader thread as they are read (rclpy publishers may be used from any thread).
 
 Matrices stay serialized (CDR) from the local subscription to the remote publisher: they are
-validated with ``swarm_msgs_py.cdr.check`` on both sides, never converted to Python
-messages or arrays (each such conversion runs cold at 50 Hz).
+validated with ``swarm_bridge.protocol.check_matrix`` (``cdr.check`` in linear time) on both
+sides, never converted to Python messages or arrays (each such conversion runs cold at 50 Hz).
+Every matrix the site published counts in the peers' sequence, sent or not: those the bridge
+never got (seq gaps) or refused are counted lost by the receiver.
 
 Start-up order (issue 18): every piece of state first, then the link engine's threads, then
 the intake thread, so that no callback ever sees a half-built node.

@@ -3,6 +3,8 @@
 - ``config``: ``PeerSpec``, ``LinkConfig`` and ``parse_peers``: what the engine is told;
 - ``framing``: ``Channel``, whole frames over one socket, TLS or plain, never blocking a writer;
 - ``handshake``: TLS with mutual authentication, then the two hellos and their checks;
+- ``lobby``: accepted connections until authenticated, bounded in all and per address;
+- ``failures``: repeated failures as one log line per cause and period, with a count;
 - ``connection``: one established link: reader loop, heartbeats, dead-link check, sending;
 - ``peer``: per-peer state that outlives connections, and the records in and out;
 - ``engine``: ``LinkEngine``, every link of a bridge: listen, dial, submit, snapshot.

@@ -3,7 +3,9 @@
 Pure module (no rclpy, no messages). TLS runs on ``ssl.SSLObject`` over memory buffers, every
 use of it under the channel's lock, so the reader and the writers never touch the TLS state at
 the same time (OpenSSL does not allow that); socket reads happen outside the lock, writes are
-non-blocking (``MSG_DONTWAIT``).
+non-blocking (``MSG_DONTWAIT``). Before the hellos, nothing blocks at all (``start_tls``,
+``receive_nowait``, ``take_handshake_frame``: the lobby serves many connections on one
+thread); after, the reader blocks in ``read_frame``.
 """
 
 from __future__ import annotations
