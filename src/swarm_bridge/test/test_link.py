@@ -9,6 +9,7 @@ import struct
 import threading
 import time
 
+from fake_peer import hello
 from link_helpers import connected, engine, snap
 import numpy as np
 import pytest
@@ -139,11 +140,6 @@ def _read_until_closed(sock: socket.socket) -> bytes:
     return data
 
 
-def _hello(site: str) -> bytes:
-    return protocol.encode_hello(protocol.Hello(site, 1, int(protocol.REQUIRED_CAPABILITIES),
-                                                1 << 20))
-
-
 @pytest.mark.parametrize('garbage, expected', [
     (struct.pack('!I', 1 << 30), f'exceeds the limit of {protocol.HANDSHAKE_FRAME_BYTES}'),
     (b'GET / HTTP/1.1\r\nHost: x\r\n\r\n', 'protocol version 47 is not supported'),
@@ -151,9 +147,9 @@ def _hello(site: str) -> bytes:
     (protocol.encode_state(0, 0, 0, cdr.serialize(make_states('ucla'))),
      'STATE frame before the handshake (expected HELLO): not decoded'),
     (protocol.encode_ready(), 'READY frame before the handshake'),
-    (_hello('ucla') + protocol.PREFIX.pack(3) + bytes([protocol.PROTOCOL_VERSION, 42, 0]),
+    (hello('ucla') + protocol.PREFIX.pack(3) + bytes([protocol.PROTOCOL_VERSION, 42, 0]),
      'unknown frame kind 42'),
-    (_hello('ucla') + protocol.encode_state(0, 0, 0, cdr.serialize(make_states('ucla'))),
+    (hello('ucla') + protocol.encode_state(0, 0, 0, cdr.serialize(make_states('ucla'))),
      'STATE before this side said READY'),
 ])
 def test_malformed_frames_disconnect_with_a_clear_reason(certs, caplog, garbage, expected):
@@ -301,7 +297,7 @@ def test_submit_never_blocks_on_a_peer_that_stops_reading():
         conn, _ = listener.accept()
         with conn:
             conn.recv(4096)  # The client's hello.
-            conn.sendall(_hello('uc') + protocol.encode_ready())
+            conn.sendall(hello('uc') + protocol.encode_ready())
             echo = 0
             while not stop.wait(0.05):
                 echo += 1
