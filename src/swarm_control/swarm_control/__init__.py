@@ -9,6 +9,10 @@ Pure modules (numpy, scipy, yaml, matplotlib; no rclpy, no messages):
 - ``limits``: command limits: turn rate, speed, arena walls (``Limits``, ``TurnLimiter``);
 - ``control``: one model step per control period for the followers, the leader's steering,
   the controller's settings (``ControllerConfig``);
+- ``plausibility``: what an incoming state matrix may hold (``Plausibility``: robot count,
+  positions near the arena, speeds, stamps not ahead of the clock);
+- ``fault_log``: per-cause fault logging, once at the start and once at the end
+  (``FaultLog``);
 - ``scenario``: offline scenarios (YAML), their start and a run of the model alone;
 - ``closed_loop``: a scenario through per-site controllers, simulated robots, delayed links;
 - ``metrics``, ``figures``: the paper's figures of merit and figures (also for
@@ -22,24 +26,27 @@ matplotlib: ``figures`` and ``simulate`` are imported on demand).
 """
 
 from swarm_control.closed_loop import run_closed_loop
-from swarm_control.control import (Commands, ControllerConfig, follower_commands,
+from swarm_control.control import (Commands, ControllerConfig, follower_commands, followers,
                                    leader_velocity)
-from swarm_control.errors import (ControlError, FigureError, MetricsError, ModelError,
-                                  OutputError, PathError, ScaleError, ScenarioError,
+from swarm_control.errors import (ControlError, FigureError, ImplausibleStates, MetricsError,
+                                  ModelError, OutputError, PathError, ScaleError, ScenarioError,
                                   SettingsError)
+from swarm_control.fault_log import FaultEvent, FaultLog
 from swarm_control.limits import limit_commands, Limits, TurnLimiter
 from swarm_control.metrics import metrics_over_time, swarm_metrics, SwarmMetrics
 from swarm_control.model import MorseParams, SwarmState
 from swarm_control.paths import LeaderPath, make_path
+from swarm_control.plausibility import Plausibility
 from swarm_control.scenario import load_scenario, LoopSettings, Run, Scenario
 from swarm_control.state_book import MergedSwarm, StateBook
 from swarm_control.units import ModelScale
 
 __all__ = [
-    'Commands', 'ControlError', 'ControllerConfig', 'FigureError', 'LeaderPath', 'Limits',
-    'LoopSettings', 'MergedSwarm', 'MetricsError', 'ModelError', 'ModelScale', 'MorseParams',
-    'OutputError', 'PathError', 'Run', 'ScaleError', 'Scenario', 'ScenarioError',
-    'SettingsError', 'StateBook', 'SwarmMetrics', 'SwarmState', 'TurnLimiter',
-    'follower_commands', 'leader_velocity', 'limit_commands', 'load_scenario', 'make_path',
-    'metrics_over_time', 'run_closed_loop', 'swarm_metrics',
+    'Commands', 'ControlError', 'ControllerConfig', 'FaultEvent', 'FaultLog', 'FigureError',
+    'ImplausibleStates', 'LeaderPath', 'Limits', 'LoopSettings', 'MergedSwarm', 'MetricsError',
+    'ModelError', 'ModelScale', 'MorseParams', 'OutputError', 'PathError', 'Plausibility', 'Run',
+    'ScaleError', 'Scenario', 'ScenarioError', 'SettingsError', 'StateBook', 'SwarmMetrics',
+    'SwarmState', 'TurnLimiter', 'follower_commands', 'followers', 'leader_velocity',
+    'limit_commands', 'load_scenario', 'make_path', 'metrics_over_time', 'run_closed_loop',
+    'swarm_metrics',
 ]

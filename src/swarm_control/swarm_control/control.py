@@ -18,8 +18,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from swarm_control import model, paths, units
-from swarm_control.errors import SettingsError
+from swarm_control.errors import ModelError, SettingsError
 from swarm_control.limits import limit_commands, Limits, TurnLimiter
+from swarm_control.plausibility import Plausibility
 from swarm_control.state_book import MergedSwarm
 
 FloatArray = npt.NDArray[np.float64]
@@ -40,6 +41,14 @@ class Commands:
     ids: IntArray
     velocities: FloatArray
     model_velocities: FloatArray
+
+
+def followers(swarm: MergedSwarm) -> npt.NDArray[np.bool_]:
+    """Return the rows the controller commands: the local robots but the leader, (N,)."""
+    commanded = swarm.local.copy()
+    if swarm.leader_index is not None:
+        commanded[swarm.leader_index] = False
+    return commanded
 
 
 def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: units.ModelScale,
@@ -67,12 +76,13 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
     Returns:
         The commands of the local robots other than the leader.
 
+    Raises:
+        ModelError: The step gave a non-finite command (``limiter`` is then left as it was).
+
     """
     if not (math.isfinite(period_s) and period_s > 0.0):
         raise SettingsError(f'period_s must be finite and > 0, got {period_s}')
-    commanded = swarm.local.copy()
-    if swarm.leader_index is not None:
-        commanded[swarm.leader_index] = False
+    commanded = followers(swarm)
     ids = swarm.ids[commanded]
     limiter = limiter or TurnLimiter()
     positions = scale.positions_to_model(swarm.positions)
@@ -92,6 +102,11 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
     references = limiter.references(ids, swarm.velocities[commanded], swarm.theta[commanded],
                                     now_s)
     limited = limit_commands(swarm.positions[commanded], references, desired, limits, period_s)
+    finite = np.isfinite(limited).all(axis=1)
+    if not finite.all():
+        # Before the limiter remembers anything: no state survives from a step that failed.
+        raise ModelError(f'the model step gave non-finite commands for robot ids '
+                         f'{ids[~finite].tolist()}')
     limiter.remember(ids, limited, now_s)
     return Commands(ids=ids, velocities=limited, model_velocities=desired)
 
@@ -128,8 +143,18 @@ GAIN_NAMES: tuple[str, ...] = ('C0', 'Cl', 'Cr', 'Ca', 'lr', 'la', 'alpha', 'bet
 SETTING_NAMES: tuple[str, ...] = (
     *GAIN_NAMES, 'length_scale_m', 'time_scale_s', 'max_speed_mps', 'max_turn_rate_rps',
     'arena_min', 'arena_max', 'arena_margin_m', 'integrator', 'cutoff', 'stale_timeout_s',
-    'extrapolate_states')
+    'extrapolate_states', 'max_robots', 'input_margin_m', 'max_input_speed_mps',
+    'clock_tolerance_s')
 """The controller's live settings: the keys of ``ControllerConfig.from_values``."""
+
+_DEFAULT_PLAUSIBILITY = Plausibility()
+OPTIONAL_SETTINGS: dict[str, Any] = {
+    'extrapolate_states': True,
+    'max_robots': _DEFAULT_PLAUSIBILITY.max_robots,
+    'input_margin_m': _DEFAULT_PLAUSIBILITY.position_margin_m,
+    'max_input_speed_mps': _DEFAULT_PLAUSIBILITY.max_speed_mps,
+    'clock_tolerance_s': _DEFAULT_PLAUSIBILITY.clock_tolerance_s}
+"""The settings ``ControllerConfig.from_values`` may be given without, and their defaults."""
 
 
 @dataclass(frozen=True)
@@ -144,6 +169,8 @@ class ControllerConfig:
         cutoff: Morse cutoff, model units, or None for all pairs.
         stale_timeout_s: States older than this are left out, s.
         extrapolate: Predict delayed states to now at their measured velocity.
+        plausibility: What an incoming state matrix may hold to be used (the arena is
+            ``limits``' arena).
 
     """
 
@@ -154,13 +181,14 @@ class ControllerConfig:
     cutoff: float | None
     stale_timeout_s: float
     extrapolate: bool = True
+    plausibility: Plausibility = _DEFAULT_PLAUSIBILITY
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> ControllerConfig:
         """Build from parameter values (names as the controller node's).
 
-        Keys: ``SETTING_NAMES`` (``extrapolate_states`` may be left out: true); ``cutoff``
-        0 means all pairs.
+        Keys: ``SETTING_NAMES`` (those of ``OPTIONAL_SETTINGS`` may be left out: their
+        defaults); ``cutoff`` 0 means all pairs.
 
         Raises:
             ControlError: A missing or bad setting (``SettingsError``), or gains or scales
@@ -168,7 +196,7 @@ class ControllerConfig:
 
         """
         missing = [name for name in SETTING_NAMES
-                   if name not in values and name != 'extrapolate_states']
+                   if name not in values and name not in OPTIONAL_SETTINGS]
         if missing:
             raise SettingsError(f'missing settings {missing}')
         params = model.MorseParams(**{name: float(values[name]) for name in GAIN_NAMES})
@@ -193,9 +221,18 @@ class ControllerConfig:
         timeout = float(values['stale_timeout_s'])
         if not (math.isfinite(timeout) and timeout > 0.0):
             raise SettingsError(f'stale_timeout_s must be > 0, got {timeout}')
-        extrapolate = values.get('extrapolate_states', True)
+        values = {**OPTIONAL_SETTINGS, **values}
+        extrapolate = values['extrapolate_states']
         if not isinstance(extrapolate, bool):
             raise SettingsError(f'extrapolate_states must be true or false, got {extrapolate!r}')
+        max_robots = values['max_robots']
+        if isinstance(max_robots, bool) or not isinstance(max_robots, int):
+            raise SettingsError(f'max_robots must be an integer, got {max_robots!r}')
+        plausibility = Plausibility(
+            max_robots=max_robots, arena_min=limits.arena_min, arena_max=limits.arena_max,
+            position_margin_m=float(values['input_margin_m']),
+            max_speed_mps=float(values['max_input_speed_mps']),
+            clock_tolerance_s=float(values['clock_tolerance_s']))
         return cls(params=params, scale=scale, limits=limits, integrator=integrator,
                    cutoff=cutoff if cutoff > 0.0 else None, stale_timeout_s=timeout,
-                   extrapolate=extrapolate)
+                   extrapolate=extrapolate, plausibility=plausibility)

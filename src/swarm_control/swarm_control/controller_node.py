@@ -5,7 +5,9 @@ bridge republishes them), merges them by (site, id), leaves out matrices older t
 ``stale_timeout_s``, steps the paper's model at ``rate_hz`` and publishes ``commands`` for this
 site's followers only (never the leader). Publishes ``controller/status`` at 1 Hz and
 ``swarm/markers`` at ``markers_rate_hz``. The math lives in the pure modules ``state_book``
-(merging), ``control`` (the model step) and ``limits`` (command limits).
+(merging), ``control`` (the model step), ``limits`` (command limits), ``plausibility`` (what
+an incoming matrix may hold) and ``fault_log`` (one line when a fault starts, one when it ends,
+per cause).
 """
 
 from __future__ import annotations
@@ -13,11 +15,13 @@ from __future__ import annotations
 from typing import Any
 
 from geometry_msgs.msg import Point
+import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from swarm_control import control, model, units
-from swarm_control.errors import ControlError, SettingsError
+from swarm_control import control, model, plausibility, units
+from swarm_control.errors import ControlError, ImplausibleStates, SettingsError
+from swarm_control.fault_log import END, FaultEvent, FaultLog, START
 from swarm_control.limits import TurnLimiter
 from swarm_control.state_book import MergedSwarm, StateBook
 from swarm_msgs.msg import CommandArray, ControllerStatus, StateMatrix
@@ -72,6 +76,18 @@ PARAMETERS = (
           'tracker and link delay', live=True),
     Param('cutoff', 0.0, 'Morse interaction cutoff, model length units; 0 = all pairs',
           low=0.0, high=1e6, live=True),
+    Param('max_robots', control.OPTIONAL_SETTINGS['max_robots'],
+          'Most robots in one incoming matrix; a larger one is rejected unread',
+          low=1, high=100_000, live=True),
+    Param('input_margin_m', control.OPTIONAL_SETTINGS['input_margin_m'],
+          'Incoming positions may lie this far outside [arena_min, arena_max], m',
+          low=0.0, high=100.0, live=True),
+    Param('max_input_speed_mps', control.OPTIONAL_SETTINGS['max_input_speed_mps'],
+          'Largest plausible measured speed in an incoming matrix, m/s', low=0.01, high=100.0,
+          live=True),
+    Param('clock_tolerance_s', control.OPTIONAL_SETTINGS['clock_tolerance_s'],
+          'An incoming stamp may be this far ahead of the node clock, s', low=0.0, high=60.0,
+          live=True),
 )
 """The controller's parameters; the live ones are ``control.SETTING_NAMES``."""
 
@@ -79,6 +95,9 @@ PARAMETERS = (
 _SITE_RGB = {'ucla': (0.1, 0.3, 1.0), 'uc': (1.0, 0.15, 0.1)}
 _EXTRA_RGB = ((0.1, 0.7, 0.2), (1.0, 0.6, 0.0), (0.6, 0.2, 0.8), (0.5, 0.3, 0.1))
 _ROBOT_DIAMETER_M = 0.06
+# Site names in log lines come from the input: at most this many characters of them.
+_SITE_SHOWN_CHARS = 40
+_MODEL_STEP = 'model step'
 
 
 class ControllerNode(Node):
@@ -105,6 +124,9 @@ class ControllerNode(Node):
         self._steps = 0
         self._skipped_steps = 0
         self._rejected = 0
+        self._faults = FaultLog()
+        # Sites whose states fed the last step when it failed (listed stale in the status).
+        self._failed_sites: dict[str, float] = {}
         self._stale_reported: set[str] = set()
         self._leader_known: bool | None = None
         self._waiting_reported = False
@@ -154,33 +176,62 @@ class ControllerNode(Node):
 
     # Inputs -----------------------------------------------------------------------------
 
-    def _convert(self, msg: StateMatrix, topic: str,
+    def _convert(self, msg: StateMatrix, topic: str, now_ns: int,
                  expected_site: str | None = None) -> state_matrix.SiteStates | None:
+        """Check and convert ``msg``; None (rejected and logged) if it cannot be used."""
+        source = f'matrices on {topic} from site {_shown(msg.site)}'
+        limits = self._config.plausibility
         try:
-            return state_matrix.from_msg(msg, expected_site)
+            # Before any conversion: a 10,000-robot matrix costs nothing more than its lengths.
+            plausibility.check_count(
+                (len(msg.ids), len(msg.x), len(msg.y), len(msg.vx), len(msg.vy),
+                 len(msg.theta)), limits)
+            states = state_matrix.from_msg(msg, expected_site)
+            plausibility.check_states(states, now_ns, limits)
         except state_matrix.MalformedStateMatrix as error:
-            self._rejected += 1
-            self.get_logger().error(f'rejected a matrix on {topic} from site {msg.site!r}: '
-                                    f'{error}', throttle_duration_sec=5.0)
+            self._reject(source, f'malformed {error.field}', str(error), now_ns)
             return None
+        except ImplausibleStates as error:
+            self._reject(source, error.cause, str(error), now_ns)
+            return None
+        if expected_site is None and states.site == self._site:
+            self._reject(source, 'claims this site',
+                         f'claims this site {self._site!r} on remote/states', now_ns)
+            return None
+        self._log_faults(self._faults.resolved(source, now_ns * 1e-9))
+        return states
+
+    def _reject(self, source: str, cause: str, detail: str, now_ns: int) -> None:
+        self._rejected += 1
+        event = self._faults.occurred(source, cause, f'rejected: {detail}', now_ns * 1e-9)
+        if event is not None:
+            self._log_faults([event])
+
+    def _log_faults(self, events: list[FaultEvent]) -> None:
+        for event in events:
+            if event.kind == END:
+                self.get_logger().info(event.describe())
+            elif event.kind == START:
+                self.get_logger().error(event.describe())
+            else:
+                self.get_logger().warning(event.describe())
 
     def _on_local_states(self, msg: StateMatrix) -> None:
-        states = self._convert(msg, 'states', expected_site=self._site)
-        if states is None:
-            return
-        self._book.update_local(states)
+        now_ns = self.get_clock().now().nanoseconds
+        states = self._convert(msg, 'states', now_ns, expected_site=self._site)
+        if states is not None:
+            self._book.update_local(states, now_ns=now_ns,
+                                    clock_tolerance_ns=self._clock_tolerance_ns())
 
     def _on_remote_states(self, msg: StateMatrix) -> None:
-        states = self._convert(msg, 'remote/states')
-        if states is None:
-            return
-        if states.site == self._site:
-            self._rejected += 1
-            self.get_logger().error(
-                f'rejected a matrix on remote/states that claims this site {self._site!r}',
-                throttle_duration_sec=5.0)
-            return
-        self._book.update_remote(states)
+        now_ns = self.get_clock().now().nanoseconds
+        states = self._convert(msg, 'remote/states', now_ns)
+        if states is not None:
+            self._book.update_remote(states, now_ns=now_ns,
+                                     clock_tolerance_ns=self._clock_tolerance_ns())
+
+    def _clock_tolerance_ns(self) -> int:
+        return int(self._config.plausibility.clock_tolerance_s * 1e9)
 
     # Control ----------------------------------------------------------------------------
 
@@ -199,20 +250,33 @@ class ControllerNode(Node):
                 self._waiting_reported = True
             return
         self._report_leader(swarm.leader_index is not None)
-        result = control.follower_commands(
-            swarm, config.params, config.scale, self._period_s, config.limits,
-            method=config.integrator, cutoff=config.cutoff, limiter=self._limiter,
-            now_s=now_ns * 1e-9)
+        ids = swarm.ids[control.followers(swarm)]
         try:
+            result = control.follower_commands(
+                swarm, config.params, config.scale, self._period_s, config.limits,
+                method=config.integrator, cutoff=config.cutoff, limiter=self._limiter,
+                now_s=now_ns * 1e-9)
             message = command_arrays.to_msg(command_arrays.SiteCommands(
                 site=self._site, stamp_ns=now_ns, frame_id=swarm.frame_id, ids=result.ids,
                 velocities=result.velocities))
-        except command_arrays.MalformedCommandArray as error:
+        except (ControlError, command_arrays.MalformedCommandArray) as error:
+            # The invariant: never silent while the status says fresh. The robots get the
+            # defined safe command (stop), the status lists this step's sites as stale.
+            self._commands_pub.publish(command_arrays.to_msg(command_arrays.SiteCommands(
+                site=self._site, stamp_ns=now_ns, frame_id=swarm.frame_id, ids=ids,
+                velocities=np.zeros((len(ids), 2)))))
+            ages = self._book.ages(now_ns)
+            self._failed_sites = {site: ages[site] for site in dict.fromkeys(swarm.sites)}
             self._skipped_steps += 1
-            self.get_logger().error(f'model produced unusable commands, not sent: {error}',
-                                    throttle_duration_sec=5.0)
+            event = self._faults.occurred(
+                _MODEL_STEP, 'unusable commands',
+                f'{error}; the followers are sent zero velocity', now_ns * 1e-9)
+            if event is not None:
+                self._log_faults([event])
             return
         self._commands_pub.publish(message)
+        self._failed_sites = {}
+        self._log_faults(self._faults.resolved(_MODEL_STEP, now_ns * 1e-9))
         self._steps += 1
 
     def _report_staleness(self, stale: dict[str, float], timeout_s: float) -> None:
@@ -237,6 +301,7 @@ class ControllerNode(Node):
     # Outputs ----------------------------------------------------------------------------
 
     def _publish_status(self) -> None:
+        self._log_faults(self._faults.expire(self.get_clock().now().nanoseconds * 1e-9))
         msg = ControllerStatus()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.header.frame_id = self._last_swarm.frame_id if self._last_swarm else 'arena'
@@ -245,7 +310,7 @@ class ControllerNode(Node):
         msg.local_robots = swarm.local_count if swarm else 0
         msg.remote_robots = swarm.remote_count if swarm else 0
         msg.leader_known = bool(swarm is not None and swarm.leader_index is not None)
-        stale = self._book.stale_ages
+        stale = {**self._failed_sites, **self._book.stale_ages}
         msg.stale_sites = sorted(stale)
         msg.stale_ages = [float(stale[site]) for site in msg.stale_sites]
         msg.steps = self._steps
@@ -297,6 +362,13 @@ def _marker(kind: int, namespace: str, index: int, stamp: Any, frame_id: str,
     item.pose.orientation.w = 1.0
     item.color.r, item.color.g, item.color.b, item.color.a = (*rgb, 1.0)
     return item
+
+
+def _shown(site: str) -> str:
+    """Return ``site`` quoted for a log line, cut to ``_SITE_SHOWN_CHARS``."""
+    if len(site) <= _SITE_SHOWN_CHARS:
+        return repr(site)
+    return repr(site[:_SITE_SHOWN_CHARS]) + f'... ({len(site)} characters)'
 
 
 def _site_palette(sites: tuple[str, ...]) -> dict[str, tuple[float, float, float]]:

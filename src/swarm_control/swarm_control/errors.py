@@ -45,3 +45,13 @@ class MetricsError(ControlError, ValueError):
 
 class FigureError(ControlError, ValueError):
     """Trajectories or snapshot times that cannot be drawn."""
+
+
+class ImplausibleStates(ControlError, ValueError):
+    """A well-formed state matrix with values no site can measure; ``cause`` names the check."""
+
+    def __init__(self, cause: str, problem: str) -> None:
+        """Keep the cause (a short key, ``plausibility.CAUSES``) and the problem."""
+        super().__init__(f'{cause}: {problem}')
+        self.cause = cause
+        self.problem = problem

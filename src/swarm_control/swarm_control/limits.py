@@ -92,10 +92,20 @@ class TurnLimiter:
         return np.asarray(result, dtype=np.float64)
 
     def remember(self, ids: IntArray, commands: FloatArray, now_s: float) -> None:
-        """Record the headings of the moving commands sent at ``now_s``."""
+        """Record the headings of the moving commands sent at ``now_s``.
+
+        A non-finite command (or time) is never recorded: a NaN heading kept here would be
+        every later command's reference, so one bad step would poison all that follow.
+        """
+        if not math.isfinite(now_s):
+            return
         for robot_id, (vx, vy) in zip(ids, commands):
-            if vx != 0.0 or vy != 0.0:
+            if math.isfinite(vx) and math.isfinite(vy) and (vx != 0.0 or vy != 0.0):
                 self._last[int(robot_id)] = (math.atan2(vy, vx), now_s)
+
+    def headings(self) -> dict[int, float]:
+        """Return the remembered heading of each robot, rad (for tests and diagnostics)."""
+        return {robot_id: heading for robot_id, (heading, _) in self._last.items()}
 
 
 def limit_commands(positions: FloatArray, references: FloatArray, desired: FloatArray,

@@ -61,7 +61,8 @@ class StateBook:
     """The newest state matrix of the local site and of each remote site.
 
     A matrix older (by stamp) than the one held for its site is ignored, so reordered
-    deliveries cannot move robots back in time.
+    deliveries cannot move robots back in time; a held matrix stamped in the future beyond
+    the clock tolerance never outranks a newer arrival.
     """
 
     def __init__(self, local_site: str) -> None:
@@ -73,19 +74,28 @@ class StateBook:
         self._remote: dict[str, SiteStates] = {}
         self.stale_ages: dict[str, float] = {}
 
-    def update_local(self, states: SiteStates) -> bool:
-        """Keep ``states`` as the local site's newest; return False if it was older."""
-        if self._local is not None and states.stamp_ns < self._local.stamp_ns:
+    def update_local(self, states: SiteStates, *, now_ns: int | None = None,
+                     clock_tolerance_ns: int = 0) -> bool:
+        """Keep ``states`` as the local site's newest; return False if it was older.
+
+        With ``now_ns``, a held matrix stamped more than ``clock_tolerance_ns`` ahead of it
+        (the clock went back, or the tolerance was lowered) no longer outranks ``states``:
+        one bad stamp never blocks the good ones after it.
+        """
+        if _outranks(self._local, states, now_ns, clock_tolerance_ns):
             return False
         self._local = states
         return True
 
-    def update_remote(self, states: SiteStates) -> bool:
-        """Keep ``states`` as its site's newest; False if older or it claims the local site."""
+    def update_remote(self, states: SiteStates, *, now_ns: int | None = None,
+                      clock_tolerance_ns: int = 0) -> bool:
+        """Keep ``states`` as its site's newest; False if older or it claims the local site.
+
+        ``now_ns`` and ``clock_tolerance_ns`` as for ``update_local``.
+        """
         if states.site == self.local_site:
             return False
-        held = self._remote.get(states.site)
-        if held is not None and states.stamp_ns < held.stamp_ns:
+        if _outranks(self._remote.get(states.site), states, now_ns, clock_tolerance_ns):
             return False
         self._remote[states.site] = states
         return True
@@ -136,8 +146,19 @@ class StateBook:
             leader_index=leader_index, frame_id=self._local.frame_id,
             stale=dict(self.stale_ages))
 
-    def _stale_ages(self, now_ns: int, stale_timeout_s: float) -> dict[str, float]:
+    def ages(self, now_ns: int) -> dict[str, float]:
+        """Return the age of each held site's matrix at ``now_ns``, s (local first)."""
         held = ([(self.local_site, self._local)] if self._local is not None else [])
         held += sorted(self._remote.items())
-        ages = {site: (now_ns - states.stamp_ns) * 1e-9 for site, states in held}
-        return {site: age for site, age in ages.items() if age > stale_timeout_s}
+        return {site: (now_ns - states.stamp_ns) * 1e-9 for site, states in held}
+
+    def _stale_ages(self, now_ns: int, stale_timeout_s: float) -> dict[str, float]:
+        return {site: age for site, age in self.ages(now_ns).items() if age > stale_timeout_s}
+
+
+def _outranks(held: SiteStates | None, states: SiteStates, now_ns: int | None,
+              clock_tolerance_ns: int) -> bool:
+    """Whether ``held`` is newer than ``states`` and still plausibly stamped."""
+    if held is None or states.stamp_ns >= held.stamp_ns:
+        return False
+    return now_ns is None or held.stamp_ns <= now_ns + clock_tolerance_ns

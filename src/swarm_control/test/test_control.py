@@ -15,7 +15,9 @@ SETTINGS = {'C0': 0.01, 'Cl': 0.005, 'Cr': 9.0, 'Ca': 5.0, 'lr': 2.0, 'la': 12.0
             'alpha': 0.0, 'beta': 0.2, 'length_scale_m': 0.05, 'time_scale_s': 0.25,
             'max_speed_mps': 0.3, 'max_turn_rate_rps': 3.0, 'arena_min': [0.0, 0.0],
             'arena_max': [3.0, 3.0], 'arena_margin_m': 0.1, 'integrator': 'rk4',
-            'cutoff': 0.0, 'stale_timeout_s': 0.5, 'extrapolate_states': True}
+            'cutoff': 0.0, 'stale_timeout_s': 0.5, 'extrapolate_states': True,
+            'max_robots': 100, 'input_margin_m': 1.0, 'max_input_speed_mps': 2.0,
+            'clock_tolerance_s': 0.5}
 
 
 def test_controller_config_from_values():
