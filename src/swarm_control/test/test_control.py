@@ -7,7 +7,7 @@ import pytest
 from site_states import SECOND, states
 from swarm_control import control, model, paths, units
 from swarm_control.errors import ModelError, ScaleError, SettingsError
-from swarm_control.limits import Limits
+from swarm_control.limits import Limits, TurnLimiter
 from swarm_control.state_book import StateBook
 from swarm_msgs_py.state_matrix import NO_LEADER
 
@@ -107,3 +107,34 @@ def test_sites_without_followers_get_no_commands(local_ids, leader, remote_ids):
     result = control.follower_commands(swarm, model.MorseParams(), units.ModelScale(), 0.05,
                                        Limits())
     assert result.ids.size == 0 and result.velocities.shape == (0, 2)
+
+
+def test_a_step_with_non_finite_commands_raises_and_leaves_the_limiter_as_it_was():
+    # vx = 1e300 is finite (it passes the message validation) but overflows the model.
+    scale = units.ModelScale(0.05, 0.25)
+    limiter = TurnLimiter()
+    book = StateBook('ucla')
+    book.update_local(states('ucla', [0, 1], [[1.0, 1.0], [1.3, 1.0]], [[0.1, 0.0], [0.0, 0.1]]))
+    swarm = book.merge(int(10.0 * SECOND), 0.5)
+    control.follower_commands(swarm, model.MorseParams(), scale, 0.05, Limits(),
+                              limiter=limiter, now_s=10.0)
+    remembered = limiter.headings()
+    assert sorted(remembered) == [0, 1]
+    book.update_local(states('ucla', [0, 1], [[1.0, 1.0], [1.3, 1.0]], [[1e300, 0.0], [0.0, 0.1]],
+                             stamp_s=10.05))
+    swarm = book.merge(int(10.05 * SECOND), 0.5)
+    with np.errstate(all='ignore'), pytest.raises(ModelError, match='non-finite commands'):
+        control.follower_commands(swarm, model.MorseParams(), scale, 0.05, Limits(),
+                                  limiter=limiter, now_s=10.05)
+    assert limiter.headings() == remembered
+
+
+def test_controller_config_builds_the_plausibility_limits_on_the_arena():
+    config = control.ControllerConfig.from_values(
+        {**SETTINGS, 'arena_max': [4.0, 2.0], 'max_robots': 7, 'clock_tolerance_s': 0.1})
+    assert config.plausibility.arena_max == (4.0, 2.0)
+    assert (config.plausibility.max_robots, config.plausibility.clock_tolerance_s) == (7, 0.1)
+    partial = {k: v for k, v in SETTINGS.items() if k not in control.OPTIONAL_SETTINGS}
+    assert control.ControllerConfig.from_values(partial).plausibility.max_robots == 100
+    with pytest.raises(SettingsError, match='max_robots must be an integer'):
+        control.ControllerConfig.from_values({**SETTINGS, 'max_robots': 2.5})

@@ -96,3 +96,14 @@ def test_bad_limits_are_rejected(changes, match):
               'arena_max': (3.0, 3.0), 'arena_margin_m': 0.1, **changes}
     with pytest.raises(SettingsError, match=match):
         Limits(**values)
+
+
+def test_the_turn_limiter_never_stores_a_non_finite_heading():
+    limiter = TurnLimiter()
+    ids = np.array([1, 2, 3], dtype=np.int32)
+    limiter.remember(ids, np.array([[0.0, 0.1], [math.nan, 0.1], [math.inf, 0.0]]), 1.0)
+    assert limiter.headings() == {1: pytest.approx(math.pi / 2)}
+    limiter.remember(ids, np.array([[0.1, 0.0]] * 3), math.nan)
+    assert limiter.headings() == {1: pytest.approx(math.pi / 2)}
+    references = limiter.references(ids, np.array([[0.1, 0.0]] * 3), np.zeros(3), 1.05)
+    np.testing.assert_allclose(references, [math.pi / 2, 0.0, 0.0])

@@ -73,3 +73,19 @@ def test_older_matrices_and_remote_claims_of_the_local_site_are_ignored():
 def test_a_book_needs_its_site():
     with pytest.raises(SettingsError, match='local_site must not be empty'):
         StateBook('')
+
+
+def test_a_held_matrix_stamped_beyond_the_tolerance_never_blocks_later_ones():
+    book = StateBook('ucla')
+    now = int(10.0 * SECOND)
+    assert book.update_local(states('ucla', [0], [[1, 1]], stamp_s=10.3), now_ns=now,
+                             clock_tolerance_ns=SECOND // 2)
+    # Within the tolerance the newer stamp still wins (reordered delivery).
+    assert not book.update_local(states('ucla', [0], [[2, 2]], stamp_s=10.0), now_ns=now,
+                                 clock_tolerance_ns=SECOND // 2)
+    # The clock went back (or the tolerance was lowered): the held stamp is implausible now.
+    assert book.update_local(states('ucla', [0], [[2, 2]], stamp_s=10.0), now_ns=now,
+                             clock_tolerance_ns=SECOND // 10)
+    assert book.update_remote(states('uc', [0], [[1, 1]], stamp_s=3610.0))
+    assert book.update_remote(states('uc', [0], [[2, 2]], stamp_s=10.0), now_ns=now)
+    assert book.merge(now, 0.5).positions.tolist() == [[2.0, 2.0], [2.0, 2.0]]
