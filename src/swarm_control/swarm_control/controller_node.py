@@ -270,7 +270,8 @@ class ControllerNode(Node):
             self._skipped_steps += 1
             event = self._faults.occurred(
                 _MODEL_STEP, 'unusable commands',
-                f'{error}; the followers are sent zero velocity', now_ns * 1e-9)
+                f'unusable commands ({error}); the followers are sent zero velocity',
+                now_ns * 1e-9)
             if event is not None:
                 self._log_faults([event])
             return
