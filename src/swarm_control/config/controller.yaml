@@ -24,3 +24,7 @@
     arena_min: [0.0, 0.0]     # m, arena frame
     arena_max: [3.0, 3.0]
     arena_margin_m: 0.1
+    max_robots: 100           # most robots in one incoming matrix
+    input_margin_m: 1.0       # incoming positions may lie this far outside the arena, m
+    max_input_speed_mps: 2.0  # largest plausible measured speed, m/s
+    clock_tolerance_s: 0.5    # incoming stamps may be this far ahead of the clock, s

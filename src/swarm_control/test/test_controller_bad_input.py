@@ -11,8 +11,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from rcl_interfaces.msg import Log
 import pytest
+from rcl_interfaces.msg import Log
 import rclpy
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -122,7 +122,7 @@ def finite(command_array):
 
 
 def check_status_fresh_only_while_commanding(feed):
-    """The invariant: a status saying every site is fresh has a finite command just before."""
+    """Check the invariant: a status saying all is fresh has a finite command just before."""
     command_stamps = [stamp_ns(c.header) for c in feed.commands if finite(c)]
     for status in feed.status:
         if status.stale_sites or status.local_robots == 0:
@@ -194,6 +194,7 @@ def test_one_second_of_huge_finite_speeds_never_freezes_the_controller(graph, to
     else:
         feed.remote = huge
     run_for(executors, feed, 1.0)
+    check_status_fresh_only_while_commanding(feed)
     good_from = feed.restore()
     check_resumed(feed, executors, good_from)
     run_for(executors, feed, 1.5)

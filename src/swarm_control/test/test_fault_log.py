@@ -38,8 +38,8 @@ def test_faults_end_when_their_source_is_good_again_or_after_quiet():
     log.occurred('uc', 'position', 'y', 0.6)
     log.occurred('ucla', 'speed', 'z', 0.7)
     ended = log.resolved('uc', 1.0)
-    assert [(e.kind, e.cause, e.count) for e in ended] == [(END, 'position', 1),
-                                                            (END, 'speed', 2)]
+    assert [(e.kind, e.cause, e.count) for e in ended] == [
+        (END, 'position', 1), (END, 'speed', 2)]
     assert ended[1].describe() == 'uc: speed ended after 2 times in 0.5 s'
     assert log.resolved('uc', 1.1) == []
     assert log.active == [('ucla', 'speed')]
