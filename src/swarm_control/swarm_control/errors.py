@@ -49,3 +49,13 @@ class FigureError(ControlError, ValueError):
 
 class SafetyError(ControlError):
     """Inputs or settings of the safety filter that cannot be used; the message names them."""
+
+
+class ImplausibleStates(ControlError, ValueError):
+    """A well-formed state matrix with values no site can measure; ``cause`` names the check."""
+
+    def __init__(self, cause: str, problem: str) -> None:
+        """Keep the cause (a short key, ``plausibility.CAUSES``) and the problem."""
+        super().__init__(f'{cause}: {problem}')
+        self.cause = cause
+        self.problem = problem

@@ -7,7 +7,7 @@ import pytest
 from site_states import SECOND, states
 from swarm_control import control, model, paths, units
 from swarm_control.errors import ModelError, ScaleError, SettingsError
-from swarm_control.limits import Limits
+from swarm_control.limits import Limits, TurnLimiter
 from swarm_control.state_book import StateBook
 from swarm_msgs_py.state_matrix import NO_LEADER
 
@@ -15,7 +15,9 @@ SETTINGS = {'C0': 0.01, 'Cl': 0.005, 'Cr': 9.0, 'Ca': 5.0, 'lr': 2.0, 'la': 12.0
             'alpha': 0.0, 'beta': 0.2, 'length_scale_m': 0.05, 'time_scale_s': 0.25,
             'max_speed_mps': 0.3, 'max_turn_rate_rps': 3.0, 'arena_min': [0.0, 0.0],
             'arena_max': [3.0, 3.0], 'arena_margin_m': 0.1, 'integrator': 'rk4',
-            'cutoff': 0.0, 'stale_timeout_s': 0.5, 'extrapolate_states': True}
+            'cutoff': 0.0, 'stale_timeout_s': 0.5, 'extrapolate_states': True,
+            'max_robots': 100, 'input_margin_m': 1.0, 'max_input_speed_mps': 2.0,
+            'clock_tolerance_s': 0.5}
 
 
 def test_controller_config_from_values():
@@ -105,3 +107,34 @@ def test_sites_without_followers_get_no_commands(local_ids, leader, remote_ids):
     result = control.follower_commands(swarm, model.MorseParams(), units.ModelScale(), 0.05,
                                        Limits())
     assert result.ids.size == 0 and result.velocities.shape == (0, 2)
+
+
+def test_a_step_with_non_finite_commands_raises_and_leaves_the_limiter_as_it_was():
+    # vx = 1e300 is finite (it passes the message validation) but overflows the model.
+    scale = units.ModelScale(0.05, 0.25)
+    limiter = TurnLimiter()
+    book = StateBook('ucla')
+    book.update_local(states('ucla', [0, 1], [[1.0, 1.0], [1.3, 1.0]], [[0.1, 0.0], [0.0, 0.1]]))
+    swarm = book.merge(int(10.0 * SECOND), 0.5)
+    control.follower_commands(swarm, model.MorseParams(), scale, 0.05, Limits(),
+                              limiter=limiter, now_s=10.0)
+    remembered = limiter.headings()
+    assert sorted(remembered) == [0, 1]
+    book.update_local(states('ucla', [0, 1], [[1.0, 1.0], [1.3, 1.0]], [[1e300, 0.0], [0.0, 0.1]],
+                             stamp_s=10.05))
+    swarm = book.merge(int(10.05 * SECOND), 0.5)
+    with np.errstate(all='ignore'), pytest.raises(ModelError, match='non-finite commands'):
+        control.follower_commands(swarm, model.MorseParams(), scale, 0.05, Limits(),
+                                  limiter=limiter, now_s=10.05)
+    assert limiter.headings() == remembered
+
+
+def test_controller_config_builds_the_plausibility_limits_on_the_arena():
+    config = control.ControllerConfig.from_values(
+        {**SETTINGS, 'arena_max': [4.0, 2.0], 'max_robots': 7, 'clock_tolerance_s': 0.1})
+    assert config.plausibility.arena_max == (4.0, 2.0)
+    assert (config.plausibility.max_robots, config.plausibility.clock_tolerance_s) == (7, 0.1)
+    partial = {k: v for k, v in SETTINGS.items() if k not in control.OPTIONAL_SETTINGS}
+    assert control.ControllerConfig.from_values(partial).plausibility.max_robots == 100
+    with pytest.raises(SettingsError, match='max_robots must be an integer'):
+        control.ControllerConfig.from_values({**SETTINGS, 'max_robots': 2.5})
