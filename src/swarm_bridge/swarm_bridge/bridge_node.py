@@ -11,7 +11,7 @@ them to the peers' sockets. Received matrices are republished and logged to CSV 
 link's reader thread as they are read (rclpy publishers may be used from any thread).
 
 Matrices stay serialized (CDR) from the local subscription to the remote publisher: they are
-validated with ``swarm_bridge.protocol.check_matrix`` (``cdr.check`` in linear time) on both
+validated with ``swarm_msgs_py.cdr.check`` (linear in the frame size) on both
 sides, never converted to Python messages or arrays (each such conversion runs cold at 50 Hz).
 Every matrix the site published counts in the peers' sequence, sent or not: those the bridge
 never got (seq gaps) or refused are counted lost by the receiver.
@@ -35,7 +35,6 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.timer import Timer
-from swarm_bridge import protocol
 from swarm_bridge.certs import TlsFiles
 from swarm_bridge.errors import BridgeError, CertificateError, HostTuningError, LinkError
 from swarm_bridge.host_tuning import CpuLatencyRequest, DEVICE, FifoScheduling
@@ -304,7 +303,7 @@ class BridgeNode(Node):
         # publish-to-publish delay; a middleware that gives none falls back to now.
         source_ns = info.get('source_timestamp') or time.time_ns()
         try:
-            layout = protocol.check_matrix(data)
+            layout = cdr.check(data)
             check_site(layout.site, self.site)
         except MalformedStateMatrix as error:
             self._rejected_local += 1

@@ -20,7 +20,7 @@ import struct
 
 from swarm_bridge.errors import ProtocolError
 from swarm_msgs_py import cdr
-from swarm_msgs_py.state_matrix import MalformedStateMatrix, NO_LEADER, SiteStates
+from swarm_msgs_py.state_matrix import MalformedStateMatrix, SiteStates
 
 PROTOCOL_VERSION = 2  # 2: STATE carries the StateMatrix as ROS serializes it (CDR).
 HELLO_MAGIC = b'SWBR'
@@ -283,41 +283,8 @@ def _decode_state(body: bytes) -> StateFrame:
     link_seq, send_ns, source_ns = _STATE.unpack_from(body)
     payload = body[_STATE.size:]
     try:
-        layout = check_matrix(payload)
+        layout = cdr.check(payload)
     except MalformedStateMatrix as error:
         raise ProtocolError(f'STATE carries a malformed matrix: {error}') from None
     return StateFrame(link_seq=link_seq, send_ns=send_ns, source_ns=source_ns,
                       payload=payload, layout=layout)
-
-
-# Up to this many robots, cdr.check's search for repeated ids (``ids.count`` per id) costs at
-# most 64 x 64 comparisons; a payload this short cannot hold more (44 bytes a robot).
-_QUADRATIC_SAFE_BYTES = 64 * 44
-
-
-def check_matrix(payload: bytes) -> cdr.Layout:
-    """Validate a serialized StateMatrix as ``cdr.check`` does, in time linear in its size.
-
-    ``cdr.check`` names repeated ids with ``ids.count`` per id, quadratic in the robots: 8 to
-    20 s for the 23,800 robots of a 1 MiB frame. So for a matrix that may hold more than 64
-    robots, the ids (and the leader among them) are checked here first, in one pass, and
-    ``cdr.check`` only ever sees unique ids. Raise MalformedStateMatrix naming the field.
-    """
-    if len(payload) > _QUADRATIC_SAFE_BYTES:
-        found = cdr.layout(payload)
-        ids = struct.unpack_from(f'<{found.count}i', payload, found.ids_offset)
-        unique = set(ids)
-        if len(unique) != found.count:
-            seen: set[int] = set()
-            repeated_set: set[int] = set()
-            for robot_id in ids:
-                (repeated_set if robot_id in seen else seen).add(robot_id)
-            repeated = sorted(repeated_set)
-            shown = ', '.join(map(str, repeated[:10])) + (', ...' if len(repeated) > 10 else '')
-            raise MalformedStateMatrix(
-                'ids', f'{found.count - len(unique)} repeated ids among {found.count} '
-                f'({len(repeated)} distinct: {shown})')
-        if found.leader_id != NO_LEADER and found.leader_id not in unique:
-            raise MalformedStateMatrix(
-                'leader_id', f'{found.leader_id} is not one of the {found.count} ids')
-    return cdr.check(payload)

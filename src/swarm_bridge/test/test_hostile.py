@@ -129,10 +129,9 @@ def test_state_frames_before_the_hello_are_refused_unread(certs, tmp_path, caplo
     # as closed. Checking that matrix took 8-20 s (ids.count per id): it must not be decoded.
     caplog.set_level(logging.INFO, logger='swarm_bridge.link')
     checked_sizes: list[int] = []
-    check_matrix = protocol.check_matrix
-    monkeypatch.setattr(protocol, 'check_matrix',
-                        lambda payload: checked_sizes.append(len(payload))
-                        or check_matrix(payload))
+    check = cdr.check
+    monkeypatch.setattr(cdr, 'check',
+                        lambda payload: checked_sizes.append(len(payload)) or check(payload))
     frame = tmp_path / 'state.bin'
     frame.write_bytes(_big_state_with_repeated_ids())
     files = certs['sceaux']

@@ -12,7 +12,6 @@ from states import make_states
 from swarm_bridge import protocol
 from swarm_bridge.errors import ProtocolError
 from swarm_msgs_py import cdr
-from swarm_msgs_py.errors import MalformedStateMatrix
 
 
 def state_frame(link_seq: int, send_ns: int, source_ns: int, states) -> bytes:
@@ -156,32 +155,17 @@ def test_repeated_ids_in_a_1_mib_matrix_are_named_in_linear_time():
     ids[-1] = ids[7] = 100
     payload = _with_ids(make_states(count=count), ids)
     started = time.monotonic()
-    with pytest.raises(ProtocolError, match=r'StateMatrix.ids: 2 repeated ids among 23800 '
-                                            r'\(1 distinct: 100\)'):
+    with pytest.raises(ProtocolError, match=r'StateMatrix.ids: duplicate ids \[100\]$'):
         protocol.decode(_payload(protocol.encode_state(0, 0, 0, payload)))
     assert time.monotonic() - started < 2.0  # A hang guard: linear is milliseconds.
 
 
 def test_a_missing_leader_in_a_large_matrix_is_named_without_every_id():
     payload = _with_ids(make_states(count=100), list(range(100, 200)), leader_id=7)
-    with pytest.raises(ProtocolError, match=r'leader_id: 7 is not one of the 100 ids$'):
+    with pytest.raises(ProtocolError, match=r'leader_id: 7 is not one of the ids \[100, 101, '
+                                            r'102, 103, 104, 105, 106, 107, 108, 109, '
+                                            r'\.\.\.\] \(100 in all\)$'):
         protocol.decode(_payload(protocol.encode_state(0, 0, 0, payload)))
-
-
-@pytest.mark.parametrize('count', [3, 64, 65, 300])
-def test_check_matrix_agrees_with_cdr_check(count):
-    ids = list(range(100, 100 + count))
-    ids[-1] = 100
-    for payload in (cdr.serialize(make_states(count=count)), _with_ids(make_states(count=count),
-                                                                       ids)):
-        try:
-            expected = cdr.check(payload)
-        except MalformedStateMatrix as error:
-            with pytest.raises(MalformedStateMatrix) as raised:
-                protocol.check_matrix(payload)
-            assert raised.value.field == error.field == 'ids'
-        else:
-            assert protocol.check_matrix(payload) == expected
 
 
 HELLO = protocol.FrameKind.HELLO

@@ -160,13 +160,28 @@ def check(data: bytes) -> Layout:
             index = next(i for i, value in enumerate(values) if not math.isfinite(value))
             raise MalformedStateMatrix(
                 field, f'is not finite ({values[index]}) for robot id {ids[index]}')
-    if len(set(ids)) != n:
-        repeated = sorted({i for i in ids if ids.count(i) > 1})
-        raise MalformedStateMatrix('ids', f'duplicate ids {repeated}')
-    if found.leader_id != NO_LEADER and found.leader_id not in ids:
+    # Linear in the robots, whatever a hostile peer sends: one set, one pass.
+    unique = set(ids)
+    if len(unique) != n:
+        seen: set[int] = set()
+        repeated: set[int] = set()
+        for robot_id in ids:
+            (repeated if robot_id in seen else seen).add(robot_id)
+        raise MalformedStateMatrix('ids', f'duplicate ids {_some(sorted(repeated))}')
+    if found.leader_id != NO_LEADER and found.leader_id not in unique:
         raise MalformedStateMatrix(
-            'leader_id', f'{found.leader_id} is not one of the ids {list(ids)}')
+            'leader_id', f'{found.leader_id} is not one of the ids {_some(list(ids))}')
     return found
+
+
+_SHOWN_IDS = 10
+
+
+def _some(ids: list[int]) -> str:
+    """Format ids for an error message: all of a few, the first ten and the count of many."""
+    if len(ids) <= _SHOWN_IDS:
+        return str(ids)
+    return f'[{", ".join(map(str, ids[:_SHOWN_IDS]))}, ...] ({len(ids)} in all)'
 
 
 def parse(data: bytes) -> SiteStates:

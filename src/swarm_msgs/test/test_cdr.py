@@ -135,3 +135,21 @@ def test_a_stamp_past_int32_seconds_is_refused():
     late = SiteStates(**{**states.__dict__, 'stamp_ns': 2**31 * 1_000_000_000})
     with pytest.raises(MalformedStateMatrix, match='does not fit int32 seconds'):
         cdr.serialize(late)
+
+
+def test_the_check_of_a_huge_matrix_names_a_few_ids_not_all():
+    # Issue 17: a hostile 1 MiB matrix (23,800 robots) must cost one pass, and its error
+    # message must not list every id.
+    n = 23_800
+    zeros = np.zeros(n)
+    huge = {'ids': np.arange(n, dtype=np.int32), 'positions': np.zeros((n, 2)),
+            'velocities': np.zeros((n, 2)), 'theta': zeros, 'leader_id': NO_LEADER}
+    repeated = huge['ids'].copy()
+    repeated[5] = repeated[-1] = 0
+    with pytest.raises(MalformedStateMatrix, match=r'ids: duplicate ids \[0\]$'):
+        cdr.check(_states_bytes(**{**huge, 'ids': repeated}))
+    with pytest.raises(MalformedStateMatrix, match=r'leader_id: -7 is not one of the ids '
+                                                   r'\[0, 1, 2, 3, 4, 5, 6, 7, 8, 9, \.\.\.\] '
+                                                   r'\(23800 in all\)$'):
+        cdr.check(_states_bytes(**{**huge, 'leader_id': -7}))
+    assert cdr.check(_states_bytes(**huge)).count == n

@@ -154,7 +154,7 @@ class LinkEngine:
     def submit_serialized(self, payload: bytes, layout: cdr.Layout, source_ns: int) -> None:
         """Queue a serialized local matrix for every peer once linked and write it; no blocking.
 
-        ``payload`` must be a validated serialized StateMatrix (``protocol.check_matrix``)
+        ``payload`` must be a validated serialized StateMatrix (``cdr.check``)
         and ``layout`` its layout. A full queue drops its oldest matrix. A peer never connected
         yet gets nothing; once it has been, matrices queue for it through outages and any that
         never reach it show as sequence gaps on its side.
