@@ -19,6 +19,7 @@ import sys
 import foxglove.layouts as fl
 from swarm_viz.errors import VizError
 from swarm_viz.outlet import plot_topic, scene_topic
+from swarm_viz.plots import DELAY_BATCH_FIELD
 from swarm_viz.view import check_sites
 
 DEFAULT_SITES = ('ucla', 'uc')
@@ -43,7 +44,7 @@ def build_layout(sites: Sequence[str], centre: tuple[float, float] = DEFAULT_CEN
                                 for field, label in (('delay_p50', 'p50'), ('delay_p95', 'p95'),
                                                      ('delay_last', 'last'))]),
         _plot('matrix age at reception, s', [
-            (site, kind, 'delay_s', label) for site in sites
+            (site, kind, f'{DELAY_BATCH_FIELD}[:].delay_s', label) for site in sites
             for kind, label in (('states', 'states'), ('remote/states', 'remote/states'))]),
         _plot('link: lost, connected', [
             (site, 'link_stats', field, field) for site in sites

@@ -8,26 +8,31 @@ foxglove-sdk on ``ws://host:port`` (see ``swarm_viz.outlet`` for the channels).
 Each site of this project runs on its own ROS domain. One live_view can show sites of
 several domains (parameter ``domains``): the node itself reads the sites of its own domain;
 for every other domain it opens an rclpy context on that domain with a helper node
-(``live_view_domain_<id>``), spun by its own executor thread. The callbacks only validate and
-store a matrix (``swarm_viz.view``); the scene is drawn by a timer at ``scene_rate_hz`` and
-only while a client is subscribed.
+(``live_view_domain_<id>``).
+
+The topics are read in batches, never a callback per message: rclpy's executor costs about
+a millisecond of CPU per wake-up, and 50 Hz states and remote states of two sites would
+wake it 200 times a second. The subscriptions sit in a callback group the executor does not
+wait on; one timer at ``scene_rate_hz`` takes every message waiting on every subscription
+(of every domain; the queues hold more than a second of 50 Hz), then draws the scenes. A
+matrix's delay is timed with its DDS reception timestamp, so batching does not change it.
+The executor only ever runs the timer, so nothing here shares a thread with another node's
+callbacks or makes a publisher wait (best effort, see VIEWER_QOS).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from functools import partial
-import threading
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from nav_msgs.msg import Path
 import rclpy
-from rclpy.clock import Clock
+from rclpy.callback_groups import CallbackGroup
 from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.subscription import Subscription
 from swarm_msgs.msg import ControllerStatus, LinkStats, StateMatrix
 from swarm_msgs_py import qos
 from swarm_msgs_py.errors import MalformedStateMatrix
@@ -60,15 +65,50 @@ PARAMETERS = (
           "site's scene"),
 )
 
-# A viewer must never make a publisher wait or resend: best effort, a short queue. (The
-# path is latched, so it is read with the publisher's LATCHED_QOS.)
-VIEWER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
+# A viewer must never make a publisher wait or resend: best effort. The queue holds what
+# arrives between two batches: more than a second of a 50 Hz topic (scene_rate_hz >= 1).
+# (The path is latched, so it is read with the publisher's LATCHED_QOS.)
+VIEWER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                         reliability=ReliabilityPolicy.BEST_EFFORT,
                         durability=DurabilityPolicy.VOLATILE)
 
+Handler = Callable[[Any, dict[str, int]], None]
+
+
+class Batched(CallbackGroup):
+    """Subscriptions the executor never waits on: their messages are taken in batches.
+
+    (An executor that ignored callback groups would call the handlers one by one instead,
+    with the same arguments.)
+    """
+
+    def can_execute(self, entity: Any) -> bool:
+        """Never: the executor leaves these subscriptions out of its wait set."""
+        return False
+
+    def beginning_execution(self, entity: Any) -> bool:
+        """Never."""
+        return False
+
+    def ending_execution(self, entity: Any) -> None:
+        """Nothing to end."""
+
+
+def waiting_messages(subscription: Subscription) -> Iterator[tuple[Any, dict[str, int]]]:
+    """Take every message waiting on ``subscription``, with its info, as rclpy's executor does.
+
+    The info holds ``source_timestamp`` and ``received_timestamp`` (ns, DDS clock).
+    """
+    while True:
+        with subscription.handle:
+            taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+        if taken is None:
+            return
+        yield taken
+
 
 class _DomainTap:
-    """A helper node on another ROS domain, spun by its own thread once ``start`` is called.
+    """A context on another ROS domain and a helper node in it (no executor: read in batches).
 
     Named ``<node>_domain_<id>`` (one process cannot log for two nodes of one name).
     """
@@ -78,26 +118,9 @@ class _DomainTap:
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node(f'{name}_domain_{domain_id}', namespace=namespace,
                                       context=self.context, start_parameter_services=False)
-        self._executor = SingleThreadedExecutor(context=self.context)
-        self._executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, name=self.node.get_name(),
-                                        daemon=True)
-
-    def start(self) -> None:
-        """Start delivering callbacks."""
-        self._thread.start()
-
-    def _spin(self) -> None:
-        try:
-            self._executor.spin()
-        except ExternalShutdownException:
-            pass
 
     def close(self) -> None:
-        """Stop the thread, destroy the node, shut the context down."""
-        self._executor.shutdown()
-        if self._thread.is_alive():
-            self._thread.join()
+        """Destroy the node, shut the context down."""
         self.node.destroy_node()
         self.context.try_shutdown()
 
@@ -114,6 +137,10 @@ class LiveViewNode(Node):
         self._sites = config.sites
         self._view = LiveView(config)
         self._taps: list[_DomainTap] = []
+        self._streams: list[tuple[Subscription, Handler]] = []
+        # The delay records of one batch, per (site, state topic).
+        self._delays: dict[tuple[str, str], list[dict[str, Any]]] = {
+            (site, topic): [] for site in config.sites for topic in STATE_TOPICS}
         self._outlet = Outlet(config.sites, values.host, values.port,
                               self._view.resend_static)
         try:
@@ -132,65 +159,77 @@ class LiveViewNode(Node):
                           for site in sites)
         self.get_logger().info(
             f'serving {where} to Foxglove on ws://{values.host}:{self._outlet.port}')
-        # Everything is built: from here on callbacks may arrive.
+        # Everything is built: the subscriptions may fill from here on, and the timer (last)
+        # reads them.
         for node, sites in readers:
+            group = Batched()
             for site in sites:
-                self._subscribe(node, site)
-        self.create_timer(1.0 / values.scene_rate_hz, self._publish_scenes)
-        for tap in self._taps:
-            tap.start()
+                self._subscribe(node, group, site)
+        self.create_timer(1.0 / values.scene_rate_hz, self._tick)
 
     @property
     def port(self) -> int:
         """The port the WebSocket server listens on."""
         return self._outlet.port
 
-    def _subscribe(self, node: Node, site: str) -> None:
-        clock = node.get_clock()
-        for topic in STATE_TOPICS:
-            node.create_subscription(StateMatrix, f'/{site}/{topic}',
-                                     partial(self._on_states, clock, site, topic), VIEWER_QOS,
-                                     raw=True)
-        node.create_subscription(Path, f'/{site}/leader/path', partial(self._on_path, site),
-                                 qos.LATCHED_QOS)
-        node.create_subscription(LinkStats, f'/{site}/bridge/link_stats',
-                                 self._plot(site, 'link_stats', plots.LINK_STATS), VIEWER_QOS)
-        node.create_subscription(ControllerStatus, f'/{site}/controller/status',
-                                 self._plot(site, 'controller_status', plots.CONTROLLER_STATUS),
-                                 VIEWER_QOS)
+    def _subscribe(self, node: Node, group: Batched, site: str) -> None:
+        streams: list[tuple[Any, str, Any, Handler, bool]] = [
+            *((StateMatrix, topic, VIEWER_QOS, self._states_handler(site, topic), True)
+              for topic in STATE_TOPICS),
+            (Path, 'leader/path', qos.LATCHED_QOS, self._path_handler(site), False),
+            (LinkStats, 'bridge/link_stats', VIEWER_QOS,
+             self._plot_handler(site, 'link_stats', plots.LINK_STATS), False),
+            (ControllerStatus, 'controller/status', VIEWER_QOS,
+             self._plot_handler(site, 'controller_status', plots.CONTROLLER_STATUS), False)]
+        for msg_type, topic, profile, handler, raw in streams:
+            subscription = node.create_subscription(
+                msg_type, f'/{site}/{topic}', handler, profile, callback_group=group, raw=raw)
+            self._streams.append((subscription, handler))
 
-    def _on_states(self, clock: Clock, site: str, topic: str, data: bytes) -> None:
-        receive_ns = clock.now().nanoseconds
-        try:
-            record = self._view.receive_states(site, topic, data, receive_ns)
-        except MalformedStateMatrix as error:
-            self.get_logger().warning(f'/{site}/{topic}: matrix rejected: {error}',
-                                      throttle_duration_sec=5.0)
-            return
-        self._outlet.log_plot(site, topic, record)
+    def _states_handler(self, site: str, topic: str) -> Handler:
+        delays = self._delays[(site, topic)]
 
-    def _on_path(self, site: str, msg: Path) -> None:
-        stamp = msg.header.stamp
-        self._view.receive_path(
-            site, msg.header.frame_id,
-            [(p.pose.position.x, p.pose.position.y) for p in msg.poses],
-            stamp.sec * 1_000_000_000 + stamp.nanosec)
+        def take(data: bytes, info: dict[str, int]) -> None:
+            receive_ns = info['received_timestamp'] or self.get_clock().now().nanoseconds
+            try:
+                delays.append(self._view.receive_states(site, topic, data, receive_ns))
+            except MalformedStateMatrix as error:
+                self.get_logger().warning(f'/{site}/{topic}: matrix rejected: {error}',
+                                          throttle_duration_sec=5.0)
+        return take
 
-    def _plot(self, site: str, kind: str, stream: plots.Stream) -> Callable[[Any], None]:
-        def log(msg: Any) -> None:
+    def _path_handler(self, site: str) -> Handler:
+        def take(msg: Path, info: dict[str, int]) -> None:
+            stamp = msg.header.stamp
+            self._view.receive_path(
+                site, msg.header.frame_id,
+                [(p.pose.position.x, p.pose.position.y) for p in msg.poses],
+                stamp.sec * 1_000_000_000 + stamp.nanosec)
+        return take
+
+    def _plot_handler(self, site: str, kind: str, stream: plots.Stream) -> Handler:
+        def take(msg: Any, info: dict[str, int]) -> None:
             stamp = msg.header.stamp
             self._outlet.log_plot(site, kind, stream.record(
                 {name: getattr(msg, name) for name in stream.names},
                 stamp.sec * 1_000_000_000 + stamp.nanosec))
-        return log
+        return take
 
-    def _publish_scenes(self) -> None:
+    def _tick(self) -> None:
+        """Take every waiting message, send the delays, draw the scenes that have a client."""
+        for subscription, handler in self._streams:
+            for msg, info in waiting_messages(subscription):
+                handler(msg, info)
+        for (site, topic), delays in self._delays.items():
+            if delays:
+                self._outlet.log_plot(site, topic, plots.delay_batch(delays.copy()))
+                delays.clear()
         now_ns = self.get_clock().now().nanoseconds
         for site in self._sites:
             if self._outlet.wants_scene(site):
-                update = self._view.scene(site, now_ns)
-                if update is not None:
-                    self._outlet.log_scene(site, update)
+                frame = self._view.scene(site, now_ns)
+                if frame is not None:
+                    self._outlet.log_scene(site, frame.message())
 
     def _close_parts(self) -> None:
         for tap in self._taps:

@@ -3,10 +3,11 @@
 Pure module: foxglove-sdk, no rclpy. Channels of site ``<site>`` (topics as Foxglove shows
 them):
 
-- ``/<site>/viz/scene``: ``foxglove.SceneUpdate`` (protobuf), see ``swarm_viz.scene``;
+- ``/<site>/viz/scene``: ``foxglove.SceneUpdate`` (protobuf, encoded by the SDK), see
+  ``swarm_viz.scene``;
 - ``/<site>/viz/link_stats``, ``/<site>/viz/controller_status``: JSON, see ``swarm_viz.plots``;
 - ``/<site>/viz/delay/states``, ``/<site>/viz/delay/remote_states``: JSON, the age of every
-  matrix received on ``states`` / ``remote/states``.
+  matrix received on ``states`` / ``remote/states``, in batches (``plots.delay_batch``).
 
 Logging to a channel is thread-safe and never waits for a client: the SDK queues each
 message per subscribed client (``message_backlog_size``, oldest dropped first) and writes it
@@ -20,16 +21,17 @@ from typing import Any
 
 import foxglove
 from foxglove.channels import SceneUpdateChannel
+from foxglove.messages import SceneUpdate
 from foxglove.websocket import ChannelView, Client, ServerListener
-from swarm_viz import encode, plots
+from swarm_viz import plots
 from swarm_viz.errors import VizError
 
 SERVER_NAME = 'swarmnet live_view'
-# Plot channel kinds: (topic under /<site>/viz/, stream).
-PLOT_CHANNELS = {'link_stats': ('link_stats', plots.LINK_STATS),
-                 'controller_status': ('controller_status', plots.CONTROLLER_STATUS),
-                 'states': ('delay/states', plots.MATRIX_DELAY),
-                 'remote/states': ('delay/remote_states', plots.MATRIX_DELAY)}
+# Plot channel kinds: (topic under /<site>/viz/, JSON schema).
+PLOT_CHANNELS = {'link_stats': ('link_stats', plots.LINK_STATS.schema()),
+                 'controller_status': ('controller_status', plots.CONTROLLER_STATUS.schema()),
+                 'states': ('delay/states', plots.DELAY_BATCH_SCHEMA),
+                 'remote/states': ('delay/remote_states', plots.DELAY_BATCH_SCHEMA)}
 
 
 def scene_topic(site: str) -> str:
@@ -79,9 +81,9 @@ class Outlet:
         self._scenes = {site: SceneUpdateChannel(scene_topic(site), context=self._context)
                         for site in sites}
         self._plots = {
-            (site, kind): foxglove.Channel(plot_topic(site, kind), schema=stream.schema(),
+            (site, kind): foxglove.Channel(plot_topic(site, kind), schema=schema,
                                            context=self._context)
-            for site in sites for kind, (_, stream) in PLOT_CHANNELS.items()}
+            for site in sites for kind, (_, schema) in PLOT_CHANNELS.items()}
         listener = _Subscriptions({scene_topic(site): site for site in sites},
                                   on_scene_subscribe)
         try:
@@ -102,9 +104,9 @@ class Outlet:
         """Whether a client is subscribed to the site's scene."""
         return self._scenes[site].has_sinks()
 
-    def log_scene(self, site: str, update: dict[str, Any]) -> None:
-        """Send a scene update (a ``swarm_viz.scene`` dict) to the site's subscribers."""
-        self._scenes[site].log(encode.scene_update(update))
+    def log_scene(self, site: str, update: SceneUpdate) -> None:
+        """Send a scene update to the site's subscribers."""
+        self._scenes[site].log(update)
 
     def wants_plot(self, site: str, kind: str) -> bool:
         """Whether a client is subscribed to the site's plot channel ``kind``."""

@@ -4,7 +4,10 @@ Pure module: no rclpy, no messages. A ``Stream`` names the fields of one message
 (``swarm_msgs/LinkStats``, ``swarm_msgs/ControllerStatus``) with their JSON types; the node
 reads those fields off a message and ``Stream.record`` makes the JSON object: numbers that are
 not finite (a delay before any matrix arrived) become ``null``, since JSON has no NaN.
-``delay_record`` is the age of one received matrix (its stamp against the receive time).
+``delay_record`` is the age of one received matrix (its stamp against the receive time);
+``delay_batch`` carries the records of every matrix of one topic received since the last
+batch (one message per scene tick instead of one per matrix: at 50 Hz of four topics the
+per-message cost of the WebSocket path was as large as the scenes').
 """
 
 from __future__ import annotations
@@ -14,9 +17,14 @@ from dataclasses import dataclass
 import math
 from typing import Any
 
-from swarm_viz.scene import timestamp
 
 _SCALAR = {'string': str, 'boolean': bool, 'integer': int}
+
+
+def stamp(stamp_ns: int) -> dict[str, int]:
+    """Return a header stamp as JSON: seconds and nanoseconds."""
+    sec, nsec = divmod(stamp_ns, 1_000_000_000)
+    return {'sec': sec, 'nsec': nsec}
 
 
 @dataclass(frozen=True)
@@ -48,9 +56,15 @@ class Stream:
                 properties[name] = {'type': [kind, 'null'] if kind == 'number' else kind}
         return {'title': self.title, 'type': 'object', 'properties': properties}
 
+    def batch_schema(self, title: str, field: str) -> dict[str, Any]:
+        """Return the JSON schema of a batch: ``field`` holds a list of records."""
+        item = {key: value for key, value in self.schema().items() if key != 'title'}
+        return {'title': title, 'type': 'object',
+                'properties': {field: {'type': 'array', 'items': item}}}
+
     def record(self, values: Mapping[str, Any], stamp_ns: int) -> dict[str, Any]:
         """Return the JSON object of one message from its field values."""
-        out: dict[str, Any] = {'stamp': timestamp(stamp_ns)}
+        out: dict[str, Any] = {'stamp': stamp(stamp_ns)}
         for name, kind in self.fields:
             value = values[name]
             if kind.endswith('[]'):
@@ -89,8 +103,17 @@ MATRIX_DELAY = Stream('swarmnet.MatrixDelay', (
     ('topic', 'string'), ('site', 'string'), ('seq', 'integer'), ('delay_s', 'number')))
 
 
+DELAY_BATCH_FIELD = 'matrices'
+DELAY_BATCH_SCHEMA = MATRIX_DELAY.batch_schema('swarmnet.MatrixDelays', DELAY_BATCH_FIELD)
+
+
 def delay_record(topic: str, site: str, seq: int, stamp_ns: int, receive_ns: int
                  ) -> dict[str, Any]:
     """Return the ``MATRIX_DELAY`` record of one matrix received at ``receive_ns``."""
-    return {'stamp': timestamp(stamp_ns), 'topic': topic, 'site': site, 'seq': int(seq),
+    return {'stamp': stamp(stamp_ns), 'topic': topic, 'site': site, 'seq': int(seq),
             'delay_s': (receive_ns - stamp_ns) * 1e-9}
+
+
+def delay_batch(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """Return the message of a batch of delay records (``DELAY_BATCH_SCHEMA``)."""
+    return {DELAY_BATCH_FIELD: records}

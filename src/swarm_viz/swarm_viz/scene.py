@@ -1,8 +1,11 @@
-"""Robots, leaders, the leader's path and the arena as Foxglove scene entities (plain dicts).
+"""Robots, leaders, the leader's path and the arena as Foxglove scene entities.
 
-Pure module: no rclpy, no messages, no foxglove-sdk. The dicts carry the field names of the
-``foxglove.SceneUpdate`` schema (its protobuf names), so ``swarm_viz.encode`` turns them into
-SDK messages one to one, and a test compares them with what a client decodes.
+Pure module: foxglove-sdk's message types, no rclpy, no ROS messages. Each builder returns
+its entities by id (``foxglove.messages`` objects are write-only: the ids are kept beside
+them, for the deletions). The objects are built straight from plain sequences: at 20 Hz for
+two sites of 21 robots each robot costs a handful of SDK objects and nothing more (a robot's
+body and heading arrow share one pose; a matrix's robots share one timestamp, size and
+colour).
 
 Positions are metres in the arena frame (z up), headings radians counter-clockwise from +x.
 Entity ids are unique within one site's scene topic: ``robot/<site>/<id>`` (the site's own
@@ -15,13 +18,17 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 import math
-from typing import Any
 
-from swarm_msgs_py.state_matrix import SiteStates
+from foxglove.messages import (ArrowPrimitive, Color, CubePrimitive, CylinderPrimitive,
+                               KeyValuePair, LinePrimitive, LinePrimitiveLineType, Point3, Pose,
+                               Quaternion, SceneEntity, SceneEntityDeletion,
+                               SceneEntityDeletionType, SpherePrimitive, TextPrimitive,
+                               Timestamp, Vector3)
+from swarm_msgs_py.state_matrix import NO_LEADER
 from swarm_viz.errors import VizError
 
 Rgb = tuple[float, float, float]
-Entity = dict[str, Any]
+Entities = dict[str, SceneEntity]
 
 # The controller's marker colours (and the paper's figures): UCLA blue, UC red; other sites
 # take the extra colours in the order they are first drawn.
@@ -35,11 +42,10 @@ HEADING_RGB: Rgb = (1.0, 1.0, 1.0)
 REMOTE_ALPHA = 0.35
 
 BODY_SHAPES = ('box', 'cylinder')
-LINE_STRIP = 0  # foxglove.LinePrimitive.Type
-LINE_LOOP = 1
-MATCHING_ID = 0  # foxglove.SceneEntityDeletion.Type
 LINE_THICKNESS_M = 0.01
 LABEL_FONT_PX = 14.0
+_FLOOR = Pose(position=Vector3(x=0.0, y=0.0, z=0.0),
+              orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
 
 
 class Palette:
@@ -102,119 +108,143 @@ class Arena:
                            f'{list(self.high)} in x and in y')
 
 
-def timestamp(stamp_ns: int) -> dict[str, int]:
-    """Return a ``google.protobuf.Timestamp`` dict for nanoseconds since the epoch."""
+@dataclass(frozen=True)
+class Swarm:
+    """One matrix's robots as plain sequences (a validated StateMatrix; no numpy needed).
+
+    Attributes:
+        site: The site that measured them.
+        frame_id: Their frame.
+        stamp_ns: Measurement time, ns.
+        leader_id: The leader's id among ``ids``, or ``NO_LEADER``.
+        ids: Robot ids.
+        x: Positions along x, m.
+        y: Positions along y, m.
+        theta: Headings, rad.
+
+    """
+
+    site: str
+    frame_id: str
+    stamp_ns: int
+    leader_id: int
+    ids: Sequence[int]
+    x: Sequence[float]
+    y: Sequence[float]
+    theta: Sequence[float]
+
+
+def timestamp(stamp_ns: int) -> Timestamp:
+    """Return the SDK timestamp of nanoseconds since the epoch."""
     sec, nsec = divmod(stamp_ns, 1_000_000_000)
-    return {'sec': sec, 'nsec': nsec}
+    return Timestamp(sec, nsec)
 
 
-def colour(rgb: Rgb, alpha: float = 1.0) -> dict[str, float]:
-    """Return a ``foxglove.Color`` dict."""
-    return {'r': rgb[0], 'g': rgb[1], 'b': rgb[2], 'a': alpha}
+def colour(rgb: Rgb, alpha: float = 1.0) -> Color:
+    """Return an SDK colour."""
+    return Color(r=rgb[0], g=rgb[1], b=rgb[2], a=alpha)
 
 
-def pose(x: float, y: float, z: float, heading: float = 0.0) -> dict[str, Any]:
-    """Return a ``foxglove.Pose`` dict at (x, y, z) turned by ``heading`` about z."""
+def pose(x: float, y: float, z: float, heading: float = 0.0) -> Pose:
+    """Return the pose at (x, y, z) turned by ``heading`` about z."""
     half = 0.5 * heading
-    return {'position': {'x': x, 'y': y, 'z': z},
-            'orientation': {'x': 0.0, 'y': 0.0, 'z': math.sin(half), 'w': math.cos(half)}}
+    return Pose(position=Vector3(x=x, y=y, z=z),
+                orientation=Quaternion(x=0.0, y=0.0, z=math.sin(half), w=math.cos(half)))
 
 
-def robot_entities(states: SiteStates, rgb: Rgb, body: Body, remote: bool = False
-                   ) -> list[Entity]:
-    """Return one entity per robot of ``states``: its body and a heading arrow.
+def robot_entities(swarm: Swarm, rgb: Rgb, body: Body, remote: bool = False) -> Entities:
+    """Return one entity per robot of ``swarm``: its body and a heading arrow.
+
+    The arrow starts at the body's centre and ends half a body length beyond its front, so
+    its head shows the heading from any side.
 
     Args:
-        states: One matrix (validated arrays).
+        swarm: One matrix's robots.
         rgb: The colour of the matrix's site.
         body: How to draw a robot.
         remote: The matrix is a peer's, as received (``remote/states``): drawn see-through,
             with ids under ``remote/``.
 
     """
-    kind = 'remote' if remote else 'robot'
+    prefix = f'{"remote" if remote else "robot"}/{swarm.site}/'
     alpha = REMOTE_ALPHA if remote else 1.0
-    body_colour = colour(rgb, alpha)
-    arrow_colour = colour(HEADING_RGB, alpha)
-    size = {'x': body.length, 'y': body.width, 'z': body.height}
-    frame_id = states.frame_id
-    stamp = timestamp(states.stamp_ns)
-    source = {'key': 'topic', 'value': 'remote/states' if remote else 'states'}
-    site = {'key': 'site', 'value': states.site}
-    entities = []
-    for robot_id, (x, y), heading in zip(states.ids.tolist(), states.positions.tolist(),
-                                         states.theta.tolist()):
-        centre = pose(x, y, 0.5 * body.height, heading)
-        shape: dict[str, Any] = {'pose': centre, 'size': size, 'color': body_colour}
-        entity: Entity = {
-            'timestamp': stamp, 'frame_id': frame_id, 'id': f'{kind}/{states.site}/{robot_id}',
-            'metadata': [site, {'key': 'id', 'value': str(robot_id)}, source],
-            'arrows': [_heading_arrow(x, y, heading, body, arrow_colour)]}
-        if body.shape == 'box':
-            entity['cubes'] = [shape]
+    body_colour, arrow_colour = colour(rgb, alpha), colour(HEADING_RGB, alpha)
+    size = Vector3(x=body.length, y=body.width, z=body.height)
+    shaft, head = 0.6 * body.length, 0.4 * body.length
+    shaft_diameter, head_diameter = 0.15 * body.width, 0.35 * body.width
+    frame_id, stamp, z = swarm.frame_id, timestamp(swarm.stamp_ns), 0.5 * body.height
+    box = body.shape == 'box'
+    entities = {}
+    for robot_id, x, y, heading in zip(swarm.ids, swarm.x, swarm.y, swarm.theta):
+        half = 0.5 * heading
+        centre = Pose(position=Vector3(x=x, y=y, z=z),
+                      orientation=Quaternion(x=0.0, y=0.0, z=math.sin(half), w=math.cos(half)))
+        arrow = ArrowPrimitive(pose=centre, shaft_length=shaft, shaft_diameter=shaft_diameter,
+                               head_length=head, head_diameter=head_diameter,
+                               color=arrow_colour)
+        entity_id = f'{prefix}{robot_id}'
+        if box:
+            entities[entity_id] = SceneEntity(
+                timestamp=stamp, frame_id=frame_id, id=entity_id, arrows=[arrow],
+                cubes=[CubePrimitive(pose=centre, size=size, color=body_colour)])
         else:
-            entity['cylinders'] = [{**shape, 'bottom_scale': 1.0, 'top_scale': 1.0}]
-        entities.append(entity)
+            entities[entity_id] = SceneEntity(
+                timestamp=stamp, frame_id=frame_id, id=entity_id, arrows=[arrow],
+                cylinders=[CylinderPrimitive(pose=centre, size=size, bottom_scale=1.0,
+                                             top_scale=1.0, color=body_colour)])
     return entities
 
 
-def _heading_arrow(x: float, y: float, heading: float, body: Body, rgba: dict[str, float]
-                   ) -> dict[str, Any]:
-    # From the centre, just above the body, to half a body length beyond its front.
-    return {'pose': pose(x, y, body.height * 1.05, heading),
-            'shaft_length': 0.6 * body.length, 'shaft_diameter': 0.15 * body.width,
-            'head_length': 0.4 * body.length, 'head_diameter': 0.35 * body.width,
-            'color': rgba}
-
-
-def leader_entity(states: SiteStates, body: Body, remote: bool = False) -> Entity | None:
-    """Return the marker over the leader of ``states`` (a sphere and a label), or None.
+def leader_entity(swarm: Swarm, body: Body, remote: bool = False) -> Entities:
+    """Return the marker over the leader of ``swarm`` (a sphere and a label); none if none.
 
     ``remote``: the matrix is a peer's, as received; the marker is then see-through too.
     """
-    index = states.leader_index
-    if index is None:
-        return None
-    x, y = states.positions[index].tolist()
+    if swarm.leader_id == NO_LEADER:
+        return {}
+    index = list(swarm.ids).index(swarm.leader_id)
+    x, y = swarm.x[index], swarm.y[index]
     diameter = 0.6 * max(body.length, body.width)
     above = body.height * 1.2 + diameter
     rgba = colour(LEADER_RGB, REMOTE_ALPHA if remote else 1.0)
-    return {
-        'timestamp': timestamp(states.stamp_ns), 'frame_id': states.frame_id,
-        'id': f'remote/{states.site}/leader' if remote else f'leader/{states.site}',
-        'metadata': [{'key': 'site', 'value': states.site},
-                     {'key': 'id', 'value': str(states.leader_id)}],
-        'spheres': [{'pose': pose(x, y, above), 'color': rgba,
-                     'size': {'x': diameter, 'y': diameter, 'z': diameter}}],
-        'texts': [{'pose': pose(x, y, above + diameter), 'billboard': True,
-                   'font_size': LABEL_FONT_PX, 'scale_invariant': True,
-                   'color': rgba, 'text': f'leader {states.site}/{states.leader_id}'}]}
+    entity_id = f'remote/{swarm.site}/leader' if remote else f'leader/{swarm.site}'
+    return {entity_id: SceneEntity(
+        timestamp=timestamp(swarm.stamp_ns), frame_id=swarm.frame_id, id=entity_id,
+        metadata=[KeyValuePair(key='site', value=swarm.site),
+                  KeyValuePair(key='id', value=str(swarm.leader_id))],
+        spheres=[SpherePrimitive(pose=pose(x, y, above), color=rgba,
+                                 size=Vector3(x=diameter, y=diameter, z=diameter))],
+        texts=[TextPrimitive(pose=pose(x, y, above + diameter), billboard=True,
+                             font_size=LABEL_FONT_PX, scale_invariant=True, color=rgba,
+                             text=f'leader {swarm.site}/{swarm.leader_id}')])}
 
 
 def path_entity(points: Sequence[tuple[float, float]], frame_id: str, rgb: Rgb,
-                stamp_ns: int) -> Entity:
+                stamp_ns: int) -> Entities:
     """Return the leader's path as a line strip on the floor."""
-    return {'timestamp': timestamp(stamp_ns), 'frame_id': frame_id, 'id': 'path',
-            'lines': [_line(LINE_STRIP, points, colour(rgb, 0.6))]}
+    return {'path': _line('path', LinePrimitiveLineType.LineStrip, points, frame_id,
+                          colour(rgb, 0.6), stamp_ns)}
 
 
-def arena_entity(arena: Arena, frame_id: str, rgb: Rgb, stamp_ns: int) -> Entity:
+def arena_entity(arena: Arena, frame_id: str, rgb: Rgb, stamp_ns: int) -> Entities:
     """Return the arena's outline as a closed line on the floor."""
     (x0, y0), (x1, y1) = arena.low, arena.high
-    corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
-    return {'timestamp': timestamp(stamp_ns), 'frame_id': frame_id, 'id': 'arena',
-            'lines': [_line(LINE_LOOP, corners, colour(rgb))]}
+    return {'arena': _line('arena', LinePrimitiveLineType.LineLoop,
+                           [(x0, y0), (x1, y0), (x1, y1), (x0, y1)], frame_id, colour(rgb),
+                           stamp_ns)}
 
 
-def _line(kind: int, points: Sequence[tuple[float, float]], rgba: dict[str, float]
-          ) -> dict[str, Any]:
-    return {'type': kind, 'pose': pose(0.0, 0.0, 0.0), 'thickness': LINE_THICKNESS_M,
-            'scale_invariant': False, 'color': rgba,
-            'points': [{'x': x, 'y': y, 'z': 0.0} for x, y in points]}
+def _line(entity_id: str, kind: LinePrimitiveLineType, points: Sequence[tuple[float, float]],
+          frame_id: str, rgba: Color, stamp_ns: int) -> SceneEntity:
+    return SceneEntity(
+        timestamp=timestamp(stamp_ns), frame_id=frame_id, id=entity_id,
+        lines=[LinePrimitive(type=kind, pose=_FLOOR, thickness=LINE_THICKNESS_M,
+                             scale_invariant=False, color=rgba,
+                             points=[Point3(x=x, y=y, z=0.0) for x, y in points])])
 
 
-def deletions(ids: Iterable[str], stamp_ns: int) -> list[dict[str, Any]]:
-    """Return ``SceneEntityDeletion`` dicts that remove the entities ``ids``."""
+def deletions(ids: Iterable[str], stamp_ns: int) -> list[SceneEntityDeletion]:
+    """Return the deletions of the entities ``ids`` (in order of id)."""
     stamp = timestamp(stamp_ns)
-    return [{'timestamp': stamp, 'type': MATCHING_ID, 'id': entity_id}
-            for entity_id in sorted(ids)]
+    return [SceneEntityDeletion(timestamp=stamp, type=SceneEntityDeletionType.MatchingId,
+                                id=entity_id) for entity_id in sorted(ids)]

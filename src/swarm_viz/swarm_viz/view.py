@@ -1,12 +1,13 @@
-"""What live_view shows, kept between ROS callbacks and scene updates: the pure core.
+"""What live_view shows, kept between the reception of messages and the scene updates.
 
-Pure module: no rclpy, no messages, no foxglove-sdk. ``LiveView`` keeps, per shown site, the
-newest serialized matrix of every (topic, site) it received and the leader's path, and makes
-a scene update (``swarm_viz.scene`` dicts) from them when asked. Receiving is cheap (the
-bytes are validated with ``swarm_msgs_py.cdr.check`` and stored; no arrays) so a 50 Hz
-callback never waits on drawing; the arrays and entities are built only for the newest
-matrix, at the scene rate. Callbacks may arrive on several threads (one executor per ROS
-domain): every method may be called from any thread, ``scene`` from one thread at a time.
+The pure core. Pure module: foxglove-sdk's message types, no rclpy, no ROS messages.
+``LiveView`` keeps, per shown site, the newest serialized matrix of every (topic, site) it
+received and the leader's path, and makes a scene update (``SceneFrame``) from them when
+asked. Receiving is cheap (the bytes are validated with ``swarm_msgs_py.cdr.check`` and
+stored): the robots are read out and their entities built only for the newest matrix of each
+source, at the scene rate. Every
+method may be called from any thread (foxglove-sdk calls ``resend_static`` from its own),
+``scene`` from one thread at a time.
 
 Also here: the checks of the node's settings (sites, domains, arenas) with errors that name
 the parameter.
@@ -15,11 +16,13 @@ the parameter.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 import re
+import struct
 import threading
 from typing import Any
 
+from foxglove.messages import SceneUpdate
 from swarm_msgs_py import cdr
 from swarm_msgs_py.state_matrix import check_site
 from swarm_viz import plots, scene
@@ -152,17 +155,45 @@ def arenas_for(sites: Sequence[str], arena_min: Sequence[float], arena_max: Sequ
     return arenas
 
 
+@dataclass(frozen=True)
+class SceneFrame:
+    """One scene update of a site: the entities it sends (by id) and the ids it deletes."""
+
+    entities: scene.Entities
+    deleted: tuple[str, ...]
+    stamp_ns: int
+
+    def message(self) -> SceneUpdate:
+        """Return the ``foxglove.SceneUpdate`` to send."""
+        return SceneUpdate(deletions=scene.deletions(self.deleted, self.stamp_ns),
+                           entities=list(self.entities.values()))
+
+
 @dataclass
 class _Matrix:
     data: bytes
+    layout: cdr.Layout
     receive_ns: int
+
+    def swarm(self, default_frame_id: str) -> scene.Swarm:
+        """Read the robots out of the (validated) bytes: ids, x, y and theta."""
+        layout, n = self.layout, self.layout.count
+        x_offset, y_offset, _, _, theta_offset = layout.column_offsets
+        columns = struct.Struct(f'<{n}d')
+        return scene.Swarm(
+            site=layout.site, frame_id=layout.frame_id or default_frame_id,
+            stamp_ns=layout.stamp_ns, leader_id=layout.leader_id,
+            ids=struct.unpack_from(f'<{n}i', self.data, layout.ids_offset),
+            x=columns.unpack_from(self.data, x_offset),
+            y=columns.unpack_from(self.data, y_offset),
+            theta=columns.unpack_from(self.data, theta_offset))
 
 
 @dataclass
 class _SiteBook:
     matrices: dict[tuple[str, str], _Matrix] = field(default_factory=dict)
     changed: bool = False
-    path: tuple[str, tuple[tuple[float, float], ...], int] | None = None
+    path: scene.Entities = field(default_factory=dict)
     static_due: bool = True
     last_static_ns: int | None = None
     shown: frozenset[str] = frozenset()
@@ -178,6 +209,9 @@ class LiveView:
         self._lock = threading.Lock()
         self._stale_ns = int(config.stale_timeout_s * 1e9)
         self._refresh_ns = int(STATIC_REFRESH_S * 1e9)
+        self._arenas = {site: scene.arena_entity(arena, config.frame_id, self.palette.rgb(site),
+                                                 0)
+                        for site, arena in config.arenas.items()}
 
     def receive_states(self, site: str, topic: str, data: bytes, receive_ns: int
                        ) -> dict[str, Any]:
@@ -197,14 +231,15 @@ class LiveView:
         if topic == STATES or self.config.show_remote:
             book = self._books[site]
             with self._lock:
-                book.matrices[(topic, layout.site)] = _Matrix(data, receive_ns)
+                book.matrices[(topic, layout.site)] = _Matrix(data, layout, receive_ns)
                 book.changed = True
         return plots.delay_record(topic, layout.site, layout.seq, layout.stamp_ns, receive_ns)
 
     def receive_path(self, site: str, frame_id: str, points: Sequence[tuple[float, float]],
                      stamp_ns: int) -> None:
         """Take the leader's path published on ``/<site>/leader/path``."""
-        path = (frame_id or self.config.frame_id, tuple(points), stamp_ns)
+        path = scene.path_entity(points, frame_id or self.config.frame_id,
+                                 self.palette.rgb(site), stamp_ns)
         with self._lock:
             self._books[site].path = path
             self._books[site].static_due = True
@@ -214,8 +249,8 @@ class LiveView:
         with self._lock:
             self._books[site].static_due = True
 
-    def scene(self, site: str, now_ns: int) -> dict[str, Any] | None:
-        """Return the site's scene update (a ``foxglove.SceneUpdate`` dict), or None.
+    def scene(self, site: str, now_ns: int) -> SceneFrame | None:
+        """Return the site's scene update, or None.
 
         None when nothing changed since the last update. Robots of a matrix older than the
         stale timeout, and robots gone from their matrix, are deleted.
@@ -237,33 +272,17 @@ class LiveView:
             current = sorted(book.matrices.items())
             path = book.path
             shown = book.shown
-        entities = []
+        entities: scene.Entities = {}
         for (topic, _), matrix in current:
-            states = cdr.parse(matrix.data)
-            if not states.frame_id:
-                states = replace(states, frame_id=self.config.frame_id)
-            rgb = self.palette.rgb(states.site)
+            swarm = matrix.swarm(self.config.frame_id)
             remote = topic == REMOTE_STATES
-            entities.extend(scene.robot_entities(states, rgb, self.config.body, remote))
-            leader = scene.leader_entity(states, self.config.body, remote)
-            if leader is not None:
-                entities.append(leader)
-        now_shown = frozenset(entity['id'] for entity in entities)
+            entities.update(scene.robot_entities(swarm, self.palette.rgb(swarm.site),
+                                                 self.config.body, remote))
+            entities.update(scene.leader_entity(swarm, self.config.body, remote))
+        now_shown = frozenset(entities)
         if static:
-            entities.extend(self._static_entities(site, path, now_ns))
+            entities.update(self._arenas.get(site, {}))
+            entities.update(path)
         with self._lock:
             book.shown = now_shown
-        return {'deletions': scene.deletions(shown - now_shown, now_ns), 'entities': entities}
-
-    def _static_entities(self, site: str,
-                         path: tuple[str, tuple[tuple[float, float], ...], int] | None,
-                         now_ns: int) -> list[dict[str, Any]]:
-        rgb = self.palette.rgb(site)
-        static = []
-        arena = self.config.arenas.get(site)
-        if arena is not None:
-            static.append(scene.arena_entity(arena, self.config.frame_id, rgb, now_ns))
-        if path is not None:
-            frame_id, points, stamp_ns = path
-            static.append(scene.path_entity(points, frame_id, rgb, stamp_ns or now_ns))
-        return static
+        return SceneFrame(entities, tuple(sorted(shown - now_shown)), now_ns)

@@ -280,3 +280,14 @@ def scene_of(client, topic):
     for _, update in client.messages(topic):
         scene.apply(update)
     return scene
+
+
+_SCHEMAS = {}
+
+
+def decoded(message):
+    """Decode a foxglove-sdk message object (SceneEntity, SceneUpdate, ...) with its schema."""
+    schema = message.get_schema()
+    if schema.name not in _SCHEMAS:
+        _SCHEMAS[schema.name] = ProtobufSchema(schema.data)
+    return _SCHEMAS[schema.name].decode(schema.name, message.encode())

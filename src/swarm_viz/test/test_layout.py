@@ -9,11 +9,12 @@ import re
 import pytest
 from swarm_viz.layout import build_layout, DEFAULT_SITES, main
 from swarm_viz.outlet import PLOT_CHANNELS, plot_topic, scene_topic
-from swarm_viz.plots import CONTROLLER_STATUS, LINK_STATS, MATRIX_DELAY
+from swarm_viz.plots import CONTROLLER_STATUS, DELAY_BATCH_FIELD, LINK_STATS, MATRIX_DELAY
 
 LAYOUT_FILE = pathlib.Path(__file__).resolve().parents[1] / 'layouts' / 'live_view.json'
+BATCHED = tuple(f'{DELAY_BATCH_FIELD}[:].{name}' for name in MATRIX_DELAY.names)
 FIELDS = {'link_stats': LINK_STATS.names, 'controller_status': CONTROLLER_STATUS.names,
-          'states': MATRIX_DELAY.names, 'remote/states': MATRIX_DELAY.names}
+          'states': BATCHED, 'remote/states': BATCHED}
 
 
 def panels(content):
@@ -42,7 +43,7 @@ def test_the_3d_panel_shows_every_sites_scene_and_every_plotted_field_is_served(
     values = [series['value'] for plot in plots for series in plot['config']['paths']]
     assert any(v.startswith('/eth/') for v in values)
     for value in values:
-        topic, field = re.fullmatch(r'(/.+)\.(\w+)', value).groups()
+        topic, field = re.fullmatch(r'(/[\w/]+)\.(.+)', value).groups()
         assert field in served[topic], value
 
 

@@ -185,7 +185,7 @@ def test_two_sites_on_two_domains_reach_a_client_as_they_were_published(ros_doma
     for topic, site in (('/ucla/viz/delay/states', 'ucla'),
                         ('/ucla/viz/delay/remote_states', 'uc'),
                         ('/uc/viz/delay/states', 'uc')):
-        delays = [record for _, record in client.messages(topic)]
+        delays = [record for _, batch in client.messages(topic) for record in batch['matrices']]
         assert {record['site'] for record in delays} == {site}
         assert all(record['delay_s'] >= 0 for record in delays)
         seqs = [record['seq'] for record in delays]

@@ -45,7 +45,7 @@ def test_the_server_advertises_every_channel_of_every_site(served):
     assert channels['/ucla/viz/scene']['schemaName'] == 'foxglove.SceneUpdate'
     link = channels['/uc/viz/link_stats']
     assert (link['encoding'], link['schemaName']) == ('json', 'swarmnet.LinkStats')
-    assert channels['/uc/viz/delay/remote_states']['schemaName'] == 'swarmnet.MatrixDelay'
+    assert channels['/uc/viz/delay/remote_states']['schemaName'] == 'swarmnet.MatrixDelays'
 
 
 def test_a_scene_update_decodes_to_the_robots_colours_and_leader_logged(served):
@@ -60,7 +60,7 @@ def test_a_scene_update_decodes_to_the_robots_colours_and_leader_logged(served):
                                                      NOW, leader_id=1), NOW)
     view.receive_states('ucla', REMOTE_STATES, matrix_bytes('uc', [101, 102], UC_XY, [0, 0],
                                                             NOW), NOW)
-    outlet.log_scene('ucla', view.scene('ucla', NOW))
+    outlet.log_scene('ucla', view.scene('ucla', NOW).message())
     wait_for(lambda: client.messages('/ucla/viz/scene'), 10.0, 'the scene update')
     entities = scene_of(client, '/ucla/viz/scene').entities
     assert set(entities) == {'robot/ucla/0', 'robot/ucla/1', 'robot/ucla/2', 'remote/uc/101',
@@ -78,9 +78,9 @@ def test_a_scene_update_decodes_to_the_robots_colours_and_leader_logged(served):
         rgba = body['color']
         assert (rgba['r'], rgba['g'], rgba['b'], rgba['a']) == \
             pytest.approx((*SITE_RGB['ucla'], 1.0))
-        assert entity['arrows'][0]['shaft_length'] > 0
-        assert {kv['key']: kv['value'] for kv in entity['metadata']} == \
-            {'site': 'ucla', 'id': str(robot_id), 'topic': 'states'}
+        arrow = entity['arrows'][0]
+        assert arrow['pose'] == body['pose']
+        assert (arrow['shaft_length'], arrow['head_length']) == pytest.approx((0.06, 0.04))
     ghost = entities['remote/uc/102']['cylinders'][0]
     assert (ghost['pose']['position']['x'], ghost['pose']['position']['y']) == \
         pytest.approx(UC_XY[1])
@@ -89,6 +89,8 @@ def test_a_scene_update_decodes_to_the_robots_colours_and_leader_logged(served):
     marker = entities['leader/ucla']['spheres'][0]['pose']['position']
     assert (marker['x'], marker['y']) == pytest.approx(UCLA_XY[1])
     assert entities['leader/ucla']['texts'][0]['text'] == 'leader ucla/1'
+    assert {kv['key']: kv['value'] for kv in entities['leader/ucla']['metadata']} == \
+        {'site': 'ucla', 'id': '1'}
     outline = entities['arena']['lines'][0]
     assert outline['type'] == 1  # LINE_LOOP
     assert [(p['x'], p['y']) for p in outline['points']] == \
@@ -101,26 +103,27 @@ def test_deletions_reach_the_client_and_remove_the_robots(served):
     wait_for(lambda: outlet.wants_scene('uc'), 10.0, 'the subscription')
     view = LiveView(ViewConfig(sites=('uc',), stale_timeout_s=0.5))
     view.receive_states('uc', STATES, matrix_bytes('uc', [101, 102], UC_XY, [0, 0], NOW), NOW)
-    outlet.log_scene('uc', view.scene('uc', NOW))
+    outlet.log_scene('uc', view.scene('uc', NOW).message())
     later = NOW + 600_000_000
-    outlet.log_scene('uc', view.scene('uc', later))
+    outlet.log_scene('uc', view.scene('uc', later).message())
     wait_for(lambda: len(client.messages('/uc/viz/scene')) == 2, 10.0, 'both updates')
     assert scene_of(client, '/uc/viz/scene').entities == {}
 
 
 def test_plot_records_arrive_as_json_only_while_subscribed(served):
     outlet, client, _ = served
-    record = plots.delay_record(STATES, 'ucla', 7, NOW, NOW + 25_000_000)
-    outlet.log_plot('ucla', STATES, record)  # nobody subscribed: dropped
+    batch = plots.delay_batch([plots.delay_record(STATES, 'ucla', 7, NOW, NOW + 25_000_000)])
+    outlet.log_plot('ucla', STATES, batch)  # nobody subscribed: dropped
     client.subscribe(['/ucla/viz/delay/states', '/ucla/viz/link_stats'])
     wait_for(lambda: outlet.wants_plot('ucla', STATES), 10.0, 'the subscription')
-    outlet.log_plot('ucla', STATES, record)
+    outlet.log_plot('ucla', STATES, batch)
     stats = plots.LINK_STATS.record(
         {**dict.fromkeys(plots.LINK_STATS.names, 0), 'site': 'ucla', 'peer': 'uc',
          'connected': True, 'delay_p50': 0.02, 'delay_p95': float('nan')}, NOW)
     outlet.log_plot('ucla', 'link_stats', stats)
     wait_for(lambda: client.messages('/ucla/viz/link_stats'), 10.0, 'the link statistics')
-    [(_, delay)] = client.messages('/ucla/viz/delay/states')
+    [(_, delays)] = client.messages('/ucla/viz/delay/states')
+    [delay] = delays['matrices']
     assert delay['seq'] == 7 and delay['delay_s'] == pytest.approx(0.025)
     [(_, link)] = client.messages('/ucla/viz/link_stats')
     assert (link['peer'], link['connected'], link['delay_p50'], link['delay_p95']) == \

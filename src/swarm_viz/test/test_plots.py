@@ -5,7 +5,8 @@ from __future__ import annotations
 import json
 
 import pytest
-from swarm_viz.plots import CONTROLLER_STATUS, delay_record, LINK_STATS, MATRIX_DELAY
+from swarm_viz.plots import (CONTROLLER_STATUS, delay_batch, DELAY_BATCH_SCHEMA, delay_record,
+                             LINK_STATS, MATRIX_DELAY)
 
 
 def test_a_link_stats_record_is_valid_json_with_nan_as_null():
@@ -44,3 +45,12 @@ def test_the_delay_of_a_matrix_is_its_receive_time_minus_its_stamp():
     assert record == {'stamp': {'sec': 2, 'nsec': 0}, 'topic': 'remote/states', 'site': 'uc',
                       'seq': 41, 'delay_s': pytest.approx(0.12)}
     assert set(record) == {'stamp', *MATRIX_DELAY.names}
+
+
+def test_a_delay_batch_lists_the_records_under_its_schema():
+    records = [delay_record('states', 'ucla', seq, 0, 10_000_000) for seq in (3, 4)]
+    assert delay_batch(records) == {'matrices': records}
+    [field] = DELAY_BATCH_SCHEMA['properties']
+    items = DELAY_BATCH_SCHEMA['properties'][field]['items']
+    assert field == 'matrices' and set(items['properties']) == set(records[0])
+    assert DELAY_BATCH_SCHEMA['title'] == 'swarmnet.MatrixDelays'

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 
+from foxglove_client import decoded
 import pytest
 from states_data import matrix_bytes
 from swarm_msgs_py.errors import MalformedStateMatrix
@@ -29,8 +30,8 @@ def uc(stamp_ns=NOW, ids=(101, 102)):
                         [1.0] * len(ids), stamp_ns, seq=5)
 
 
-def ids_of(update):
-    return sorted(entity['id'] for entity in update['entities'])
+def ids_of(frame):
+    return sorted(frame.entities)
 
 
 def test_receiving_returns_the_matrix_delay_and_the_first_scene_has_everything():
@@ -42,7 +43,10 @@ def test_receiving_returns_the_matrix_delay_and_the_first_scene_has_everything()
     update = view.scene('ucla', NOW)
     assert ids_of(update) == ['arena', 'leader/ucla', 'remote/uc/101', 'remote/uc/102',
                               'robot/ucla/0', 'robot/ucla/1']
-    assert update['deletions'] == []
+    assert update.deleted == ()
+    message = decoded(update.message())
+    assert sorted(e['id'] for e in message['entities']) == ids_of(update)
+    assert message['deletions'] == []
 
 
 def test_no_update_when_nothing_changed_and_only_new_matrices_without_the_static_part():
@@ -64,7 +68,7 @@ def test_the_static_part_comes_again_on_a_new_subscriber_a_new_path_and_a_refres
     view.receive_path('ucla', '', [(0.0, 0.0), (1.0, 1.0)], 0)
     update = view.scene('ucla', NOW + 3)
     assert ids_of(update) == ['arena', 'path']
-    path = next(e for e in update['entities'] if e['id'] == 'path')
+    path = decoded(update.entities['path'])
     assert path['frame_id'] == 'arena'  # the path named no frame
     assert [(p['x'], p['y']) for p in path['lines'][0]['points']] == [(0, 0), (1, 1)]
     assert view.scene('ucla', NOW + 4) is None
@@ -80,12 +84,11 @@ def test_robots_of_a_silent_source_and_robots_gone_from_a_matrix_are_deleted():
     view.receive_states('ucla', STATES, ucla(ids=(0, 2)), NOW + 400 * MS)
     update = view.scene('ucla', NOW + 600 * MS)  # uc's matrix is 0.6 s old
     assert ids_of(update) == ['leader/ucla', 'robot/ucla/0', 'robot/ucla/2']
-    assert [d['id'] for d in update['deletions']] == ['remote/uc/101', 'remote/uc/102',
-                                                      'robot/ucla/1']
+    assert update.deleted == ('remote/uc/101', 'remote/uc/102', 'robot/ucla/1')
+    assert [d['id'] for d in decoded(update.message())['deletions']] == list(update.deleted)
     update = view.scene('ucla', NOW + 1000 * MS)
-    assert update['entities'] == []
-    assert [d['id'] for d in update['deletions']] == ['leader/ucla', 'robot/ucla/0',
-                                                      'robot/ucla/2']
+    assert update.entities == {}
+    assert update.deleted == ('leader/ucla', 'robot/ucla/0', 'robot/ucla/2')
     assert view.scene('ucla', NOW + 1100 * MS) is None
 
 
@@ -93,13 +96,15 @@ def test_remote_robots_can_be_left_out_but_their_delay_is_still_measured():
     view = LiveView(ViewConfig(sites=('ucla',), show_remote=False))
     assert view.receive_states('ucla', REMOTE_STATES, uc(NOW), NOW + 10 * MS)['delay_s'] == \
         pytest.approx(0.010)
-    assert view.scene('ucla', NOW + 10 * MS) == {'deletions': [], 'entities': []}
+    update = view.scene('ucla', NOW + 10 * MS)
+    assert (update.entities, update.deleted) == ({}, ())
 
 
 def test_a_matrix_without_a_frame_is_drawn_in_the_configured_frame():
     view = LiveView(ViewConfig(sites=('ucla',), frame_id='floor'))
     view.receive_states('ucla', STATES, ucla(frame_id=''), NOW)
-    assert {e['frame_id'] for e in view.scene('ucla', NOW)['entities']} == {'floor'}
+    assert {decoded(e)['frame_id'] for e in view.scene('ucla', NOW).entities.values()} == \
+        {'floor'}
 
 
 def test_malformed_matrices_and_another_sites_states_are_refused_and_not_drawn():
@@ -110,7 +115,8 @@ def test_malformed_matrices_and_another_sites_states_are_refused_and_not_drawn()
         view.receive_states('ucla', STATES, uc(), NOW)
     with pytest.raises(MalformedStateMatrix, match='leader_id'):
         view.receive_states('ucla', STATES, ucla(leader_id=9), NOW)
-    assert view.scene('ucla', NOW) == {'deletions': [], 'entities': []}
+    update = view.scene('ucla', NOW)
+    assert (update.entities, update.deleted) == ({}, ())
 
 
 def test_callbacks_on_other_threads_while_scenes_are_drawn():
@@ -132,7 +138,7 @@ def test_callbacks_on_other_threads_while_scenes_are_drawn():
         for step in range(200):
             for site in ('ucla', 'uc'):
                 update = view.scene(site, NOW + step)
-                assert update is None or len(update['entities']) in (0, 2)
+                assert update is None or len(update.entities) in (0, 2)
     finally:
         stop.set()
         for feeder in feeders:
