@@ -2,7 +2,7 @@
 
 Run from the repository root with the environment sourced (and the workspace built):
 
-    python bench/bench_live_view.py [--seconds 20]
+    python bench/bench_live_view.py [--seconds 20] [--rounds 2]
 
 One run, two sites on two ROS domains (leased like the tests' domains), 50 Hz:
 - ``sources`` (a process): UCLA's ``states`` (11 robots, the leader among them) on domain A,
@@ -11,12 +11,14 @@ One run, two sites on two ROS domains (leased like the tests' domains), 50 Hz:
   ``controller/status`` at 1 Hz; and the control path's round trip: every UCLA matrix goes to
   ``standin`` (a process standing in for the controller: it answers each ``states`` with a
   ``commands`` carrying the matrix's stamp), and ``sources`` times stamp to answer.
-- phases of ``--seconds`` each: the control path alone; live_view running (sites ucla and uc,
-  domains A and B, in its own process on domain A) with no client (half a phase); live_view
-  with a Foxglove client subscribed to every channel; the control path alone again.
+- ``--rounds`` rounds of phases of ``--seconds`` each: the control path alone; live_view
+  running (sites ucla and uc, domains A and B, in its own process on domain A, default
+  parameters: niceness 10) with no client (half a phase); live_view with a Foxglove client
+  (a process at niceness 10, standing in for the Foxglove app) subscribed to every channel;
+  then live_view stops. The control path alone once more at the end.
 - printed: live_view's CPU share (utime + stime from /proc/<pid>/stat over the phase, in % of
   one core, and of the machine), the messages the client received per channel, and the round
-  trip of the control path (p50 / p95 / p99 / max) in each phase.
+  trip of the control path (p50 / p95 / p99 / max) of each kind of phase, all rounds.
 """
 
 from __future__ import annotations
@@ -280,19 +282,45 @@ def describe(values):
             f'(n={values.size})')
 
 
+def run_client(port, seconds_path):
+    """Count what a subscribed client receives until SIGINT; write the counts (role ``client``).
+
+    The client stands in for the Foxglove app, which normally runs on the viewer's computer:
+    it runs at niceness 10, so its own CPU use does not count against the control path.
+    """
+    os.nice(10)
+    stop_event = threading.Event()
+    for number in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(number, lambda *_: stop_event.set())
+    client = CountingClient(f'ws://127.0.0.1:{port}')
+    started = time.monotonic()
+    stop_event.wait()
+    elapsed = time.monotonic() - started
+    client.close()
+    pathlib.Path(seconds_path).write_text(json.dumps({'seconds': elapsed, 'counts': client.counts,
+                                                      'bytes': client.bytes}))
+
+
 def main():
     """Run the benchmark and print its figures."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--seconds', type=float, default=20.0, help='length of a phase')
-    parser.add_argument('--role', choices=('sources', 'standin'), help=argparse.SUPPRESS)
+    parser.add_argument('--rounds', type=int, default=2,
+                        help='rounds of (alone, live_view without and with a client)')
+    parser.add_argument('--role', choices=('sources', 'standin', 'client'),
+                        help=argparse.SUPPRESS)
     parser.add_argument('--domains', type=int, nargs=2, help=argparse.SUPPRESS)
     parser.add_argument('--samples', help=argparse.SUPPRESS)
+    parser.add_argument('--port', type=int, help=argparse.SUPPRESS)
     options = parser.parse_args()
     if options.role == 'sources':
         run_sources(*options.domains, options.samples)
         return 0
     if options.role == 'standin':
         run_standin(options.domains[0])
+        return 0
+    if options.role == 'client':
+        run_client(options.port, options.samples)
         return 0
 
     sys.path.insert(0, str(ROOT / 'src' / 'swarm_testing'))
@@ -301,17 +329,29 @@ def main():
     run_dir.mkdir(parents=True, exist_ok=True)
     samples = run_dir / 'round_trips.txt'
     seconds = options.seconds
+    phases = {'control path alone': [], 'live_view, no client': [],
+              'live_view, client subscribed': []}
+    cpu = {'live_view, no client': [], 'live_view, client subscribed': []}
+    received = []
+    me = [sys.executable, str(pathlib.Path(__file__).resolve())]
+
+    def phase(name, process=None, length=seconds):
+        cpu0, wall0, start = (cpu_seconds(process.pid) if process else 0.0, time.monotonic(),
+                              time.time_ns())
+        time.sleep(length)
+        phases[name].append((start, time.time_ns()))
+        if process is not None:
+            cpu[name].append((cpu_seconds(process.pid) - cpu0) / (time.monotonic() - wall0))
+
     with DomainLease(2) as lease:
         domain_a, domain_b = lease.ids
-        me = [sys.executable, str(pathlib.Path(__file__).resolve())]
         logs = {name: open(run_dir / f'{name}.log', 'w')
-                for name in ('standin', 'sources', 'live_view')}
+                for name in ('standin', 'sources', 'live_view', 'client')}
         standin = spawn([*me, '--role', 'standin', '--domains', str(domain_a), str(domain_b)],
                         domain_a, logs['standin'])
         sources = spawn([*me, '--role', 'sources', '--domains', str(domain_a), str(domain_b),
                          '--samples', str(samples)], domain_a, logs['sources'])
         live_view = client = None
-        phases = {}
         try:
             deadline = time.monotonic() + 60
             while not (samples.exists() and samples.stat().st_size > 1000):
@@ -319,40 +359,30 @@ def main():
                     raise RuntimeError(f'no round trips; see {run_dir}')
                 time.sleep(0.2)
             time.sleep(2.0)
-            start = time.time_ns()
-            time.sleep(seconds)
-            phases['control path alone'] = (start, time.time_ns())
-
-            live_view = spawn([*live_view_command(), '--ros-args', '-p', 'sites:=[ucla, uc]',
-                               '-p', f'domains:=[{domain_a}, {domain_b}]', '-p', 'port:=0'],
-                              domain_a, logs['live_view'])
-            port = wait_for_port(run_dir / 'live_view.log', live_view)
-            time.sleep(3.0)  # discovery, the first matrices
-            cpu0, wall0, start = cpu_seconds(live_view.pid), time.monotonic(), time.time_ns()
-            time.sleep(seconds / 2)
-            idle_cpu = (cpu_seconds(live_view.pid) - cpu0) / (time.monotonic() - wall0)
-            phases['live_view, no client'] = (start, time.time_ns())
-
-            client = CountingClient(f'ws://127.0.0.1:{port}')
-            time.sleep(2.0)
-            counts0 = dict(client.counts)
-            cpu0, wall0, start = cpu_seconds(live_view.pid), time.monotonic(), time.time_ns()
-            time.sleep(seconds)
-            busy_cpu = (cpu_seconds(live_view.pid) - cpu0) / (time.monotonic() - wall0)
-            busy_wall = time.monotonic() - wall0
-            phases['live_view, client subscribed'] = (start, time.time_ns())
-            counts = {t: c - counts0.get(t, 0) for t, c in sorted(client.counts.items())}
-            client.close()
-            client = None
-            stop(live_view)
-            time.sleep(2.0)
-            start = time.time_ns()
-            time.sleep(seconds)
-            phases['control path alone, again'] = (start, time.time_ns())
+            for round_index in range(options.rounds):
+                phase('control path alone')
+                pathlib.Path(run_dir / 'live_view.log').write_text('')
+                live_view = spawn(
+                    [*live_view_command(), '--ros-args', '-p', 'sites:=[ucla, uc]',
+                     '-p', f'domains:=[{domain_a}, {domain_b}]', '-p', 'port:=0'],
+                    domain_a, logs['live_view'])
+                port = wait_for_port(run_dir / 'live_view.log', live_view)
+                time.sleep(3.0)  # discovery, the first matrices
+                phase('live_view, no client', live_view, seconds / 2)
+                counts_path = run_dir / f'client_{round_index}.json'
+                client = spawn([*me, '--role', 'client', '--port', str(port),
+                                '--samples', str(counts_path)], domain_a, logs['client'])
+                time.sleep(2.0)
+                phase('live_view, client subscribed', live_view)
+                stop(client)
+                client = None
+                received.append(json.loads(counts_path.read_text()))
+                stop(live_view)
+                live_view = None
+                time.sleep(2.0)
+            phase('control path alone')
         finally:
-            if client is not None:
-                client.close()
-            for process in (live_view, sources, standin):
+            for process in (client, live_view, sources, standin):
                 if process is not None:
                     stop(process)
             for log in logs.values():
@@ -361,18 +391,22 @@ def main():
     cores = os.cpu_count() or 1
     load = os.getloadavg()
     print(f'live_view benchmark: 50 Hz, 21 robots (ucla 11 incl. the leader, uc 10), states '
-          f'and remote/states of both sites on two domains, phases of {seconds:.0f} s; '
-          f'{cores} cores, load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}')
-    print(f'live_view CPU, no client:          {100 * idle_cpu:5.2f} % of one core '
-          f'({100 * idle_cpu / cores:4.2f} % of the machine)')
-    print(f'live_view CPU, client subscribed:  {100 * busy_cpu:5.2f} % of one core '
-          f'({100 * busy_cpu / cores:4.2f} % of the machine)')
-    print('messages the client received per second:')
-    for topic, count in counts.items():
-        print(f'  {topic:34s} {count / busy_wall:6.1f}')
-    print('control path round trip (states -> stand-in controller -> commands):')
-    for name, (start, end) in phases.items():
-        print(f'  {name:30s} {describe(round_trips(samples, start, end))}')
+          f'and remote/states of both sites on two domains; {options.rounds} rounds, phases '
+          f'of {seconds:.0f} s; {cores} cores, load average {load[0]:.1f} / {load[1]:.1f} / '
+          f'{load[2]:.1f}')
+    for name, shares in cpu.items():
+        share = float(np.mean(shares))
+        print(f'live_view CPU, {name[11:]:18s} {100 * share:5.2f} % of one core '
+              f'({100 * share / cores:4.2f} % of the machine; rounds: '
+              f'{", ".join(f"{100 * s:.2f}" for s in shares)})')
+    print('messages the client received per second (first round):')
+    first = received[0]
+    for topic, count in sorted(first['counts'].items()):
+        print(f'  {topic:34s} {count / first["seconds"]:6.1f}')
+    print('control path round trip (states -> stand-in controller -> commands), all rounds:')
+    for name, windows in phases.items():
+        values = np.concatenate([round_trips(samples, start, end) for start, end in windows])
+        print(f'  {name:30s} {describe(values)}')
     print(f'(logs and samples in {run_dir})')
     return 0
 

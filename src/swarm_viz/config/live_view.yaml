@@ -15,3 +15,4 @@
     scene_rate_hz: 20.0
     stale_timeout_s: 1.0
     show_remote: true
+    niceness: 10              # the control path's nodes (niceness 0) get the CPU first

@@ -12,6 +12,7 @@ Modules (pure unless marked; the pure ones import neither rclpy nor messages):
   status, matrix delay).
 - ``outlet``: the foxglove-sdk WebSocket server and every site's channels.
 - ``layout``: the Foxglove layout and the ``live_view_layout`` command.
+- ``niceness``: ``yield_cpu``, the whole process at a raised niceness.
 - ``live_view_node`` (node, rclpy): the ``live_view`` node.
 - ``errors``: ``VizError``.
 

@@ -6,18 +6,19 @@ Node module (rclpy). For every site of ``sites`` it subscribes to ``/<site>/stat
 foxglove-sdk on ``ws://host:port`` (see ``swarm_viz.outlet`` for the channels).
 
 Each site of this project runs on its own ROS domain. One live_view can show sites of
-several domains (parameter ``domains``): the node itself reads the sites of its own domain;
-for every other domain it opens an rclpy context on that domain with a helper node
-(``live_view_domain_<id>``).
+several domains (parameter ``domains``): the subscriptions of each domain are held by a
+reader node ``live_view_domain_<id>`` (in the node's own context for its own domain, in a
+context of their own for the others).
 
 The topics are read in batches, never a callback per message: rclpy's executor costs about
 a millisecond of CPU per wake-up, and 50 Hz states and remote states of two sites would
-wake it 200 times a second. The subscriptions sit in a callback group the executor does not
-wait on; one timer at ``scene_rate_hz`` takes every message waiting on every subscription
-(of every domain; the queues hold more than a second of 50 Hz), then draws the scenes. A
-matrix's delay is timed with its DDS reception timestamp, so batching does not change it.
-The executor only ever runs the timer, so nothing here shares a thread with another node's
-callbacks or makes a publisher wait (best effort, see VIEWER_QOS).
+wake it 200 times a second. No executor spins the reader nodes (their subscriptions only
+fill their queues); one timer of this node, at ``scene_rate_hz``, takes every message
+waiting on every subscription (the queues hold more than a second of 50 Hz), then draws the
+scenes. A matrix's delay is timed with its DDS reception timestamp, so batching does not
+change it. Nothing here makes a publisher wait (best effort, see VIEWER_QOS), and the whole
+process runs at a raised niceness (parameter ``niceness``), so the control path's nodes on
+the same machine get the CPU first.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ from typing import Any
 
 from nav_msgs.msg import Path
 import rclpy
-from rclpy.callback_groups import CallbackGroup
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -38,6 +38,7 @@ from swarm_msgs_py import qos
 from swarm_msgs_py.errors import MalformedStateMatrix
 from swarm_msgs_py.node_kit import declare, Param, run
 from swarm_viz import plots
+from swarm_viz.niceness import yield_cpu
 from swarm_viz.outlet import Outlet
 from swarm_viz.view import (config_from_parameters, LiveView, site_domains, STATE_TOPICS)
 
@@ -63,6 +64,9 @@ PARAMETERS = (
           'the scene, s', low=0.05, high=60.0),
     Param('show_remote', True, 'draw the robots of remote/states (see-through) in each '
           "site's scene"),
+    Param('niceness', 10, 'scheduling niceness of every thread of the process (0..19); above '
+          "the control path's (0), the view only gets the CPU time the control path leaves",
+          low=0, high=19),
 )
 
 # A viewer must never make a publisher wait or resend: best effort. The queue holds what
@@ -73,25 +77,6 @@ VIEWER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                         durability=DurabilityPolicy.VOLATILE)
 
 Handler = Callable[[Any, dict[str, int]], None]
-
-
-class Batched(CallbackGroup):
-    """Subscriptions the executor never waits on: their messages are taken in batches.
-
-    (An executor that ignored callback groups would call the handlers one by one instead,
-    with the same arguments.)
-    """
-
-    def can_execute(self, entity: Any) -> bool:
-        """Never: the executor leaves these subscriptions out of its wait set."""
-        return False
-
-    def beginning_execution(self, entity: Any) -> bool:
-        """Never."""
-        return False
-
-    def ending_execution(self, entity: Any) -> None:
-        """Nothing to end."""
 
 
 def waiting_messages(subscription: Subscription) -> Iterator[tuple[Any, dict[str, int]]]:
@@ -107,22 +92,29 @@ def waiting_messages(subscription: Subscription) -> Iterator[tuple[Any, dict[str
         yield taken
 
 
-class _DomainTap:
-    """A context on another ROS domain and a helper node in it (no executor: read in batches).
+class _Readers:
+    """The node holding the subscriptions of one ROS domain; no executor ever spins it.
 
-    Named ``<node>_domain_<id>`` (one process cannot log for two nodes of one name).
+    In ``context`` if given (the live_view node's own domain), else in a context of its own
+    on ``domain_id``. Named ``<node>_domain_<id>`` (one process cannot log for two nodes of
+    one name).
     """
 
-    def __init__(self, domain_id: int, name: str, namespace: str) -> None:
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
+    def __init__(self, domain_id: int, name: str, namespace: str,
+                 context: Context | None = None) -> None:
+        self._own_context = context is None
+        if context is None:
+            context = Context()
+            rclpy.init(context=context, domain_id=domain_id)
+        self.context = context
         self.node = rclpy.create_node(f'{name}_domain_{domain_id}', namespace=namespace,
-                                      context=self.context, start_parameter_services=False)
+                                      context=context, start_parameter_services=False)
 
     def close(self) -> None:
-        """Destroy the node, shut the context down."""
+        """Destroy the node (and shut down its own context)."""
         self.node.destroy_node()
-        self.context.try_shutdown()
+        if self._own_context:
+            self.context.try_shutdown()
 
 
 class LiveViewNode(Node):
@@ -134,9 +126,10 @@ class LiveViewNode(Node):
         values = declare(self, PARAMETERS)
         config = config_from_parameters(values)
         groups = site_domains(config.sites, values.domains, self.context.get_domain_id())
+        yield_cpu(values.niceness)
         self._sites = config.sites
         self._view = LiveView(config)
-        self._taps: list[_DomainTap] = []
+        self._readers: list[_Readers] = []
         self._streams: list[tuple[Subscription, Handler]] = []
         # The delay records of one batch, per (site, state topic).
         self._delays: dict[tuple[str, str], list[dict[str, Any]]] = {
@@ -144,14 +137,10 @@ class LiveViewNode(Node):
         self._outlet = Outlet(config.sites, values.host, values.port,
                               self._view.resend_static)
         try:
-            readers: list[tuple[Node, tuple[str, ...]]] = []
-            for domain, sites in groups.items():
-                if domain == self.context.get_domain_id():
-                    readers.append((self, sites))
-                else:
-                    self._taps.append(_DomainTap(domain, self.get_name(),
-                                                 self.get_namespace()))
-                    readers.append((self._taps[-1].node, sites))
+            own = self.context.get_domain_id()
+            for domain in groups:
+                self._readers.append(_Readers(domain, self.get_name(), self.get_namespace(),
+                                              self.context if domain == own else None))
         except BaseException:
             self._close_parts()
             raise
@@ -161,10 +150,9 @@ class LiveViewNode(Node):
             f'serving {where} to Foxglove on ws://{values.host}:{self._outlet.port}')
         # Everything is built: the subscriptions may fill from here on, and the timer (last)
         # reads them.
-        for node, sites in readers:
-            group = Batched()
+        for readers, sites in zip(self._readers, groups.values()):
             for site in sites:
-                self._subscribe(node, group, site)
+                self._subscribe(readers.node, site)
         self.create_timer(1.0 / values.scene_rate_hz, self._tick)
 
     @property
@@ -172,7 +160,7 @@ class LiveViewNode(Node):
         """The port the WebSocket server listens on."""
         return self._outlet.port
 
-    def _subscribe(self, node: Node, group: Batched, site: str) -> None:
+    def _subscribe(self, node: Node, site: str) -> None:
         streams: list[tuple[Any, str, Any, Handler, bool]] = [
             *((StateMatrix, topic, VIEWER_QOS, self._states_handler(site, topic), True)
               for topic in STATE_TOPICS),
@@ -182,8 +170,8 @@ class LiveViewNode(Node):
             (ControllerStatus, 'controller/status', VIEWER_QOS,
              self._plot_handler(site, 'controller_status', plots.CONTROLLER_STATUS), False)]
         for msg_type, topic, profile, handler, raw in streams:
-            subscription = node.create_subscription(
-                msg_type, f'/{site}/{topic}', handler, profile, callback_group=group, raw=raw)
+            subscription = node.create_subscription(msg_type, f'/{site}/{topic}', handler,
+                                                    profile, raw=raw)
             self._streams.append((subscription, handler))
 
     def _states_handler(self, site: str, topic: str) -> Handler:
@@ -232,12 +220,12 @@ class LiveViewNode(Node):
                     self._outlet.log_scene(site, frame.message())
 
     def _close_parts(self) -> None:
-        for tap in self._taps:
-            tap.close()
+        for readers in self._readers:
+            readers.close()
         self._outlet.close()
 
     def destroy_node(self) -> None:
-        """Stop the helper nodes of other domains and the server, then the node."""
+        """Destroy the reader nodes, stop the server, then destroy the node."""
         self._close_parts()
         super().destroy_node()
 

@@ -140,6 +140,7 @@ def test_two_sites_on_two_domains_reach_a_client_as_they_were_published(ros_doma
                 Parameter('sites', value=['ucla', 'uc']),
                 Parameter('domains', value=[domain_a, domain_b]),
                 Parameter('port', value=0),
+                Parameter('niceness', value=0),  # the test process keeps its priority
                 Parameter('arena_min', value=[0.0, 0.0, -1.0, -1.0]),
                 Parameter('arena_max', value=[3.0, 2.0, 2.0, 3.0])])
             executor.add_node(node)
@@ -200,6 +201,8 @@ def test_two_sites_on_two_domains_reach_a_client_as_they_were_published(ros_doma
      'parameter domains has 1 ids for 2 sites'),
     ([Parameter('sites', value=['ucla']), Parameter('body_shape', value='sphere')],
      ParameterError, 'parameter body_shape is .sphere.; expected one of box, cylinder'),
+    ([Parameter('sites', value=['ucla']), Parameter('niceness', value=20)], ParameterError,
+     r'parameter niceness is out of its range \[0, 19\]'),
 ])
 def test_a_bad_parameter_is_one_error_naming_it(ros_domain, overrides, error, message):
     with ros_context(ros_domain) as context:
@@ -215,13 +218,16 @@ def test_a_port_in_use_is_refused_and_a_destroyed_node_frees_its_port(ros_domain
             port = taken.getsockname()[1]
             with pytest.raises(VizError, match=f'port {port}'):
                 LiveViewNode(context=context, parameter_overrides=[
-                    Parameter('sites', value=['ucla']), Parameter('port', value=port)])
+                    Parameter('sites', value=['ucla']), Parameter('port', value=port),
+                    Parameter('niceness', value=0)])
         first = LiveViewNode(context=context, parameter_overrides=[
-            Parameter('sites', value=['ucla']), Parameter('port', value=0)])
+            Parameter('sites', value=['ucla']), Parameter('port', value=0),
+            Parameter('niceness', value=0)])
         port = first.port
         first.destroy_node()
         again = LiveViewNode(context=context, parameter_overrides=[
-            Parameter('sites', value=['ucla']), Parameter('port', value=port)])
+            Parameter('sites', value=['ucla']), Parameter('port', value=port),
+            Parameter('niceness', value=0)])
         assert again.port == port
         again.destroy_node()
 
