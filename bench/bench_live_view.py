@@ -405,8 +405,9 @@ def main():
         print(f'  {topic:34s} {count / first["seconds"]:6.1f}')
     print('control path round trip (states -> stand-in controller -> commands), all rounds:')
     for name, windows in phases.items():
-        values = np.concatenate([round_trips(samples, start, end) for start, end in windows])
-        print(f'  {name:30s} {describe(values)}')
+        each = [round_trips(samples, start, end) for start, end in windows]
+        medians = ', '.join(f'{np.median(v):.2f}' for v in each if v.size)
+        print(f'  {name:30s} {describe(np.concatenate(each))}; p50 per phase: {medians}')
     print(f'(logs and samples in {run_dir})')
     return 0
 
