@@ -11,7 +11,9 @@ One run, two sites on two ROS domains (leased like the tests' domains), 50 Hz:
   ``controller/status`` at 1 Hz; and the control path's round trip: every UCLA matrix goes to
   ``standin`` (a process standing in for the controller: it answers each ``states`` with a
   ``commands`` carrying the matrix's stamp), and ``sources`` times stamp to answer.
-- ``--rounds`` rounds of phases of ``--seconds`` each: the control path alone; live_view
+- ``--rounds`` rounds of phases of ``--seconds`` each: the control path alone; a process
+  that subscribes to the same state topics and never reads them (what any one more
+  subscriber costs the publishers); live_view
   running (sites ucla and uc, domains A and B, in its own process on domain A, default
   parameters: niceness 10) with no client (half a phase); live_view with a Foxglove client
   (a process at niceness 10, standing in for the Foxglove app) subscribed to every channel;
@@ -174,6 +176,30 @@ def run_standin(domain_a):
         rclpy.try_shutdown()
 
 
+def run_null_subscriber(domain_a, domain_b):
+    """Subscribe to live_view's topics and never read them (role ``null``).
+
+    What any extra subscriber (a recorder, a second viewer) costs the control path: the
+    publishers deliver every sample to one more reader.
+    """
+    import rclpy
+    from rclpy.context import Context
+    from swarm_msgs.msg import StateMatrix
+
+    sys.path.insert(0, str(PACKAGE))
+    from swarm_viz.live_view_node import VIEWER_QOS
+    nodes = []
+    for domain, site in ((domain_a, 'ucla'), (domain_b, 'uc')):
+        context = Context()
+        rclpy.init(context=context, domain_id=domain)
+        node = rclpy.create_node(f'bench_null_{site}', context=context)
+        for topic in ('states', 'remote/states'):
+            node.create_subscription(StateMatrix, f'/{site}/{topic}', lambda msg: None,
+                                     VIEWER_QOS, raw=True)
+        nodes.append(node)
+    signal.sigwait([signal.SIGINT, signal.SIGTERM])
+
+
 class CountingClient:
     """A Foxglove client that subscribes to every channel and counts messages (no decoding)."""
 
@@ -307,7 +333,7 @@ def main():
     parser.add_argument('--seconds', type=float, default=20.0, help='length of a phase')
     parser.add_argument('--rounds', type=int, default=2,
                         help='rounds of (alone, live_view without and with a client)')
-    parser.add_argument('--role', choices=('sources', 'standin', 'client'),
+    parser.add_argument('--role', choices=('sources', 'standin', 'client', 'null'),
                         help=argparse.SUPPRESS)
     parser.add_argument('--domains', type=int, nargs=2, help=argparse.SUPPRESS)
     parser.add_argument('--samples', help=argparse.SUPPRESS)
@@ -322,6 +348,9 @@ def main():
     if options.role == 'client':
         run_client(options.port, options.samples)
         return 0
+    if options.role == 'null':
+        run_null_subscriber(*options.domains)
+        return 0
 
     sys.path.insert(0, str(ROOT / 'src' / 'swarm_testing'))
     from swarm_testing.domains import DomainLease
@@ -329,8 +358,8 @@ def main():
     run_dir.mkdir(parents=True, exist_ok=True)
     samples = run_dir / 'round_trips.txt'
     seconds = options.seconds
-    phases = {'control path alone': [], 'live_view, no client': [],
-              'live_view, client subscribed': []}
+    phases = {'control path alone': [], 'a do-nothing subscriber': [],
+              'live_view, no client': [], 'live_view, client subscribed': []}
     cpu = {'live_view, no client': [], 'live_view, client subscribed': []}
     received = []
     me = [sys.executable, str(pathlib.Path(__file__).resolve())]
@@ -346,12 +375,12 @@ def main():
     with DomainLease(2) as lease:
         domain_a, domain_b = lease.ids
         logs = {name: open(run_dir / f'{name}.log', 'w')
-                for name in ('standin', 'sources', 'live_view', 'client')}
+                for name in ('standin', 'sources', 'live_view', 'client', 'null')}
         standin = spawn([*me, '--role', 'standin', '--domains', str(domain_a), str(domain_b)],
                         domain_a, logs['standin'])
         sources = spawn([*me, '--role', 'sources', '--domains', str(domain_a), str(domain_b),
                          '--samples', str(samples)], domain_a, logs['sources'])
-        live_view = client = None
+        live_view = client = null = None
         try:
             deadline = time.monotonic() + 60
             while not (samples.exists() and samples.stat().st_size > 1000):
@@ -361,6 +390,13 @@ def main():
             time.sleep(2.0)
             for round_index in range(options.rounds):
                 phase('control path alone')
+                null = spawn([*me, '--role', 'null', '--domains', str(domain_a),
+                              str(domain_b)], domain_a, logs['null'])
+                time.sleep(3.0)
+                phase('a do-nothing subscriber')
+                stop(null)
+                null = None
+                time.sleep(1.0)
                 pathlib.Path(run_dir / 'live_view.log').write_text('')
                 live_view = spawn(
                     [*live_view_command(), '--ros-args', '-p', 'sites:=[ucla, uc]',
@@ -382,7 +418,7 @@ def main():
                 time.sleep(2.0)
             phase('control path alone')
         finally:
-            for process in (client, live_view, sources, standin):
+            for process in (client, live_view, null, sources, standin):
                 if process is not None:
                     stop(process)
             for log in logs.values():
