@@ -14,24 +14,19 @@ the swarm its controller steps, and it needs no clock shared between hosts.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-import csv
 from dataclasses import dataclass, field
-import math
 import pathlib
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from swarm_control import metrics as control_metrics
-from swarm_experiments.bag import BagError, read_messages
+from swarm_experiments.bag import read_messages
+from swarm_experiments.errors import AnalysisError, BagError
+from swarm_experiments.frames import (finite_or_none, FloatArray, merge_frame, swarm_metrics,
+                                      SwarmFrame)
+from swarm_msgs_py.errors import LinkLogError
+from swarm_msgs_py.link_log import parse_link_log_name, read_link_log
 from swarm_msgs_py.state_matrix import from_msg, MalformedStateMatrix, NO_LEADER, SiteStates
-
-FloatArray = npt.NDArray[np.float64]
-
-
-class AnalysisError(Exception):
-    """A run folder that cannot be analysed; the message names the file and the problem."""
 
 
 @dataclass(frozen=True)
@@ -72,32 +67,16 @@ class LinkLog:
         return int(self.seq.size - np.unique(self.seq).size)
 
 
-def read_link_log(path: pathlib.Path) -> LinkLog:
-    """Read ``link_<site>_from_<peer>.csv``; raise AnalysisError naming a malformed row."""
-    stem = path.stem
-    if not stem.startswith('link_') or '_from_' not in stem:
-        raise AnalysisError(f'{path}: name is not link_<site>_from_<peer>.csv')
-    site, peer = stem[len('link_'):].split('_from_', 1)
-    seq: list[int] = []
-    recv: list[int] = []
-    delay: list[float] = []
+def load_link_log(path: pathlib.Path) -> LinkLog:
+    """Read ``link_<site>_from_<peer>.csv`` as arrays; raise AnalysisError naming a bad row."""
     try:
-        with open(path, newline='') as stream:
-            reader = csv.DictReader(stream)
-            missing = {'seq', 'recv_ns', 'delay_s'} - set(reader.fieldnames or ())
-            if missing:
-                raise AnalysisError(f'{path}: missing columns {sorted(missing)}')
-            for line, row in enumerate(reader, start=2):
-                try:
-                    seq.append(int(row['seq']))
-                    recv.append(int(row['recv_ns']))
-                    delay.append(float(row['delay_s']))
-                except (TypeError, ValueError):
-                    raise AnalysisError(f'{path}:{line}: malformed row {row}') from None
-    except OSError as error:
-        raise AnalysisError(f'cannot read {path}: {error}') from None
-    return LinkLog(site, peer, np.array(seq, dtype=np.int64), np.array(recv, dtype=np.int64),
-                   np.array(delay, dtype=np.float64))
+        site, peer = parse_link_log_name(path)
+        records = read_link_log(path)
+    except LinkLogError as error:
+        raise AnalysisError(str(error)) from None
+    return LinkLog(site, peer, np.array([r.seq for r in records], dtype=np.int64),
+                   np.array([r.recv_ns for r in records], dtype=np.int64),
+                   np.array([r.delay_s for r in records], dtype=np.float64))
 
 
 def delay_statistics(delay_s: FloatArray) -> dict[str, float | None]:
@@ -106,124 +85,6 @@ def delay_statistics(delay_s: FloatArray) -> dict[str, float | None]:
         return {'mean_s': None, 'p50_s': None, 'p95_s': None, 'max_s': None}
     return {'mean_s': float(np.mean(delay_s)), 'p50_s': float(np.percentile(delay_s, 50)),
             'p95_s': float(np.percentile(delay_s, 95)), 'max_s': float(np.max(delay_s))}
-
-
-@dataclass(frozen=True)
-class SwarmFrame:
-    """The whole swarm at one instant as one site saw it.
-
-    Attributes:
-        time_s: Seconds since the start of the record.
-        sites: Site of each robot, shape (N,).
-        ids: Robot ids, shape (N,).
-        positions: Arena positions, (N, 2), m.
-        velocities: Arena velocities, (N, 2), m/s.
-        leader: Index of the leader robot, or None when no site reported one.
-
-    """
-
-    time_s: float
-    sites: tuple[str, ...]
-    ids: npt.NDArray[np.int32]
-    positions: FloatArray
-    velocities: FloatArray
-    leader: int | None
-
-
-def merge_frame(time_s: float, latest: Iterable[SiteStates]) -> SwarmFrame:
-    """Join the latest matrix of each site into one frame (sites in the given order)."""
-    states = list(latest)
-    sites: list[str] = []
-    leader = None
-    offset = 0
-    for s in states:
-        sites.extend([s.site] * s.count)
-        if s.leader_index is not None and leader is None:
-            leader = offset + s.leader_index
-        offset += s.count
-    if not states:
-        empty = np.zeros((0, 2))
-        return SwarmFrame(time_s, (), np.zeros(0, dtype=np.int32), empty, empty, None)
-    return SwarmFrame(
-        time_s, tuple(sites), np.concatenate([s.ids for s in states]),
-        np.concatenate([s.positions for s in states]),
-        np.concatenate([s.velocities for s in states]), leader)
-
-
-def swarm_metrics(frame: SwarmFrame) -> dict[str, float | None]:
-    """Return the paper's figures of merit of one frame (``swarm_control.metrics``), JSON-ready.
-
-    Returns:
-        The SwarmMetrics fields (speeds in m/s, distances in m) plus ``robots``; a metric
-        that does not exist for this frame (no leader, fewer than two robots) is None.
-
-    """
-    result: dict[str, float | None] = {'robots': float(len(frame.sites))}
-    if not frame.sites:
-        return result
-    metrics = control_metrics.swarm_metrics(frame.positions, frame.velocities, frame.leader)
-    for name in control_metrics.SwarmMetrics.__dataclass_fields__:
-        result[name] = _finite_or_none(float(getattr(metrics, name)))
-    return result
-
-
-@dataclass(frozen=True)
-class Trajectories:
-    """The swarm as fixed rows over time, for the figures.
-
-    Attributes:
-        times: Sample times, (S,), s since the start of the record.
-        sites: Site of each robot, length N.
-        ids: Robot ids, (N,).
-        positions: (S, N, 2), m.
-        velocities: (S, N, 2), m/s.
-        leader_index: Row of the leader, or None.
-
-    """
-
-    times: FloatArray
-    sites: tuple[str, ...]
-    ids: npt.NDArray[np.int32]
-    positions: FloatArray
-    velocities: FloatArray
-    leader_index: int | None
-
-
-def trajectories(frames: list[SwarmFrame]) -> Trajectories | None:
-    """Rows for every robot the record holds, from the first frame by which all were seen.
-
-    Frames before every robot is known (the bridge connecting) are left out. A robot missing
-    from a later frame (a tracker losing its tag for a while) keeps its last reported state,
-    as the controller's latest-state view does. Rows are ordered by site (as in the frames)
-    and id. None when there is no robot.
-    """
-    keys: list[tuple[str, int]] = []
-    leader_key = None
-    for frame in frames:
-        for k, key in enumerate(zip(frame.sites, frame.ids.tolist())):
-            if key not in keys:
-                keys.append(key)
-            if frame.leader == k:
-                leader_key = key
-    if not keys:
-        return None
-    site_order = list(dict.fromkeys(site for site, _ in keys))
-    keys.sort(key=lambda key: (site_order.index(key[0]), key[1]))
-    latest: dict[tuple[str, int], tuple[FloatArray, FloatArray]] = {}
-    rows: list[tuple[float, FloatArray, FloatArray]] = []
-    for frame in frames:
-        for k, key in enumerate(zip(frame.sites, frame.ids.tolist())):
-            latest[key] = (frame.positions[k], frame.velocities[k])
-        if all(key in latest for key in keys):
-            rows.append((frame.time_s, np.array([latest[key][0] for key in keys]),
-                         np.array([latest[key][1] for key in keys])))
-    if not rows:
-        return None
-    return Trajectories(
-        times=np.array([r[0] for r in rows]), sites=tuple(site for site, _ in keys),
-        ids=np.array([rid for _, rid in keys], dtype=np.int32),
-        positions=np.stack([r[1] for r in rows]), velocities=np.stack([r[2] for r in rows]),
-        leader_index=None if leader_key is None else keys.index(leader_key))
 
 
 @dataclass
@@ -262,7 +123,7 @@ def _stat_value(name: str, value: Any) -> bool | int | float | None:
     if name == 'connected':
         return bool(value)
     if name.startswith(('delay', 'rtt', 'clock')):
-        return _finite_or_none(float(value))
+        return finite_or_none(float(value))
     return int(value)
 
 
@@ -356,17 +217,13 @@ def load_run(run_dir: pathlib.Path, view: str | None = None,
     if not bag_paths:
         raise AnalysisError(f'{run_dir}: no rosbag2 bag (bags/<site>/metadata.yaml)')
     sites = {p.name: read_site_bag(p) for p in bag_paths}
-    links = [read_link_log(p) for p in sorted((run_dir / 'links').glob('link_*_from_*.csv'))]
+    links = [load_link_log(p) for p in sorted((run_dir / 'links').glob('link_*_from_*.csv'))]
     if view is None:
         leaders = [s for s, r in sites.items() if r.has_leader]
         view = leaders[0] if leaders else next(iter(sites))
     if view not in sites:
         raise AnalysisError(f'{run_dir}: no bag of site {view!r} (have {sorted(sites)})')
     return Run(run_dir, sites, links, view, swarm_timeline(sites[view], period_s))
-
-
-def _finite_or_none(value: float | None) -> float | None:
-    return None if value is None or not math.isfinite(value) else value
 
 
 def summarize(run: Run, settle_s: float = 5.0) -> dict[str, Any]:
@@ -395,7 +252,7 @@ def summarize(run: Run, settle_s: float = 5.0) -> dict[str, Any]:
         window = [swarm_metrics(f) for f in run.frames if f.time_s >= end - settle_s]
         for key in final:
             values = [v for w in window if (v := w.get(key)) is not None]
-            settled[key] = _finite_or_none(float(np.mean(values))) if values else None
+            settled[key] = finite_or_none(float(np.mean(values))) if values else None
     robots_per_site = {
         site: (record.states[-1][1].count if record.states else 0)
         for site, record in run.sites.items()}

@@ -14,7 +14,8 @@ import pathlib
 import sys
 from typing import Any
 
-from swarm_experiments.analysis import AnalysisError, load_run, summarize
+from swarm_experiments.analysis import load_run, summarize
+from swarm_experiments.errors import AnalysisError, ExperimentError
 from swarm_experiments.figures import plot_delays, plot_snapshots, plot_speeds
 
 
@@ -33,14 +34,17 @@ def analyze(run_dir: pathlib.Path, view: str | None = None) -> dict[str, Any]:
             continue
         try:
             made.append(plot(run, figures / f'{name}.png'))
-        except ValueError as error:
+        except AnalysisError as error:
             # A run too short for a figure (e.g. stopped before the bridge connected).
             missing[name] = str(error)
     summary['figures'] = [str(p.relative_to(run_dir)) for p in made]
     summary['figures_not_made'] = missing
     run_info = run_dir / 'run.json'
     if run_info.exists():
-        summary['experiment'] = json.loads(run_info.read_text())
+        try:
+            summary['experiment'] = json.loads(run_info.read_text())
+        except ValueError as error:
+            raise AnalysisError(f'{run_info}: not JSON: {error}') from None
     (run_dir / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     return summary
 
@@ -63,7 +67,7 @@ def format_summary(summary: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Command-line entry point."""
+    """Command-line entry point of ``analyze``."""
     parser = argparse.ArgumentParser(
         prog='analyze', description='Remake the figures and summary.json of a run folder.')
     parser.add_argument('run_dir', type=pathlib.Path, help='run folder (bags/, links/)')
@@ -72,9 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         summary = analyze(args.run_dir, view=args.view)
-    except AnalysisError as error:
+    except ExperimentError as error:
         print(f'analyze: {error}', file=sys.stderr)
-        return 2
+        return 1
     print(format_summary(summary))
     print(f'analyze: wrote {args.run_dir / "summary.json"} and '
           + ', '.join(summary['figures']))

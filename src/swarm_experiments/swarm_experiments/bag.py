@@ -24,16 +24,13 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.rosbag2.errors import ReaderError, WriterError
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores
 from rosbags.typesys.store import Typestore
+from swarm_experiments.errors import BagError
 
 # rosbag2 metadata version written by Jazzy's rosbag2 (rosbags writes 8 or 9).
 BAG_VERSION: Literal[9] = 9
 
 # rosbag2 writes an infinite duration as this many seconds and nanoseconds.
 _INFINITE_NS = 2**63 - 1
-
-
-class BagError(Exception):
-    """A bag that cannot be written or read; the message names the bag and the problem."""
 
 
 def _duration(nanoseconds: int) -> QosTime:
@@ -118,7 +115,8 @@ def installed_msg_dirs(packages: Iterable[str] = ('swarm_msgs',)) -> dict[str, p
         try:
             dirs[package] = pathlib.Path(get_package_share_directory(package)) / 'msg'
         except PackageNotFoundError:
-            raise BagError(f'package {package} is not installed (source install/setup.bash)')
+            raise BagError(f'package {package} is not installed (source install/setup.bash)') \
+                from None
     return dirs
 
 
@@ -203,6 +201,11 @@ class BagWriter:
             raise BagError(f'{self.path}: topic {topic} was not added')
         self._writer.write(connection, timestamp_ns, data)
         self._counts[topic] += 1
+
+    @property
+    def closed(self) -> bool:
+        """Whether the bag is not open (not yet, or closed)."""
+        return not self._open
 
     def close(self) -> None:
         """Finish the storage file and write metadata.yaml (idempotent)."""

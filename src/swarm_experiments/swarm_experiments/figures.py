@@ -20,7 +20,9 @@ import numpy as np  # noqa: E402
 
 from swarm_control import figures as control_figures  # noqa: E402
 
-from swarm_experiments.analysis import Run, trajectories  # noqa: E402
+from swarm_experiments.analysis import Run  # noqa: E402
+from swarm_experiments.errors import AnalysisError  # noqa: E402
+from swarm_experiments.frames import trajectories  # noqa: E402
 
 
 METRIC_LABELS = {'leader_distance_mean': 'mean distance to the leader (m)',
@@ -32,7 +34,7 @@ def plot_snapshots(run: Run, path: pathlib.Path, count: int = 6) -> pathlib.Path
     """Swarm snapshots at ``count`` instants spread over the run; return the PNG path."""
     rows = trajectories(run.frames)
     if rows is None:
-        raise ValueError(f'{run.path}: no frame holds the whole swarm')
+        raise AnalysisError(f'{run.path}: no frame holds the whole swarm')
     instants = np.linspace(rows.times[0], rows.times[-1], count).tolist()
     return control_figures.plot_snapshots(
         rows.times, rows.positions, rows.sites, rows.leader_index,
@@ -44,7 +46,7 @@ def plot_speeds(run: Run, path: pathlib.Path) -> pathlib.Path:
     """Speed magnitude of every robot over time; return the PNG path."""
     rows = trajectories(run.frames)
     if rows is None:
-        raise ValueError(f'{run.path}: no frame holds the whole swarm')
+        raise AnalysisError(f'{run.path}: no frame holds the whole swarm')
     return control_figures.plot_speed_convergence(
         rows.times, rows.velocities, rows.sites, rows.leader_index, path,
         title='Convergence of the speed magnitudes')
@@ -53,7 +55,7 @@ def plot_speeds(run: Run, path: pathlib.Path) -> pathlib.Path:
 def plot_delays(run: Run, path: pathlib.Path) -> pathlib.Path:
     """Transfer delay over time, one panel per receiving site; return the PNG path."""
     if not run.links:
-        raise ValueError(f'{run.path}: no link log to draw')
+        raise AnalysisError(f'{run.path}: no link log to draw')
     palette = control_figures.site_colors(sorted({link.peer for link in run.links}))
     fig, axes = plt.subplots(len(run.links), 1, figsize=(9, 2.8 * len(run.links)),
                              squeeze=False, sharex=True)

@@ -5,19 +5,24 @@ import json
 from bagtools import link_stats, path_msg, state_matrix, write_bag
 import numpy as np
 import pytest
-from swarm_experiments.analysis import (AnalysisError, load_run, merge_frame, read_link_log,
-                                        swarm_metrics, trajectories)
+from swarm_experiments.analysis import load_link_log, load_run
 from swarm_experiments.analyze import analyze, main
+from swarm_experiments.errors import AnalysisError
+from swarm_experiments.frames import merge_frame, swarm_metrics, trajectories
+from swarm_msgs_py.link_log import CSV_COLUMNS, DelayRecord, LinkCsvLog
 
 S = 1_000_000_000
-HEADER = 'seq,send_ns,recv_ns,stamp_ns,delay_s,publish_delay_s,rtt_s,clock_offset_s,' \
-         'connected_epoch\n'
+HEADER = ','.join(CSV_COLUMNS) + '\n'
 
 
 def write_link(path, rows):
-    lines = [HEADER] + [f'{seq},{recv - int(d * S)},{recv},{recv},{d},0.0001,0.002,0.0,1\n'
-                        for seq, recv, d in rows]
-    path.write_text(''.join(lines))
+    """Write a delay log as the bridge does: ``(seq, recv_ns, delay_s)`` per matrix."""
+    log = LinkCsvLog(path)
+    for seq, recv, delay in rows:
+        log.write(DelayRecord(seq=seq, send_ns=recv - int(delay * S), recv_ns=recv,
+                              stamp_ns=recv, delay_s=delay, publish_delay_s=0.0001,
+                              rtt_s=0.002, clock_offset_s=0.0, connected_epoch=1))
+    log.close()
 
 
 def ucla_states(k):
@@ -116,15 +121,19 @@ def test_malformed_link_log_row_is_named(tmp_path):
     path = tmp_path / 'link_a_from_b.csv'
     path.write_text(HEADER + '1,2,3,4,not-a-number,0,0,0,1\n')
     with pytest.raises(AnalysisError, match='link_a_from_b.csv:2: malformed row'):
-        read_link_log(path)
+        load_link_log(path)
     (tmp_path / 'link_c.csv').write_text(HEADER)
     with pytest.raises(AnalysisError, match='not link_<site>_from_<peer>.csv'):
-        read_link_log(tmp_path / 'link_c.csv')
+        load_link_log(tmp_path / 'link_c.csv')
+    (tmp_path / 'link_d_from_e.csv').write_text('seq,recv_ns,delay_s\n1,2,0.5\n')
+    with pytest.raises(AnalysisError, match='link_d_from_e.csv: header is seq,recv_ns,delay_s'):
+        load_link_log(tmp_path / 'link_d_from_e.csv')
 
 
 def test_analyze_command_explains_a_folder_without_bags(tmp_path, capsys):
-    assert main([str(tmp_path)]) == 2
-    assert 'no rosbag2 bag' in capsys.readouterr().err
+    assert main([str(tmp_path)]) == 1
+    assert capsys.readouterr().err == f'analyze: {tmp_path}: no rosbag2 bag ' \
+        '(bags/<site>/metadata.yaml)\n'
 
 
 def test_metrics_without_leader_or_robots():

@@ -1,0 +1,118 @@
+"""The runner's one progress line: elapsed time, matrices each way, delay, swarm metrics.
+
+Pure module until ``use_ros``: then it watches each site over ROS (``monitor``, one rclpy
+context per site domain, imported only then); sites in network namespaces are out of the
+runner's DDS reach, and their progress comes from the bridges' delay logs.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import shutil
+import time
+from typing import Any, TextIO
+
+from swarm_experiments.errors import AnalysisError
+from swarm_experiments.frames import merge_frame, swarm_metrics
+from swarm_experiments.plan import SiteConfig
+from swarm_msgs_py.errors import LinkLogError
+from swarm_msgs_py.link_log import parse_link_log_name, read_link_log
+from swarm_msgs_py.state_matrix import SiteStates
+
+
+def received_counts(links_dir: pathlib.Path) -> dict[tuple[str, str], int]:
+    """Matrices received per ``(site, peer)``, from the delay logs in ``links_dir``."""
+    counts = {}
+    for path in sorted(links_dir.glob('link_*_from_*.csv')):
+        try:
+            counts[parse_link_log_name(path)] = len(read_link_log(path))
+        except LinkLogError as error:
+            raise AnalysisError(str(error)) from None
+    return counts
+
+
+class Progress:
+    """Watches the sites of a run and writes the progress line."""
+
+    def __init__(self, sites: list[SiteConfig], stream: TextIO, use_ros: bool) -> None:
+        """Watch ``sites`` (over ROS when ``use_ros``, else from the link CSVs)."""
+        self.stream = stream
+        self.tty = stream.isatty()
+        self._last_print = 0.0
+        self._monitors: list[Any] = []
+        self._sites = sites
+        if use_ros:
+            self._start_monitors()
+
+    def _start_monitors(self) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.signals import SignalHandlerOptions
+
+        from swarm_experiments.monitor import MonitorThread, SiteMonitor
+        for site in self._sites:
+            context = Context()
+            rclpy.init(context=context, domain_id=site.domain,
+                       signal_handler_options=SignalHandlerOptions.NO)
+            self._monitors.append(MonitorThread(SiteMonitor(site.name, context), context))
+
+    @property
+    def watching(self) -> bool:
+        """Whether the sites are watched over ROS (not from inside network namespaces)."""
+        return bool(self._monitors)
+
+    def site_up(self) -> dict[str, bool]:
+        """Per site: its own states seen, and (with a bridge) remote states received."""
+        up = {}
+        for thread in self._monitors:
+            own, remote, _ = thread.monitor.snapshot()
+            site = next(s for s in self._sites if s.name == thread.monitor.site)
+            up[site.name] = own is not None and (site.role == 'none' or bool(remote))
+        return up
+
+    def line(self, elapsed_s: float, duration_s: float, links_dir: pathlib.Path) -> str:
+        """Return the progress text now."""
+        parts = [f'[{elapsed_s:5.1f}/{duration_s:.0f} s]']
+        if not self._monitors:
+            for (site, peer), count in received_counts(links_dir).items():
+                parts.append(f'{peer}->{site} {count} rx')
+            return ' | '.join(parts)
+        states: list[SiteStates] = []
+        for thread in self._monitors:
+            own, remote, links = thread.monitor.snapshot()
+            for peer, stats in sorted(links.items()):
+                parts.append(f'{peer}->{thread.monitor.site} {stats.received} rx '
+                             f'{stats.lost} lost {stats.delay_mean * 1e3:.2f} ms')
+            if thread.monitor.site == 'ucla' or not states:
+                states = ([own] if own is not None else []) + list(remote.values())
+        if states:
+            metrics = swarm_metrics(merge_frame(elapsed_s, states))
+            parts.append(f'{int(metrics["robots"] or 0)} robots')
+            for key, label, unit in (('speed_std', 'speed std', 'm/s'),
+                                     ('leader_distance_mean', 'to leader', 'm'),
+                                     ('closest_pair', 'closest', 'm')):
+                if metrics.get(key) is not None:
+                    parts.append(f'{label} {metrics[key]:.3f} {unit}')
+        return ' | '.join(parts)
+
+    def show(self, elapsed_s: float, duration_s: float, links_dir: pathlib.Path) -> None:
+        """Refresh the line (every 0.5 s on a terminal, every 10 s in a log)."""
+        now = time.monotonic()
+        if now - self._last_print < (0.5 if self.tty else 10.0):
+            return
+        self._last_print = now
+        text = self.line(elapsed_s, duration_s, links_dir)
+        if self.tty:
+            # One terminal line, or the carriage return no longer rewrites it.
+            width = shutil.get_terminal_size().columns
+            self.stream.write('\r\x1b[K' + text[:max(20, width - 1)])
+        else:
+            self.stream.write(text + '\n')
+        self.stream.flush()
+
+    def close(self) -> None:
+        """End the line and stop the ROS monitors."""
+        if self.tty:
+            self.stream.write('\n')
+        for thread in self._monitors:
+            thread.stop()
