@@ -29,6 +29,7 @@ setup(
             'recorder = swarm_experiments.recorder_node:main',
             'analyze = swarm_experiments.analyze:main',
             'experiment = swarm_experiments.experiment:main',
+            'site = swarm_experiments.bringup:main',
         ],
     },
 )

@@ -1,6 +1,6 @@
 """Experiments beyond the paper: the two sites in network namespaces, an impaired path between.
 
-The kernel here has no ``tc netem``; swarm_bridge's ``impair`` module stands in for it (a
+The kernel here has no ``tc netem``; swarm_testing's ``impair`` module stands in for it (a
 userspace relay between a TUN device in each namespace: delay, jitter, loss). UCLA runs in one
 namespace, UC in the other; only the bridge's TCP crosses the relay. Needs root.
 """
@@ -13,10 +13,10 @@ import pathlib
 import sys
 from typing import Any, TextIO
 
-from swarm_testing.impair import ImpairError, Impairment, NetnsPair, TunRelay
-
-from swarm_experiments.experiment import ExperimentError, run_sites
+from swarm_experiments.errors import ExperimentError
+from swarm_experiments.experiment import run_sites
 from swarm_experiments.plan import experiment_sites
+from swarm_testing.impair import ImpairError, Impairment, NetnsPair, TunRelay
 
 # The namespaces' addresses on the impaired path (one /24, as swarm_testing.impair sets it up).
 UCLA_ADDRESS = '10.231.0.1'

@@ -1,136 +1,350 @@
-"""Which sites an experiment brings up, and the processes of each (from ``scripts/site.sh``).
+"""The sites of each experiment and the processes of a site: the one description of both.
 
-Pure module (no rclpy). ``scripts/site.sh --print`` is the one description of a site's
-processes; the runner reads its plan here and starts the same commands itself, so a site
-brought up by hand and one started by the runner are the same.
+Pure module (no rclpy). ``site_plan`` turns a ``SiteConfig`` into its steps: one process per
+node in the namespace ``/<site>`` with its package's config YAML and the site's own values,
+run as ``ros2 run <pkg> <exe>`` where a ``ros2`` CLI is on PATH and as the installed
+``<prefix>/lib/<pkg>/<exe>`` otherwise. The experiment runner starts these steps, and so does
+``site`` (``scripts/site.sh``), so a site brought up by hand and one the runner starts are the
+same. ``SITE_PRESETS`` are the paper's two sites.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+import dataclasses
 from dataclasses import dataclass, field
-import os
 import pathlib
+import re
 import shlex
 import socket
-import subprocess
 
+from swarm_experiments.errors import PlanError
+from swarm_experiments.installation import Installation
 from swarm_experiments.supervisor import ProcessSpec
 
 EXPERIMENTS = ('1', '2', '3', 'netem', 'sweep')
+ROLES = ('server', 'client', 'none')
+TESTBEDS = ('virtual', 'tracked', 'microcar', 'khepera3')
+DEFAULT_LISTEN = '127.0.0.1:47470'
 
 # Stop order: the state sources first; after a pause (see SETTLE_AFTER_SOURCES_S) the rest,
 # so the bridges publish link statistics that count every matrix; the recorder last, so the
 # bag holds the last message of every other node.
 STOP_ORDER = {'fleet_sim': 0, 'driver': 0, 'fake_microcar': 0, 'recorder': 2}
 DEFAULT_STOP_ORDER = 1
-# The recorder logs this once its bag is open; the runner starts the other nodes after it.
+# The recorder logs this once its bag is open; the other nodes start after it.
 RECORDER_READY = 'bag open:'
 # Longer than the bridge's stats_period_s (1 s): its last link_stats come after the last matrix.
 SETTLE_AFTER_SOURCES_S = 1.5
 
+# The arena every node of a site agrees on (the leader's circle: centre 1.5, 1.5, radius 1).
+ARENA_PARAMS = ('arena_min:=[0.0, 0.0]', 'arena_max:=[3.0, 3.0]')
+# Start grids of real-driver testbeds: 0.35 m apart along +x, four to a row, from a corner at
+# (origin, origin) m; micro-cars and Kheperas offset by half a step, so two sites never overlap.
+GRID_STEP_M = 0.35
+MICROCAR_GRID_ORIGIN_M = 0.9
+KHEPERA_GRID_ORIGIN_M = 1.075
+# Fake Player servers listen from this port up, 32 ports per ROS domain, so sites never share.
+PLAYER_BASE_PORT = 20000
 
-class PlanError(Exception):
-    """An experiment or site that cannot be planned; the message says why."""
+_SITE_NAME = re.compile(r'^[a-z][a-z0-9_]*$')
 
 
 @dataclass(frozen=True)
 class SiteConfig:
-    """One site of an experiment.
+    """One site.
 
     Attributes:
         name: Site name (namespace ``/<name>``), e.g. ``ucla``.
-        domain: Its ROS_DOMAIN_ID.
-        role: Bridge role: ``server``, ``client`` or ``none``.
-        testbed: ``virtual`` (fleet_sim), ``microcar`` (driver + fake micro-cars) or ``fake``.
-        robots: Follower ids, as site.sh takes them (``1-10``).
-        leader: The leader's id on this site, or None.
+        domain: Its ROS_DOMAIN_ID (0..232).
+        role: Bridge role: ``server``, ``client`` or ``none`` (no bridge).
+        testbed: ``virtual`` (fleet_sim), ``tracked`` (fleet_sim's true poses seen by the
+            tracker's synthetic camera), ``microcar`` (the micro-car driver against fake
+            micro-cars on a pty) or ``khepera3`` (the Khepera III driver against fake Player
+            servers on 127.0.0.1).
+        robots: Follower ids: ``1-10`` or ``1,2,3``.
+        leader: This site's leader robot id (it follows the leader path), or None.
         netns: Network namespace to run in, or None for the host's.
-        options: Further site.sh options (``--listen``, ``--peers``...).
+        listen: Where a server's bridge listens, ``HOST:PORT``.
+        peers: Bridge peers: ``NAME@HOST:PORT`` to dial (client), ``NAME`` to accept (server).
+        seed: Fleet simulator seed (start poses), or None for its config's.
+        record: Whether the site runs a recorder (a rosbag2 bag of its topics).
 
     """
 
     name: str
     domain: int
-    role: str
+    role: str = 'none'
     testbed: str = 'virtual'
     robots: str = ''
     leader: int | None = None
     netns: str | None = None
-    options: tuple[str, ...] = field(default_factory=tuple)
+    listen: str = DEFAULT_LISTEN
+    peers: tuple[str, ...] = ()
+    seed: int | None = None
+    record: bool = True
 
-    def site_args(self, run_dir: pathlib.Path, certs: pathlib.Path) -> list[str]:
-        """Return the site.sh arguments of this site."""
-        args = [self.name, '--domain', str(self.domain), '--role', self.role,
-                '--testbed', self.testbed, '--run-dir', str(run_dir), '--certs', str(certs),
-                '--leader', 'none' if self.leader is None else str(self.leader)]
-        if self.robots:
-            args += ['--robots', self.robots]
-        return args + list(self.options)
+
+# The paper's two sites: UCLA (client, followers 1-10, the leader) and UC (server).
+SITE_PRESETS = {
+    'ucla': SiteConfig('ucla', 51, 'client', robots='1-10', leader=0,
+                       peers=(f'uc@{DEFAULT_LISTEN}',), seed=1),
+    'uc': SiteConfig('uc', 52, 'server', robots='101-110', peers=('ucla',), seed=2),
+}
 
 
 @dataclass(frozen=True)
 class Step:
-    """One line of a site plan: a one-shot command (``once``) or a node to keep running."""
+    """One step of a site plan: a one-shot command (``once``) or a node to keep running."""
 
     kind: str
     name: str
     argv: tuple[str, ...]
-    env: Mapping[str, str]
+    env: Mapping[str, str] = field(default_factory=dict)
 
-    def process(self, netns: str | None) -> ProcessSpec:
+    def process(self, netns: str | None = None) -> ProcessSpec:
         """Return the process to start, inside ``netns`` when given."""
         prefix = ('ip', 'netns', 'exec', netns) if netns else ()
         node = self.name.rsplit('/', 1)[-1]
         return ProcessSpec(self.name, prefix + self.argv, dict(self.env),
                            stop_order=STOP_ORDER.get(node, DEFAULT_STOP_ORDER))
 
-
-def parse_plan(text: str) -> list[Step]:
-    """Parse ``site.sh --print`` output: ``kind<TAB>name<TAB>command`` per line."""
-    steps = []
-    for number, line in enumerate(text.splitlines(), start=1):
-        if not line.strip():
-            continue
-        parts = line.split('\t', 2)
-        if len(parts) != 3 or parts[0] not in ('once', 'node'):
-            raise PlanError(f'site plan line {number} is not kind<TAB>name<TAB>command: {line!r}')
-        kind, name, command = parts
-        words = shlex.split(command)
-        env: dict[str, str] = {}
-        if words and words[0] == 'env':
-            words.pop(0)
-            while words and '=' in words[0] and not words[0].startswith('-'):
-                key, value = words.pop(0).split('=', 1)
-                env[key] = value
-        if not words:
-            raise PlanError(f'site plan line {number} has no command: {line!r}')
-        steps.append(Step(kind, name, tuple(words), env))
-    return steps
+    def line(self) -> str:
+        """Return ``kind<TAB>name<TAB>command``, the command as a shell would run it."""
+        env = ['env', *(f'{key}={value}' for key, value in self.env.items())] \
+            if self.env else []
+        return f'{self.kind}\t{self.name}\t{shlex.join([*env, *self.argv])}'
 
 
-def site_plan(site_script: pathlib.Path, site: SiteConfig, run_dir: pathlib.Path,
-              certs: pathlib.Path, env: Mapping[str, str] | None = None) -> list[Step]:
-    """Ask ``site.sh --print`` for the steps of ``site``; raise PlanError if it refuses."""
-    result = subprocess.run(
-        ['bash', str(site_script), *site.site_args(run_dir, certs), '--print'],
-        capture_output=True, text=True, timeout=60,
-        env=dict(os.environ, **(env or {})))
-    if result.returncode != 0:
-        raise PlanError(f'{site_script} refused site {site.name}: {result.stderr.strip()}')
-    return parse_plan(result.stdout)
+@dataclass(frozen=True)
+class SitePlan:
+    """What bringing up one site takes: folders and files to make, then the steps in order.
+
+    Attributes:
+        site: The site planned.
+        run_dir: Its run folder: ``logs/`` (one log per process), ``bags/``, ``links/``.
+        steps: One-shot commands and nodes, in start order.
+        files: Files the steps read, with their content (the tracker's arena file).
+
+    """
+
+    site: SiteConfig
+    run_dir: pathlib.Path
+    steps: tuple[Step, ...]
+    files: Mapping[pathlib.Path, str]
+
+    @property
+    def log_dir(self) -> pathlib.Path:
+        """The folder of the processes' logs (``logs/ros``: the ROS log files)."""
+        return self.run_dir / 'logs'
+
+    def prepare(self) -> None:
+        """Make the folders and write the files; raise PlanError if one cannot be written."""
+        try:
+            for folder in (self.log_dir / 'ros', self.run_dir / 'links', self.run_dir / 'bags'):
+                folder.mkdir(parents=True, exist_ok=True)
+            for path, text in self.files.items():
+                path.write_text(text)
+        except OSError as error:
+            raise PlanError(f'site {self.site.name}: {error}') from None
 
 
-def find_site_script(start: pathlib.Path | None = None) -> pathlib.Path:
-    """``$SWARMNET_ROOT/scripts/site.sh``, else the first ``scripts/site.sh`` above ``start``."""
-    root = os.environ.get('SWARMNET_ROOT')
-    candidates = [pathlib.Path(root) / 'scripts' / 'site.sh'] if root else []
-    here = (start or pathlib.Path.cwd()).resolve()
-    candidates += [parent / 'scripts' / 'site.sh' for parent in (here, *here.parents)]
-    for candidate in candidates:
-        if candidate.is_file():
-            return candidate
-    raise PlanError('scripts/site.sh not found: source scripts/env.sh (sets SWARMNET_ROOT)')
+def robot_ids(spec: str) -> list[int]:
+    """Parse robot ids as ``1-10`` or ``1,5,7`` (or both: ``1-3,7``); raise PlanError."""
+    ids: list[int] = []
+    for part in spec.split(','):
+        match = re.fullmatch(r'(\d+)-(\d+)', part)
+        if match:
+            ids.extend(range(int(match[1]), int(match[2]) + 1))
+        elif part.isdigit():
+            ids.append(int(part))
+        else:
+            raise PlanError(f'bad robot ids {spec!r}: expected e.g. 1-10 or 1,2,3')
+    return ids
+
+
+def start_poses(ids: Sequence[int], origin_m: float) -> list[tuple[float, float, float]]:
+    """Start poses of a real-driver testbed: a grid from (origin, origin), heading +x."""
+    return [(origin_m + GRID_STEP_M * (k % 4), origin_m + GRID_STEP_M * (k // 4), 0.0)
+            for k in range(len(ids))]
+
+
+def check_site(site: SiteConfig) -> None:
+    """Raise PlanError naming the first setting of ``site`` that cannot be planned."""
+    if not _SITE_NAME.match(site.name):
+        raise PlanError(f'bad site name {site.name!r}: lower case letters, digits and _')
+    where = f'site {site.name}'
+    if not 0 <= site.domain <= 232:
+        raise PlanError(f'{where}: domain must be 0..232 (got {site.domain})')
+    if site.role not in ROLES:
+        raise PlanError(f'{where}: role must be server, client or none (got {site.role!r})')
+    if site.testbed not in TESTBEDS:
+        raise PlanError(f'{where}: testbed must be {", ".join(TESTBEDS[:-1])} or '
+                        f'{TESTBEDS[-1]} (got {site.testbed!r})')
+    if not site.robots:
+        raise PlanError(f'{where}: robots are required (e.g. 1-10)')
+    robot_ids(site.robots)
+    if site.leader is not None and site.leader < 0:
+        raise PlanError(f'{where}: leader must be a robot id or None (got {site.leader})')
+    host, _, port = site.listen.rpartition(':')
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise PlanError(f'{where}: listen must be HOST:PORT (got {site.listen!r})')
+
+
+def site_plan(site: SiteConfig, run_dir: pathlib.Path, certs: pathlib.Path | None = None,
+              installation: Installation | None = None) -> SitePlan:
+    """Plan ``site``: its logs, bag and link logs under ``run_dir``, TLS files in ``certs``.
+
+    Args:
+        site: The site.
+        run_dir: ``logs/``, ``bags/<site>``, ``links/`` go here (an absolute path).
+        certs: TLS certificates (default ``<run_dir>/certs``); when it holds no ``ca.pem``,
+            the plan first runs ``make_certs`` for ucla, uc, the site and its peers.
+        installation: Where the executables are (default: from this process's environment).
+
+    Raises:
+        PlanError: A setting of ``site`` is invalid or a package is not installed.
+
+    """
+    check_site(site)
+    return _SiteBuilder(site, run_dir, certs or run_dir / 'certs',
+                        installation or Installation.from_env()).build()
+
+
+class _SiteBuilder:
+    """The steps of one site, in start order (site_plan's work)."""
+
+    def __init__(self, site: SiteConfig, run_dir: pathlib.Path, certs: pathlib.Path,
+                 installation: Installation) -> None:
+        self.site = site
+        self.run_dir = run_dir
+        self.certs = certs
+        self.installation = installation
+        self.steps: list[Step] = []
+        self.files: dict[pathlib.Path, str] = {}
+        self.followers = robot_ids(site.robots)
+        self.fleet = self.followers if site.leader is None else [site.leader, *self.followers]
+        self.leader_param = f'leader_id:={-1 if site.leader is None else site.leader}'
+
+    def node(self, name: str, package: str, executable: str, config: str,
+             *params: str) -> None:
+        """Add a ROS node in ``/<site>`` with its config YAML and ``name:=value`` params."""
+        argv = [*self.installation.command(package, executable),
+                '--ros-args', '-r', f'__ns:=/{self.site.name}']
+        params_file = self.installation.params_file(package, config)
+        if params_file is not None:
+            argv += ['--params-file', str(params_file)]
+        for param in params:
+            argv += ['-p', param]
+        env = {'ROS_DOMAIN_ID': str(self.site.domain),
+               'ROS_LOG_DIR': str(self.run_dir / 'logs' / 'ros')}
+        self.steps.append(Step('node', f'{self.site.name}/{name}', tuple(argv), env))
+
+    def plain(self, kind: str, name: str, package: str, executable: str, *args: str) -> None:
+        """Add a program that is not a ROS node (fake hardware, certificates)."""
+        argv = (*self.installation.command(package, executable), *args)
+        self.steps.append(Step(kind, f'{self.site.name}/{name}', argv))
+
+    def build(self) -> SitePlan:
+        site = self.site
+        if site.record:
+            # First: the runner starts the others once its bag is open.
+            self.node('recorder', 'swarm_experiments', 'recorder', 'recorder',
+                      f'bag_path:={self.run_dir / "bags" / site.name}')
+        {'virtual': self.virtual, 'tracked': self.tracked, 'microcar': self.microcar,
+         'khepera3': self.khepera3}[site.testbed]()
+        self.node('controller', 'swarm_control', 'controller', 'controller',
+                  f'site:={site.name}', *ARENA_PARAMS)
+        if site.leader is not None:
+            self.node('leader', 'swarm_control', 'leader', 'leader', f'site:={site.name}',
+                      f'leader_id:={site.leader}')
+        if site.role != 'none':
+            self.bridge()
+        return SitePlan(site, self.run_dir, tuple(self.steps), dict(self.files))
+
+    def fleet_sim(self, *params: str) -> None:
+        seed = () if self.site.seed is None else (f'seed:={self.site.seed}',)
+        self.node('fleet_sim', 'testbed_drivers', 'fleet_sim', 'fleet_sim',
+                  f'site:={self.site.name}', f'robot_ids:={self.fleet}', self.leader_param,
+                  *ARENA_PARAMS, *seed, *params)
+
+    def virtual(self) -> None:
+        self.fleet_sim()
+
+    def tracked(self) -> None:
+        # The real tracker code path: fleet_sim's true poses rendered by the tracker's
+        # synthetic overhead camera (AprilTags on a 3 x 3 m floor), detected, calibrated and
+        # filtered into the site's states.
+        arena_file = self.run_dir / 'logs' / f'{self.site.name}-arena.yaml'
+        corners = ('500, x: 0.1, y: 0.1', '501, x: 2.9, y: 0.1', '502, x: 2.9, y: 2.9',
+                   '503, x: 0.1, y: 2.9')
+        self.files[arena_file] = '\n'.join([
+            '# Written by swarm_experiments (testbed tracked): the 3 x 3 m arena, 0.1 m robot '
+            'tags.',
+            'arena: {size_m: [3.0, 3.0], dictionary: apriltag_36h11}',
+            'reference_tags:',
+            *(f'  - {{id: {corner}, theta: 0.0, size_m: 0.15}}' for corner in corners),
+            'robot_defaults: {tag_size_m: 0.1, heading_offset_rad: 0.0, tag_offset_m: '
+            '[0.0, 0.0]}',
+            'robots:',
+            *(f'  - {{id: {robot}}}' for robot in self.fleet),
+            'track_unlisted_tags: false', ''])
+        self.fleet_sim('publish_topic_mode:=ground_truth', 'robot_radius_m:=0.08',
+                       'min_separation_m:=0.25')
+        self.node('tracker', 'overhead_tracker', 'tracker', 'tracker', f'site:={self.site.name}',
+                  self.leader_param, f'arena_file:={arena_file}', 'cameras:=[top]',
+                  'camera.top.source:=synthetic', 'camera.top.fps:=15.0',
+                  'camera.top.width:=900', 'camera.top.height:=900')
+
+    def microcar(self) -> None:
+        # The real micro-car driver code path: radio frames over a pty to fake micro-cars,
+        # whose telemetry the driver publishes as the site's states (no tracker here).
+        radio = self.run_dir / 'logs' / f'{self.site.name}-radio'
+        poses = start_poses(self.fleet, MICROCAR_GRID_ORIGIN_M)
+        self.plain('node', 'fake_microcar', 'testbed_drivers', 'fake_microcar',
+                   '--robots', ','.join(map(str, self.fleet)), '--link', str(radio),
+                   '--poses', ';'.join(f'{x:.3f},{y:.3f},0' for x, y, _ in poses))
+        self.node('driver', 'testbed_drivers', 'driver', 'driver_microcar',
+                  f'site:={self.site.name}', 'driver:=microcar', f'robot_ids:={self.fleet}',
+                  f'port:={radio}', 'feedback_states:=true', 'gps_relay:=false',
+                  self.leader_param)
+
+    def khepera3(self) -> None:
+        # The real Khepera III driver code path: Player (TCP) to one fake Player server per
+        # robot on 127.0.0.1.
+        base_port = PLAYER_BASE_PORT + 32 * self.site.domain
+        poses = start_poses(self.fleet, KHEPERA_GRID_ORIGIN_M)
+        hosts = ', '.join(f"'127.0.0.1:{base_port + k}'" for k in range(len(self.fleet)))
+        # Each robot's odometry is set on connecting to where it was placed (all floats:
+        # rclpy refuses a list mixing 0 and 0.0).
+        initial = ', '.join(f'{x:.3f}, {y:.3f}, {theta:.3f}' for x, y, theta in poses)
+        self.plain('node', 'fake_player', 'testbed_drivers', 'fake_player',
+                   '--robots', ','.join(map(str, self.fleet)), '--base-port', str(base_port),
+                   '--poses', ';'.join(f'{x:.3f},{y:.3f},0' for x, y, _ in poses))
+        self.node('driver', 'testbed_drivers', 'driver', 'driver_khepera3',
+                  f'site:={self.site.name}', 'driver:=khepera3', f'robot_ids:={self.fleet}',
+                  f'hosts:=[{hosts}]', f'initial_poses:=[{initial}]', 'feedback_states:=true',
+                  self.leader_param)
+
+    def bridge(self) -> None:
+        site, certs = self.site, self.certs
+        if not (certs / 'ca.pem').is_file():
+            # One CA for this site and its peers; sites on other hosts need these same files.
+            names = ['ucla', 'uc', site.name, *(peer.split('@', 1)[0] for peer in site.peers)]
+            self.plain('once', 'make_certs', 'swarm_bridge', 'make_certs', '--out', str(certs),
+                       *dict.fromkeys(names))
+        # Peers quoted: rcl's YAML reader refuses a bare name@host:port inside [...].
+        peers = ', '.join(f"'{peer}'" for peer in site.peers)
+        params = [f'site:={site.name}', f'role:={site.role}',
+                  f'log_dir:={self.run_dir / "links"}', f'tls.ca:={certs / "ca.pem"}',
+                  f'tls.cert:={certs / f"{site.name}.pem"}',
+                  f'tls.key:={certs / f"{site.name}.key"}', f'peers:=[{peers}]']
+        if site.role == 'server':
+            host, _, port = site.listen.rpartition(':')
+            params += [f'listen_host:={host}', f'listen_port:={port}']
+        # The role's defaults (heartbeats, queues, backoff) from bridge_<role>.yaml; the
+        # site's own values given here override them.
+        self.node('bridge', 'swarm_bridge', 'bridge', f'bridge_{site.role}', *params)
 
 
 def free_tcp_port(host: str = '127.0.0.1') -> int:
@@ -144,14 +358,13 @@ def experiment_sites(experiment: str, domain_base: int, port: int,
                      server_host: str = '127.0.0.1', netns: Sequence[str] = (),
                      uc_testbed: str = 'virtual',
                      ucla_testbed: str | None = None) -> list[SiteConfig]:
-    """Return the sites of ``experiment`` ('1', '2', '3' or 'netem').
+    """Return the sites of ``experiment`` ('1', '2', '3' or 'netem'), servers first.
 
-    UCLA (client, followers 1-10, leader 0) on ``domain_base + 1``; UC (server, followers
-    101-110) on ``domain_base + 2``, listening on ``server_host:port``. ``netns`` gives the
-    namespaces of UCLA and UC for 'netem'; ``uc_testbed`` UC's testbed (``virtual`` or
-    ``khepera3``: the real Khepera III driver against fake Player servers); ``ucla_testbed``
-    UCLA's (default ``microcar`` for '3', else ``virtual``; ``tracked``: fleet_sim's true
-    poses seen by the real tracker through its synthetic camera).
+    The presets' UCLA (client, followers 1-10, leader 0) on ``domain_base + 1`` and UC
+    (server, followers 101-110) on ``domain_base + 2``, listening on ``server_host:port``.
+    ``netns`` gives the namespaces of UCLA and UC for 'netem'; ``uc_testbed`` UC's testbed
+    (``virtual`` or ``khepera3``); ``ucla_testbed`` UCLA's (default ``microcar`` for '3', else
+    ``virtual``; or ``tracked``).
     """
     if uc_testbed not in ('virtual', 'khepera3'):
         raise PlanError(f'UC testbed {uc_testbed!r} is not virtual or khepera3')
@@ -166,16 +379,13 @@ def experiment_sites(experiment: str, domain_base: int, port: int,
     for domain in (domain_base + 1, domain_base + 2):
         if not 0 <= domain <= 232:
             raise PlanError(f'ROS domain {domain} is outside 0..232 (domain base {domain_base})')
+    ucla = dataclasses.replace(SITE_PRESETS['ucla'], domain=domain_base + 1,
+                               testbed=ucla_testbed)
     if experiment == '1':
-        return [SiteConfig('ucla', domain_base + 1, 'none', testbed=ucla_testbed,
-                           robots='1-10', leader=0)]
+        return [dataclasses.replace(ucla, role='none', peers=())]
     address = f'{server_host}:{port}'
     ucla_ns, uc_ns = (netns[0], netns[1]) if experiment == 'netem' else (None, None)
-    ucla = SiteConfig('ucla', domain_base + 1, 'client',
-                      testbed=ucla_testbed,
-                      robots='1-10', leader=0, netns=ucla_ns,
-                      options=('--peers', f'uc@{address}'))
-    uc = SiteConfig('uc', domain_base + 2, 'server', testbed=uc_testbed, robots='101-110',
-                    netns=uc_ns, options=('--listen', address))
+    uc = dataclasses.replace(SITE_PRESETS['uc'], domain=domain_base + 2, testbed=uc_testbed,
+                             netns=uc_ns, listen=address)
     # The server first, so the client's first dial finds it listening.
-    return [uc, ucla]
+    return [uc, dataclasses.replace(ucla, netns=ucla_ns, peers=(f'uc@{address}',))]

@@ -1,22 +1,54 @@
-"""scripts/site.sh: the plan it prints (what the runner starts), its errors, and Ctrl-C."""
+"""Site plans (plan.py) and scripts/site.sh, which runs them: steps, errors, Ctrl-C, ros2 run."""
 
+import dataclasses
 import os
 import pathlib
+import shlex
 import signal
 import subprocess
-import time
 
 import pytest
-from swarm_experiments.plan import (experiment_sites, find_site_script, parse_plan, PlanError,
-                                    site_plan, SiteConfig)
-from swarm_testing.ros import test_domain_id
+from swarm_experiments.errors import PlanError
+from swarm_experiments.installation import Installation
+from swarm_experiments.plan import experiment_sites, robot_ids, site_plan, SITE_PRESETS
+from swarm_testing.waiting import wait_for
 
-HERE = pathlib.Path(__file__).resolve().parent
-SCRIPT = find_site_script(HERE)
+REPO = pathlib.Path(__file__).resolve().parents[3]
+SCRIPT = REPO / 'scripts' / 'site.sh'
 
 
 def plan_of(tmp_path, site):
-    return {step.name: step for step in site_plan(SCRIPT, site, tmp_path, tmp_path / 'certs')}
+    return {step.name: step for step in site_plan(site, tmp_path).steps}
+
+
+def site_script(*args, env=None, timeout=60):
+    """Run scripts/site.sh with ``args``; return the completed process (text)."""
+    return subprocess.run(['bash', str(SCRIPT), *args], capture_output=True, text=True,
+                          timeout=timeout, env=dict(os.environ, **(env or {})))
+
+
+def running(pid):
+    """Whether ``pid`` is a live process (a zombie has exited)."""
+    try:
+        return pathlib.Path(f'/proc/{pid}/stat').read_text().split()[2] != 'Z'
+    except FileNotFoundError:
+        return False
+
+
+def printed_steps(text):
+    """Parse ``--print`` output: (kind, name, env, argv) per line."""
+    steps = []
+    for line in text.splitlines():
+        kind, name, command = line.split('\t', 2)
+        words = shlex.split(command)
+        env = {}
+        if words[0] == 'env':
+            words.pop(0)
+            while '=' in words[0] and not words[0].startswith('-'):
+                key, value = words.pop(0).split('=', 1)
+                env[key] = value
+        steps.append((kind, name, env, tuple(words)))
+    return steps
 
 
 def test_ucla_plan_runs_every_node_in_its_namespace_with_its_config(tmp_path):
@@ -28,19 +60,20 @@ def test_ucla_plan_runs_every_node_in_its_namespace_with_its_config(tmp_path):
         if step.kind == 'node':
             assert step.env == {'ROS_DOMAIN_ID': '41', 'ROS_LOG_DIR': f'{tmp_path}/logs/ros'}
             assert step.argv[0].endswith(name.split('/')[1]) or step.argv[:2] == ('ros2', 'run')
-            args = ' '.join(step.argv)
-            assert '--ros-args -r __ns:=/ucla' in args
+            assert '--ros-args -r __ns:=/ucla' in ' '.join(step.argv)
     assert steps['ucla/make_certs'].kind == 'once'
+    assert steps['ucla/make_certs'].argv[-2:] == ('ucla', 'uc')
     controller = ' '.join(steps['ucla/controller'].argv)
     assert 'share/swarm_control/config/controller.yaml' in controller
     assert '-p site:=ucla' in controller
     fleet = steps['ucla/fleet_sim'].argv
     assert 'robot_ids:=[0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10]' in fleet
-    assert 'leader_id:=0' in fleet
+    assert {'leader_id:=0', 'seed:=1'} <= set(fleet)
     bridge = steps['ucla/bridge'].argv
     assert "peers:=['uc@127.0.0.1:7447']" in bridge
     assert 'role:=client' in bridge
     assert f'log_dir:={tmp_path}/links' in bridge
+    assert f'tls.key:={tmp_path}/certs/ucla.key' in bridge
     assert f'bag_path:={tmp_path}/bags/ucla' in steps['ucla/recorder'].argv
 
 
@@ -51,17 +84,29 @@ def test_uc_plan_listens_and_has_no_leader(tmp_path):
     bridge = steps['uc/bridge'].argv
     assert {'role:=server', 'listen_host:=127.0.0.1', 'listen_port:=7447',
             "peers:=['ucla']"} <= set(bridge)
-    assert 'robot_ids:=[101, 102, 103, 104, 105, 106, 107, 108, 109, 110]' in \
-        steps['uc/fleet_sim'].argv
+    assert 'share/swarm_bridge/config/bridge_server.yaml' in ' '.join(bridge)
+    fleet = steps['uc/fleet_sim'].argv
+    assert 'robot_ids:=[101, 102, 103, 104, 105, 106, 107, 108, 109, 110]' in fleet
+    assert {'leader_id:=-1', 'seed:=2'} <= set(fleet)
+
+
+def test_certificates_are_made_only_when_the_folder_has_no_ca(tmp_path):
+    (uc, _) = experiment_sites('2', 40, 7447)
+    (tmp_path / 'certs').mkdir()
+    (tmp_path / 'certs' / 'ca.pem').write_text('')
+    assert 'uc/make_certs' not in plan_of(tmp_path, uc)
 
 
 def test_microcar_testbed_runs_the_driver_against_fake_cars(tmp_path):
     ucla = experiment_sites('3', 40, 7447)[1]
     steps = plan_of(tmp_path, ucla)
     assert 'ucla/fleet_sim' not in steps
-    cars = steps['ucla/fake_microcar'].argv
-    assert cars[cars.index('--robots') + 1] == '0,1,2,3,4,5,6,7,8,9,10'
-    assert len(cars[cars.index('--poses') + 1].split(';')) == 11
+    cars = steps['ucla/fake_microcar']
+    assert cars.kind == 'node' and cars.env == {}
+    assert cars.argv[cars.argv.index('--robots') + 1] == '0,1,2,3,4,5,6,7,8,9,10'
+    poses = cars.argv[cars.argv.index('--poses') + 1].split(';')
+    assert poses[:2] == ['0.900,0.900,0', '1.250,0.900,0'] and poses[4] == '0.900,1.250,0'
+    assert len(poses) == 11
     driver = steps['ucla/driver'].argv
     assert {'driver:=microcar', 'feedback_states:=true',
             f'port:={tmp_path}/logs/ucla-radio'} <= set(driver)
@@ -77,6 +122,8 @@ def test_khepera3_testbed_runs_the_driver_against_fake_player_servers(tmp_path):
     hosts = next(a for a in driver if a.startswith('hosts:='))
     assert hosts.count('127.0.0.1:') == 10 and f"'127.0.0.1:{base + 9}'" in hosts
     assert 'driver:=khepera3' in driver
+    initial = next(a for a in driver if a.startswith('initial_poses:='))
+    assert initial.startswith('initial_poses:=[1.075, 1.075, 0.000, 1.425, 1.075, 0.000,')
     # Its start grid is offset from the micro-cars' so the two sites never coincide.
     ucla = plan_of(tmp_path, experiment_sites('3', 40, 7447)[1])['ucla/fake_microcar'].argv
     assert player[player.index('--poses') + 1].split(';')[0] != \
@@ -85,35 +132,40 @@ def test_khepera3_testbed_runs_the_driver_against_fake_player_servers(tmp_path):
 
 def test_tracked_testbed_puts_the_tracker_between_fleet_sim_and_the_controller(tmp_path):
     ucla = experiment_sites('2', 40, 7447, ucla_testbed='tracked')[1]
-    steps = plan_of(tmp_path, ucla)
+    plan = site_plan(ucla, tmp_path)
+    steps = {step.name: step for step in plan.steps}
     assert 'publish_topic_mode:=ground_truth' in steps['ucla/fleet_sim'].argv
     tracker = steps['ucla/tracker'].argv
     arena = pathlib.Path(next(a for a in tracker if a.startswith('arena_file:='))[12:])
     assert {'camera.top.source:=synthetic', 'leader_id:=0'} <= set(tracker)
+    assert not arena.exists(), 'planning writes nothing'
+    plan.prepare()
     text = arena.read_text()
+    assert text == plan.files[arena]
     assert 'size_m: [3.0, 3.0]' in text
     assert [f'  - {{id: {k}}}' in text for k in range(11)] == [True] * 11
+    assert (tmp_path / 'logs' / 'ros').is_dir() and (tmp_path / 'links').is_dir()
 
 
-@pytest.mark.parametrize('options, message', [
-    (['--role', 'boss'], "--role must be server, client or none (got 'boss')"),
-    (['--domain', '400'], '--domain must be 0..232'),
-    (['--robots', '1-x'], "bad robot ids '1-x'"),
-    (['--testbed', 'hovercraft'], '--testbed must be virtual, tracked, microcar or khepera3'),
-    (['--frobnicate'], "unknown option '--frobnicate'")])
-def test_bad_options_are_named(tmp_path, options, message):
-    site = SiteConfig('ucla', 41, 'client', robots='1-3', leader=0, options=tuple(options))
-    with pytest.raises(PlanError, match=message.replace('(', r'\(').replace(')', r'\)')):
-        site_plan(SCRIPT, site, tmp_path, tmp_path / 'certs')
+@pytest.mark.parametrize('changes, message', [
+    ({'role': 'boss'}, "role must be server, client or none (got 'boss')"),
+    ({'domain': 400}, 'domain must be 0..232 (got 400)'),
+    ({'robots': '1-x'}, "bad robot ids '1-x'"),
+    ({'robots': ''}, 'robots are required'),
+    ({'testbed': 'hovercraft'}, 'testbed must be virtual, tracked, microcar or khepera3'),
+    ({'listen': 'nowhere'}, "listen must be HOST:PORT (got 'nowhere')"),
+    ({'name': 'UCLA'}, "bad site name 'UCLA'")])
+def test_bad_site_settings_are_named(tmp_path, changes, message):
+    site = dataclasses.replace(SITE_PRESETS['ucla'], **changes)
+    with pytest.raises(PlanError) as caught:
+        site_plan(site, tmp_path)
+    assert message in str(caught.value)
 
 
-def test_parse_plan_rejects_malformed_lines():
-    with pytest.raises(PlanError, match='line 1 is not kind<TAB>name<TAB>command'):
-        parse_plan('node ucla/x /bin/true\n')
-    (step,) = parse_plan("node\tucla/x\tenv A=1 B='two words' /bin/echo -p 'x:=[1, 2]'\n")
-    assert step.env == {'A': '1', 'B': 'two words'}
-    assert step.argv == ('/bin/echo', '-p', 'x:=[1, 2]')
-    assert step.process('ns1').argv[:4] == ('ip', 'netns', 'exec', 'ns1')
+def test_robot_ids_take_ranges_and_lists():
+    assert robot_ids('1-3,7,9-10') == [1, 2, 3, 7, 9, 10]
+    with pytest.raises(PlanError, match="bad robot ids '1,,2'"):
+        robot_ids('1,,2')
 
 
 def test_experiment_sites_refuse_bad_requests():
@@ -125,10 +177,43 @@ def test_experiment_sites_refuse_bad_requests():
         experiment_sites('netem', 40, 1)
 
 
-def test_site_script_stops_every_node_on_ctrl_c(tmp_path):
-    domain = test_domain_id(7)
+def test_site_script_prints_the_plan_of_plan_py(tmp_path):
+    result = site_script('uc', '--domain', '42', '--listen', '127.0.0.1:7447',
+                         '--run-dir', str(tmp_path), '--print')
+    assert result.returncode == 0, result.stderr
+    (uc, _) = experiment_sites('2', 40, 7447)
+    plan = site_plan(uc, tmp_path)
+    assert result.stdout.splitlines() == [step.line() for step in plan.steps]
+    assert [(s.kind, s.name, dict(s.env), s.argv) for s in plan.steps] == \
+        printed_steps(result.stdout)
+
+
+@pytest.mark.parametrize('args, status, message', [
+    (['--frobnicate'], 2, 'unrecognized arguments: --frobnicate'),
+    (['--role', 'boss'], 2, "invalid choice: 'boss'"),
+    (['--robots', '1-x'], 1, "site: bad robot ids '1-x'"),
+    (['--leader', 'first'], 1, "site: --leader must be an id or none (got 'first')"),
+    (['--domain', '400'], 1, 'site: site ucla: domain must be 0..232 (got 400)')])
+def test_site_script_refuses_bad_options(tmp_path, args, status, message):
+    result = site_script('ucla', '--run-dir', str(tmp_path), *args, '--print')
+    assert (result.returncode, result.stdout) == (status, '')
+    assert message in result.stderr
+
+
+def test_a_site_that_is_not_a_preset_needs_domain_and_robots(tmp_path):
+    result = site_script('lab', '--run-dir', str(tmp_path), '--print')
+    assert result.returncode == 1
+    assert "site 'lab' is not a preset (ucla, uc): give --domain and --robots" in result.stderr
+    result = site_script('lab', '--domain', '7', '--robots', '1-3', '--run-dir', str(tmp_path),
+                         '--print')
+    assert result.returncode == 0, result.stderr
+    assert [name for _, name, _, _ in printed_steps(result.stdout)] == \
+        ['lab/recorder', 'lab/fleet_sim', 'lab/controller']
+
+
+def test_site_script_stops_every_node_on_ctrl_c(tmp_path, ros_domain):
     script = subprocess.Popen(
-        ['bash', str(SCRIPT), 'ucla', '--domain', str(domain), '--role', 'none',
+        ['bash', str(SCRIPT), 'ucla', '--domain', str(ros_domain), '--role', 'none',
          '--run-dir', str(tmp_path)], stderr=subprocess.PIPE, text=True)
     lines = []
     try:
@@ -139,28 +224,33 @@ def test_site_script_stops_every_node_on_ctrl_c(tmp_path):
         pids = [int(line.split('(pid ')[1].split(',')[0]) for line in lines if '(pid ' in line]
         assert len(pids) == 4, ''.join(lines)
         recorder_log = tmp_path / 'logs' / 'ucla_recorder.log'
-        deadline = time.monotonic() + 20
-        while 'recording /ucla/states' not in (
-                recorder_log.read_text() if recorder_log.exists() else ''):
-            assert time.monotonic() < deadline, 'the recorder never started recording'
-            time.sleep(0.05)
+        wait_for(lambda: 'recording /ucla/states' in (
+            recorder_log.read_text() if recorder_log.exists() else ''), 60.0,
+            'the recorder to record /ucla/states')
         script.send_signal(signal.SIGINT)
-        rest = script.communicate(timeout=30)[1]
+        rest = script.communicate(timeout=60)[1]
     finally:
         if script.poll() is None:
             script.kill()
     assert script.returncode == 130, ''.join(lines) + rest
+    assert 'site: stopping ucla' in rest
     for pid in pids:
-        assert not pathlib.Path(f'/proc/{pid}').exists() or \
-            (pathlib.Path(f'/proc/{pid}/stat').read_text().split()[2] == 'Z'), pid
+        wait_for(lambda: not running(pid), 10.0, f'node {pid} to be gone with its site')
     assert (tmp_path / 'bags' / 'ucla' / 'metadata.yaml').exists()
 
 
 def test_a_package_that_is_not_installed_is_named(tmp_path):
     site = experiment_sites('1', 40, 1)[0]
+    nowhere = Installation.from_env({'AMENT_PREFIX_PATH': str(tmp_path),
+                                     'PATH': os.environ['PATH']})
     with pytest.raises(PlanError, match='package swarm_experiments is not installed'):
-        site_plan(SCRIPT, site, tmp_path, tmp_path / 'certs',
-                  env={'AMENT_PREFIX_PATH': str(tmp_path)})
+        site_plan(site, tmp_path, installation=nowhere)
+    empty = tmp_path / 'empty'
+    empty.mkdir()
+    result = site_script('ucla', '--print', env={'SWARMNET_ROOT': str(REPO),
+                                                 'AMENT_PREFIX_PATH': str(empty)})
+    assert result.returncode == 1
+    assert 'site.sh: package swarm_experiments is not installed' in result.stderr
 
 
 # What `ros2 run PKG EXE ARGS...` does on a full ROS 2 install: find the package's prefix on
@@ -184,8 +274,13 @@ def test_with_a_ros2_cli_every_step_goes_through_ros2_run(tmp_path):
     ros2.write_text(FAKE_ROS2)
     ros2.chmod(0o755)
     env = {'PATH': f'{bin_dir}:{os.environ["PATH"]}'}
-    ucla = experiment_sites('3', 40, 7447)[1]  # Fake micro-cars too: a non-ROS program.
-    steps = site_plan(SCRIPT, ucla, tmp_path, tmp_path / 'certs', env=env)
+    # Fake micro-cars too: a program that is not a ROS node.
+    result = site_script('ucla', '--testbed', 'microcar', '--run-dir', str(tmp_path / 'run'),
+                         '--print', env=env)
+    assert result.returncode == 0, result.stderr
+    # site.sh itself ran through `ros2 run`, and so does every step it printed.
+    assert (bin_dir / 'calls.log').read_text().startswith('run swarm_experiments site ucla')
+    steps = printed_steps(result.stdout)
     executables = {'recorder': ('swarm_experiments', 'recorder'),
                    'fake_microcar': ('testbed_drivers', 'fake_microcar'),
                    'driver': ('testbed_drivers', 'driver'),
@@ -193,15 +288,15 @@ def test_with_a_ros2_cli_every_step_goes_through_ros2_run(tmp_path):
                    'leader': ('swarm_control', 'leader'),
                    'make_certs': ('swarm_bridge', 'make_certs'),
                    'bridge': ('swarm_bridge', 'bridge')}
-    assert sorted(step.name.split('/')[1] for step in steps) == sorted(executables)
-    for step in steps:
-        package, executable = executables[step.name.split('/')[1]]
-        assert step.argv[:4] == ('ros2', 'run', package, executable), step
-    bridge = next(step for step in steps if step.name == 'ucla/bridge')
-    assert 'share/swarm_bridge/config/bridge_client.yaml' in ' '.join(bridge.argv)
+    assert sorted(name.split('/')[1] for _, name, _, _ in steps) == sorted(executables)
+    for _, name, _, argv in steps:
+        package, executable = executables[name.split('/')[1]]
+        assert argv[:4] == ('ros2', 'run', package, executable), name
+    bridge = next(argv for _, name, _, argv in steps if name == 'ucla/bridge')
+    assert 'share/swarm_bridge/config/bridge_client.yaml' in ' '.join(bridge)
     # The argv runs as given: make the site's certificates through the ros2 CLI.
-    make_certs = next(step for step in steps if step.name == 'ucla/make_certs')
-    subprocess.run(make_certs.argv, env=dict(os.environ, **env), check=True, timeout=60,
+    make_certs = next(argv for _, name, _, argv in steps if name == 'ucla/make_certs')
+    subprocess.run(make_certs, env=dict(os.environ, **env), check=True, timeout=60,
                    capture_output=True)
-    assert (tmp_path / 'certs' / 'ucla.pem').is_file()
+    assert (tmp_path / 'run' / 'certs' / 'ucla.pem').is_file()
     assert 'run swarm_bridge make_certs' in (bin_dir / 'calls.log').read_text()

@@ -1,0 +1,225 @@
+"""Bringing sites up from their plans, and ``site``: one site by hand (``scripts/site.sh``).
+
+Pure module (no rclpy). The experiment runner and ``site`` start a plan the same way: each
+one-shot step to completion (once, however many sites share it), then every node in its own
+process group, the recorders first and the others once each recorder's bag is open (so the
+bags hold the others' first messages). ``site`` then serves until Ctrl-C (or SIGTERM/SIGHUP),
+reporting each node that exits, and stops every node in order: SIGINT, SIGTERM, SIGKILL.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable, Iterator, Sequence
+import contextlib
+import dataclasses
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+from types import FrameType
+from typing import Any
+
+from swarm_experiments.errors import ExperimentError, PlanError, SupervisorError
+from swarm_experiments.plan import (DEFAULT_LISTEN, RECORDER_READY, ROLES,
+                                    SETTLE_AFTER_SOURCES_S, site_plan, SITE_PRESETS, SiteConfig,
+                                    SitePlan, Step, TESTBEDS)
+from swarm_experiments.supervisor import Child, describe_exit, Supervisor
+
+# A one-shot step (make_certs) gets this long to finish.
+ONCE_TIMEOUT_S = 60.0
+# Every recorder must have its bag open this long after it started.
+RECORDER_TIMEOUT_S = 20.0
+
+
+class StopSignal(BaseException):  # noqa: N818 (a signal, like KeyboardInterrupt, not an error)
+    """SIGTERM or SIGHUP arrived: stop everything as for Ctrl-C."""
+
+
+def _raise_stop(signum: int, frame: FrameType | None) -> None:
+    raise StopSignal(signal.Signals(signum).name)
+
+
+@contextlib.contextmanager
+def signals_stop() -> Iterator[None]:
+    """Inside, SIGTERM and SIGHUP raise ``StopSignal`` in the main thread, as Ctrl-C raises."""
+    old = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+def run_once(step: Step, log_dir: pathlib.Path) -> None:
+    """Run a one-shot step to completion, bounded; raise SupervisorError if it fails."""
+    log_path = log_dir / (step.name.replace('/', '_') + '.log')
+    log_dir.mkdir(parents=True, exist_ok=True)
+    with open(log_path, 'wb') as log:
+        try:
+            result = subprocess.run(list(step.argv), stdout=log, stderr=subprocess.STDOUT,
+                                    env=dict(os.environ, **step.env), timeout=ONCE_TIMEOUT_S)
+        except (OSError, subprocess.TimeoutExpired) as error:
+            raise SupervisorError(f'{step.name} failed: {error} (log {log_path})') from None
+    if result.returncode != 0:
+        raise SupervisorError(f'{step.name} {describe_exit(result.returncode)} '
+                              f'(log {log_path})')
+
+
+def run_once_steps(plans: Sequence[SitePlan]) -> None:
+    """Run every one-shot step of ``plans``, each distinct command once (shared certificates)."""
+    done: set[tuple[str, ...]] = set()
+    for plan in plans:
+        for step in plan.steps:
+            if step.kind == 'once' and step.argv not in done:
+                run_once(step, plan.log_dir)
+                done.add(step.argv)
+
+
+def start_nodes(supervisor: Supervisor, plans: Sequence[SitePlan],
+                started: Callable[[Child], None] | None = None,
+                recorder_timeout_s: float = RECORDER_TIMEOUT_S) -> list[Child]:
+    """Start every node of ``plans``: the recorders, and once their bags are open, the rest.
+
+    Args:
+        supervisor: Starts the children (logs in its folder) and stops them on exit.
+        plans: The sites' plans, in start order (servers first).
+        started: Called with each child as it starts (e.g. to say so).
+        recorder_timeout_s: How long each recorder may take to open its bag.
+
+    Returns:
+        The children, in start order.
+
+    Raises:
+        SupervisorError: A node could not start, died, or a recorder never opened its bag.
+
+    """
+    nodes = [(plan.site.netns, step) for plan in plans for step in plan.steps
+             if step.kind == 'node']
+    children = []
+    for want_recorders in (True, False):
+        batch = []
+        for netns, step in nodes:
+            if step.name.endswith('/recorder') == want_recorders:
+                batch.append(supervisor.start(step.process(netns)))
+                if started is not None:
+                    started(batch[-1])
+        if want_recorders:
+            _wait_recorders(supervisor, batch, recorder_timeout_s)
+        children += batch
+    return children
+
+
+def _wait_recorders(supervisor: Supervisor, recorders: list[Child], timeout_s: float) -> None:
+    """Wait until each recorder has its bag open (its log says so); raise if one never does."""
+    deadline = time.monotonic() + timeout_s
+    waiting = list(recorders)
+    while waiting:
+        supervisor.check_alive()
+        waiting = [c for c in waiting if RECORDER_READY not in c.log_path.read_text()]
+        if waiting and time.monotonic() > deadline:
+            raise SupervisorError(
+                f'{waiting[0].spec.name} did not open its bag within {timeout_s:.0f} s '
+                f'(log {waiting[0].log_path})')
+        time.sleep(0.05)
+
+
+def serve(plan: SitePlan, say: Callable[[str], None]) -> int:
+    """Bring ``plan``'s site up and keep it up until Ctrl-C; return the exit status.
+
+    130 after Ctrl-C (or SIGTERM/SIGHUP); else, once every node has exited by itself, 0 if
+    all exited with status 0, 1 otherwise.
+    """
+    site = plan.site
+    with signals_stop(), Supervisor(plan.log_dir) as supervisor:
+        try:
+            run_once_steps([plan])
+            start_nodes(supervisor, [plan], lambda child: say(
+                f'started {child.spec.name} (pid {child.process.pid}, log {child.log_path})'))
+            say(f'site {site.name} up on ROS_DOMAIN_ID={site.domain}; Ctrl-C stops it')
+            reported: set[str] = set()
+            while len(reported) < len(supervisor.children):
+                for child in supervisor.dead():
+                    if child.spec.name not in reported:
+                        reported.add(child.spec.name)
+                        say(child.death_report(lines=3))
+                time.sleep(0.2)
+            return 0 if all(c.process.returncode == 0 for c in supervisor.children) else 1
+        except (KeyboardInterrupt, StopSignal):
+            say(f'stopping {site.name}')
+            supervisor.stop(pause_after={0: SETTLE_AFTER_SOURCES_S})
+            return 130
+
+
+def _site_from_args(args: argparse.Namespace) -> SiteConfig:
+    """Return the site the command line asks for: a preset (ucla, uc) with its options."""
+    preset = SITE_PRESETS.get(args.site)
+    if preset is None and (args.domain is None or args.robots is None):
+        raise PlanError(f'site {args.site!r} is not a preset ({", ".join(SITE_PRESETS)}): '
+                        'give --domain and --robots')
+    site = preset or SiteConfig(args.site, args.domain)
+    changes: dict[str, Any] = {}
+    for name in ('domain', 'role', 'robots', 'testbed', 'seed', 'listen'):
+        if getattr(args, name) is not None:
+            changes[name] = getattr(args, name)
+    if args.peers is not None:
+        changes['peers'] = tuple(p for p in args.peers.split(',') if p)
+    if args.leader is not None:
+        if args.leader != 'none' and not args.leader.isdigit():
+            raise PlanError(f'--leader must be an id or none (got {args.leader!r})')
+        changes['leader'] = None if args.leader == 'none' else int(args.leader)
+    return dataclasses.replace(site, record=not args.no_record, **changes)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point of ``site``."""
+    parser = argparse.ArgumentParser(
+        prog='site', description='Bring up one swarmnet site: one process per node, in the '
+        'namespace /SITE, until Ctrl-C.', epilog='Presets: ucla (client, followers 1-10, '
+        'leader 0, domain 51, seed 1) and uc (server, followers 101-110, no leader, domain 52, '
+        'seed 2); any other site needs --domain and --robots.')
+    parser.add_argument('site', help='site name (namespace /SITE)')
+    parser.add_argument('--domain', type=int, help='ROS_DOMAIN_ID of this site')
+    parser.add_argument('--role', choices=ROLES, help='bridge role (none: no bridge)')
+    parser.add_argument('--listen', help=f'where a server listens (default {DEFAULT_LISTEN})')
+    parser.add_argument('--peers', help='bridge peers, comma-separated: NAME@HOST:PORT to dial '
+                        '(client), NAME to accept (server)')
+    parser.add_argument('--robots', help='follower ids: 1-10 or 1,2,3')
+    parser.add_argument('--leader', help="this site's leader robot id, or none")
+    parser.add_argument('--testbed', choices=TESTBEDS,
+                        help='virtual (fleet_sim, default), tracked (fleet_sim seen by the '
+                        'tracker), microcar or khepera3 (real drivers against fake robots)')
+    parser.add_argument('--seed', type=int, help='fleet simulator seed (start poses)')
+    parser.add_argument('--run-dir', type=pathlib.Path,
+                        help='logs/, bags/SITE, links/ and certs/ go here '
+                        '(default $SWARMNET_ROOT/runs/site-SITE)')
+    parser.add_argument('--certs', type=pathlib.Path,
+                        help='TLS certificates (default RUN_DIR/certs, made if absent)')
+    parser.add_argument('--no-record', action='store_true', help='no rosbag2 recorder')
+    parser.add_argument('--print', action='store_true',
+                        help='print the plan instead of running it: one '
+                        '"once|node<TAB>name<TAB>command" line per step')
+    args = parser.parse_args(argv)
+
+    def say(text: str) -> None:
+        print(f'site: {text}', file=sys.stderr, flush=True)
+
+    try:
+        site = _site_from_args(args)
+        root = pathlib.Path(os.environ.get('SWARMNET_ROOT', '.'))
+        run_dir = (args.run_dir or root / 'runs' / f'site-{site.name}').absolute()
+        plan = site_plan(site, run_dir, args.certs.absolute() if args.certs else None)
+        plan.prepare()
+        if args.print:
+            print('\n'.join(step.line() for step in plan.steps))
+            return 0
+        return serve(plan, say)
+    except ExperimentError as error:
+        print(f'site: {error}', file=sys.stderr)
+        return 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
