@@ -18,9 +18,10 @@ import time
 from types import TracebackType
 from typing import IO
 
+from swarm_experiments.errors import SupervisorError
 
-class SupervisorError(Exception):
-    """A child that cannot be started, or one that died while the experiment needed it."""
+# A child that died is reported with this many of its last log lines.
+LOG_TAIL_LINES = 20
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,26 @@ class Child:
     def running(self) -> bool:
         """Whether the process has not exited yet."""
         return self.process.poll() is None
+
+    def death_report(self, lines: int = LOG_TAIL_LINES) -> str:
+        """Say how this child ended, with the last ``lines`` lines of its log."""
+        returncode = self.process.poll()
+        ended = 'is still running' if returncode is None else describe_exit(returncode)
+        last = tail(self.log_path, lines)
+        if not last:
+            return f'{self.spec.name} {ended}; its log {self.log_path} is empty'
+        return '\n'.join([f'{self.spec.name} {ended}; last {len(last)} lines of '
+                          f'{self.log_path}:', *(f'    {line}' for line in last)])
+
+
+def describe_exit(returncode: int) -> str:
+    """Say how a child ended: ``exited with status N`` or ``was killed by SIGNAME``."""
+    if returncode >= 0:
+        return f'exited with status {returncode}'
+    try:
+        return f'was killed by {signal.Signals(-returncode).name}'
+    except ValueError:
+        return f'was killed by signal {-returncode}'
 
 
 def _signal_group(process: subprocess.Popen[bytes], signum: int) -> None:
@@ -127,12 +148,10 @@ class Supervisor:
         return [c for c in self.children if not c.running]
 
     def check_alive(self) -> None:
-        """Raise SupervisorError naming every child that exited, with its log's last lines."""
+        """Raise SupervisorError naming every child that exited: how, and its last log lines."""
         dead = self.dead()
         if dead:
-            raise SupervisorError('; '.join(
-                f'{c.spec.name} exited with {c.process.returncode} '
-                f'(log {c.log_path}): {tail(c.log_path)}' for c in dead))
+            raise SupervisorError('\n'.join(c.death_report() for c in dead))
 
     def stop(self, names: Sequence[str] | None = None,
              pause_after: Mapping[int, float] | None = None) -> None:
@@ -166,10 +185,10 @@ class Supervisor:
         self.stop()
 
 
-def tail(path: pathlib.Path, lines: int = 3) -> str:
-    """Return the last ``lines`` lines of a log file, joined with ' | '."""
+def tail(path: pathlib.Path, lines: int = LOG_TAIL_LINES) -> list[str]:
+    """Return the last ``lines`` non-blank lines of a log file (none if it cannot be read)."""
     try:
-        text = path.read_text(errors='replace').strip().splitlines()
+        text = path.read_text(errors='replace').splitlines()
     except OSError:
-        return '(no log)'
-    return ' | '.join(text[-lines:]) or '(empty log)'
+        return []
+    return [line.rstrip() for line in text if line.strip()][-lines:]

@@ -1,21 +1,25 @@
 """The experiment runner as a user runs it: run folders, every process stopped, Ctrl-C."""
 
+import io
 import json
 import os
 import pathlib
 import signal
+import socket
 import subprocess
-import time
 
 from ament_index_python.packages import get_package_prefix
 import pytest
 from swarm_experiments.bag import topic_counts
-from swarm_testing.ros import test_domain_id
+from swarm_experiments.errors import ExperimentError
+from swarm_experiments.experiment import run_sites
+from swarm_experiments.plan import experiment_sites
+from swarm_experiments.supervisor import tail
+from swarm_testing.waiting import wait_for
 
 pytestmark = pytest.mark.integration
 
 REPO = pathlib.Path(__file__).resolve().parents[3]
-DOMAIN_BASE_OFFSET = 10  # sites on base+11, base+12
 
 
 def experiment_exe():
@@ -43,19 +47,27 @@ def processes_of(run_dir):
     return pids
 
 
-def run_experiment(args, run_dir, timeout_s):
-    return subprocess.run(
+def domain_base(ros_domains):
+    """Return --domain-base for two leased domains (the sites take base+1 and base+2)."""
+    return ros_domains(2).ids[0] - 1
+
+
+def finished_run(args, run_dir, base):
+    """Run ``experiment ARGS`` into ``run_dir``; check it ended well and cleanly; its summary."""
+    # The timeout only catches a hang: a 10 s run takes about 40 s here under load.
+    result = subprocess.run(
         [experiment_exe(), *args, '--out', str(run_dir), '--no-progress',
-         '--domain-base', str(test_domain_id(DOMAIN_BASE_OFFSET))],
-        capture_output=True, text=True, timeout=timeout_s, env=run_env(), cwd=run_dir.parent)
-
-
-def test_experiment_1_with_the_tracker_leaves_a_complete_run_folder(tmp_path):
-    run_dir = tmp_path / 'exp1'
-    result = run_experiment(['1', '--duration', '10', '--ucla-testbed', 'tracked'], run_dir, 90)
+         '--domain-base', str(base)],
+        capture_output=True, text=True, timeout=300, env=run_env(), cwd=run_dir.parent)
     assert result.returncode == 0, result.stdout + result.stderr
     assert processes_of(run_dir) == []
-    summary = json.loads((run_dir / 'summary.json').read_text())
+    return json.loads((run_dir / 'summary.json').read_text())
+
+
+def test_experiment_1_with_the_tracker_leaves_a_complete_run_folder(tmp_path, ros_domains):
+    run_dir = tmp_path / 'exp1'
+    summary = finished_run(['1', '--duration', '10', '--ucla-testbed', 'tracked'], run_dir,
+                           domain_base(ros_domains))
     assert summary['sites'] == ['ucla']
     assert summary['delay'] == {}
     # The tracker sees the 11 robots (one may be lost for a moment when tags come close).
@@ -70,12 +82,10 @@ def test_experiment_1_with_the_tracker_leaves_a_complete_run_folder(tmp_path):
     assert 'calibrated' in (run_dir / 'logs' / 'ucla_tracker.log').read_text()
 
 
-def test_experiment_3_drives_fake_robots_through_the_real_drivers(tmp_path):
+def test_experiment_3_drives_fake_robots_through_the_real_drivers(tmp_path, ros_domains):
     run_dir = tmp_path / 'exp3'
-    result = run_experiment(['3', '--duration', '10', '--uc-testbed', 'khepera3'], run_dir, 90)
-    assert result.returncode == 0, result.stdout + result.stderr
-    assert processes_of(run_dir) == []
-    summary = json.loads((run_dir / 'summary.json').read_text())
+    summary = finished_run(['3', '--duration', '10', '--uc-testbed', 'khepera3'], run_dir,
+                           domain_base(ros_domains))
     assert summary['robots_per_site'] == {'ucla': 11, 'uc': 10}
     assert summary['delay']['ucla->uc']['received'] > 20
     assert summary['delay']['uc->ucla']['received'] > 20
@@ -88,20 +98,20 @@ def test_experiment_3_drives_fake_robots_through_the_real_drivers(tmp_path):
     assert not [p for p in processes['ucla'] + processes['uc'] if 'fleet_sim' in p]
 
 
-def test_ctrl_c_stops_every_node_and_keeps_the_recording(tmp_path):
+def test_ctrl_c_stops_every_node_and_keeps_the_recording(tmp_path, ros_domains):
     run_dir = tmp_path / 'interrupted'
     runner = subprocess.Popen(
         [experiment_exe(), '2', '--duration', '120', '--out', str(run_dir), '--no-progress',
-         '--domain-base', str(test_domain_id(DOMAIN_BASE_OFFSET))],
+         '--domain-base', str(domain_base(ros_domains))],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=run_env(),
         cwd=tmp_path)
     try:
         csv_path = run_dir / 'links' / 'link_uc_from_ucla.csv'
-        deadline = time.monotonic() + 40
-        while not (csv_path.exists() and len(csv_path.read_text().splitlines()) > 20):
+
+        def delivered():
             assert runner.poll() is None, runner.stdout.read()
-            assert time.monotonic() < deadline, 'the bridge never delivered'
-            time.sleep(0.1)
+            return csv_path.exists() and len(csv_path.read_text().splitlines()) > 20
+        wait_for(delivered, 60.0, 'the bridge to deliver 20 matrices')
         assert len(processes_of(run_dir)) >= 8
         runner.send_signal(signal.SIGINT)
         output, _ = runner.communicate(timeout=60)
@@ -119,18 +129,13 @@ def test_ctrl_c_stops_every_node_and_keeps_the_recording(tmp_path):
     assert summary['delay']['ucla->uc']['received'] >= 20
 
 
-def test_netem_puts_the_configured_delay_between_the_sites(tmp_path):
-    if os.geteuid() != 0:
-        pytest.fail('experiment netem needs root (network namespaces, /dev/net/tun); '
-                    f'running as uid {os.geteuid()}')
+@pytest.mark.root('experiment netem: network namespaces, /dev/net/tun')
+def test_netem_puts_the_configured_delay_between_the_sites(tmp_path, ros_domains):
     before = set(subprocess.run(['ip', 'netns', 'list'], capture_output=True, text=True,
                                 check=True).stdout.split())
     run_dir = tmp_path / 'netem'
-    result = run_experiment(['netem', '--duration', '12', '--delay-ms', '40',
-                             '--jitter-ms', '2', '--loss-percent', '0'], run_dir, 90)
-    assert result.returncode == 0, result.stdout + result.stderr
-    assert processes_of(run_dir) == []
-    summary = json.loads((run_dir / 'summary.json').read_text())
+    summary = finished_run(['netem', '--duration', '12', '--delay-ms', '40', '--jitter-ms', '2',
+                            '--loss-percent', '0'], run_dir, domain_base(ros_domains))
     for direction in ('ucla->uc', 'uc->ucla'):
         delay = summary['delay'][direction]
         assert delay['received'] > 20
@@ -141,3 +146,22 @@ def test_netem_puts_the_configured_delay_between_the_sites(tmp_path):
     after = set(subprocess.run(['ip', 'netns', 'list'], capture_output=True, text=True,
                                check=True).stdout.split())
     assert not {ns for ns in after - before if ns.startswith('swx')}, 'namespaces left behind'
+
+
+def test_a_site_that_fails_to_come_up_names_the_node_its_status_and_its_last_lines(
+        tmp_path, ros_domains):
+    """Issue 18 item 3: UC's bridge cannot listen (its port is taken) and dies at start-up."""
+    run_dir = tmp_path / 'failed'
+    with socket.create_server(('127.0.0.1', 0)) as taken:
+        port = taken.getsockname()[1]
+        sites = experiment_sites('2', domain_base(ros_domains), port)
+        with pytest.raises(ExperimentError) as caught:
+            run_sites(sites, run_dir, 30.0, experiment='2', progress=False, stream=io.StringIO())
+    log = run_dir / 'logs' / 'uc_bridge.log'
+    last = tail(log, 20)
+    assert str(port) in '\n'.join(last), 'the bridge died of something else'
+    lines = str(caught.value).splitlines()
+    assert lines[0] == (f'not every site came up: uc/bridge exited with status 1; '
+                        f'last {len(last)} lines of {log}:')
+    assert lines[1:len(last) + 1] == [f'    {line}' for line in last]
+    assert processes_of(run_dir) == []
