@@ -69,7 +69,7 @@ class MonitorThread:
     """Spins one SiteMonitor on its own executor in a daemon thread until ``stop``."""
 
     def __init__(self, monitor: SiteMonitor, context: Context) -> None:
-        """Start spinning ``monitor``."""
+        """Start spinning ``monitor`` (the thread starts last: it calls back at once)."""
         self.monitor = monitor
         self._context = context
         self._executor = SingleThreadedExecutor(context=context)
@@ -77,6 +77,11 @@ class MonitorThread:
         self._thread = threading.Thread(target=self._spin, name=f'monitor-{monitor.site}',
                                         daemon=True)
         self._thread.start()
+
+    @property
+    def spinning(self) -> bool:
+        """Whether the thread still spins the monitor (until ``stop``, or a callback failed)."""
+        return self._thread.is_alive()
 
     def _spin(self) -> None:
         try:

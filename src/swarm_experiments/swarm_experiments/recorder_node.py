@@ -13,27 +13,33 @@ import importlib
 import pathlib
 from typing import Any
 
-from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, ParameterType,
-                                SetParametersResult)
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
 from rclpy.topic_endpoint_info import TopicEndpointInfo
-
-from swarm_experiments.bag import (BagError, BagWriter, build_typestore, installed_msg_dirs,
-                                   TopicQos)
+from swarm_experiments.bag import BagWriter, build_typestore, installed_msg_dirs, TopicQos
+from swarm_experiments.errors import BagError
 from swarm_experiments.plan import RECORDER_READY
+from swarm_msgs_py.node_kit import declare, Param, run
 
 # Topics of one site worth keeping (docs/architecture.md), relative to the node's namespace.
-DEFAULT_TOPICS = [
+DEFAULT_TOPICS = (
     'states', 'remote/states', 'commands', 'ground_truth', 'leader/path', 'leader/reference',
-    'controller/status', 'driver/status', 'bridge/link_stats', 'swarm/markers']
+    'controller/status', 'driver/status', 'bridge/link_stats', 'swarm/markers')
 
 # The recorder keeps everything: a deep queue rides out a slow disk for a few seconds.
 RECORD_DEPTH = 1000
+
+PARAMETERS = (
+    Param('bag_path', '', 'Bag directory to create (must not exist); required'),
+    Param('topics', DEFAULT_TOPICS,
+          'Topics to record, relative to the node namespace or absolute'),
+    Param('storage', 'mcap', 'rosbag2 storage', choices=('mcap', 'sqlite3')),
+    Param('discovery_period_s', 0.5,
+          'How often to look for publishers of topics not yet recorded, s',
+          low=0.05, high=10.0, live=True),
+)
 
 
 def message_class(msgtype: str) -> Any:
@@ -78,52 +84,26 @@ class RecorderNode(Node):
     """Subscribes the configured topics as they appear and writes them to one bag."""
 
     def __init__(self, **kwargs: Any) -> None:
-        """Declare parameters, create the bag, start looking for the topics."""
+        """Read the parameters, open the bag, then start looking for the topics."""
         super().__init__('recorder', **kwargs)
-        self.declare_parameter('bag_path', '', ParameterDescriptor(
-            description='Bag directory to create (must not exist); required',
-            read_only=True))
-        self.declare_parameter('topics', DEFAULT_TOPICS, ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING_ARRAY,
-            description='Topics to record, relative to the node namespace or absolute',
-            read_only=True))
-        self.declare_parameter('storage', 'mcap', ParameterDescriptor(
-            description='rosbag2 storage: mcap or sqlite3', read_only=True))
-        self.declare_parameter('discovery_period_s', 0.5, ParameterDescriptor(
-            description='How often to look for publishers of topics not yet recorded, s',
-            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=10.0)]))
-        self.add_on_set_parameters_callback(self._validate)
-
-        bag_path = self.get_parameter('bag_path').value
-        storage = self.get_parameter('storage').value
-        if not bag_path:
+        values = declare(self, PARAMETERS)
+        if not values.bag_path:
             raise BagError('parameter bag_path is empty: say where to write the bag')
-        if storage not in ('mcap', 'sqlite3'):
-            raise BagError(f'parameter storage is {storage!r}; expected mcap or sqlite3')
-        self._topics = [self.resolve_topic_name(t)
-                        for t in self.get_parameter('topics').value]
+        self._topics = [self.resolve_topic_name(t) for t in values.topics]
         if not self._topics:
             raise BagError('parameter topics is empty: nothing to record')
-        self._bag = BagWriter(pathlib.Path(bag_path), build_typestore(installed_msg_dirs()),
-                              storage=storage).open()
         self._recording: dict[str, Any] = {}
         self.failed_writes: dict[str, int] = {}
         self._refused: set[str] = set()
-        self._discovery_timer = self.create_timer(
-            self.get_parameter('discovery_period_s').value, self._discover)
+        self._bag = BagWriter(pathlib.Path(values.bag_path),
+                              build_typestore(installed_msg_dirs()),
+                              storage=values.storage).open()
+        # Last: the timer and the subscriptions _discover creates call back into a built node.
         self.add_post_set_parameters_callback(self._apply)
+        self._discovery_timer = self.create_timer(values.discovery_period_s, self._discover)
         self.get_logger().info(
-            f'{RECORDER_READY} {bag_path} ({storage}), {len(self._topics)} topics')
+            f'{RECORDER_READY} {values.bag_path} ({values.storage}), {len(self._topics)} topics')
         self._discover()
-
-    def _validate(self, parameters: list[Parameter]) -> SetParametersResult:
-        for parameter in parameters:
-            if parameter.name == 'discovery_period_s' and not (
-                    isinstance(parameter.value, float) and 0.05 <= parameter.value <= 10.0):
-                return SetParametersResult(
-                    successful=False,
-                    reason=f'discovery_period_s must be in [0.05, 10] s, got {parameter.value}')
-        return SetParametersResult(successful=True)
 
     def _apply(self, parameters: list[Parameter]) -> None:
         for parameter in parameters:
@@ -173,8 +153,15 @@ class RecorderNode(Node):
                     f'{error}', throttle_duration_sec=5.0)
         return write
 
+    def destroy_node(self) -> None:
+        """Close the bag (metadata.yaml), then destroy the node."""
+        self.close()
+        super().destroy_node()
+
     def close(self) -> None:
-        """Finish the bag (metadata.yaml) and log what it holds."""
+        """Finish the bag (metadata.yaml) and say what it holds (once; later calls do nothing)."""
+        if self._bag.closed:
+            return
         self._bag.close()
         counts = ', '.join(f'{t}: {n}' for t, n in self._bag.counts.items()) or 'nothing'
         failed = ''.join(f', {t}: {n} NOT WRITTEN' for t, n in self.failed_writes.items())
@@ -183,22 +170,8 @@ class RecorderNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    """Run the recorder until SIGINT/SIGTERM, then close the bag."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = RecorderNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except BagError as error:
-        print(f'recorder: {error}', flush=True)
-        raise SystemExit(2) from None
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    """Run the recorder until SIGINT/SIGTERM; the bag is closed as the node is destroyed."""
+    run(RecorderNode, args)
 
 
 if __name__ == '__main__':

@@ -11,16 +11,16 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
-from swarm_experiments.bag import BagError, read_messages, topic_counts, TopicQos
+from swarm_experiments.bag import read_messages, topic_counts, TopicQos
+from swarm_experiments.errors import BagError
 from swarm_experiments.recorder_node import message_class, RecorderNode, subscription_qos
 from swarm_experiments.supervisor import ProcessSpec, stop_processes, Supervisor
 from swarm_msgs.msg import StateMatrix, TagDetection, TagDetectionArray
+from swarm_msgs_py.errors import ParameterError
 from swarm_msgs_py.qos import DETECTION_QOS, LATCHED_QOS, STATE_QOS
-from swarm_testing.ros import (DISCOVERY_TIMEOUT_S, executor_for, ros_context,
-                                   spin_until, test_domain_id)
+from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until
 import yaml
 
-DOMAIN_OFFSET = 5
 COUNT = 60
 
 
@@ -29,8 +29,8 @@ def recorder_exe():
         'swarm_experiments' / 'recorder'
 
 
-def test_recorder_writes_every_message_with_the_offered_qos(tmp_path):
-    domain = test_domain_id(DOMAIN_OFFSET)
+def test_recorder_writes_every_message_with_the_offered_qos(tmp_path, ros_domain):
+    domain = ros_domain
     bag = tmp_path / 'bag'
     with ros_context(domain) as context, executor_for(context) as executor:
         node = Node('test_publisher', namespace='/ucla', context=context)
@@ -118,18 +118,32 @@ def test_message_class_names_bad_types(msgtype, match):
         message_class(msgtype)
 
 
-def test_recorder_refuses_missing_bag_path():
-    with ros_context(test_domain_id(DOMAIN_OFFSET)) as context:
+def test_recorder_refuses_missing_bag_path_and_unknown_storage(tmp_path, ros_domain):
+    with ros_context(ros_domain) as context:
         with pytest.raises(BagError, match='bag_path is empty'):
             RecorderNode(context=context)
-        with pytest.raises(BagError, match="storage is 'tape'"):
+        with pytest.raises(ParameterError,
+                           match="parameter storage is 'tape'; expected one of mcap, sqlite3"):
             RecorderNode(context=context, parameter_overrides=[
-                Parameter('bag_path', value='/tmp/unused-bag'),
+                Parameter('bag_path', value=str(tmp_path / 'unused-bag')),
                 Parameter('storage', value='tape')])
+    assert not (tmp_path / 'unused-bag').exists()
 
 
-def test_discovery_period_is_validated_and_applied_live(tmp_path):
-    with ros_context(test_domain_id(DOMAIN_OFFSET)) as context:
+def test_recorder_executable_names_a_start_up_error_and_exits_1(tmp_path, ros_domain):
+    (tmp_path / 'taken').mkdir()
+    with Supervisor(tmp_path / 'logs') as supervisor:
+        child = supervisor.start(ProcessSpec('ucla/recorder', (
+            str(recorder_exe()), '--ros-args', '-p', f'bag_path:={tmp_path / "taken"}'),
+            env={'ROS_DOMAIN_ID': str(ros_domain)}))
+        assert child.process.wait(timeout=60) == 1
+    log = child.log_path.read_text()
+    assert 'cannot start: ' in log and 'exists already' in log, log
+    assert 'Traceback' not in log
+
+
+def test_discovery_period_is_validated_and_applied_live(tmp_path, ros_domain):
+    with ros_context(ros_domain) as context:
         node = RecorderNode(context=context, parameter_overrides=[
             Parameter('bag_path', value=str(tmp_path / 'bag'))])
         try:
@@ -142,6 +156,37 @@ def test_discovery_period_is_validated_and_applied_live(tmp_path):
             assert not node.set_parameters([Parameter('storage', value='sqlite3')])[0] \
                 .successful, 'storage is read-only'
         finally:
-            node.close()
             node.destroy_node()
     assert (tmp_path / 'bag' / 'metadata.yaml').exists()
+
+
+def test_recorder_built_while_states_already_stream_in_records_from_its_first(
+        tmp_path, ros_domain):
+    """Issue 18: a publisher at 500 Hz before the recorder exists; its first callbacks work."""
+    sent = []
+    with ros_context(ros_domain) as context, executor_for(context) as executor:
+        publisher_node = Node('test_fast_states', namespace='/ucla', context=context)
+        states = publisher_node.create_publisher(StateMatrix, 'states', STATE_QOS)
+
+        def publish():
+            states.publish(StateMatrix(site='ucla', seq=len(sent), leader_id=-1))
+            sent.append(len(sent))
+        publisher_node.create_timer(0.002, publish)
+        executor.add_node(publisher_node)
+        spin_until(executor, lambda: len(sent) > 50, 30.0, 'the publisher to stream')
+        recorder = RecorderNode(context=context, namespace='/ucla', parameter_overrides=[
+            Parameter('bag_path', value=str(tmp_path / 'bag')),
+            Parameter('topics', value=['states']),
+            Parameter('discovery_period_s', value=0.05)])
+        executor.add_node(recorder)
+        try:
+            spin_until(executor, lambda: recorder.counts.get('/ucla/states', 0) >= 200,
+                       DISCOVERY_TIMEOUT_S + 30.0, 'the recorder to write 200 states')
+            assert recorder.failed_writes == {}
+        finally:
+            executor.remove_node(recorder)
+            recorder.destroy_node()
+            publisher_node.destroy_node()
+    seqs = [m.msg.seq for m in read_messages(tmp_path / 'bag', ['/ucla/states'])]
+    assert len(seqs) >= 200 and seqs == sorted(set(seqs))
+    assert seqs[0] > 50, 'recorded states published before the recorder existed'
