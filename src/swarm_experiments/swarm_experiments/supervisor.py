@@ -64,8 +64,9 @@ class Child:
         last = tail(self.log_path, lines)
         if not last:
             return f'{self.spec.name} {ended}; its log {self.log_path} is empty'
-        return '\n'.join([f'{self.spec.name} {ended}; last {len(last)} lines of '
-                          f'{self.log_path}:', *(f'    {line}' for line in last)])
+        which = 'last line' if len(last) == 1 else f'last {len(last)} lines'
+        return '\n'.join([f'{self.spec.name} {ended}; {which} of {self.log_path}:',
+                          *(f'    {line}' for line in last)])
 
 
 def describe_exit(returncode: int) -> str:

@@ -161,7 +161,8 @@ def test_a_site_that_fails_to_come_up_names_the_node_its_status_and_its_last_lin
     last = tail(log, 20)
     assert str(port) in '\n'.join(last), 'the bridge died of something else'
     lines = str(caught.value).splitlines()
-    assert lines[0] == (f'not every site came up: uc/bridge exited with status 1; '
-                        f'last {len(last)} lines of {log}:')
+    which = 'last line' if len(last) == 1 else f'last {len(last)} lines'
+    assert lines[0] == \
+        f'not every site came up: uc/bridge exited with status 1; {which} of {log}:'
     assert lines[1:len(last) + 1] == [f'    {line}' for line in last]
     assert processes_of(run_dir) == []
