@@ -22,7 +22,7 @@ from rosbags.interfaces import (Connection, Qos, QosDurability, QosHistory, QosL
                                 QosReliability, QosTime)
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.rosbag2.errors import ReaderError, WriterError
-from rosbags.typesys import get_types_from_msg, get_typestore, Stores
+from rosbags.typesys import get_types_from_msg, get_typestore, Stores, TypesysError
 from rosbags.typesys.store import Typestore
 from swarm_experiments.errors import BagError
 
@@ -101,7 +101,10 @@ def build_typestore(msg_dirs: Mapping[str, pathlib.Path]) -> Typestore:
         if not files:
             raise BagError(f'no .msg files for {package} in {directory}')
         for path in files:
-            types.update(get_types_from_msg(path.read_text(), f'{package}/msg/{path.stem}'))
+            try:
+                types.update(get_types_from_msg(path.read_text(), f'{package}/msg/{path.stem}'))
+            except (OSError, TypesysError) as error:
+                raise BagError(f'cannot read message definition {path}: {error}') from None
     typestore.register(types)
     return typestore
 

@@ -13,11 +13,13 @@ import importlib
 import pathlib
 from typing import Any
 
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
 from rclpy.topic_endpoint_info import TopicEndpointInfo
+from rclpy.validate_topic_name import validate_topic_name
 from swarm_experiments.bag import BagWriter, build_typestore, installed_msg_dirs, TopicQos
 from swarm_experiments.errors import BagError
 from swarm_experiments.plan import RECORDER_READY
@@ -89,6 +91,13 @@ class RecorderNode(Node):
         values = declare(self, PARAMETERS)
         if not values.bag_path:
             raise BagError('parameter bag_path is empty: say where to write the bag')
+        for topic in values.topics:
+            try:
+                validate_topic_name(topic)
+            except InvalidTopicNameException as error:
+                reason = str(error).splitlines()[0]  # rclpy adds the name and a caret below
+                raise BagError(f'parameter topics: {topic!r} is not a topic name: {reason}') \
+                    from None
         self._topics = [self.resolve_topic_name(t) for t in values.topics]
         if not self._topics:
             raise BagError('parameter topics is empty: nothing to record')

@@ -89,6 +89,10 @@ def test_reading_a_missing_bag_names_it(tmp_path):
 def test_typestore_needs_msg_files(tmp_path):
     with pytest.raises(BagError, match='no .msg files for empty_msgs'):
         build_typestore({'empty_msgs': tmp_path})
+    (tmp_path / 'Bad.msg').write_text('@@@\n')
+    with pytest.raises(BagError, match='cannot read message definition .*Bad.msg'):
+        build_typestore({'bad_msgs': tmp_path})
+    (tmp_path / 'Bad.msg').unlink()
     (tmp_path / 'Pair.msg').write_text('float64 a\nint32 b\n')
     store = build_typestore({'pair_msgs': pathlib.Path(tmp_path)})
     assert 'pair_msgs/msg/Pair' in store.fielddefs

@@ -127,6 +127,11 @@ def test_recorder_refuses_missing_bag_path_and_unknown_storage(tmp_path, ros_dom
             RecorderNode(context=context, parameter_overrides=[
                 Parameter('bag_path', value=str(tmp_path / 'unused-bag')),
                 Parameter('storage', value='tape')])
+        with pytest.raises(BagError, match="parameter topics: 'bad topic' is not a topic name: "
+                                           'Invalid topic name'):
+            RecorderNode(context=context, parameter_overrides=[
+                Parameter('bag_path', value=str(tmp_path / 'unused-bag')),
+                Parameter('topics', value=['states', 'bad topic'])])
     assert not (tmp_path / 'unused-bag').exists()
 
 
