@@ -38,9 +38,9 @@ ROUND_TIMEOUT_S = 60.0
 
 @contextlib.contextmanager
 def busy_loops():
-    """One busy-looping process per core while inside; killed on the way out."""
+    """One busy-looping process per core this process may run on; killed on the way out."""
     loops = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
-             for _ in range(os.cpu_count() or 1)]
+             for _ in range(len(os.sched_getaffinity(0)))]
     try:
         yield
     finally:
