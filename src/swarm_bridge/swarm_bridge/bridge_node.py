@@ -377,7 +377,13 @@ class BridgeNode(Node):
                 f'{item.clock_offset_s:.3f} s; {self._unpublishable} so far)',
                 throttle_duration_sec=5.0)
             return
-        self._remote_pub.publish(restamped)
+        try:
+            self._remote_pub.publish(restamped)
+        except RuntimeError:  # rclpy's RCLError: "publisher's context is invalid".
+            if self.context.ok():
+                raise
+            # SIGINT shut the context down before destroy_node stopped the links: stopping.
+            return
         publish_ns = time.time_ns()
         try:
             self._write_row(item, offset_ns, publish_ns)

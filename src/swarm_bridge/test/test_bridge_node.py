@@ -53,6 +53,7 @@ def test_states_cross_the_bridge_with_stats_and_log(certs, tmp_path, ros_domains
         # The refused matrix never reached the link: the receiver counts it lost (issue 17).
         spin_until(executors, lambda: stats and stats[-1].received >= 10
                    and stats[-1].lost == 1, 5, 'link stats counting them')
+        stamp_errors_ns = []
         for msg in remote:
             original = sent[msg.seq]
             assert msg.site == 'ucla' and msg.seq != refused[0]
@@ -60,9 +61,7 @@ def test_states_cross_the_bridge_with_stats_and_log(certs, tmp_path, ros_domains
             stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
             original_stamp = (original.header.stamp.sec * 10**9
                               + original.header.stamp.nanosec)
-            # Same clock, so the true offset is 0; the estimate's error is at most half
-            # an RTT, which two nodes sharing one GIL can stretch to milliseconds.
-            assert abs(stamp - original_stamp) < 20_000_000
+            stamp_errors_ns.append(abs(stamp - original_stamp))
         last = stats[-1]
         assert (last.site, last.peer, last.connected, last.connects) == (
             'uc', 'ucla', True, 1)
@@ -86,6 +85,10 @@ def test_states_cross_the_bridge_with_stats_and_log(certs, tmp_path, ros_domains
     seqs = [record.seq for record in records]
     assert [b - a for a, b in zip(seqs, seqs[1:]) if b - a != 1] == [2]  # The refused one.
     assert all(record.connected_epoch == 1 for record in records)
+    # Same clock, so the true offset is 0 and a republished stamp moves by the estimate's
+    # error: at most half the round trip of the echo in use (each row says which), which two
+    # nodes sharing one GIL on a loaded machine can stretch to tens of milliseconds.
+    assert max(stamp_errors_ns) <= max(r.rtt_s for r in records) / 2 * 1e9 + 2_000_000
     assert all(-0.005 < record.delay_s <= record.publish_delay_s < 0.5 for record in records)
     assert (tmp_path / 'ucla' / 'link_ucla_from_uc.csv').exists()
 

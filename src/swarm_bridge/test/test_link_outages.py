@@ -52,9 +52,12 @@ def test_a_delayed_path_shows_in_rtt_and_delay(certs):
                  '20 matrices each way')
         assert [item.link_seq for item in at_server.items] == list(range(20))
         assert [item.states.seq for item in at_client.items] == list(range(20))
-        # 20 ms each way: every echo RTT is at least 40 ms, every one-way delay about 20 ms.
+        # 20 ms each way: every echo RTT is at least 40 ms, every one-way delay at least 20 ms
+        # less the clock estimate's error, at most half of what its echo's RTT exceeds 40 ms
+        # by (queueing on a loaded machine), plus 1 ms of timestamp slack.
         assert snap(client, 'uc').rtt_s >= 0.04 and snap(server, 'ucla').rtt_s >= 0.04
-        assert min(item.delay_s for item in at_server.items + at_client.items) > 0.015
+        for item in at_server.items + at_client.items:
+            assert item.delay_s > 0.02 - (item.rtt_s - 0.04) / 2 - 0.001
         stats = snap(server, 'ucla')
         assert (stats.received, stats.lost, stats.connects) == (20, 0, 1)
         assert path.accepted == 1

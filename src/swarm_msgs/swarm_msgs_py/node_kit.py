@@ -162,6 +162,25 @@ def _explain(params: Sequence[Param], namespace: str, error: ParameterException)
     return f'parameters: {text}'
 
 
+def _spin(node: Node, executor_factory: Callable[[], Executor] | None) -> None:
+    try:
+        if executor_factory is None:
+            rclpy.spin(node)
+            return
+        executor = executor_factory()
+        try:
+            executor.add_node(node)
+            executor.spin()
+        finally:
+            executor.shutdown()
+    except RuntimeError:
+        # A SIGINT that lands inside one of rclpy's C++ calls comes out as a RuntimeError
+        # ("Unable to convert call argument") once rclpy's handler has shut the context
+        # down: that is stopping, not a failure. While the context is up it is a real error.
+        if node.context.ok():
+            raise
+
+
 def run(node_factory: Callable[[], Node], args: list[str] | None = None,
         executor_factory: Callable[[], Executor] | None = None) -> None:
     """Run one node until Ctrl-C or shutdown: the ``main`` of every swarmnet node.
@@ -182,15 +201,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None,
             rclpy.logging.get_logger(program).fatal(f'cannot start: {error}')
             raise SystemExit(1) from None
         try:
-            if executor_factory is None:
-                rclpy.spin(node)
-            else:
-                executor = executor_factory()
-                try:
-                    executor.add_node(node)
-                    executor.spin()
-                finally:
-                    executor.shutdown()
+            _spin(node, executor_factory)
         finally:
             node.destroy_node()
     except (KeyboardInterrupt, ExternalShutdownException):
