@@ -1,5 +1,8 @@
 """The safety filter's core: barrier certificates on a site's commanded velocities.
 
+(About 500 lines, one job: the constraint rows, the least-squares projection and the report
+of what it changed are one algorithm; split, each part would need the others' internals.)
+
 Pure module (numpy, scipy; no rclpy, no messages). Every command of a site passes
 ``filter_velocities``: it returns the velocities closest (least squares) to the desired ones
 such that, for single-integrator robots (x' = u, arena frame, m/s),

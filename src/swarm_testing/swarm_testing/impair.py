@@ -1,5 +1,8 @@
 """Userspace network impairment between two network namespaces: delay, jitter, loss, cuts.
 
+(About 420 lines: the relay, the namespace pair it needs and the ``impair`` command over
+them; the command is a thin shell, and the relay and the pair are one tool.)
+
 Pure module (no rclpy). This kernel has no ``tc netem``, so ``TunRelay`` stands in for it:
 one TUN device in each namespace (``addr_a`` in ``ns_a``, ``addr_b`` in ``ns_b``, one /24),
 and a thread that reads every IP packet from one device and writes it to the other after the
