@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 import numpy.typing as npt
-from swarm_control.errors import SettingsError
+from swarm_control.errors import ControlError, SettingsError
 from swarm_msgs_py.angles import wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
@@ -22,6 +22,22 @@ IntArray = npt.NDArray[np.int32]
 _HEADING_FROM_VELOCITY_MIN_MPS = 0.01
 # Outside the arena, the inward velocity component is at least this fraction of max speed.
 _RETURN_SPEED_FRACTION = 0.25
+
+
+def arena_corners(arena_min: object, arena_max: object,
+                  error: type[ControlError] = SettingsError) -> tuple[FloatArray, FloatArray]:
+    """Return an arena's (min, max) corners as arrays; raise ``error`` unless min < max, finite.
+
+    The one check of an arena rectangle, for the limits, the plausibility checks and the
+    safety filter (each names its own error class).
+    """
+    low = np.asarray(arena_min, dtype=float)
+    high = np.asarray(arena_max, dtype=float)
+    if (low.shape != (2,) or high.shape != (2,) or not np.isfinite([low, high]).all()
+            or not (low < high).all()):
+        raise error(f'arena_min {list(low)} must be below arena_max {list(high)} in x and y, '
+                    'both finite')
+    return low, high
 
 
 @dataclass(frozen=True)
@@ -52,12 +68,7 @@ class Limits:
                 raise SettingsError(f'{name} must be finite and > 0, got {value}')
         if not (math.isfinite(self.arena_margin_m) and self.arena_margin_m >= 0.0):
             raise SettingsError(f'arena_margin_m must be >= 0, got {self.arena_margin_m}')
-        low, high = np.asarray(self.arena_min, float), np.asarray(self.arena_max, float)
-        if (low.shape != (2,) or high.shape != (2,) or not np.isfinite([low, high]).all()
-                or not (low < high).all()):
-            raise SettingsError(
-                f'arena_min {list(self.arena_min)} must be below arena_max '
-                f'{list(self.arena_max)} in x and y')
+        low, high = arena_corners(self.arena_min, self.arena_max)
         if (2 * self.arena_margin_m >= high - low).any():
             raise SettingsError('arena_margin_m leaves no room inside the arena')
 

@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 from swarm_control.errors import ImplausibleStates, SettingsError
+from swarm_control.limits import arena_corners
 from swarm_msgs_py.state_matrix import SiteStates
 
 COUNT = 'robot count'
@@ -59,12 +60,7 @@ class Plausibility:
                 raise SettingsError(f'{name} must be finite and >= 0, got {value}')
         if not (math.isfinite(self.max_speed_mps) and self.max_speed_mps > 0.0):
             raise SettingsError(f'max_speed_mps must be finite and > 0, got {self.max_speed_mps}')
-        low, high = np.asarray(self.arena_min, float), np.asarray(self.arena_max, float)
-        if (low.shape != (2,) or high.shape != (2,) or not np.isfinite([low, high]).all()
-                or not (low < high).all()):
-            raise SettingsError(
-                f'arena_min {list(self.arena_min)} must be below arena_max '
-                f'{list(self.arena_max)} in x and y')
+        arena_corners(self.arena_min, self.arena_max)
 
 
 def check_count(column_lengths: Sequence[int], limits: Plausibility) -> None:

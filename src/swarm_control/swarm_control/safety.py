@@ -44,6 +44,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import nnls
 from swarm_control.errors import SafetyError
+from swarm_control.limits import arena_corners
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -114,12 +115,7 @@ class SafetySettings:
                               f'{", ".join(BARRIERS)}')
         if not (math.isfinite(self.max_speed_mps) and self.max_speed_mps > 0.0):
             raise SafetyError(f'max_speed_mps must be finite and > 0, got {self.max_speed_mps}')
-        low = np.asarray(self.arena_min, dtype=float)
-        high = np.asarray(self.arena_max, dtype=float)
-        if (low.shape != (2,) or high.shape != (2,) or not np.isfinite([low, high]).all()
-                or not (low < high).all()):
-            raise SafetyError(f'arena_min {list(self.arena_min)} must be below arena_max '
-                              f'{list(self.arena_max)} in x and y, both finite')
+        arena_corners(self.arena_min, self.arena_max, SafetyError)
 
     def alpha(self, h: FloatArray) -> FloatArray:
         """Return the barrier's class-K function of ``h`` (odd, so it pushes back when h < 0)."""
