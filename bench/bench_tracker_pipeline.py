@@ -3,6 +3,11 @@
 Run from the repository root with the environment sourced::
 
     python bench/bench_tracker_pipeline.py [--frames 120] [--sizes 1280x720,1920x1080]
+    python bench/bench_tracker_pipeline.py --track-throughput [--frames 120] [--sizes ...]
+
+``--track-throughput`` measures the offline ``track`` command instead: the frames written as
+PNG and JPEG files, then ``track`` run on each folder without and with its decode thread,
+alternating, in one run (frames/s of the whole command, decoding included).
 
 Scene (issue 4): a 2.0 x 1.5 m arena, 4 reference tags (80 mm) near the corners and 20 robots
 with 40 mm AprilTag 36h11 tags driving circles at 0.05-0.3 m/s, seen at 60 fps by a camera
@@ -25,7 +30,9 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import pathlib
 import sys
+import tempfile
 import time
 
 import cv2
@@ -35,6 +42,7 @@ from overhead_tracker.calibration import estimate_calibration, ReferenceAccumula
 from overhead_tracker.detection import Detections, TagDetector
 from overhead_tracker.filtering import FilterSettings
 from overhead_tracker.measurement import measure_tags, MeasurementSettings, robot_measurements
+from overhead_tracker.offline import track_main
 from overhead_tracker.pipeline import CameraFrame, PipelineSettings, TrackingPipeline
 from overhead_tracker.synthetic import (CircleFleet, Effects, overhead_view, reference_poses,
                                         robot_tag_poses, SceneRenderer)
@@ -193,14 +201,66 @@ class PerFrame:
                                   mid)
 
 
+def arena_document(arena: Arena) -> dict:
+    return {'arena': {'size_m': list(arena.size_m), 'dictionary': arena.dictionary},
+            'reference_tags': [{'id': t.tag_id, 'x': t.x, 'y': t.y, 'theta': t.theta,
+                                'size_m': t.size_m} for t in arena.reference_tags.values()],
+            'robot_defaults': {'tag_size_m': 0.04},
+            'robots': [{'id': i} for i in sorted(arena.robots)]}
+
+
+def track_throughput(arena, sizes, frames, repeats=2):
+    """Frames/s of ``track`` on PNG and JPEG folders, without and with the decode thread."""
+    import yaml
+    with tempfile.TemporaryDirectory() as directory:
+        root = pathlib.Path(directory)
+        arena_file = root / 'arena.yaml'
+        arena_file.write_text(yaml.safe_dump(arena_document(arena)), encoding='utf-8')
+        print(f'{"size":<10} {"format":<6} {"decode":<14} {"track fps":>10} '
+              f'{"decode-only fps":>16}')
+        for size in sizes:
+            images, _, _ = render(arena, size, frames)
+            for suffix, flags in (('png', []), ('jpg', [cv2.IMWRITE_JPEG_QUALITY, 95])):
+                folder = root / f'{size[0]}x{size[1]}-{suffix}'
+                folder.mkdir()
+                for k, image in enumerate(images):
+                    cv2.imwrite(str(folder / f'{k:05d}.{suffix}'), image, flags)
+                files = sorted(folder.iterdir())
+                started = time.perf_counter()
+                for file in files:
+                    cv2.imread(str(file), cv2.IMREAD_GRAYSCALE)
+                decode_fps = len(files) / (time.perf_counter() - started)
+                seconds = {'same thread': 0.0, 'second thread': 0.0}
+                for _ in range(repeats):
+                    for option, name in (('--no-decode-thread', 'same thread'),
+                                         ('--decode-thread', 'second thread')):
+                        started = time.perf_counter()
+                        status = track_main(['--video', str(folder), '--arena', str(arena_file),
+                                             '--out', str(root / 'poses.csv'), '--fps', str(FPS),
+                                             option])
+                        seconds[name] += time.perf_counter() - started
+                        if status != 0:
+                            raise SystemExit(f'track failed on {folder}')
+                for name, total in seconds.items():
+                    print(f'{size[0]}x{size[1]:<5} {suffix:<6} {name:<14} '
+                          f'{repeats * frames / total:>10.1f} {decode_fps:>16.1f}')
+
+
 def main() -> None:
     """Render, run every method, print the table."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--frames', type=int, default=120)
     parser.add_argument('--sizes', default='1280x720,1920x1080')
+    parser.add_argument('--track-throughput', action='store_true',
+                        help='measure the track command with and without its decode thread')
     args = parser.parse_args()
     cv2.setNumThreads(1)
     arena = make_arena()
+    if args.track_throughput:
+        track_throughput(arena, [tuple(int(v) for v in text.split('x'))
+                                 for text in args.sizes.split(',')], args.frames)
+        sys.stdout.flush()
+        os._exit(0)
     print(__doc__.split('\n\n')[3].replace('\n', ' '))
     print(f'OpenCV threads: {cv2.getNumThreads()}; timings are of this run only (shared cores).')
     for size_text in args.sizes.split(','):

@@ -9,8 +9,11 @@ file and reports the reprojection error in mm.
 
 ``track --video FILE_OR_FOLDER --arena ARENA.yaml --out poses.csv [--fps F]`` writes one row
 per tracked robot per frame, columns ``t,id,x,y,theta,vx,vy`` (t in s from the first frame,
-metres, rad, m/s, arena frame). Without ``--calibration`` it first estimates the homography
-from the reference tags of the first frames, then tracks from frame 0.
+metres, rad, m/s, arena frame), from the first frame a robot is seen in: ``vx`` and ``vy`` are
+empty in a track's first frame (one measurement gives no velocity). Without ``--calibration``
+it first estimates the homography from the reference tags of the first frames, then tracks
+from frame 0. Frames are decoded on a second thread (``prefetch``) while the previous one is
+tracked (``--no-decode-thread``: in the tracking thread, for comparison).
 """
 
 from __future__ import annotations
@@ -31,7 +34,8 @@ from overhead_tracker.cameras import Camera, open_source
 from overhead_tracker.detection import REFINEMENTS, TagDetector
 from overhead_tracker.errors import ArenaError, CameraError, TrackerError
 from overhead_tracker.filtering import FilterSettings
-from overhead_tracker.pipeline import PipelineSettings, TrackingPipeline
+from overhead_tracker.pipeline import PipelineSettings, StepResult, TrackingPipeline
+from overhead_tracker.prefetch import PrefetchingCamera
 import yaml
 
 CSV_COLUMNS = ('t', 'id', 'x', 'y', 'theta', 'vx', 'vy')
@@ -112,6 +116,8 @@ def track_main(argv: list[str] | None = None) -> int:
                         help='frames averaged for the calibration (default 10)')
     parser.add_argument('--lost-timeout', type=float, default=0.5,
                         help='time unseen after which a robot is lost, s (default 0.5)')
+    parser.add_argument('--decode-thread', action=argparse.BooleanOptionalAction, default=True,
+                        help='decode frames on a second thread (default: yes)')
     _common_arguments(parser)
     args = parser.parse_args(argv)
     try:
@@ -125,11 +131,14 @@ def track_main(argv: list[str] | None = None) -> int:
         else:
             calibration = _calibrate_from(camera, arena, detector, args.calibration_frames, None)
         print(_report(calibration), file=sys.stderr)
-        settings = PipelineSettings(filtering=FilterSettings(lost_timeout_s=args.lost_timeout),
-                                    auto_calibrate=False)
+        # min_updates=1: a robot's first frame is reported too (its velocity left empty).
+        settings = PipelineSettings(
+            filtering=FilterSettings(lost_timeout_s=args.lost_timeout, min_updates=1),
+            auto_calibrate=False)
         pipeline = TrackingPipeline(arena, [args.camera], detector,
                                     {args.camera: calibration}, settings)
-        return _track(camera, pipeline, pathlib.Path(args.out))
+        reader: Camera = PrefetchingCamera(camera) if args.decode_thread else camera
+        return _track(reader, pipeline, pathlib.Path(args.out))
     except TrackerError as error:
         print(f'track: {error}', file=sys.stderr)
         return 1
@@ -164,11 +173,8 @@ def _track(camera: Camera, pipeline: TrackingPipeline, out: pathlib.Path) -> int
                         print(f'track: frame {frame.index}: {camera_result.error}',
                               file=sys.stderr)
                 t = (result.stamp_ns - first) * 1e-9
-                for estimate in result.estimates:
-                    writer.writerow((f'{t:.6f}', estimate.robot_id, f'{estimate.position[0]:.6f}',
-                                     f'{estimate.position[1]:.6f}', f'{estimate.theta:.6f}',
-                                     f'{estimate.velocity[0]:.6f}',
-                                     f'{estimate.velocity[1]:.6f}'))
+                for row in _rows(pipeline, result, t):
+                    writer.writerow(row)
                     rows += 1
                 frames += 1
     finally:
@@ -178,6 +184,26 @@ def _track(camera: Camera, pipeline: TrackingPipeline, out: pathlib.Path) -> int
           f'frames/s), {unreadable} unreadable, {pipeline.tracks.lost_events} lost events',
           file=sys.stderr)
     return 0 if frames > 0 else 1
+
+
+def _rows(pipeline: TrackingPipeline, result: StepResult, t: float) -> list[tuple[str, ...]]:
+    """CSV rows of one step: tracks with a velocity, and tracks started in this step.
+
+    A track of one measurement has no velocity (empty ``vx``, ``vy``) and is written only in
+    the frame that measured it: predicting it to a later frame would invent its motion.
+    """
+    measured = {measurement.robot_id for measurement in result.measurements}
+    rows: list[tuple[str, ...]] = []
+    for estimate in result.estimates:
+        track = pipeline.tracks.track(estimate.robot_id)
+        known = track is not None and track.updates >= 2
+        if not known and estimate.robot_id not in measured:
+            continue
+        velocity = ((f'{estimate.velocity[0]:.6f}', f'{estimate.velocity[1]:.6f}') if known
+                    else ('', ''))
+        rows.append((f'{t:.6f}', str(estimate.robot_id), f'{estimate.position[0]:.6f}',
+                     f'{estimate.position[1]:.6f}', f'{estimate.theta:.6f}', *velocity))
+    return rows
 
 
 def calibrate_main(argv: list[str] | None = None) -> int:

@@ -34,34 +34,74 @@ def recorded(tmp_path):
     folder.mkdir()
     for k, frame in enumerate(recording.frames):
         cv2.imwrite(str(folder / f'{k:05d}.png'), frame)
-    return arena_file, folder, fleet
+    return arena_file, folder, fleet, view
+
+
+def _read_poses(path):
+    with path.open(encoding='utf-8') as file:
+        rows = list(csv.reader(file))
+    return rows[0], rows[1:]
 
 
 def test_track_writes_one_row_per_robot_per_frame_from_t_zero(tmp_path, recorded, capsys):
-    arena_file, folder, fleet = recorded
+    arena_file, folder, fleet, view = recorded
     out = tmp_path / 'poses.csv'
     status = track_main(['--video', str(folder), '--arena', str(arena_file), '--out', str(out),
                          '--fps', '30'])
     assert status == 0
-    with out.open(encoding='utf-8') as file:
-        rows = list(csv.reader(file))
-    assert tuple(rows[0]) == CSV_COLUMNS
-    body = [[float(v) for v in row] for row in rows[1:]]
-    # Robots are reported from their second frame on (velocity needs two); t from frame 0.
-    assert len(body) == 29 * 5
-    assert body[0][0] == pytest.approx(1 / 30, abs=1e-6)
-    assert body[-1][0] == pytest.approx(29 / 30, abs=1e-6)
+    header, body = _read_poses(out)
+    assert tuple(header) == CSV_COLUMNS
+    # One row per robot seen per frame, its first frame included: as many as truth rows in view.
+    seen = 0
+    for k in range(30):
+        pixels = view.project(fleet.at(k / 30).positions)
+        seen += int(((pixels >= 0) & (pixels < (1280, 720))).all(axis=1).sum())
+    assert seen == 30 * 5
+    assert len(body) == seen
+    first = [row for row in body if float(row[0]) == 0.0]
+    assert sorted(int(row[1]) for row in first) == list(range(5))
+    # Frame 0: pose known, velocity not yet (empty, not an invented zero).
+    assert all(row[5] == '' and row[6] == '' for row in first)
+    later = [row for row in body if float(row[0]) > 0.0]
+    assert all(row[5] != '' and row[6] != '' for row in later)
+    assert float(body[-1][0]) == pytest.approx(29 / 30, abs=1e-6)
     errors = []
-    for t, robot_id, x, y, theta, vx, vy in body:
+    for row in body:
+        t, robot_id, x, y = float(row[0]), int(row[1]), float(row[2]), float(row[3])
         truth = fleet.at(t)
-        errors.append(math.hypot(x - truth.positions[int(robot_id), 0],
-                                 y - truth.positions[int(robot_id), 1]))
+        errors.append(math.hypot(x - truth.positions[robot_id, 0],
+                                 y - truth.positions[robot_id, 1]))
     assert max(errors) < 1e-3
     assert 'reprojection error' in capsys.readouterr().err
 
 
+def test_track_reports_the_same_rows_with_and_without_the_decode_thread(tmp_path, recorded):
+    arena_file, folder, _, _ = recorded
+    outputs = []
+    for option in ('--decode-thread', '--no-decode-thread'):
+        out = tmp_path / f'poses{option}.csv'
+        assert track_main(['--video', str(folder), '--arena', str(arena_file), '--out',
+                           str(out), option]) == 0
+        outputs.append(out.read_text(encoding='utf-8'))
+    assert outputs[0] == outputs[1]
+
+
+def test_track_names_an_undecodable_file_and_goes_on(tmp_path, recorded, capsys):
+    arena_file, folder, _, _ = recorded
+    broken = folder / '00015.png'
+    broken.write_bytes(b'not a png')
+    out = tmp_path / 'poses.csv'
+    assert track_main(['--video', str(folder), '--arena', str(arena_file), '--out',
+                       str(out)]) == 0
+    err = capsys.readouterr().err
+    assert f'cannot read image {broken}' in err
+    assert '29 frames' in err and '1 unreadable' in err
+    _, body = _read_poses(out)
+    assert len(body) == 29 * 5
+
+
 def test_calibrate_writes_the_file_and_reports_millimetres(tmp_path, recorded, capsys):
-    arena_file, folder, _ = recorded
+    arena_file, folder, _, _ = recorded
     out = tmp_path / 'calibration.yaml'
     status = calibrate_main(['--source', str(folder), '--arena', str(arena_file), '--out',
                              str(out), '--frames', '5', '--camera', 'left'])
@@ -74,11 +114,11 @@ def test_calibrate_writes_the_file_and_reports_millimetres(tmp_path, recorded, c
     poses = tmp_path / 'poses.csv'
     assert track_main(['--video', str(folder), '--arena', str(arena_file), '--out', str(poses),
                        '--calibration', str(out), '--camera', 'left']) == 0
-    assert len(poses.read_text(encoding='utf-8').splitlines()) == 1 + 29 * 5
+    assert len(poses.read_text(encoding='utf-8').splitlines()) == 1 + 30 * 5
 
 
 def test_calibrate_refuses_an_error_above_the_limit(tmp_path, recorded):
-    arena_file, folder, _ = recorded
+    arena_file, folder, _, _ = recorded
     out = tmp_path / 'calibration.yaml'
     assert calibrate_main(['--source', str(folder), '--arena', str(arena_file), '--out',
                            str(out), '--frames', '2', '--max-error-mm', '1e-6']) == 2
@@ -86,7 +126,7 @@ def test_calibrate_refuses_an_error_above_the_limit(tmp_path, recorded):
 
 
 def test_commands_fail_with_a_message_on_bad_input(tmp_path, recorded, capsys):
-    arena_file, folder, _ = recorded
+    arena_file, folder, _, _ = recorded
     assert track_main(['--video', str(folder), '--arena', str(tmp_path / 'none.yaml'),
                        '--out', str(tmp_path / 'p.csv')]) == 1
     assert 'cannot read arena file' in capsys.readouterr().err
