@@ -11,8 +11,10 @@ reference_tags:
   - {id: 502, x: 1.94, y: 1.44, theta: 0.0, size_m: 0.08}
   - {id: 503, x: 0.06, y: 1.44, theta: 0.0, size_m: 0.08}
 # Per robot: heading_offset_rad = robot heading minus tag heading; tag_offset_m = the tag
-# centre in the robot frame (x forward, y left).
-robot_defaults: {tag_size_m: 0.04, heading_offset_rad: 0.0, tag_offset_m: [0.0, 0.0]}
+# centre in the robot frame (x forward, y left); tag_height_m = tag height above the floor
+# (parallax corrected when the calibration has camera_matrix).
+robot_defaults: {tag_size_m: 0.04, heading_offset_rad: 0.0, tag_offset_m: [0.0, 0.0],
+                 tag_height_m: 0.0}
 robots:
   - {id: 0}
   - {id: 1}

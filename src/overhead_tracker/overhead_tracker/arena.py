@@ -10,7 +10,8 @@ Example (see config/arena_example.yaml)::
     arena: {size_m: [2.0, 1.5], dictionary: apriltag_36h11}
     reference_tags:
       - {id: 500, x: 0.06, y: 0.06, theta: 0.0, size_m: 0.08}
-    robot_defaults: {tag_size_m: 0.04, heading_offset_rad: 0.0, tag_offset_m: [0.0, 0.0]}
+    robot_defaults: {tag_size_m: 0.04, heading_offset_rad: 0.0, tag_offset_m: [0.0, 0.0],
+                     tag_height_m: 0.0}
     robots:
       - {id: 1}
       - {id: 2, heading_offset_rad: 1.5708, tag_offset_m: [0.01, 0.0]}
@@ -86,6 +87,8 @@ class RobotTag:
         tag_size_m: Side of the black square, m.
         heading_offset_rad: Robot heading minus tag heading, rad.
         tag_offset_m: Tag centre in the robot frame (x forward, y left), m.
+        tag_height_m: Height of the tag above the floor (the plane of the reference tags), m;
+            its parallax is corrected when the camera's intrinsics are known.
 
     """
 
@@ -93,6 +96,7 @@ class RobotTag:
     tag_size_m: float
     heading_offset_rad: float = 0.0
     tag_offset_m: tuple[float, float] = (0.0, 0.0)
+    tag_height_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -126,7 +130,8 @@ class Arena:
             return None
         return RobotTag(tag_id=tag_id, tag_size_m=self.default_robot.tag_size_m,
                         heading_offset_rad=self.default_robot.heading_offset_rad,
-                        tag_offset_m=self.default_robot.tag_offset_m)
+                        tag_offset_m=self.default_robot.tag_offset_m,
+                        tag_height_m=self.default_robot.tag_height_m)
 
 
 def _number(entry: dict[str, Any], key: str, where: str, default: float | None = None,
@@ -167,7 +172,8 @@ def _robot(entry: dict[str, Any], where: str, defaults: dict[str, Any],
         tag_id=tag_id,
         tag_size_m=_number(merged, 'tag_size_m', where, positive=True),
         heading_offset_rad=_number(merged, 'heading_offset_rad', where, default=0.0),
-        tag_offset_m=_pair(merged, 'tag_offset_m', where, (0.0, 0.0)))
+        tag_offset_m=_pair(merged, 'tag_offset_m', where, (0.0, 0.0)),
+        tag_height_m=_number(merged, 'tag_height_m', where, default=0.0))
 
 
 def _tag_entries(document: dict[str, Any], key: str, source: str,

@@ -90,6 +90,27 @@ class CameraCalibration:
         """Map arena points (N, 2), m, to undistorted image points (N, 2), px."""
         return apply_homography(np.linalg.inv(self.image_to_arena), points)
 
+    def camera_centre(self) -> FloatArray | None:
+        """Return the camera's optical centre (x, y, z), arena m (z up), or None.
+
+        Known only with intrinsics: the floor-to-image homography is K [r1 r2 t] up to scale,
+        so K^-1 of it gives the first two rotation columns and the translation; the centre is
+        -R^T t, with the scale's sign that puts the camera above the floor.
+        """
+        if self.camera_matrix is None:
+            return None
+        columns = np.linalg.inv(self.camera_matrix) @ np.linalg.inv(self.image_to_arena)
+        scale = 2.0 / (np.linalg.norm(columns[:, 0]) + np.linalg.norm(columns[:, 1]))
+        first, second = columns[:, 0] * scale, columns[:, 1] * scale
+        rotation = np.column_stack((first, second, np.cross(first, second)))
+        u, _, vt = np.linalg.svd(rotation)  # nearest rotation: noise leaves it skewed
+        rotation = u @ vt
+        centre = -rotation.T @ (columns[:, 2] * scale)
+        if centre[2] < 0:
+            # The other sign of the scale flips t: same x, y, mirrored height.
+            centre[2] = -centre[2]
+        return np.asarray(centre, dtype=np.float64)
+
 
 def estimate_calibration(camera: str, image_size: tuple[int, int],
                          corners_by_id: Mapping[int, FloatArray], arena: Arena,

@@ -1,7 +1,8 @@
 """From tag corners to arena poses with covariance, and from tag poses to robot poses.
 
 Pure module. A tag's pose comes from its four corners mapped to the floor by the camera's
-homography: the centre is the mean of the mapped corners (the tag is a square on the floor),
+homography (a raised robot tag's corners then scaled about the camera's nadir to its own
+height, when the camera's intrinsics are known): the centre is the mean of the mapped corners,
 the heading is the rotation that best aligns the tag's model square with them (2D Procrustes),
 plus a quarter turn so that it points from the centre to the midpoint of the printed top edge.
 The covariance propagates the corner noise through the homography, inflated by the fit
@@ -117,15 +118,39 @@ def _jacobians(matrix: FloatArray, points: FloatArray) -> FloatArray:
     return jacobian
 
 
+def parallax_factors(calibration: CameraCalibration, heights: FloatArray) -> FloatArray:
+    """Scale about the camera's nadir taking floor points to tags at ``heights`` (N,), m.
+
+    The homography maps an image point to where its ray meets the floor (z = 0); the ray meets
+    the plane z = h at the fraction 1 - h / H of the way from the nadir, H the camera height.
+    Ones without intrinsics (the camera's position is then unknown).
+    """
+    centre = calibration.camera_centre()
+    if centre is None:
+        return np.ones_like(heights)
+    return np.asarray(1.0 - heights / centre[2], dtype=np.float64)
+
+
 def measure_tags(detections: Detections, calibration: CameraCalibration,
-                 settings: MeasurementSettings) -> list[TagPose]:
-    """Map every detected tag of one frame to an arena pose with covariance."""
+                 settings: MeasurementSettings,
+                 heights: FloatArray | None = None) -> list[TagPose]:
+    """Map every detected tag of one frame to an arena pose with covariance.
+
+    ``heights`` (one per detection, m above the floor) corrects the parallax of raised tags
+    when the calibration has intrinsics (see ``parallax_factors``); None: all on the floor.
+    """
     if detections.count == 0:
         return []
     pixels = detections.corners
     undistorted = calibration.undistort(pixels.reshape(-1, 2)).reshape(-1, 4, 2)
     floor = apply_homography(calibration.image_to_arena,
                              undistorted.reshape(-1, 2)).reshape(-1, 4, 2)
+    factors = np.ones(detections.count)
+    centre_xyz = calibration.camera_centre() if heights is not None else None
+    if heights is not None and centre_xyz is not None and np.any(heights != 0.0):
+        factors = parallax_factors(calibration, np.asarray(heights, dtype=np.float64))
+        nadir = centre_xyz[:2]
+        floor = nadir + factors[:, None, None] * (floor - nadir)
     # Model square, detector order, unit half side, tag frame (+b towards the top edge).
     model = np.array([[-1.0, 1.0], [1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]])
     centre = floor.mean(axis=1)                                   # (N, 2)
@@ -139,7 +164,8 @@ def measure_tags(detections: Detections, calibration: CameraCalibration,
                        model[:, 0] * sin_phi[:, None] + model[:, 1] * cos_phi[:, None]),
                       axis=-1) * half[:, None, None]
     fit_var = ((centred - fitted) ** 2).sum(axis=(1, 2)) / 4.0        # 8 values, 4 dof
-    jacobian = _jacobians(calibration.image_to_arena, undistorted.mean(axis=1))
+    jacobian = _jacobians(calibration.image_to_arena,
+                          undistorted.mean(axis=1)) * factors[:, None, None]
     metres_per_px2 = np.abs(np.linalg.det(jacobian))
     corner_var = np.maximum(settings.corner_sigma_px ** 2 * metres_per_px2, fit_var)
     factor = _border_factors(pixels.mean(axis=1), calibration.image_size, settings)

@@ -198,6 +198,15 @@ class TrackingPipeline:
         keep = np.isin(detections.ids, list(self.arena.reference_tags))
         return Detections(ids=detections.ids[keep], corners=detections.corners[keep])
 
+    def _tag_heights(self, detections: Detections) -> FloatArray:
+        """Height above the floor of each detected tag: its robot's, 0 for the others."""
+        heights = np.zeros(detections.count)
+        for k, tag_id in enumerate(detections.ids.tolist()):
+            robot = self.arena.robot(int(tag_id))
+            if robot is not None:
+                heights[k] = robot.tag_height_m
+        return heights
+
     def _camera_step(self, frame: CameraFrame,
                      calibrated: list[CameraCalibration]) -> CameraResult:
         if frame.camera not in self.cameras:
@@ -236,7 +245,8 @@ class TrackingPipeline:
                                 f'camera {frame.camera}: frame is {size[0]}x{size[1]} but the '
                                 f'calibration is for {calibration.image_size[0]}x'
                                 f'{calibration.image_size[1]}')
-        tags = measure_tags(detections, calibration, self.settings.measurement)
+        tags = measure_tags(detections, calibration, self.settings.measurement,
+                            self._tag_heights(detections))
         ids = [tag.tag_id for tag in tags]
         repeated = sorted({i for i in ids if ids.count(i) > 1})
         if repeated:

@@ -5,8 +5,10 @@ tracker node, by a virtual testbed with the tracker in the loop. The renderer is
 exact (pixel centres at integer coordinates, as OpenCV uses them) and supersamples each tag, so
 the true image corners it returns are what a perfect detector would find.
 
-Effects: perspective from any camera pose (``look_at``), Gaussian blur, sensor noise, uneven
-light (linear gradient and vignetting) and occluders (dark discs in image pixels).
+Tags lie on the floor or are raised above it (``TagPose.height_m``, drawn on their own plane,
+so their parallax is real). Effects: perspective from any camera pose (``look_at``), Gaussian
+blur, sensor noise, uneven light (linear gradient and vignetting) and occluders (dark discs in
+image pixels).
 """
 
 from __future__ import annotations
@@ -54,15 +56,15 @@ class PinholeView:
                          [0.0, self.focal_px, (self.height - 1) / 2.0],
                          [0.0, 0.0, 1.0]])
 
-    def floor_to_image(self) -> FloatArray:
-        """Homography from arena floor metres (x, y, 1) to image pixels."""
-        translation = -self.rotation @ self.eye
+    def floor_to_image(self, height_m: float = 0.0) -> FloatArray:
+        """Homography from arena metres (x, y, 1) on the plane z = ``height_m`` to pixels."""
+        translation = self.rotation @ (np.array([0.0, 0.0, height_m]) - self.eye)
         extrinsic = np.column_stack((self.rotation[:, 0], self.rotation[:, 1], translation))
         return np.asarray(self.camera_matrix @ extrinsic, dtype=np.float64)
 
-    def project(self, points: FloatArray) -> FloatArray:
-        """Project arena floor points, shape (N, 2), m, to image pixels, shape (N, 2)."""
-        return apply_homography(self.floor_to_image(), points)
+    def project(self, points: FloatArray, height_m: float = 0.0) -> FloatArray:
+        """Project arena points (N, 2), m, at height ``height_m`` to image pixels (N, 2)."""
+        return apply_homography(self.floor_to_image(height_m), points)
 
 
 def look_at(width: int, height: int, eye: npt.ArrayLike, target: npt.ArrayLike,
@@ -119,13 +121,14 @@ def overhead_view(width: int, height: int, arena_size: Sequence[float],
 
 @dataclass(frozen=True)
 class TagPose:
-    """A tag to render: id, centre (m), heading of its top edge (rad) and side (m)."""
+    """A tag to render: id, centre (m), heading of its top edge (rad), side and height (m)."""
 
     tag_id: int
     x: float
     y: float
     theta: float
     size_m: float
+    height_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -164,7 +167,7 @@ BLACK_LEVEL = 25.0
 
 
 class SceneRenderer:
-    """Render grey overhead frames of tags lying on the floor, seen through a PinholeView."""
+    """Render grey overhead frames of tags on the floor or raised, seen through a PinholeView."""
 
     def __init__(self, view: PinholeView, dictionary: str = 'apriltag_36h11',
                  supersample: int = 4, texels_per_cell: int = 8,
@@ -197,8 +200,8 @@ class SceneRenderer:
         """Exact image corners of the tags, detector order, shape (N, 4, 2), px."""
         if not tags:
             return np.zeros((0, 4, 2))
-        return np.stack([self.view.project(tag_corners(t.x, t.y, t.theta, t.size_m))
-                         for t in tags])
+        return np.stack([self.view.project(tag_corners(t.x, t.y, t.theta, t.size_m),
+                                           t.height_m) for t in tags])
 
     def _texture_to_floor(self, tag: TagPose) -> FloatArray:
         cell_m = tag.size_m / self._cells
@@ -234,7 +237,9 @@ class SceneRenderer:
         image = np.full((height, width), FLOOR_LEVEL, dtype=np.float32)
         for tag in tags:
             texture = self._texture(tag.tag_id)
-            texture_to_image = self._floor_h @ self._texture_to_floor(tag)
+            plane_h = (self._floor_h if tag.height_m == 0.0
+                       else self.view.floor_to_image(tag.height_m))
+            texture_to_image = plane_h @ self._texture_to_floor(tag)
             side = texture.shape[0]
             edge = np.array([[-0.5, -0.5], [side - 0.5, -0.5], [side - 0.5, side - 0.5],
                              [-0.5, side - 0.5]])
@@ -287,6 +292,8 @@ def robot_tag_poses(arena: Arena, ids: Sequence[int], x: Sequence[float], y: Seq
                     theta: Sequence[float]) -> list[TagPose]:
     """Tags of robots at given robot poses (robot centre and heading), offsets applied.
 
+    Each tag is drawn at its robot's ``tag_height_m`` above the floor (true 3-D position).
+
     Robots whose id the arena does not know as a robot are not drawn.
     """
     poses = []
@@ -299,7 +306,7 @@ def robot_tag_poses(arena: Arena, ids: Sequence[int], x: Sequence[float], y: Seq
         cos_t, sin_t = math.cos(float(rtheta)), math.sin(float(rtheta))
         poses.append(TagPose(tag_id=int(robot_id), x=float(rx) + cos_t * dx - sin_t * dy,
                              y=float(ry) + sin_t * dx + cos_t * dy, theta=tag_theta,
-                             size_m=robot.tag_size_m))
+                             size_m=robot.tag_size_m, height_m=robot.tag_height_m))
     return poses
 
 
