@@ -29,6 +29,7 @@ setup(
             'tracker = overhead_tracker.tracker_node:main',
             'track = overhead_tracker.offline:track_main',
             'calibrate = overhead_tracker.offline:calibrate_main',
+            'calibrate_intrinsics = overhead_tracker.offline:calibrate_intrinsics_main',
         ],
     },
 )

@@ -17,6 +17,10 @@ The calibration file (YAML) holds one entry per camera::
         created: '2026-12-13T10:00:00+00:00'
         camera_matrix: [[...], [...], [...]]   # optional
         dist_coeffs: [k1, k2, p1, p2, k3]        # optional
+        intrinsics_rms_px: 0.12                  # optional, from calibrate_intrinsics
+
+``calibrate_intrinsics`` writes an entry with the intrinsics only (no ``image_to_arena``);
+``calibrate`` then adds the homography, estimated with them.
 """
 
 from __future__ import annotations
@@ -237,9 +241,8 @@ def calibration_from_dict(camera: str, entry: Any, where: str) -> CameraCalibrat
         created=str(entry.get('created', '')), camera_matrix=camera_matrix, dist_coeffs=dist)
 
 
-def load_calibrations(path: str | pathlib.Path) -> dict[str, CameraCalibration]:
-    """Read a calibration file; raise ArenaError if it is missing or malformed."""
-    file = pathlib.Path(path)
+def _camera_entries(file: pathlib.Path) -> dict[str, Any]:
+    """Return the raw ``cameras`` mapping of a calibration file; ArenaError if malformed."""
     try:
         document = yaml.safe_load(file.read_text(encoding='utf-8'))
     except OSError as error:
@@ -249,13 +252,79 @@ def load_calibrations(path: str | pathlib.Path) -> dict[str, CameraCalibration]:
     cameras = document.get('cameras') if isinstance(document, dict) else None
     if not isinstance(cameras, dict) or not cameras:
         raise ArenaError(f'calibration file {file}: no "cameras" mapping')
-    return {str(name): calibration_from_dict(str(name), entry, str(file))
-            for name, entry in cameras.items()}
+    return {str(name): entry for name, entry in cameras.items()}
+
+
+def load_calibrations(path: str | pathlib.Path) -> dict[str, CameraCalibration]:
+    """Read a calibration file; raise ArenaError if it is missing or malformed.
+
+    Entries with intrinsics only (written by ``calibrate_intrinsics``, no ``image_to_arena``
+    yet) are left out: see ``load_intrinsics``.
+    """
+    file = pathlib.Path(path)
+    return {name: calibration_from_dict(name, entry, str(file))
+            for name, entry in _camera_entries(file).items()
+            if not (isinstance(entry, dict) and 'image_to_arena' not in entry)}
+
+
+def load_intrinsics(path: str | pathlib.Path,
+                    camera: str) -> tuple[FloatArray, FloatArray] | None:
+    """Return a camera's (camera_matrix, dist_coeffs) from a calibration file, or None."""
+    file = pathlib.Path(path)
+    entry = _camera_entries(file).get(camera)
+    if not isinstance(entry, dict) or entry.get('camera_matrix') is None:
+        return None
+    where = str(file)
+    matrix = _matrix(entry['camera_matrix'], (3, 3), f'{where}: {camera}.camera_matrix')
+    try:
+        coefficients = np.asarray(entry.get('dist_coeffs', []), dtype=np.float64).ravel()
+    except (TypeError, ValueError) as error:
+        raise ArenaError(f'{where}: {camera}.dist_coeffs: not a numeric array') from error
+    if coefficients.size not in (4, 5, 8, 12, 14) or not np.isfinite(coefficients).all():
+        raise ArenaError(f'{where}: {camera}.dist_coeffs needs 4, 5, 8, 12 or 14 values')
+    return matrix, coefficients
+
+
+def _write_entries(file: pathlib.Path, entries: dict[str, Any]) -> None:
+    temporary = file.with_name(file.name + '.tmp')
+    try:
+        temporary.write_text(yaml.safe_dump({'cameras': entries}, sort_keys=True),
+                             encoding='utf-8')
+        temporary.replace(file)
+    except OSError as error:
+        raise ArenaError(f'cannot write calibration file {file}: {error.strerror}') from error
+
+
+def save_intrinsics(path: str | pathlib.Path, camera: str, camera_matrix: FloatArray,
+                    dist_coeffs: FloatArray, rms_px: float,
+                    image_size: tuple[int, int]) -> bool:
+    """Write a camera's intrinsics into the calibration file (other cameras kept).
+
+    A homography already in that camera's entry was estimated with other (or no) intrinsics:
+    it is removed (``calibrate`` makes a new one with these). Returns whether one was removed.
+
+    Raises:
+        ArenaError: The file exists but is malformed, or it cannot be written.
+
+    """
+    file = pathlib.Path(path)
+    entries = _camera_entries(file) if file.exists() else {}
+    previous = entries.get(camera)
+    removed = isinstance(previous, dict) and 'image_to_arena' in previous
+    entries[camera] = {
+        'image_size': list(image_size), 'camera_matrix': np.asarray(camera_matrix).tolist(),
+        'dist_coeffs': np.asarray(dist_coeffs).ravel().tolist(),
+        'intrinsics_rms_px': round(float(rms_px), 4),
+        'created': datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}
+    _write_entries(file, entries)
+    return removed
 
 
 def save_calibrations(path: str | pathlib.Path,
                       calibrations: Sequence[CameraCalibration]) -> None:
     """Write calibrations, keeping other cameras already in the file (atomic replace).
+
+    A camera's ``intrinsics_rms_px`` is kept when the new calibration uses the same intrinsics.
 
     Raises:
         ArenaError: The file exists but is malformed, or it cannot be written.
@@ -264,16 +333,16 @@ def save_calibrations(path: str | pathlib.Path,
     file = pathlib.Path(path)
     existing: dict[str, Any] = {}
     if file.exists():
-        existing = {name: calibration_to_dict(c) for name, c in load_calibrations(file).items()}
+        existing = _camera_entries(file)
+        load_calibrations(file)  # refuse to rewrite a malformed file
     for calibration in calibrations:
-        existing[calibration.camera] = calibration_to_dict(calibration)
-    temporary = file.with_name(file.name + '.tmp')
-    try:
-        temporary.write_text(yaml.safe_dump({'cameras': existing}, sort_keys=True),
-                             encoding='utf-8')
-        temporary.replace(file)
-    except OSError as error:
-        raise ArenaError(f'cannot write calibration file {file}: {error.strerror}') from error
+        entry = calibration_to_dict(calibration)
+        previous = existing.get(calibration.camera)
+        if (isinstance(previous, dict) and 'intrinsics_rms_px' in previous
+                and previous.get('camera_matrix') == entry.get('camera_matrix')):
+            entry['intrinsics_rms_px'] = previous['intrinsics_rms_px']
+        existing[calibration.camera] = entry
+    _write_entries(file, existing)
 
 
 class CalibrationStore:
@@ -300,6 +369,18 @@ class CalibrationStore:
 
         """
         return load_calibrations(self.path) if self.path is not None and self.exists else {}
+
+    def intrinsics(self) -> dict[str, tuple[FloatArray, FloatArray]]:
+        """Return the file's intrinsics per camera (those of ``calibrate_intrinsics`` too).
+
+        Raises:
+            ArenaError: The file exists but cannot be read or is malformed.
+
+        """
+        if self.path is None or not self.exists:
+            return {}
+        found = {name: load_intrinsics(self.path, name) for name in _camera_entries(self.path)}
+        return {name: value for name, value in found.items() if value is not None}
 
     def save(self, calibrations: Sequence[CameraCalibration]) -> None:
         """Write ``calibrations`` into the file (other cameras kept); nothing without a file.

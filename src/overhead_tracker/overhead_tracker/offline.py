@@ -1,11 +1,16 @@
-"""Offline commands, without a ROS graph: ``track`` and ``calibrate``.
+"""Offline commands, without a ROS graph: ``track``, ``calibrate`` and ``calibrate_intrinsics``.
 
 Both have the command-line shape of the project: ``*_main(argv=None) -> int``, a package
 error printed as ``<prog>: <error>`` with status 1, argparse's usage errors with status 2
 (and ``calibrate``'s error above ``--max-error-mm`` also with 2).
 
 ``calibrate`` estimates a camera's homography from the reference tags, writes the calibration
-file and reports the reprojection error in mm.
+file and reports the reprojection error in mm (with the intrinsics of ``--intrinsics``, or else
+those already in the calibration file for that camera).
+
+``calibrate_intrinsics`` estimates the lens (camera matrix, distortion) from views of a
+ChArUco board and writes them into the camera's entry of the calibration file, with the
+reprojection error in px.
 
 ``track --video FILE_OR_FOLDER --arena ARENA.yaml --out poses.csv [--fps F]`` writes one row
 per tracked robot per frame, columns ``t,id,x,y,theta,vx,vy`` (t in s from the first frame,
@@ -28,12 +33,14 @@ import cv2
 import numpy as np
 from overhead_tracker.arena import Arena, load_arena
 from overhead_tracker.calibration import (CameraCalibration, estimate_calibration,
-                                          load_calibrations, ReferenceAccumulator,
-                                          save_calibrations)
+                                          load_calibrations, load_intrinsics,
+                                          ReferenceAccumulator, save_calibrations,
+                                          save_intrinsics)
 from overhead_tracker.cameras import Camera, open_source
 from overhead_tracker.detection import REFINEMENTS, TagDetector
 from overhead_tracker.errors import ArenaError, CameraError, TrackerError
 from overhead_tracker.filtering import FilterSettings
+from overhead_tracker.intrinsics import BoardSpec, IntrinsicsAccumulator
 from overhead_tracker.pipeline import PipelineSettings, StepResult, TrackingPipeline
 from overhead_tracker.prefetch import PrefetchingCamera
 import yaml
@@ -219,14 +226,20 @@ def calibrate_main(argv: list[str] | None = None) -> int:
     parser.add_argument('--frames', type=int, default=30,
                         help='frames averaged (default 30)')
     parser.add_argument('--intrinsics', default='',
-                        help='optional YAML with camera_matrix and dist_coeffs')
+                        help='optional YAML with camera_matrix and dist_coeffs (default: the '
+                             "camera's intrinsics in --out, if any)")
     parser.add_argument('--max-error-mm', type=float, default=0.0,
                         help='fail (exit 2) if the RMS error is larger; 0 accepts any')
     _common_arguments(parser)
     args = parser.parse_args(argv)
     try:
         arena, detector, camera = _open(args, args.source)
-        intrinsics = _load_intrinsics(args.intrinsics) if args.intrinsics else None
+        if args.intrinsics:
+            intrinsics: tuple[np.ndarray, np.ndarray] | None = _load_intrinsics(args.intrinsics)
+        elif pathlib.Path(args.out).exists():
+            intrinsics = load_intrinsics(args.out, args.camera)
+        else:
+            intrinsics = None
         calibration = _calibrate_from(camera, arena, detector, args.frames, intrinsics)
     except TrackerError as error:
         print(f'calibrate: {error}', file=sys.stderr)
@@ -242,4 +255,81 @@ def calibrate_main(argv: list[str] | None = None) -> int:
         print(f'calibrate: {error}', file=sys.stderr)
         return 1
     print(f'wrote {args.out}')
+    return 0
+
+
+def _pair_of(text: str, kind: type, what: str) -> tuple:
+    try:
+        first, second = (kind(v) for v in text.lower().split('x'))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f'{what}: expected AxB, got {text!r}') from error
+    return first, second
+
+
+def calibrate_intrinsics_main(argv: list[str] | None = None) -> int:
+    """Entry point of ``calibrate_intrinsics``; returns the exit status."""
+    parser = argparse.ArgumentParser(
+        prog='calibrate_intrinsics',
+        description="Estimate a camera's lens (camera matrix, distortion) from views of a "
+                    'ChArUco board; write them into its entry of the calibration file.')
+    parser.add_argument('--source', required=True,
+                        help='camera device, stream URL, video file or image folder')
+    parser.add_argument('--out', required=True,
+                        help='calibration file to write (other cameras in it are kept)')
+    parser.add_argument('--camera', default='top', help='camera name (default: top)')
+    parser.add_argument('--squares', default='9x6',
+                        type=lambda text: _pair_of(text, int, '--squares'),
+                        help='board squares, columns x rows (default 9x6)')
+    parser.add_argument('--square-m', type=float, default=0.03,
+                        help='side of a square, m (default 0.03)')
+    parser.add_argument('--marker-m', type=float, default=0.022,
+                        help='side of a marker, m (default 0.022)')
+    parser.add_argument('--board-dictionary', default='4x4_50',
+                        help="the board's marker dictionary (default 4x4_50)")
+    parser.add_argument('--frames', type=int, default=0,
+                        help='frames read at most (default: all of a file or folder; 100 live)')
+    parser.add_argument('--min-views', type=int, default=5,
+                        help='fewest board views accepted (default 5)')
+    parser.add_argument('--max-error-px', type=float, default=0.0,
+                        help='fail (exit 2) if the RMS error is larger; 0 accepts any')
+    args = parser.parse_args(argv)
+    try:
+        cv2.setNumThreads(1)
+        spec = BoardSpec(squares=args.squares, square_m=args.square_m, marker_m=args.marker_m,
+                         dictionary=args.board_dictionary)
+        accumulator = IntrinsicsAccumulator(spec)
+        camera = open_source(args.camera, args.source)
+        limit = args.frames if args.frames > 0 else (100 if camera.live else 0)
+        camera.start()
+        try:
+            while limit == 0 or accumulator.frames < limit:
+                frame = camera.read()
+                if frame is None:
+                    break
+                accumulator.add(frame.image)
+        finally:
+            camera.stop()
+        intrinsics = accumulator.calibrate(args.min_views)
+    except TrackerError as error:
+        print(f'calibrate_intrinsics: {error}', file=sys.stderr)
+        return 1
+    print(f'camera {args.camera}: reprojection error {intrinsics.rms_px:.3f} px RMS over '
+          f'{intrinsics.views} board views of {accumulator.frames} frames; fx '
+          f'{intrinsics.camera_matrix[0, 0]:.1f}, fy {intrinsics.camera_matrix[1, 1]:.1f}, '
+          f'cx {intrinsics.camera_matrix[0, 2]:.1f}, cy {intrinsics.camera_matrix[1, 2]:.1f} px, '
+          f'dist {np.round(intrinsics.dist_coeffs, 4).tolist()}')
+    if args.max_error_px > 0 and intrinsics.rms_px > args.max_error_px:
+        print(f'calibrate_intrinsics: error above {args.max_error_px} px; {args.out} not '
+              'written', file=sys.stderr)
+        return 2
+    try:
+        removed = save_intrinsics(args.out, args.camera, intrinsics.camera_matrix,
+                                  intrinsics.dist_coeffs, intrinsics.rms_px,
+                                  intrinsics.image_size)
+    except TrackerError as error:
+        print(f'calibrate_intrinsics: {error}', file=sys.stderr)
+        return 1
+    print(f'wrote {args.out}' + (f'; its homography of camera {args.camera} was made without '
+                                 'these intrinsics and is removed: run calibrate again'
+                                 if removed else '; now run calibrate for the homography'))
     return 0

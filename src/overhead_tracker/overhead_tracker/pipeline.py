@@ -117,7 +117,8 @@ class TrackingPipeline:
 
     def __init__(self, arena: Arena, cameras: Sequence[str], detector: TagDetector,
                  calibrations: Mapping[str, CameraCalibration] | None = None,
-                 settings: PipelineSettings | None = None) -> None:
+                 settings: PipelineSettings | None = None,
+                 intrinsics: Mapping[str, tuple[FloatArray, FloatArray]] | None = None) -> None:
         if not cameras:
             raise TrackerError('the pipeline needs at least one camera')
         if len(set(cameras)) != len(cameras):
@@ -130,6 +131,8 @@ class TrackingPipeline:
         for name, calibration in (calibrations or {}).items():
             if name in self.cameras:
                 self._calibrations[name] = calibration
+        # Lens per camera (calibrate_intrinsics) for a camera without a calibration yet.
+        self._intrinsics = dict(intrinsics or {})
         self.tracks = TrackSet(self.settings.filtering)
         self._history: dict[str, deque[Detections]] = {
             name: deque(maxlen=self.settings.calibration_frames) for name in self.cameras}
@@ -169,11 +172,11 @@ class TrackingPipeline:
         for detections in history:
             accumulator.add(detections)
         previous = self._calibrations.get(camera)
+        lens = ((previous.camera_matrix, previous.dist_coeffs) if previous is not None
+                else self._intrinsics.get(camera, (None, None)))
         calibration = estimate_calibration(
             camera, self._image_size[camera], accumulator.mean_corners(), self.arena,
-            self.settings.min_reference_tags,
-            camera_matrix=None if previous is None else previous.camera_matrix,
-            dist_coeffs=None if previous is None else previous.dist_coeffs)
+            self.settings.min_reference_tags, camera_matrix=lens[0], dist_coeffs=lens[1])
         self.set_calibration(calibration)
         return calibration
 

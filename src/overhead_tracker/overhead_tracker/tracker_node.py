@@ -154,7 +154,8 @@ class TrackerNode(Node):
             self.get_logger().warning(f'calibration file {self._calibrations.path} does not '
                                       'exist yet: calibrating from the reference tags')
         self._pipeline = TrackingPipeline(arena, names, detector, loaded,
-                                          pipeline_settings(values))
+                                          pipeline_settings(values),
+                                          intrinsics=self._calibrations.intrinsics())
         self._pipeline_lock = threading.Lock()
         self._problems = ProblemLatch()
         self._recalibration = Periodic()
