@@ -1,16 +1,24 @@
-"""Offline commands, without a ROS graph: ``track`` and ``calibrate``.
+"""Offline commands, without a ROS graph: ``track``, ``calibrate`` and ``calibrate_intrinsics``.
 
 Both have the command-line shape of the project: ``*_main(argv=None) -> int``, a package
 error printed as ``<prog>: <error>`` with status 1, argparse's usage errors with status 2
 (and ``calibrate``'s error above ``--max-error-mm`` also with 2).
 
 ``calibrate`` estimates a camera's homography from the reference tags, writes the calibration
-file and reports the reprojection error in mm.
+file and reports the reprojection error in mm (with the intrinsics of ``--intrinsics``, or else
+those already in the calibration file for that camera).
+
+``calibrate_intrinsics`` estimates the lens (camera matrix, distortion) from views of a
+ChArUco board and writes them into the camera's entry of the calibration file, with the
+reprojection error in px.
 
 ``track --video FILE_OR_FOLDER --arena ARENA.yaml --out poses.csv [--fps F]`` writes one row
 per tracked robot per frame, columns ``t,id,x,y,theta,vx,vy`` (t in s from the first frame,
-metres, rad, m/s, arena frame). Without ``--calibration`` it first estimates the homography
-from the reference tags of the first frames, then tracks from frame 0.
+metres, rad, m/s, arena frame), from the first frame a robot is seen in: ``vx`` and ``vy`` are
+empty in a track's first frame (one measurement gives no velocity). Without ``--calibration``
+it first estimates the homography from the reference tags of the first frames, then tracks
+from frame 0. Frames are decoded on a second thread (``prefetch``) while the previous one is
+tracked (``--no-decode-thread``: in the tracking thread, for comparison).
 """
 
 from __future__ import annotations
@@ -25,13 +33,16 @@ import cv2
 import numpy as np
 from overhead_tracker.arena import Arena, load_arena
 from overhead_tracker.calibration import (CameraCalibration, estimate_calibration,
-                                          load_calibrations, ReferenceAccumulator,
-                                          save_calibrations)
+                                          load_calibrations, load_intrinsics,
+                                          ReferenceAccumulator, save_calibrations,
+                                          save_intrinsics)
 from overhead_tracker.cameras import Camera, open_source
 from overhead_tracker.detection import REFINEMENTS, TagDetector
 from overhead_tracker.errors import ArenaError, CameraError, TrackerError
 from overhead_tracker.filtering import FilterSettings
-from overhead_tracker.pipeline import PipelineSettings, TrackingPipeline
+from overhead_tracker.intrinsics import BoardSpec, IntrinsicsAccumulator
+from overhead_tracker.pipeline import PipelineSettings, StepResult, TrackingPipeline
+from overhead_tracker.prefetch import PrefetchingCamera
 import yaml
 
 CSV_COLUMNS = ('t', 'id', 'x', 'y', 'theta', 'vx', 'vy')
@@ -112,6 +123,8 @@ def track_main(argv: list[str] | None = None) -> int:
                         help='frames averaged for the calibration (default 10)')
     parser.add_argument('--lost-timeout', type=float, default=0.5,
                         help='time unseen after which a robot is lost, s (default 0.5)')
+    parser.add_argument('--decode-thread', action=argparse.BooleanOptionalAction, default=True,
+                        help='decode frames on a second thread (default: yes)')
     _common_arguments(parser)
     args = parser.parse_args(argv)
     try:
@@ -125,11 +138,14 @@ def track_main(argv: list[str] | None = None) -> int:
         else:
             calibration = _calibrate_from(camera, arena, detector, args.calibration_frames, None)
         print(_report(calibration), file=sys.stderr)
-        settings = PipelineSettings(filtering=FilterSettings(lost_timeout_s=args.lost_timeout),
-                                    auto_calibrate=False)
+        # min_updates=1: a robot's first frame is reported too (its velocity left empty).
+        settings = PipelineSettings(
+            filtering=FilterSettings(lost_timeout_s=args.lost_timeout, min_updates=1),
+            auto_calibrate=False)
         pipeline = TrackingPipeline(arena, [args.camera], detector,
                                     {args.camera: calibration}, settings)
-        return _track(camera, pipeline, pathlib.Path(args.out))
+        reader: Camera = PrefetchingCamera(camera) if args.decode_thread else camera
+        return _track(reader, pipeline, pathlib.Path(args.out))
     except TrackerError as error:
         print(f'track: {error}', file=sys.stderr)
         return 1
@@ -164,11 +180,8 @@ def _track(camera: Camera, pipeline: TrackingPipeline, out: pathlib.Path) -> int
                         print(f'track: frame {frame.index}: {camera_result.error}',
                               file=sys.stderr)
                 t = (result.stamp_ns - first) * 1e-9
-                for estimate in result.estimates:
-                    writer.writerow((f'{t:.6f}', estimate.robot_id, f'{estimate.position[0]:.6f}',
-                                     f'{estimate.position[1]:.6f}', f'{estimate.theta:.6f}',
-                                     f'{estimate.velocity[0]:.6f}',
-                                     f'{estimate.velocity[1]:.6f}'))
+                for row in _rows(pipeline, result, t):
+                    writer.writerow(row)
                     rows += 1
                 frames += 1
     finally:
@@ -178,6 +191,26 @@ def _track(camera: Camera, pipeline: TrackingPipeline, out: pathlib.Path) -> int
           f'frames/s), {unreadable} unreadable, {pipeline.tracks.lost_events} lost events',
           file=sys.stderr)
     return 0 if frames > 0 else 1
+
+
+def _rows(pipeline: TrackingPipeline, result: StepResult, t: float) -> list[tuple[str, ...]]:
+    """CSV rows of one step: tracks with a velocity, and tracks started in this step.
+
+    A track of one measurement has no velocity (empty ``vx``, ``vy``) and is written only in
+    the frame that measured it: predicting it to a later frame would invent its motion.
+    """
+    measured = {measurement.robot_id for measurement in result.measurements}
+    rows: list[tuple[str, ...]] = []
+    for estimate in result.estimates:
+        track = pipeline.tracks.track(estimate.robot_id)
+        known = track is not None and track.updates >= 2
+        if not known and estimate.robot_id not in measured:
+            continue
+        velocity = ((f'{estimate.velocity[0]:.6f}', f'{estimate.velocity[1]:.6f}') if known
+                    else ('', ''))
+        rows.append((f'{t:.6f}', str(estimate.robot_id), f'{estimate.position[0]:.6f}',
+                     f'{estimate.position[1]:.6f}', f'{estimate.theta:.6f}', *velocity))
+    return rows
 
 
 def calibrate_main(argv: list[str] | None = None) -> int:
@@ -193,14 +226,20 @@ def calibrate_main(argv: list[str] | None = None) -> int:
     parser.add_argument('--frames', type=int, default=30,
                         help='frames averaged (default 30)')
     parser.add_argument('--intrinsics', default='',
-                        help='optional YAML with camera_matrix and dist_coeffs')
+                        help='optional YAML with camera_matrix and dist_coeffs (default: the '
+                             "camera's intrinsics in --out, if any)")
     parser.add_argument('--max-error-mm', type=float, default=0.0,
                         help='fail (exit 2) if the RMS error is larger; 0 accepts any')
     _common_arguments(parser)
     args = parser.parse_args(argv)
     try:
         arena, detector, camera = _open(args, args.source)
-        intrinsics = _load_intrinsics(args.intrinsics) if args.intrinsics else None
+        if args.intrinsics:
+            intrinsics: tuple[np.ndarray, np.ndarray] | None = _load_intrinsics(args.intrinsics)
+        elif pathlib.Path(args.out).exists():
+            intrinsics = load_intrinsics(args.out, args.camera)
+        else:
+            intrinsics = None
         calibration = _calibrate_from(camera, arena, detector, args.frames, intrinsics)
     except TrackerError as error:
         print(f'calibrate: {error}', file=sys.stderr)
@@ -216,4 +255,81 @@ def calibrate_main(argv: list[str] | None = None) -> int:
         print(f'calibrate: {error}', file=sys.stderr)
         return 1
     print(f'wrote {args.out}')
+    return 0
+
+
+def _pair_of(text: str, kind: type, what: str) -> tuple:
+    try:
+        first, second = (kind(v) for v in text.lower().split('x'))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f'{what}: expected AxB, got {text!r}') from error
+    return first, second
+
+
+def calibrate_intrinsics_main(argv: list[str] | None = None) -> int:
+    """Entry point of ``calibrate_intrinsics``; returns the exit status."""
+    parser = argparse.ArgumentParser(
+        prog='calibrate_intrinsics',
+        description="Estimate a camera's lens (camera matrix, distortion) from views of a "
+                    'ChArUco board; write them into its entry of the calibration file.')
+    parser.add_argument('--source', required=True,
+                        help='camera device, stream URL, video file or image folder')
+    parser.add_argument('--out', required=True,
+                        help='calibration file to write (other cameras in it are kept)')
+    parser.add_argument('--camera', default='top', help='camera name (default: top)')
+    parser.add_argument('--squares', default='9x6',
+                        type=lambda text: _pair_of(text, int, '--squares'),
+                        help='board squares, columns x rows (default 9x6)')
+    parser.add_argument('--square-m', type=float, default=0.03,
+                        help='side of a square, m (default 0.03)')
+    parser.add_argument('--marker-m', type=float, default=0.022,
+                        help='side of a marker, m (default 0.022)')
+    parser.add_argument('--board-dictionary', default='4x4_50',
+                        help="the board's marker dictionary (default 4x4_50)")
+    parser.add_argument('--frames', type=int, default=0,
+                        help='frames read at most (default: all of a file or folder; 100 live)')
+    parser.add_argument('--min-views', type=int, default=5,
+                        help='fewest board views accepted (default 5)')
+    parser.add_argument('--max-error-px', type=float, default=0.0,
+                        help='fail (exit 2) if the RMS error is larger; 0 accepts any')
+    args = parser.parse_args(argv)
+    try:
+        cv2.setNumThreads(1)
+        spec = BoardSpec(squares=args.squares, square_m=args.square_m, marker_m=args.marker_m,
+                         dictionary=args.board_dictionary)
+        accumulator = IntrinsicsAccumulator(spec)
+        camera = open_source(args.camera, args.source)
+        limit = args.frames if args.frames > 0 else (100 if camera.live else 0)
+        camera.start()
+        try:
+            while limit == 0 or accumulator.frames < limit:
+                frame = camera.read()
+                if frame is None:
+                    break
+                accumulator.add(frame.image)
+        finally:
+            camera.stop()
+        intrinsics = accumulator.calibrate(args.min_views)
+    except TrackerError as error:
+        print(f'calibrate_intrinsics: {error}', file=sys.stderr)
+        return 1
+    print(f'camera {args.camera}: reprojection error {intrinsics.rms_px:.3f} px RMS over '
+          f'{intrinsics.views} board views of {accumulator.frames} frames; fx '
+          f'{intrinsics.camera_matrix[0, 0]:.1f}, fy {intrinsics.camera_matrix[1, 1]:.1f}, '
+          f'cx {intrinsics.camera_matrix[0, 2]:.1f}, cy {intrinsics.camera_matrix[1, 2]:.1f} px, '
+          f'dist {np.round(intrinsics.dist_coeffs, 4).tolist()}')
+    if args.max_error_px > 0 and intrinsics.rms_px > args.max_error_px:
+        print(f'calibrate_intrinsics: error above {args.max_error_px} px; {args.out} not '
+              'written', file=sys.stderr)
+        return 2
+    try:
+        removed = save_intrinsics(args.out, args.camera, intrinsics.camera_matrix,
+                                  intrinsics.dist_coeffs, intrinsics.rms_px,
+                                  intrinsics.image_size)
+    except TrackerError as error:
+        print(f'calibrate_intrinsics: {error}', file=sys.stderr)
+        return 1
+    print(f'wrote {args.out}' + (f'; its homography of camera {args.camera} was made without '
+                                 'these intrinsics and is removed: run calibrate again'
+                                 if removed else '; now run calibrate for the homography'))
     return 0

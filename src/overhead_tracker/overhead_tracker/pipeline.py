@@ -117,7 +117,8 @@ class TrackingPipeline:
 
     def __init__(self, arena: Arena, cameras: Sequence[str], detector: TagDetector,
                  calibrations: Mapping[str, CameraCalibration] | None = None,
-                 settings: PipelineSettings | None = None) -> None:
+                 settings: PipelineSettings | None = None,
+                 intrinsics: Mapping[str, tuple[FloatArray, FloatArray]] | None = None) -> None:
         if not cameras:
             raise TrackerError('the pipeline needs at least one camera')
         if len(set(cameras)) != len(cameras):
@@ -130,6 +131,8 @@ class TrackingPipeline:
         for name, calibration in (calibrations or {}).items():
             if name in self.cameras:
                 self._calibrations[name] = calibration
+        # Lens per camera (calibrate_intrinsics) for a camera without a calibration yet.
+        self._intrinsics = dict(intrinsics or {})
         self.tracks = TrackSet(self.settings.filtering)
         self._history: dict[str, deque[Detections]] = {
             name: deque(maxlen=self.settings.calibration_frames) for name in self.cameras}
@@ -169,11 +172,11 @@ class TrackingPipeline:
         for detections in history:
             accumulator.add(detections)
         previous = self._calibrations.get(camera)
+        lens = ((previous.camera_matrix, previous.dist_coeffs) if previous is not None
+                else self._intrinsics.get(camera, (None, None)))
         calibration = estimate_calibration(
             camera, self._image_size[camera], accumulator.mean_corners(), self.arena,
-            self.settings.min_reference_tags,
-            camera_matrix=None if previous is None else previous.camera_matrix,
-            dist_coeffs=None if previous is None else previous.dist_coeffs)
+            self.settings.min_reference_tags, camera_matrix=lens[0], dist_coeffs=lens[1])
         self.set_calibration(calibration)
         return calibration
 
@@ -197,6 +200,15 @@ class TrackingPipeline:
     def _reference_only(self, detections: Detections) -> Detections:
         keep = np.isin(detections.ids, list(self.arena.reference_tags))
         return Detections(ids=detections.ids[keep], corners=detections.corners[keep])
+
+    def _tag_heights(self, detections: Detections) -> FloatArray:
+        """Height above the floor of each detected tag: its robot's, 0 for the others."""
+        heights = np.zeros(detections.count)
+        for k, tag_id in enumerate(detections.ids.tolist()):
+            robot = self.arena.robot(int(tag_id))
+            if robot is not None:
+                heights[k] = robot.tag_height_m
+        return heights
 
     def _camera_step(self, frame: CameraFrame,
                      calibrated: list[CameraCalibration]) -> CameraResult:
@@ -236,7 +248,8 @@ class TrackingPipeline:
                                 f'camera {frame.camera}: frame is {size[0]}x{size[1]} but the '
                                 f'calibration is for {calibration.image_size[0]}x'
                                 f'{calibration.image_size[1]}')
-        tags = measure_tags(detections, calibration, self.settings.measurement)
+        tags = measure_tags(detections, calibration, self.settings.measurement,
+                            self._tag_heights(detections))
         ids = [tag.tag_id for tag in tags]
         repeated = sorted({i for i in ids if ids.count(i) > 1})
         if repeated:
