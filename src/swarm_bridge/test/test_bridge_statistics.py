@@ -26,7 +26,10 @@ MEAN_S = (0.45 + 0.5) / 10  # 0.095; the median is 0.055.
 P50_S = (0.05 + 0.06) / 2
 P95_S = 0.09 + 0.55 * (0.5 - 0.09)  # Rank 0.95 x 9 = 8.55: 0.3155 (p90: rank 8.1, 0.131).
 OFFSET_NS = 5_000_000_000
-TOLERANCE_S = 0.004  # Loopback transit plus the offset estimate's error.
+# Loopback transit plus the offset estimate's error, which a loaded machine stretches to a few
+# ms; well under half the 40 ms between the estimators the test separates (mean 0.095 and
+# median 0.055; p95 0.3155 and p90 0.131).
+TOLERANCE_S = 0.012
 
 
 def test_matrices_the_bridge_never_got_are_lost_at_the_receiver(certs, tmp_path, ros_domains):
@@ -99,7 +102,8 @@ def test_link_stats_summarise_known_delays_and_take_the_best_echos_offset(fake_s
     finally:
         peer.close()
     for message in [s for s in stats if s.received == 10][-5:]:
-        assert message.clock_offset == pytest.approx(OFFSET_NS * 1e-9, abs=0.003)
+        # The held echoes' offsets are 15 ms off: half that tells them apart.
+        assert message.clock_offset == pytest.approx(OFFSET_NS * 1e-9, abs=0.0075)
         assert message.delay_last == pytest.approx(DELAYS_S[-1], abs=TOLERANCE_S)
         assert message.delay_mean == pytest.approx(MEAN_S, abs=TOLERANCE_S)
         assert message.delay_p50 == pytest.approx(P50_S, abs=TOLERANCE_S)

@@ -50,7 +50,10 @@ def test_delay_is_the_paths_and_nothing_is_lost(sites):
         assert 0.028 < median < MEDIAN_BOUND_S
         assert all(abs(record.clock_offset_s) < 0.005 for record in records[-100:])
         assert all(record.rtt_s > 0.055 for record in records[-100:])
-        seqs = [record.seq for record in records]
+        # Over the link's steady state (the loss accounting is end to end, so matrices the
+        # sender's DDS hop dropped while its site was still starting count as lost too).
+        seqs = [record.seq for record in _since(records, start_ns)]
+        assert len(seqs) >= 50
         assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), 'a state was lost'
 
 
