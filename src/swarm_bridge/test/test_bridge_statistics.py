@@ -102,8 +102,8 @@ def test_link_stats_summarise_known_delays_and_take_the_best_echos_offset(fake_s
     finally:
         peer.close()
     for message in [s for s in stats if s.received == 10][-5:]:
-        # The held echoes' offsets are 15 ms off: half that tells them apart.
-        assert message.clock_offset == pytest.approx(OFFSET_NS * 1e-9, abs=0.0075)
+        # The held echoes' offsets are 15 ms off: 6 ms tells them apart with margin.
+        assert message.clock_offset == pytest.approx(OFFSET_NS * 1e-9, abs=0.006)
         assert message.delay_last == pytest.approx(DELAYS_S[-1], abs=TOLERANCE_S)
         assert message.delay_mean == pytest.approx(MEAN_S, abs=TOLERANCE_S)
         assert message.delay_p50 == pytest.approx(P50_S, abs=TOLERANCE_S)
