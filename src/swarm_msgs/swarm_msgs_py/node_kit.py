@@ -32,10 +32,12 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 import os
 import sys
+import time
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
+from rclpy.context import Context
 from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
@@ -175,10 +177,23 @@ def _spin(node: Node, executor_factory: Callable[[], Executor] | None) -> None:
             executor.shutdown()
     except RuntimeError:
         # A SIGINT that lands inside one of rclpy's C++ calls comes out as a RuntimeError
-        # ("Unable to convert call argument") once rclpy's handler has shut the context
-        # down: that is stopping, not a failure. While the context is up it is a real error.
-        if node.context.ok():
+        # ("Unable to convert call argument"), and rclpy's signal thread shuts the context
+        # down moments later: that is stopping, not a failure. Otherwise it is a real error.
+        if not _shuts_down_soon(node.context):
             raise
+
+
+_SIGNAL_GRACE_S = 1.0
+
+
+def _shuts_down_soon(context: Context) -> bool:
+    """Return whether ``context`` is shut down, or is within a second (bounded poll)."""
+    deadline = time.monotonic() + _SIGNAL_GRACE_S
+    while context.ok():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 def run(node_factory: Callable[[], Node], args: list[str] | None = None,
