@@ -59,28 +59,44 @@ class PrefetchingCamera:
         return False
 
     def _read_ahead(self) -> None:
-        while not self._stopping.is_set():
-            try:
-                frame: object = self._camera.read()
-            except CameraError as error:
-                frame = error
-            if frame is None:
-                self._put(_END)
-                return
-            if not self._put(frame):
-                return
+        try:
+            while not self._stopping.is_set():
+                try:
+                    frame: object = self._camera.read()
+                except CameraError as error:
+                    frame = error
+                if frame is None:
+                    self._put(_END)
+                    return
+                if not self._put(frame):
+                    return
+        except BaseException as error:  # A bug in a camera: handed to the reader, who raises it.
+            self._put(error)
 
     def read(self) -> CameraFrame | None:
         """Return the next frame in order, None at the end; raise a read error in its place."""
         if self._ended or self._thread is None:
             return None
-        item = self._queue.get()
+        item = self._next_item()
         if item is _END:
             self._ended = True
             return None
-        if isinstance(item, CameraError):
+        if isinstance(item, BaseException):
             raise item
         return cast(CameraFrame, item)
+
+    def _next_item(self) -> object:
+        """Wait for the next queued item; never longer than the reader thread lives."""
+        while True:
+            try:
+                return self._queue.get(timeout=0.1)
+            except queue.Empty:
+                thread = self._thread
+                if self._stopping.is_set() or thread is None:
+                    return _END
+                if not thread.is_alive() and self._queue.empty():
+                    raise CameraError(f'camera {self.name}: its read-ahead thread ended '
+                                      'without an end of stream') from None
 
     def stop(self) -> None:
         """Stop the reader thread (it ends within one read and 0.1 s) and the camera."""

@@ -1,7 +1,7 @@
 """swarmnet's test tools: ROS domains per run, node-test helpers, network impairment.
 
-Test-only: nothing of the product imports this package, but the experiment runner's netem
-experiments, which emulate internet paths with its impairment relay.
+Test tools: of the product, only the experiment runner's netem experiments import it at run
+time (they emulate internet paths with its impairment relay).
 """
 
 from swarm_testing.domains import DomainLease

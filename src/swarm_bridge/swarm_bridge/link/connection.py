@@ -78,7 +78,7 @@ class Connection:
         finally:
             self._closed.set()
             self._wake.set()
-            housekeeper.join()
+            housekeeper.join(timeout=5.0)  # It wakes on _closed within one period.
 
     def close(self, reason: str, linger_s: float = 0.2) -> None:
         """End the link from outside (replaced by a newer connection, engine stopping).
