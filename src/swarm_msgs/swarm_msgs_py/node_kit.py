@@ -39,7 +39,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 import rclpy
 from rclpy.context import Context
 from rclpy.exceptions import ParameterException
-from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from swarm_msgs_py.errors import ParameterError, SwarmnetError
@@ -164,17 +164,10 @@ def _explain(params: Sequence[Param], namespace: str, error: ParameterException)
     return f'parameters: {text}'
 
 
-def _spin(node: Node, executor_factory: Callable[[], Executor] | None) -> None:
+def _spin(node: Node, executor: Executor) -> None:
     try:
-        if executor_factory is None:
-            rclpy.spin(node)
-            return
-        executor = executor_factory()
-        try:
-            executor.add_node(node)
-            executor.spin()
-        finally:
-            executor.shutdown()
+        executor.add_node(node)
+        executor.spin()
     except RuntimeError:
         # A SIGINT that lands inside one of rclpy's C++ calls comes out as a RuntimeError
         # ("Unable to convert call argument"), and rclpy's signal thread shuts the context
@@ -203,23 +196,29 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None,
     Args:
         node_factory: The node class (or a callable that builds the node).
         args: Command-line arguments for ``rclpy.init`` (None: ``sys.argv``).
-        executor_factory: Executor to spin with (None: rclpy's global single-threaded one).
+        executor_factory: Executor to spin with (None: a single-threaded one).
 
     A start-up error is logged on one line and ends the process with status 1.
     """
     program = os.path.basename(sys.argv[0]) or 'node'
     rclpy.init(args=args)
+    executor: Executor | None = None
     try:
+        # The executor first: built once the node runs, a Ctrl-C in its constructor would
+        # leave a half-built executor whose __del__ prints a traceback.
+        executor = SingleThreadedExecutor() if executor_factory is None else executor_factory()
         try:
             node = node_factory()
         except (SwarmnetError, ParameterException) as error:
             rclpy.logging.get_logger(program).fatal(f'cannot start: {error}')
             raise SystemExit(1) from None
         try:
-            _spin(node, executor_factory)
+            _spin(node, executor)
         finally:
             node.destroy_node()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=2.0)  # Bounded: a node stops within 2 s.
         rclpy.try_shutdown()
