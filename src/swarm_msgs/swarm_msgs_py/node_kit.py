@@ -189,14 +189,12 @@ def _shuts_down_soon(context: Context) -> bool:
     return True
 
 
-def run(node_factory: Callable[[], Node], args: list[str] | None = None,
-        executor_factory: Callable[[], Executor] | None = None) -> None:
+def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> None:
     """Run one node until Ctrl-C or shutdown: the ``main`` of every swarmnet node.
 
     Args:
         node_factory: The node class (or a callable that builds the node).
         args: Command-line arguments for ``rclpy.init`` (None: ``sys.argv``).
-        executor_factory: Executor to spin with (None: a single-threaded one).
 
     A start-up error is logged on one line and ends the process with status 1.
     """
@@ -206,7 +204,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None,
     try:
         # The executor first: built once the node runs, a Ctrl-C in its constructor would
         # leave a half-built executor whose __del__ prints a traceback.
-        executor = SingleThreadedExecutor() if executor_factory is None else executor_factory()
+        executor = SingleThreadedExecutor()
         try:
             node = node_factory()
         except (SwarmnetError, ParameterException) as error:
