@@ -159,11 +159,18 @@ def read_site_bag(path: pathlib.Path, site: str | None = None) -> SiteRecord:
     return record
 
 
-def swarm_timeline(view: SiteRecord, period_s: float = 0.1) -> list[SwarmFrame]:
+STALE_AFTER_S = 1.0
+"""A site's matrix older than this leaves the frames (the controller's ``stale_timeout_s``)."""
+
+
+def swarm_timeline(view: SiteRecord, period_s: float = 0.1,
+                   stale_after_s: float = STALE_AFTER_S) -> list[SwarmFrame]:
     """Frames every ``period_s`` of the swarm as ``view``'s site saw it.
 
     At each instant each site contributes its latest matrix (own ``states`` or the newest
-    ``remote/states`` from that peer); a frame starts once the viewing site has published.
+    ``remote/states`` from that peer) unless that matrix is older than ``stale_after_s``: a
+    peer whose link is down leaves the frames instead of standing frozen in them, as it
+    leaves the controller's model. A frame starts once the viewing site has published.
     """
     streams: dict[str, list[tuple[int, SiteStates]]] = {view.site: view.states}
     for log_ns, states in view.remote:
@@ -174,17 +181,20 @@ def swarm_timeline(view: SiteRecord, period_s: float = 0.1) -> list[SwarmFrame]:
     end_ns = max(stream[-1][0] for stream in streams.values())
     order = [view.site] + sorted(s for s in streams if s != view.site)
     cursors = dict.fromkeys(order, 0)
-    latest: dict[str, SiteStates] = {}
+    latest: dict[str, tuple[int, SiteStates]] = {}
     frames = []
     step_ns = int(period_s * 1e9)
+    stale_ns = int(stale_after_s * 1e9)
     for now_ns in range(start_ns, end_ns + 1, step_ns):
         for site in order:
             stream = streams[site]
             while cursors[site] < len(stream) and stream[cursors[site]][0] <= now_ns:
-                latest[site] = stream[cursors[site]][1]
+                latest[site] = stream[cursors[site]]
                 cursors[site] += 1
+        fresh = [latest[s] for s in order if s in latest]
         frames.append(merge_frame((now_ns - start_ns) / 1e9,
-                                  [latest[s] for s in order if s in latest]))
+                                  [states for log_ns, states in fresh
+                                   if now_ns - log_ns <= stale_ns]))
     return frames
 
 

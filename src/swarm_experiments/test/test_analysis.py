@@ -106,6 +106,24 @@ def test_trajectories_start_once_every_site_is_known(run_dir):
     np.testing.assert_allclose(run.sites['ucla'].leader_path, [[0, 0], [1, 0]])
 
 
+def test_a_site_whose_link_is_down_leaves_the_frames(run_dir):
+    # Cut UC's matrices at UCLA after 2.0 s: 1 s later (STALE_AFTER_S) UC leaves the frames
+    # rather than standing frozen in them; UCLA's own robots stay.
+    bag = run_dir / 'bags' / 'ucla'
+    ucla = [('states', k * S // 10, ucla_states(k)) for k in range(51)]
+    ucla += [('remote/states', k * S // 10 + S // 100, uc_states(k)) for k in range(3, 21)]
+    ucla.sort(key=lambda item: item[1])
+    for path in bag.iterdir():
+        path.unlink()
+    bag.rmdir()
+    write_bag(bag, 'ucla', ucla)
+    frames = load_run(run_dir).frames
+    counts = {round(f.time_s, 1): len(f.sites) for f in frames}
+    assert counts[2.0] == counts[3.0] == 5  # the last UC matrix arrived at 2.01 s
+    assert counts[3.1] == counts[5.0] == 3
+    assert {len(f.sites) for f in frames if f.time_s > 3.05} == {3}
+
+
 def test_malformed_matrix_is_reported_not_dropped_silently(tmp_path):
     run = tmp_path / 'run'
     bad = state_matrix('ucla', 1, S, [1, 1], [[0, 0], [1, 1]], [[0, 0], [0, 0]])

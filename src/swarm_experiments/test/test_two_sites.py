@@ -28,7 +28,11 @@ from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, sp
 
 pytestmark = pytest.mark.integration
 
-RUN_S = 25.0  # long enough for the swarm to gather round the leader
+# Swarm time, counted from when both sites first hold the other's states: the swarm needs
+# about 20 s to gather and come up to the leader's speed (18 s in a 60 s run of experiment
+# 2), and the speed claim is checked over the last SETTLED_S of it.
+RUN_S = 35.0
+SETTLED_S = 8.0
 
 
 class Watcher(Node):
@@ -68,7 +72,7 @@ def two_sites(tmp_path_factory):
                 run_once_steps(plans)
                 start_nodes(supervisor, plans)
                 yield {'run_dir': run_dir, 'supervisor': supervisor, 'ucla': ucla, 'uc': uc,
-                       'executors': (ucla_exec, uc_exec), 'started': time.monotonic()}
+                       'executors': (ucla_exec, uc_exec)}
             ucla.destroy_node()
             uc.destroy_node()
 
@@ -81,8 +85,10 @@ def finished(two_sites):
     spin_until(executors, lambda: supervisor.check_alive() or (
         uc.remote and ucla.remote), 2 * DISCOVERY_TIMEOUT_S,
         'remote states at both sites through the bridge')
+    live = time.monotonic()
     spin_until(executors, lambda: supervisor.check_alive() or (
-        time.monotonic() - s['started'] > RUN_S), RUN_S + 10, 'the run to last')
+        time.monotonic() - live > RUN_S), RUN_S + 10, 'the run to last')
+    s['bridge_stop_ns'] = time.time_ns()  # the bags' clock
     supervisor.stop(['ucla/bridge'])
     s['own_at_bridge_stop'] = len(ucla.own_seqs)
     spin_until(executors, lambda: 'ucla' in uc.links and not uc.links['ucla'].connected,
@@ -103,6 +109,9 @@ def finished(two_sites):
                     f"(limit seq {s['seq_limit']}), UCLA {ucla.remote[-3:]} "
                     f"(had {s['remote_at_ucla_after_stop']})")
     s['own_at_end'] = len(ucla.own_seqs)
+    # What was published before the stop began: a state matrix sent as its publisher is
+    # shut down may reach one subscriber and not another (its resends die with it).
+    s['own_before_stop'] = max(ucla.own_seqs)
     supervisor.stop()
     return s
 
@@ -152,11 +161,13 @@ def test_the_swarm_gathers_and_heads_for_the_leader(finished):
 def test_the_swarm_follows_the_leader_at_its_speed(finished):
     """The paper's claim, live: speeds converge to a common magnitude near the leader's."""
     run = load_run(finished['run_dir'])
-    end = run.frames[-1].time_s
+    # The swarm is one until UCLA's bridge stops: the settled span ends there (frames count
+    # from UCLA's first recorded matrix).
+    end = (finished['bridge_stop_ns'] - run.sites['ucla'].states[0][0]) / 1e9
     last = [swarm_metrics(frame) for frame in run.frames
-            if frame.time_s > end - 5.0 and len(frame.sites) == 21]
-    # Frames are every 0.1 s: at least 1 s of the last 5 s must hold the whole swarm.
-    assert len(last) >= 10, f'only {len(last)} complete frames in the last 5 s'
+            if end - SETTLED_S < frame.time_s <= end and len(frame.sites) == 21]
+    # Frames are every 0.1 s: at least a quarter of the settled span must hold the whole swarm.
+    assert len(last) >= 2.5 * SETTLED_S, f'only {len(last)} complete frames in the settled span'
     mean = {key: float(np.mean([m[key] for m in last]))
             for key in ('speed_mean', 'speed_std', 'leader_speed', 'leader_distance_mean',
                         'closest_pair')}
@@ -171,8 +182,8 @@ def test_the_bags_hold_what_was_published(finished):
     own = [m.msg.seq for m in read_messages(run_dir / 'bags' / 'ucla', ['/ucla/states'])]
     assert own, 'no /ucla/states in the bag'
     assert own == list(range(own[0], own[-1] + 1)), "the bag misses some of UCLA's states"
-    # The recorder stopped last: it has everything the test saw published.
-    assert own[-1] >= max(finished['ucla'].own_seqs)
+    # The recorder stopped last: it has everything the test saw published before the stop.
+    assert own[-1] >= finished['own_before_stop']
     # UC's bag holds every matrix UC's bridge received (its CSV log) since recording began:
     # aligned from the last one, each pair has the same stamp (the bridge moved the bag's into
     # UC's clock by the logged clock offset), so none is missing in between.
