@@ -26,8 +26,8 @@ from swarm_control.scenario import LoopSettings
 from swarm_control.state_book import StateBook
 from swarm_msgs_py.angles import wrap_angle
 from swarm_msgs_py.errors import KinematicsError
-from swarm_msgs_py.kinematics import (approach, HeadingTracking, Pose, step_unicycle,
-                                      to_unicycle, UnicycleLimits)
+from swarm_msgs_py.kinematics import (approach, HeadingTracking, PointTracking, Pose,
+                                      step_unicycle, to_unicycle, Tracking, UnicycleLimits)
 from swarm_msgs_py.state_matrix import NO_LEADER, SiteStates
 
 FloatArray = npt.NDArray[np.float64]
@@ -60,7 +60,10 @@ class _Unicycles:
                 max_speed_mps=max(settings.limits.max_speed_mps, settings.leader_max_speed_mps),
                 max_turn_rate_rps=settings.robot_max_turn_rate_rps,
                 max_accel_mps2=settings.robot_max_accel_mps2)
-            self.tracking = HeadingTracking(heading_gain=settings.robot_heading_gain)
+            self.tracking: Tracking = (
+                PointTracking(projection_m=settings.robot_control_point_m)
+                if settings.robot_control_point_m > 0.0
+                else HeadingTracking(heading_gain=settings.robot_heading_gain))
         except KinematicsError as error:
             raise ScenarioError(f'closed_loop: {error}') from None
         self.poses = [Pose(float(x), float(y), float(theta))
@@ -150,7 +153,8 @@ def run_closed_loop(spec: scenario.Scenario, settings: LoopSettings | None = Non
             result = control.follower_commands(
                 swarm, spec.params, spec.scale, period, settings.limits,
                 method=spec.integrator, cutoff=spec.cutoff, limiter=limiters[site.name],
-                now_s=k * period)
+                now_s=k * period, control_point_m=(settings.robot_control_point_m
+                                                   if settings.robot == 'unicycle' else 0.0))
             for robot_id, velocity in zip(result.ids, result.velocities):
                 commands[site.rows[int(np.flatnonzero(site.ids == robot_id)[0])]] = velocity
         if start.leader_index is not None and spec.leader_path is not None:

@@ -10,8 +10,8 @@ through ``units.ModelScale``.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 import math
 from typing import Any
 
@@ -19,7 +19,8 @@ import numpy as np
 import numpy.typing as npt
 from swarm_control import model, paths, units
 from swarm_control.errors import ModelError, SettingsError
-from swarm_control.limits import limit_commands, Limits, TurnLimiter
+from swarm_control.limits import (limit_commands, Limits, MAX_CONTROL_POINT_M,
+                                  TurnLimiter)
 from swarm_control.plausibility import Plausibility
 from swarm_control.state_book import MergedSwarm
 
@@ -51,15 +52,48 @@ def followers(swarm: MergedSwarm) -> npt.NDArray[np.bool_]:
     return commanded
 
 
+def _control_point_offsets(swarm: MergedSwarm, control_point_m: float,
+                           site_points: Mapping[str, float] | None) -> FloatArray:
+    points = site_points or {}
+    return np.array([points.get(site, control_point_m) for site in swarm.sites],
+                    dtype=np.float64)
+
+
+def control_points(swarm: MergedSwarm, control_point_m: float,
+                   site_points: Mapping[str, float] | None = None) -> FloatArray:
+    """Return the positions the model uses, (N, 2), m: each robot at its control point.
+
+    A robot whose driver tracks the point ``l`` ahead of its centre
+    (``swarm_msgs_py.kinematics.PointTracking``) is that point to the model; ``l`` is
+    ``site_points[site]`` for the sites listed there, else ``control_point_m`` (every site's
+    robots alike); 0 leaves a robot at its centre. Every site's controller must place every
+    robot at the same point: a swarm modelled at points by one site and centres by another
+    loses its cohesion.
+    """
+    offsets = _control_point_offsets(swarm, control_point_m, site_points)
+    positions = swarm.positions.copy()
+    positions[:, 0] += offsets * np.cos(swarm.theta)
+    positions[:, 1] += offsets * np.sin(swarm.theta)
+    return positions
+
+
 def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: units.ModelScale,
                       period_s: float, limits: Limits, *, method: str = 'rk4',
                       cutoff: float | None = None, limiter: TurnLimiter | None = None,
-                      now_s: float = 0.0) -> Commands:
+                      now_s: float = 0.0, control_point_m: float = 0.0,
+                      site_points: Mapping[str, float] | None = None) -> Commands:
     """Step the model one control period from the measured states; command local followers.
 
     The leader (if known) is extrapolated at its measured velocity over the period; the model
     integrates every other robot (local and remote) and the local followers' new velocities,
     mapped to m/s, become their commands after ``limit_commands``.
+
+    With ``control_point_m`` > 0 the robots track their control points (their drivers use
+    ``PointTracking`` at that distance; ``site_points`` names other distances per site): the
+    model takes them at those points (``control_points``), and a local follower's velocity
+    is its last command while the limiter remembers it, since that is the point's velocity.
+    The measured velocity would be the lagging centre's; a model restarted from it every
+    period loses each turn the robot has not completed yet, and the swarm falls behind.
 
     Args:
         swarm: The merged fresh states.
@@ -72,6 +106,9 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
         limiter: The caller's TurnLimiter (it remembers the commands it limits); None
             limits turns from the robots' measured headings.
         now_s: The time of the commands, s, for ``limiter``.
+        control_point_m: Distance of the robots' control points ahead of their centres,
+            m; 0: the robots track their centres' velocity.
+        site_points: Control point distances of the sites whose robots differ, m.
 
     Returns:
         The commands of the local robots other than the leader.
@@ -84,9 +121,19 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
         raise SettingsError(f'period_s must be finite and > 0, got {period_s}')
     commanded = followers(swarm)
     ids = swarm.ids[commanded]
+    for name, value in (('control_point_m', control_point_m), *(site_points or {}).items()):
+        if not (math.isfinite(value) and 0.0 <= value <= MAX_CONTROL_POINT_M):
+            raise SettingsError(f'control point of {name} must be in '
+                                f'[0, {MAX_CONTROL_POINT_M}] m, got {value}')
     limiter = limiter or TurnLimiter()
-    positions = scale.positions_to_model(swarm.positions)
-    velocities = scale.velocities_to_model(swarm.velocities)
+    arena_positions = control_points(swarm, control_point_m, site_points)
+    arena_velocities = swarm.velocities.copy()
+    tracking_points = commanded & (_control_point_offsets(swarm, control_point_m,
+                                                          site_points) > 0.0)
+    arena_velocities[tracking_points] = limiter.commanded_velocities(
+        swarm.ids[tracking_points], swarm.velocities[tracking_points], now_s)
+    positions = scale.positions_to_model(arena_positions)
+    velocities = scale.velocities_to_model(arena_velocities)
     motion: model.LeaderMotion | None = None
     if swarm.leader_index is not None:
         leader_position = positions[swarm.leader_index].copy()
@@ -99,9 +146,9 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
                      scale.time_to_model(period_s), params, leader=motion,
                      leader_index=swarm.leader_index, method=method, cutoff=cutoff)
     desired = scale.velocities_to_arena(new.velocities[commanded])
-    references = limiter.references(ids, swarm.velocities[commanded], swarm.theta[commanded],
+    references = limiter.references(ids, arena_velocities[commanded], swarm.theta[commanded],
                                     now_s)
-    limited = limit_commands(swarm.positions[commanded], references, desired, limits, period_s)
+    limited = limit_commands(arena_positions[commanded], references, desired, limits, period_s)
     finite = np.isfinite(limited).all(axis=1)
     if not finite.all():
         # Before the limiter remembers anything: no state survives from a step that failed.
@@ -144,7 +191,7 @@ SETTING_NAMES: tuple[str, ...] = (
     *GAIN_NAMES, 'length_scale_m', 'time_scale_s', 'max_speed_mps', 'max_turn_rate_rps',
     'arena_min', 'arena_max', 'arena_margin_m', 'integrator', 'cutoff', 'stale_timeout_s',
     'extrapolate_states', 'max_robots', 'input_margin_m', 'max_input_speed_mps',
-    'clock_tolerance_s')
+    'clock_tolerance_s', 'control_point_m', 'site_control_points')
 """The controller's live settings: the keys of ``ControllerConfig.from_values``."""
 
 _DEFAULT_PLAUSIBILITY = Plausibility()
@@ -153,7 +200,9 @@ OPTIONAL_SETTINGS: dict[str, Any] = {
     'max_robots': _DEFAULT_PLAUSIBILITY.max_robots,
     'input_margin_m': _DEFAULT_PLAUSIBILITY.position_margin_m,
     'max_input_speed_mps': _DEFAULT_PLAUSIBILITY.max_speed_mps,
-    'clock_tolerance_s': _DEFAULT_PLAUSIBILITY.clock_tolerance_s}
+    'clock_tolerance_s': _DEFAULT_PLAUSIBILITY.clock_tolerance_s,
+    'control_point_m': 0.0,
+    'site_control_points': ()}
 """The settings ``ControllerConfig.from_values`` may be given without, and their defaults."""
 
 
@@ -171,6 +220,9 @@ class ControllerConfig:
         extrapolate: Predict delayed states to now at their measured velocity.
         plausibility: What an incoming state matrix may hold to be used (the arena is
             ``limits``' arena).
+        control_point_m: The robots' control point ahead of their centres, m
+            (``follower_commands``); 0: their centres.
+        site_points: Control point distances of the sites whose robots differ, m.
 
     """
 
@@ -182,6 +234,8 @@ class ControllerConfig:
     stale_timeout_s: float
     extrapolate: bool = True
     plausibility: Plausibility = _DEFAULT_PLAUSIBILITY
+    control_point_m: float = 0.0
+    site_points: Mapping[str, float] = field(default_factory=dict)
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> ControllerConfig:
@@ -233,6 +287,37 @@ class ControllerConfig:
             position_margin_m=float(values['input_margin_m']),
             max_speed_mps=float(values['max_input_speed_mps']),
             clock_tolerance_s=float(values['clock_tolerance_s']))
+        control_point = float(values['control_point_m'])
+        if not (math.isfinite(control_point) and 0.0 <= control_point <= MAX_CONTROL_POINT_M):
+            raise SettingsError(f'control_point_m must be in [0, {MAX_CONTROL_POINT_M}] m, '
+                                f'got {control_point}')
         return cls(params=params, scale=scale, limits=limits, integrator=integrator,
                    cutoff=cutoff if cutoff > 0.0 else None, stale_timeout_s=timeout,
-                   extrapolate=extrapolate, plausibility=plausibility)
+                   extrapolate=extrapolate, plausibility=plausibility,
+                   control_point_m=control_point,
+                   site_points=parse_site_points(values['site_control_points']))
+
+
+def parse_site_points(entries: Sequence[str]) -> dict[str, float]:
+    """Parse ``site=metres`` entries (``site_control_points``) into a mapping.
+
+    Raises:
+        SettingsError: An entry without ``=``, an empty site, a site named twice, or a
+            distance that is not a number in [0, MAX_CONTROL_POINT_M].
+
+    """
+    points: dict[str, float] = {}
+    for entry in entries:
+        site, sep, text = str(entry).partition('=')
+        site = site.strip()
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not sep or not site or site in points or not (
+                math.isfinite(value) and 0.0 <= value <= MAX_CONTROL_POINT_M):
+            raise SettingsError(
+                f'site_control_points entry {entry!r} must be site=metres, each site once, '
+                f'metres in [0, {MAX_CONTROL_POINT_M}]')
+        points[site] = value
+    return points

@@ -22,13 +22,13 @@ from rclpy.parameter import Parameter
 from swarm_control import control, model, plausibility, units
 from swarm_control.errors import ControlError, ImplausibleStates, SettingsError
 from swarm_control.fault_log import END, FaultEvent, FaultLog, START
-from swarm_control.limits import TurnLimiter
+from swarm_control.limits import MAX_CONTROL_POINT_M, TurnLimiter
 from swarm_control.state_book import MergedSwarm, StateBook
 from swarm_msgs.msg import CommandArray, ControllerStatus, StateMatrix
 from swarm_msgs_py import commands as command_arrays
 from swarm_msgs_py import qos
 from swarm_msgs_py import state_matrix
-from swarm_msgs_py.node_kit import declare, Param, run
+from swarm_msgs_py.node_kit import current, declare, Param, run
 from visualization_msgs.msg import Marker, MarkerArray
 
 _GAINS = model.MorseParams()
@@ -87,6 +87,13 @@ PARAMETERS = (
           live=True),
     Param('clock_tolerance_s', control.OPTIONAL_SETTINGS['clock_tolerance_s'],
           'An incoming stamp may be this far ahead of the node clock, s', low=0.0, high=60.0,
+          live=True),
+    Param('control_point_m', control.OPTIONAL_SETTINGS['control_point_m'],
+          "The local robots' drivers track the point this far ahead of each centre "
+          '(their tracking_point_m), m; 0: they track the centre', low=0.0,
+          high=MAX_CONTROL_POINT_M, live=True),
+    Param('site_control_points', Parameter.Type.STRING_ARRAY,
+          'site=metres for the sites whose robots track another point than control_point_m',
           live=True),
 )
 """The controller's parameters; the live ones are ``control.SETTING_NAMES``."""
@@ -154,7 +161,7 @@ class ControllerNode(Node):
     # Parameters -------------------------------------------------------------------------
 
     def _settings(self, changes: dict[str, Any]) -> dict[str, Any]:
-        values = {name: self.get_parameter(name).value for name in control.SETTING_NAMES}
+        values = current(self, control.SETTING_NAMES)
         values.update(changes)
         return values
 
@@ -255,7 +262,8 @@ class ControllerNode(Node):
             result = control.follower_commands(
                 swarm, config.params, config.scale, self._period_s, config.limits,
                 method=config.integrator, cutoff=config.cutoff, limiter=self._limiter,
-                now_s=now_ns * 1e-9)
+                now_s=now_ns * 1e-9, control_point_m=config.control_point_m,
+                site_points=config.site_points)
             message = command_arrays.to_msg(command_arrays.SiteCommands(
                 site=self._site, stamp_ns=now_ns, frame_id=swarm.frame_id, ids=result.ids,
                 velocities=result.velocities))

@@ -22,6 +22,8 @@ IntArray = npt.NDArray[np.int32]
 _HEADING_FROM_VELOCITY_MIN_MPS = 0.01
 # Outside the arena, the inward velocity component is at least this fraction of max speed.
 _RETURN_SPEED_FRACTION = 0.25
+MAX_CONTROL_POINT_M = 0.5
+"""A control point further ahead of a robot's centre than this is not the robot's, m."""
 
 
 def arena_corners(arena_min: object, arena_max: object,
@@ -74,7 +76,7 @@ class Limits:
 
 
 class TurnLimiter:
-    """Remembers each robot's last commanded heading, to limit how fast commands turn.
+    """Remembers each robot's last command: its heading, to limit how fast commands turn.
 
     The reference of a robot's next command is its last commanded heading (if commanded
     within ``memory_s``), else its measured heading: its velocity's direction when moving,
@@ -90,6 +92,21 @@ class TurnLimiter:
             raise SettingsError(f'memory_s must be finite and > 0, got {memory_s}')
         self.memory_s = memory_s
         self._last: dict[int, tuple[float, float]] = {}
+        self._velocity: dict[int, tuple[float, float, float]] = {}
+
+    def commanded_velocities(self, ids: IntArray, measured: FloatArray,
+                             now_s: float) -> FloatArray:
+        """Return each robot's last command if sent within ``memory_s``, else ``measured``.
+
+        For robots that track their control point (``PointTracking``): the point moves at
+        its last command, which the measured velocity of the centre only approximates.
+        """
+        result = np.array(measured, dtype=np.float64).reshape(-1, 2)
+        for row, robot_id in enumerate(ids):
+            last = self._velocity.get(int(robot_id))
+            if last is not None and now_s - last[2] <= self.memory_s:
+                result[row] = last[:2]
+        return result
 
     def references(self, ids: IntArray, velocities: FloatArray, theta: FloatArray,
                    now_s: float) -> FloatArray:
@@ -103,7 +120,7 @@ class TurnLimiter:
         return np.asarray(result, dtype=np.float64)
 
     def remember(self, ids: IntArray, commands: FloatArray, now_s: float) -> None:
-        """Record the headings of the moving commands sent at ``now_s``.
+        """Record the commands sent at ``now_s`` (the headings of the moving ones).
 
         A non-finite command (or time) is never recorded: a NaN heading kept here would be
         every later command's reference, so one bad step would poison all that follow.
@@ -111,8 +128,10 @@ class TurnLimiter:
         if not math.isfinite(now_s):
             return
         for robot_id, (vx, vy) in zip(ids, commands):
-            if math.isfinite(vx) and math.isfinite(vy) and (vx != 0.0 or vy != 0.0):
-                self._last[int(robot_id)] = (math.atan2(vy, vx), now_s)
+            if math.isfinite(vx) and math.isfinite(vy):
+                self._velocity[int(robot_id)] = (float(vx), float(vy), now_s)
+                if vx != 0.0 or vy != 0.0:
+                    self._last[int(robot_id)] = (math.atan2(vy, vx), now_s)
 
     def headings(self) -> dict[int, float]:
         """Return the remembered heading of each robot, rad (for tests and diagnostics)."""

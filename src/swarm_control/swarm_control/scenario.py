@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 from swarm_control import model, paths, units
 from swarm_control.errors import ModelError, PathError, ScaleError, ScenarioError, SettingsError
-from swarm_control.limits import Limits
+from swarm_control.limits import Limits, MAX_CONTROL_POINT_M
 import yaml
 
 FloatArray = npt.NDArray[np.float64]
@@ -55,6 +55,9 @@ class LoopSettings:
         robot_heading_gain: Unicycle yaw rate per radian of heading error, 1/s.
         robot_max_turn_rate_rps: Unicycle yaw-rate limit, rad/s.
         robot_max_accel_mps2: Unicycle acceleration limit, m/s^2.
+        robot_control_point_m: If > 0, the unicycles track the point this far ahead of
+            their centres (``PointTracking``, reversing allowed; the heading gain is then
+            unused) and the controllers take them there (``control_point_m``).
 
     """
 
@@ -68,6 +71,7 @@ class LoopSettings:
     robot_heading_gain: float = 3.0
     robot_max_turn_rate_rps: float = 3.0
     robot_max_accel_mps2: float = 1.0
+    robot_control_point_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -216,7 +220,7 @@ def _loop_settings(data: Any) -> LoopSettings | None:
     known = {'delay_s', 'stale_timeout_s', 'extrapolate', 'leader_gain_per_s',
              'leader_max_speed_mps', 'max_speed_mps', 'max_turn_rate_rps', 'arena_min',
              'arena_max', 'arena_margin_m', 'robot', 'robot_heading_gain',
-             'robot_max_turn_rate_rps', 'robot_max_accel_mps2'}
+             'robot_max_turn_rate_rps', 'robot_max_accel_mps2', 'robot_control_point_m'}
     unknown = set(data) - known
     if unknown:
         raise ScenarioError(f'closed_loop: unknown keys {sorted(unknown)}; known: {sorted(known)}')
@@ -236,6 +240,10 @@ def _loop_settings(data: Any) -> LoopSettings | None:
     delay = _number(data, 'delay_s', 0.124)
     if delay < 0:
         raise ScenarioError(f'closed_loop: delay_s must be >= 0, got {delay}')
+    control_point = _number(data, 'robot_control_point_m', 0.0)
+    if not 0.0 <= control_point <= MAX_CONTROL_POINT_M:
+        raise ScenarioError(f'closed_loop: robot_control_point_m must be in '
+                            f'[0, {MAX_CONTROL_POINT_M}] m, got {control_point}')
     return LoopSettings(
         delay_s=delay, limits=limits,
         stale_timeout_s=_number(data, 'stale_timeout_s', 0.5, positive=True),
@@ -245,7 +253,8 @@ def _loop_settings(data: Any) -> LoopSettings | None:
         robot=robot,
         robot_heading_gain=_number(data, 'robot_heading_gain', 3.0, positive=True),
         robot_max_turn_rate_rps=_number(data, 'robot_max_turn_rate_rps', 3.0, positive=True),
-        robot_max_accel_mps2=_number(data, 'robot_max_accel_mps2', 1.0, positive=True))
+        robot_max_accel_mps2=_number(data, 'robot_max_accel_mps2', 1.0, positive=True),
+        robot_control_point_m=control_point)
 
 
 def load_scenario(path: str | pathlib.Path) -> Scenario:

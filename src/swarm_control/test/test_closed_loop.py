@@ -58,6 +58,7 @@ def test_without_extrapolation_the_delay_degrades_the_swarm(spec):
     ({'delay_s': -0.1}, 'delay_s must be >= 0'),
     ({'jitter_s': 0.1}, "unknown keys \\['jitter_s'\\]"),
     ({'max_speed_mps': 0.0}, 'max_speed_mps must be finite and > 0'),
+    ({'robot_control_point_m': 0.6}, 'robot_control_point_m must be in'),
 ])
 def test_bad_closed_loop_settings(edit, match):
     import yaml
@@ -72,6 +73,20 @@ def test_unicycles_that_turn_briskly_follow_like_ideal_robots(spec):
                                    robot_max_turn_rate_rps=20.0)
     figures = settled_figures(closed_loop.run_closed_loop(spec, settings))
     print(f'unicycles, heading gain 20/s: {figures}')
+    assert figures['spread'] < 0.05
+    assert figures['mean_ratio_min'] > 0.9
+    assert figures['distance_max'] < 1.2
+    assert figures['closest_pair'] > 0.04
+
+
+def test_robots_that_track_their_control_points_follow_at_a_kheperas_turn_rate(spec):
+    # The near-identity map (PointTracking, 5 cm ahead) and controllers that model each
+    # robot at that point, moving at its last command: no heading gain, a Khepera III's
+    # 6.8 rad/s; at the heading law's gain 6 /s the same robots reach 0.78 (bench/RESULTS.md).
+    settings = dataclasses.replace(spec.closed_loop, robot='unicycle',
+                                   robot_max_turn_rate_rps=6.8, robot_control_point_m=0.05)
+    figures = settled_figures(closed_loop.run_closed_loop(spec, settings))
+    print(f'unicycles tracking points 5 cm ahead, 6.8 rad/s: {figures}')
     assert figures['spread'] < 0.05
     assert figures['mean_ratio_min'] > 0.9
     assert figures['distance_max'] < 1.2

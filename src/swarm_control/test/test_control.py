@@ -17,7 +17,7 @@ SETTINGS = {'C0': 0.01, 'Cl': 0.005, 'Cr': 9.0, 'Ca': 5.0, 'lr': 2.0, 'la': 12.0
             'arena_max': [3.0, 3.0], 'arena_margin_m': 0.1, 'integrator': 'rk4',
             'cutoff': 0.0, 'stale_timeout_s': 0.5, 'extrapolate_states': True,
             'max_robots': 100, 'input_margin_m': 1.0, 'max_input_speed_mps': 2.0,
-            'clock_tolerance_s': 0.5}
+            'clock_tolerance_s': 0.5, 'control_point_m': 0.0, 'site_control_points': []}
 
 
 def test_controller_config_from_values():
@@ -35,6 +35,10 @@ def test_controller_config_from_values():
     ({'cutoff': -1.0}, SettingsError, 'cutoff must be >= 0'),
     ({'max_turn_rate_rps': math.nan}, SettingsError, 'max_turn_rate_rps must be finite'),
     ({'extrapolate_states': 1}, SettingsError, 'extrapolate_states must be true or false'),
+    ({'control_point_m': 0.6}, SettingsError, r'control_point_m must be in \[0, 0.5\]'),
+    ({'site_control_points': ['uc']}, SettingsError, "entry 'uc' must be site=metres"),
+    ({'site_control_points': ['uc=0.1', 'uc=0.2']}, SettingsError, 'each site once'),
+    ({'site_control_points': ['uc=x']}, SettingsError, "entry 'uc=x'"),
 ])
 def test_controller_config_rejects_bad_values(changes, error, match):
     with pytest.raises(error, match=match):
@@ -43,7 +47,8 @@ def test_controller_config_rejects_bad_values(changes, error, match):
 
 def test_controller_config_names_missing_settings_and_defaults_extrapolation():
     partial = {name: value for name, value in SETTINGS.items()
-               if name not in ('cutoff', 'extrapolate_states')}
+               if name not in ('cutoff', 'extrapolate_states', 'control_point_m',
+                               'site_control_points')}
     with pytest.raises(SettingsError, match=r"missing settings \['cutoff'\]"):
         control.ControllerConfig.from_values(partial)
     assert control.ControllerConfig.from_values({**partial, 'cutoff': 0.0}).extrapolate
@@ -70,6 +75,46 @@ def test_follower_commands_match_one_model_step_and_skip_leader_and_remotes():
     clamped = control.follower_commands(swarm, model.MorseParams(), scale, 0.05,
                                         Limits(max_speed_mps=0.01))
     assert (np.hypot(*clamped.velocities.T) <= 0.01 + 1e-12).all()
+
+
+def test_robots_tracking_control_points_are_modelled_at_them_moving_at_their_commands():
+    # Headings 0: each control point lies l ahead in +x. UCLA's robots track 0.05 m ahead,
+    # UC's 0.1 m (site_points); UCLA's followers move at their last commands (remembered
+    # 10 ms ago), the leader and the remote robots at their measured velocities.
+    scale = units.ModelScale(0.05, 0.25)
+    book = StateBook('ucla')
+    book.update_local(states('ucla', [0, 1, 2], [[1.0, 1.0], [1.3, 1.0], [1.0, 1.4]],
+                             [[0.1, 0.0], [0.0, 0.0], [0.0, 0.05]], leader_id=0))
+    book.update_remote(states('uc', [1, 2], [[1.5, 1.5], [1.2, 1.6]], [[0.02, 0.0]] * 2))
+    swarm = book.merge(int(10.0 * SECOND), 0.5)
+    wide = Limits(max_speed_mps=10.0, max_turn_rate_rps=1000.0)
+    limiter = TurnLimiter()
+    limiter.remember(np.array([1, 2], dtype=np.int32), np.array([[0.05, 0.0], [0.0, 0.04]]),
+                     9.99)
+    result = control.follower_commands(swarm, model.MorseParams(), scale, 0.05, wide,
+                                       limiter=limiter, now_s=10.0, control_point_m=0.05,
+                                       site_points={'uc': 0.1})
+    points = swarm.positions + np.array([[0.05, 0]] * 3 + [[0.1, 0]] * 2)
+    velocities = swarm.velocities.copy()
+    velocities[1:3] = [[0.05, 0.0], [0.0, 0.04]]
+    x, v = points / 0.05, velocities / 0.2
+    leader_x, leader_v = x[0].copy(), v[0].copy()
+    expected = model.step(model.SwarmState(0.0, x, v), 0.2, model.MorseParams(),
+                          leader=lambda t: (leader_x + leader_v * t, leader_v), leader_index=0)
+    np.testing.assert_allclose(result.model_velocities, expected.velocities[1:3] * 0.2)
+    np.testing.assert_allclose(control.control_points(swarm, 0.05, {'uc': 0.1}), points)
+    # A command older than the limiter's memory is forgotten: the measured velocity again.
+    stale = control.follower_commands(swarm, model.MorseParams(), scale, 0.05, wide,
+                                      limiter=limiter, now_s=11.5, control_point_m=0.05,
+                                      site_points={'uc': 0.1})
+    fresh = control.follower_commands(swarm, model.MorseParams(), scale, 0.05, wide,
+                                      limiter=TurnLimiter(), now_s=11.5, control_point_m=0.05,
+                                      site_points={'uc': 0.1})
+    np.testing.assert_allclose(stale.model_velocities, fresh.model_velocities)
+    assert not np.allclose(stale.model_velocities, result.model_velocities)
+    with pytest.raises(SettingsError, match='control point of uc must be in'):
+        control.follower_commands(swarm, model.MorseParams(), scale, 0.05, wide,
+                                  site_points={'uc': -0.1})
 
 
 def test_follower_commands_without_a_leader_flock():

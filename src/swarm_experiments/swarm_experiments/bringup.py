@@ -166,6 +166,8 @@ def _site_from_args(args: argparse.Namespace) -> SiteConfig:
             changes[name] = getattr(args, name)
     if args.peers is not None:
         changes['peers'] = tuple(p for p in args.peers.split(',') if p)
+    if args.peer_testbeds is not None:
+        changes['peer_testbeds'] = tuple(p for p in args.peer_testbeds.split(',') if p)
     if args.leader is not None:
         if args.leader != 'none' and not args.leader.isdigit():
             raise PlanError(f'--leader must be an id or none (got {args.leader!r})')
@@ -192,6 +194,10 @@ def main(argv: list[str] | None = None) -> int:
                         help='virtual (fleet_sim, default), tracked (fleet_sim seen by the '
                         'tracker), microcar or khepera3 (real drivers against fake robots)')
     parser.add_argument('--seed', type=int, help='fleet simulator seed (start poses)')
+    parser.add_argument('--peer-testbeds',
+                        help="peers' testbeds, comma-separated SITE=TESTBED, when their robots "
+                        "track another control point than this site's (e.g. ucla=microcar "
+                        'at a khepera3 site); the controller models them there')
     parser.add_argument('--run-dir', type=pathlib.Path,
                         help='logs/, bags/SITE, links/ and certs/ go here '
                         '(default $SWARMNET_ROOT/runs/site-SITE)')

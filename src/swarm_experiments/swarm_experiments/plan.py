@@ -46,6 +46,13 @@ MICROCAR_GRID_ORIGIN_M = 0.9
 KHEPERA_GRID_ORIGIN_M = 1.075
 # Fake Player servers listen from this port up, 32 ports per ROS domain, so sites never share.
 PLAYER_BASE_PORT = 20000
+# How far ahead of its centre each testbed's robots steer their control point onto the
+# command (swarm_msgs_py.kinematics.PointTracking; the drivers' tracking_point_m, the
+# controllers' control_point_m), m; 0: the heading law. Chosen by live runs of experiment 3
+# and 2 (bench/RESULTS.md): the Khepera III follows at about twice the speed with its point;
+# micro-cars (no turning on the spot) and fleet_sim's fast-turning ideal robots move
+# further apart in speed and come closer with one, so they keep the heading law.
+TRACKING_POINT_M = {'virtual': 0.0, 'tracked': 0.0, 'microcar': 0.0, 'khepera3': 0.05}
 
 _SITE_NAME = re.compile(r'^[a-z][a-z0-9_]*$')
 
@@ -69,6 +76,8 @@ class SiteConfig:
         peers: Bridge peers: ``NAME@HOST:PORT`` to dial (client), ``NAME`` to accept (server).
         seed: Fleet simulator seed (start poses), or None for its config's.
         record: Whether the site runs a recorder (a rosbag2 bag of its topics).
+        peer_testbeds: ``site=testbed`` of the peers whose robots track another control
+            point than this site's (their controllers must model them there too).
 
     """
 
@@ -83,6 +92,16 @@ class SiteConfig:
     peers: tuple[str, ...] = ()
     seed: int | None = None
     record: bool = True
+    peer_testbeds: tuple[str, ...] = ()
+
+    @property
+    def control_points(self) -> tuple[str, ...]:
+        """``site=metres`` of the peers in ``peer_testbeds`` (the controller's parameter)."""
+        points = []
+        for entry in self.peer_testbeds:
+            site, _, testbed = entry.partition('=')
+            points.append(f'{site}={TRACKING_POINT_M[testbed]}')
+        return tuple(points)
 
 
 # The paper's two sites: UCLA (client, followers 1-10, the leader) and UC (server).
@@ -189,6 +208,11 @@ def check_site(site: SiteConfig) -> None:
     host, _, port = site.listen.rpartition(':')
     if not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise PlanError(f'{where}: listen must be HOST:PORT (got {site.listen!r})')
+    for entry in site.peer_testbeds:
+        peer, sep, testbed = entry.partition('=')
+        if not sep or not _SITE_NAME.match(peer) or testbed not in TESTBEDS:
+            raise PlanError(f'{where}: peer testbed {entry!r} must be site=testbed, testbed '
+                            f'one of {", ".join(TESTBEDS)}')
 
 
 def site_plan(site: SiteConfig, run_dir: pathlib.Path, certs: pathlib.Path | None = None,
@@ -253,8 +277,11 @@ class _SiteBuilder:
                       f'bag_path:={self.run_dir / "bags" / site.name}')
         {'virtual': self.virtual, 'tracked': self.tracked, 'microcar': self.microcar,
          'khepera3': self.khepera3}[site.testbed]()
+        points = (f"site_control_points:=[{', '.join(site.control_points)}]",
+                  ) if site.control_points else ()
         self.node('controller', 'swarm_control', 'controller', 'controller',
-                  f'site:={site.name}', *ARENA_PARAMS)
+                  f'site:={site.name}', *ARENA_PARAMS,
+                  f'control_point_m:={TRACKING_POINT_M[site.testbed]}', *points)
         if site.leader is not None:
             self.node('leader', 'swarm_control', 'leader', 'leader', f'site:={site.name}',
                       f'leader_id:={site.leader}')
@@ -266,7 +293,8 @@ class _SiteBuilder:
         seed = () if self.site.seed is None else (f'seed:={self.site.seed}',)
         self.node('fleet_sim', 'testbed_drivers', 'fleet_sim', 'fleet_sim',
                   f'site:={self.site.name}', f'robot_ids:={self.fleet}', self.leader_param,
-                  *ARENA_PARAMS, *seed, *params)
+                  *ARENA_PARAMS, *seed,
+                  f'tracking_point_m:={TRACKING_POINT_M[self.site.testbed]}', *params)
 
     def virtual(self) -> None:
         self.fleet_sim()
@@ -324,6 +352,7 @@ class _SiteBuilder:
         self.node('driver', 'testbed_drivers', 'driver', 'driver_khepera3',
                   f'site:={self.site.name}', 'driver:=khepera3', f'robot_ids:={self.fleet}',
                   f'hosts:=[{hosts}]', f'initial_poses:=[{initial}]', 'feedback_states:=true',
+                  f'tracking_point_m:={TRACKING_POINT_M["khepera3"]}', 'allow_reverse:=true',
                   self.leader_param)
 
     def bridge(self) -> None:
@@ -387,5 +416,9 @@ def experiment_sites(experiment: str, domain_base: int, port: int,
     ucla_ns, uc_ns = (netns[0], netns[1]) if experiment == 'netem' else (None, None)
     uc = dataclasses.replace(SITE_PRESETS['uc'], domain=domain_base + 2, testbed=uc_testbed,
                              netns=uc_ns, listen=address)
+    ucla = dataclasses.replace(ucla, netns=ucla_ns, peers=(f'uc@{address}',))
+    if TRACKING_POINT_M[ucla.testbed] != TRACKING_POINT_M[uc.testbed]:
+        uc = dataclasses.replace(uc, peer_testbeds=(f'ucla={ucla.testbed}',))
+        ucla = dataclasses.replace(ucla, peer_testbeds=(f'uc={uc.testbed}',))
     # The server first, so the client's first dial finds it listening.
-    return [uc, dataclasses.replace(ucla, netns=ucla_ns, peers=(f'uc@{address}',))]
+    return [uc, ucla]

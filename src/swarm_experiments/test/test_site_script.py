@@ -130,6 +130,22 @@ def test_khepera3_testbed_runs_the_driver_against_fake_player_servers(tmp_path):
         ucla[ucla.index('--poses') + 1].split(';')[0]
 
 
+def test_kheperas_track_their_control_points_and_both_controllers_model_them_there(tmp_path):
+    uc, ucla = experiment_sites('3', 40, 7447, uc_testbed='khepera3')
+    uc_steps, ucla_steps = plan_of(tmp_path, uc), plan_of(tmp_path, ucla)
+    assert {'tracking_point_m:=0.05', 'allow_reverse:=true'} <= set(uc_steps['uc/driver'].argv)
+    assert {'control_point_m:=0.05', 'site_control_points:=[ucla=0.0]'} <= set(
+        uc_steps['uc/controller'].argv)
+    # The micro-cars keep the heading law; UCLA's controller places UC's robots at 5 cm.
+    assert 'tracking_point_m:=0.05' not in ucla_steps['ucla/driver'].argv
+    assert {'control_point_m:=0.0', 'site_control_points:=[uc=0.05]'} <= set(
+        ucla_steps['ucla/controller'].argv)
+    # Alike sites need no per-site entry.
+    uc2, _ = experiment_sites('2', 40, 7447)
+    controller = plan_of(tmp_path, uc2)['uc/controller'].argv
+    assert not any(arg.startswith('site_control_points:=') for arg in controller)
+
+
 def test_tracked_testbed_puts_the_tracker_between_fleet_sim_and_the_controller(tmp_path):
     ucla = experiment_sites('2', 40, 7447, ucla_testbed='tracked')[1]
     plan = site_plan(ucla, tmp_path)
@@ -154,7 +170,8 @@ def test_tracked_testbed_puts_the_tracker_between_fleet_sim_and_the_controller(t
     ({'robots': ''}, 'robots are required'),
     ({'testbed': 'hovercraft'}, 'testbed must be virtual, tracked, microcar or khepera3'),
     ({'listen': 'nowhere'}, "listen must be HOST:PORT (got 'nowhere')"),
-    ({'name': 'UCLA'}, "bad site name 'UCLA'")])
+    ({'name': 'UCLA'}, "bad site name 'UCLA'"),
+    ({'peer_testbeds': ('uc:khepera3',)}, "peer testbed 'uc:khepera3' must be site=testbed")])
 def test_bad_site_settings_are_named(tmp_path, changes, message):
     site = dataclasses.replace(SITE_PRESETS['ucla'], **changes)
     with pytest.raises(PlanError) as caught:

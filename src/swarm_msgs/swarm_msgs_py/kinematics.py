@@ -17,6 +17,14 @@ proportional heading gain and drive forward:
 - differential drive (Khepera III): forward speed ``u``, the command's component along the
   heading (it turns on the spot), wheel speeds ``u -+ w b / 2`` (axle length ``b``), scaled
   down together when one exceeds the wheel limit so the path's curvature is kept.
+
+Two laws give the forward speed and the wanted yaw rate. ``HeadingTracking`` turns the
+heading towards the command at a gain: the robot's velocity lags every change of direction
+by about 1/gain. ``PointTracking`` is the near-identity map Robotarium uses from
+single-integrator to unicycle commands: ``u = v . h`` and ``w = (v x h) / l`` (``h`` the
+heading, ``l`` the projection distance) make the point ``l`` ahead of the robot's centre
+move at exactly the commanded velocity while no limit binds, so a controller that treats
+that point as the robot (``control_point``) sees its commands realised without lag.
 """
 
 from __future__ import annotations
@@ -66,6 +74,51 @@ class HeadingTracking:
             else:
                 forward = 0.0
         return forward, self.heading_gain * error
+
+    def bicycle_speed(self, vx: float, vy: float, forward: float) -> float:
+        """Return a car's speed: ``|v|``, negative when ``forward`` says it reverses."""
+        speed = math.hypot(vx, vy)
+        return -speed if forward < 0.0 else speed
+
+
+@dataclass(frozen=True)
+class PointTracking:
+    """The near-identity map: the point ``projection_m`` ahead of the centre follows the command.
+
+    Attributes:
+        projection_m: Distance of the controlled point ahead of the robot's centre, m.
+        allow_reverse: Drive backwards when the command points behind the robot (exact for
+            the point); else the forward speed is zero and the robot turns towards it.
+
+    """
+
+    projection_m: float = 0.05
+    allow_reverse: bool = True
+
+    def __post_init__(self) -> None:
+        """Reject a non-positive or non-finite projection distance."""
+        if not math.isfinite(self.projection_m) or self.projection_m <= 0.0:
+            raise KinematicsError(f'projection_m must be > 0, got {self.projection_m}')
+
+    def speed_and_turn(self, vx: float, vy: float, theta: float) -> tuple[float, float]:
+        """Return (forward speed m/s, yaw rate rad/s) moving the point ahead at (vx, vy)."""
+        cos_t, sin_t = math.cos(theta), math.sin(theta)
+        forward = vx * cos_t + vy * sin_t
+        turn = (vy * cos_t - vx * sin_t) / self.projection_m
+        if forward < 0.0 and not self.allow_reverse:
+            forward = 0.0
+            if turn == 0.0:
+                # Exactly behind: turn round counter-clockwise, as wrap_angle keeps +pi.
+                turn = math.hypot(vx, vy) / self.projection_m
+        return forward, turn
+
+    def bicycle_speed(self, vx: float, vy: float, forward: float) -> float:
+        """Return a car's speed: the command's component along the heading."""
+        return forward
+
+
+Tracking = HeadingTracking | PointTracking
+"""A command conversion law (both give ``speed_and_turn`` and ``bicycle_speed``)."""
 
 
 @dataclass(frozen=True)
@@ -123,7 +176,7 @@ class UnicycleLimits:
 
 
 def to_unicycle(vx: float, vy: float, theta: float, limits: UnicycleLimits,
-                tracking: HeadingTracking) -> tuple[float, float]:
+                tracking: Tracking) -> tuple[float, float]:
     """Convert an arena velocity command to (forward speed m/s, yaw rate rad/s) within limits."""
     forward, turn = tracking.speed_and_turn(vx, vy, theta)
     return (clamp(forward, -limits.max_speed_mps, limits.max_speed_mps),
@@ -159,7 +212,7 @@ class DifferentialLimits:
 
 
 def to_bicycle(vx: float, vy: float, theta: float, limits: BicycleLimits,
-               tracking: HeadingTracking) -> tuple[float, float]:
+               tracking: Tracking) -> tuple[float, float]:
     """Convert an arena velocity command to (speed m/s, steering rad) within ``limits``.
 
     Args:
@@ -167,19 +220,21 @@ def to_bicycle(vx: float, vy: float, theta: float, limits: BicycleLimits,
         vy: Commanded arena-frame velocity, y, m/s.
         theta: The car's current heading, rad.
         limits: Speed and steering limits, wheelbase.
-        tracking: Heading gain and reverse policy.
+        tracking: The conversion law and its reverse policy.
 
     Returns:
-        The forward speed, ``|v|`` clamped to the speed limit (negative when reversing),
-        and the steering angle, clamped: the speed does not shrink with the heading error
-        (a car turns only while moving; at full lock it turns round a command behind it).
+        The forward speed clamped to the speed limit (negative when reversing), and the
+        steering angle, clamped. With ``HeadingTracking`` the speed is ``|v|``: it does not
+        shrink with the heading error (a car turns only while moving; at full lock it turns
+        round a command behind it); with ``PointTracking`` it is the command's component
+        along the heading, as the near-identity map wants.
 
     """
     forward, turn = tracking.speed_and_turn(vx, vy, theta)
-    commanded = min(math.hypot(vx, vy), limits.max_speed_mps)
-    if commanded == 0.0:
+    speed = clamp(tracking.bicycle_speed(vx, vy, forward), -limits.max_speed_mps,
+                  limits.max_speed_mps)
+    if speed == 0.0:
         return 0.0, 0.0
-    speed = -commanded if forward < 0.0 else commanded
     if turn == 0.0:
         return speed, 0.0
     steering = math.atan(limits.wheelbase_m * turn / speed)
@@ -187,7 +242,7 @@ def to_bicycle(vx: float, vy: float, theta: float, limits: BicycleLimits,
 
 
 def to_differential(vx: float, vy: float, theta: float, limits: DifferentialLimits,
-                    tracking: HeadingTracking) -> tuple[float, float]:
+                    tracking: Tracking) -> tuple[float, float]:
     """Convert an arena velocity command to (left, right) wheel speeds, m/s, within ``limits``.
 
     Args:
@@ -195,7 +250,7 @@ def to_differential(vx: float, vy: float, theta: float, limits: DifferentialLimi
         vy: Commanded arena-frame velocity, y, m/s.
         theta: The robot's current heading, rad.
         limits: Wheel speed limit and axle length.
-        tracking: Heading gain and reverse policy.
+        tracking: The conversion law and its reverse policy.
 
     Returns:
         Left and right wheel speeds; when one would exceed the limit both are scaled by the

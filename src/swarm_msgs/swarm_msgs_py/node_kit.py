@@ -38,7 +38,7 @@ from typing import Any
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.context import Context
-from rclpy.exceptions import ParameterException
+from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -149,6 +149,22 @@ def declare(node: Node, table: Iterable[Param], namespace: str = '') -> Values:
                                  f'{", ".join(param.choices)}')
         values[param.name] = value
     return Values(values)
+
+
+def current(node: Node, names: Iterable[str]) -> dict[str, Any]:
+    """Return the present values of the declared parameters ``names``, as ``declare`` does.
+
+    An array parameter declared by type and never set reads as ``[]`` (rclpy calls it
+    uninitialized); arrays come back as lists.
+    """
+    values: dict[str, Any] = {}
+    for name in names:
+        try:
+            value = node.get_parameter(name).value
+        except ParameterUninitializedException:
+            value = []
+        values[name] = list(value) if isinstance(value, (list, tuple, array.array)) else value
+    return values
 
 
 def _explain(params: Sequence[Param], namespace: str, error: ParameterException) -> str:

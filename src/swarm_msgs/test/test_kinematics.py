@@ -6,9 +6,9 @@ import pytest
 from swarm_msgs_py.angles import wrap_angle
 from swarm_msgs_py.kinematics import (BicycleLimits, body_to_differential, clamp_wheels,
                                       differential_to_body, DifferentialLimits,
-                                      HeadingTracking, KinematicsError, Pose, step_bicycle,
-                                      step_unicycle, to_bicycle, to_differential, to_unicycle,
-                                      UnicycleLimits)
+                                      HeadingTracking, KinematicsError, PointTracking, Pose,
+                                      step_bicycle, step_unicycle, to_bicycle, to_differential,
+                                      to_unicycle, UnicycleLimits)
 
 CAR = BicycleLimits(wheelbase_m=0.1, max_speed_mps=0.3, max_steering_rad=0.5)
 KHEPERA = DifferentialLimits(axle_length_m=0.0888, max_wheel_speed_mps=0.3)
@@ -147,3 +147,59 @@ def test_unicycle_conversion_clamps_turn_rate():
     forward, turn = to_unicycle(0.0, 1.0, 0.0, limits, TRACK)
     assert forward == pytest.approx(0.0, abs=1e-12)
     assert turn == 1.0
+
+
+def _point_ahead(pose, projection):
+    return (pose.x + projection * math.cos(pose.theta), pose.y + projection * math.sin(pose.theta))
+
+
+@pytest.mark.parametrize(('vx', 'vy', 'theta'), [
+    (0.2, 0.0, 0.0), (0.0, 0.2, 0.0), (-0.1, 0.15, 0.7), (0.05, -0.2, -2.5)])
+def test_point_tracking_moves_the_point_ahead_at_the_command(vx, vy, theta):
+    # The near-identity map: the point l ahead of the centre moves at exactly (vx, vy) at
+    # the instant of the command, whatever the heading (reverse allowed).
+    tracking = PointTracking(projection_m=0.05)
+    forward, turn = tracking.speed_and_turn(vx, vy, theta)
+    point_velocity = (forward * math.cos(theta) - 0.05 * turn * math.sin(theta),
+                      forward * math.sin(theta) + 0.05 * turn * math.cos(theta))
+    assert point_velocity == pytest.approx((vx, vy), abs=1e-12)
+
+
+def test_point_tracking_point_follows_a_command_over_time_without_lag():
+    # Integrated over small steps with a constant command, the point keeps the command's
+    # velocity exactly (to the integration step) while the centre swings in behind it.
+    tracking = PointTracking(projection_m=0.05)
+    pose = Pose(0.0, 0.0, math.pi / 2)  # facing +y, commanded along +x
+    dt = 0.001
+    start = _point_ahead(pose, 0.05)
+    for _ in range(1000):
+        forward, turn = tracking.speed_and_turn(0.2, 0.0, pose.theta)
+        pose = step_unicycle(pose, forward, turn, dt)
+    end = _point_ahead(pose, 0.05)
+    assert end[0] - start[0] == pytest.approx(0.2, abs=1e-3)
+    assert end[1] - start[1] == pytest.approx(0.0, abs=1e-3)
+    # The heading turns in at the rate |v| / l = 4 /s: pi/2 e^-4 after 1 s.
+    assert pose.theta == pytest.approx(0.5 * math.pi * math.exp(-4.0), abs=1e-2)
+
+
+def test_point_tracking_without_reverse_turns_towards_a_command_behind():
+    tracking = PointTracking(projection_m=0.05, allow_reverse=False)
+    assert tracking.speed_and_turn(-0.2, 0.0, 0.0) == (0.0, pytest.approx(4.0))
+    forward, turn = tracking.speed_and_turn(-0.2, -0.1, 0.0)
+    assert forward == 0.0 and turn < 0.0
+    assert PointTracking(allow_reverse=True).speed_and_turn(-0.2, 0.0, 0.0)[0] == -0.2
+
+
+def test_point_tracking_car_speed_is_the_component_along_the_heading():
+    limits = BicycleLimits(wheelbase_m=0.075)
+    speed, steering = to_bicycle(0.1, 0.02, 0.0, limits, PointTracking(projection_m=0.1))
+    assert speed == pytest.approx(0.1)
+    assert steering == pytest.approx(math.atan(0.075 * (0.02 / 0.1) / 0.1))
+    # HeadingTracking keeps |v| (the car keeps its speed while it turns).
+    speed, _ = to_bicycle(0.1, 0.1, 0.0, limits, HeadingTracking())
+    assert speed == pytest.approx(math.hypot(0.1, 0.1))
+
+
+def test_point_tracking_rejects_a_bad_projection():
+    with pytest.raises(KinematicsError, match='projection_m must be > 0'):
+        PointTracking(projection_m=0.0)

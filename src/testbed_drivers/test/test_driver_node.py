@@ -15,10 +15,11 @@ from std_srvs.srv import Trigger
 from swarm_msgs.msg import CommandArray, RobotCommand, RobotStatusArray, StateMatrix
 from swarm_msgs_py import qos
 from swarm_msgs_py.errors import ParameterError
-from swarm_msgs_py.kinematics import Pose
+from swarm_msgs_py.kinematics import HeadingTracking, PointTracking, Pose
+from swarm_msgs_py.node_kit import Values
 from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until
 
-from testbed_drivers.driver_node import DriverNode
+from testbed_drivers.driver_node import driver_config, DriverNode, PARAMETERS
 from testbed_drivers.errors import DriverConfigError
 from testbed_drivers.fake_microcar import FakeFirmware, FakeMicrocarServer
 from testbed_drivers.fake_player import FakePlayerServer
@@ -409,3 +410,13 @@ def test_node_built_while_commands_and_robot_reports_already_flow_fast(contexts,
         probe.node.destroy_node()
         for fake in fakes:
             fake.stop()
+
+
+def test_tracking_point_m_chooses_the_near_identity_map_and_keeps_the_reverse_policy():
+    defaults = {p.name: ([] if isinstance(p.default, Parameter.Type) else p.default)
+                for p in PARAMETERS}
+    heading = driver_config(Values({**defaults, 'heading_gain': 6.0}))
+    assert heading.tracking == HeadingTracking(heading_gain=6.0, allow_reverse=False)
+    point = driver_config(Values({**defaults, 'tracking_point_m': 0.05,
+                                  'allow_reverse': True}))
+    assert point.tracking == PointTracking(projection_m=0.05, allow_reverse=True)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from swarm_msgs_py.kinematics import BicycleLimits, Pose
+from swarm_msgs_py.kinematics import BicycleLimits, PointTracking, Pose
 
 from testbed_drivers.errors import FleetError
 from testbed_drivers.fleet import Fleet, FleetConfig, random_poses
@@ -49,6 +49,25 @@ def test_unicycle_robot_drives_to_the_commanded_velocity():
     assert m.vx[0] == pytest.approx(0.2, abs=1e-6)
     assert m.x[0] == pytest.approx(1.0 + 0.2 * 1.0 - 0.2 ** 2 / 2.0, abs=0.02)  # accel 1 m/s^2
     assert t == pytest.approx(1.0)
+
+
+def test_a_robot_tracking_its_control_point_moves_it_at_the_command():
+    # Facing +y, commanded along +x: the point 5 cm ahead moves at the command from the
+    # first step (to the step's arc), while the centre swings round behind it.
+    fleet = Fleet(FleetConfig(tracking=PointTracking(projection_m=0.05)),
+                  {1: Pose(1.0, 1.0, math.pi / 2)})
+    point = []
+    for k in range(40):
+        fleet.command([1], np.array([[0.2, 0.0]]), k * DT)
+        fleet.step(k * DT + DT, DT)
+        pose = fleet.robots[1].pose
+        point.append((pose.x + 0.05 * math.cos(pose.theta), pose.y + 0.05 * math.sin(pose.theta)))
+    # Once up to speed (the fleet's acceleration limit), the point moves at 0.2 m/s along +x
+    # and holds its y.
+    late = np.array(point[20:])
+    np.testing.assert_allclose(np.diff(late[:, 0]) / DT, 0.2, atol=0.01)
+    np.testing.assert_allclose(late[:, 1], late[0, 1], atol=0.002)
+    assert abs(fleet.robots[1].pose.theta) < 0.05
 
 
 def test_speed_and_turn_limits_hold():

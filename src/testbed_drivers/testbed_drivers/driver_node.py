@@ -28,7 +28,8 @@ from swarm_msgs_py import commands as command_arrays
 from swarm_msgs_py import qos
 from swarm_msgs_py import state_matrix
 from swarm_msgs_py.errors import SwarmnetError
-from swarm_msgs_py.kinematics import BicycleLimits, DifferentialLimits, HeadingTracking
+from swarm_msgs_py.kinematics import (BicycleLimits, DifferentialLimits, HeadingTracking,
+                                      PointTracking)
 from swarm_msgs_py.node_kit import declare, Param, run, Values
 
 from testbed_drivers.driver_core import DriverCore, freeze_startup_objects
@@ -90,6 +91,10 @@ PARAMETERS = (
           'Start poses x, y, theta (m, m, rad) per robot, flat: fake: where the robots '
           'start (empty: a row); khepera3: what each odometry is set to on connecting'),
     Param('heading_gain', 3.0, 'Yaw rate per rad of heading error, 1/s', low=0.01, high=100.0),
+    Param('tracking_point_m', 0.0,
+          'Steer the point this far ahead of each centre onto the command (near-identity '
+          "map; the controller's control_point_m), m; 0: turn the heading at heading_gain",
+          low=0.0, high=0.5),
     Param('allow_reverse', False, 'Drive backwards to commands behind the robot'),
     Param('reconnect_period_s', 0.5, 'Pause between reopening attempts of a lost link, s',
           low=0.01, high=60.0),
@@ -118,8 +123,11 @@ def driver_config(values: Values) -> DriverConfig:
                                   max_steering_rad=values.max_steering_rad),
             differential=DifferentialLimits(axle_length_m=values.axle_length_m,
                                             max_wheel_speed_mps=values.max_wheel_speed_mps),
-            tracking=HeadingTracking(heading_gain=values.heading_gain,
-                                     allow_reverse=values.allow_reverse),
+            tracking=(PointTracking(projection_m=values.tracking_point_m,
+                                    allow_reverse=values.allow_reverse)
+                      if values.tracking_point_m > 0.0
+                      else HeadingTracking(heading_gain=values.heading_gain,
+                                           allow_reverse=values.allow_reverse)),
             reconnect_period_s=values.reconnect_period_s,
             connect_timeout_s=values.connect_timeout_s,
             initial_poses=tuple(tuple(poses[k:k + 3]) for k in range(0, len(poses), 3)),

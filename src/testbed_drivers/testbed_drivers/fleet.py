@@ -35,7 +35,7 @@ from swarm_msgs_py.angles import wrap_angle
 from swarm_msgs_py.kinematics import (approach, BicycleLimits, differential_to_body,
                                       DifferentialLimits, HeadingTracking, Pose, step_bicycle,
                                       step_unicycle, to_bicycle, to_differential, to_unicycle,
-                                      UnicycleLimits)
+                                      Tracking, UnicycleLimits)
 
 from testbed_drivers.bodies import Body, inside_walls, push_apart
 from testbed_drivers.contacts import ContactEvents, ContactTracker
@@ -51,7 +51,7 @@ class FleetConfig:
 
     Attributes:
         profile: Every robot's kinematics, limits and body (``profiles.PROFILES``).
-        tracking: Heading gain of the command conversion.
+        tracking: The command conversion law (heading gain or control point).
         command_latency_s: Delay between a command's arrival and its effect, s.
         watchdog_timeout_s: A robot with no command this fresh stops, s.
         position_noise_m: Standard deviation of reported positions, m.
@@ -65,7 +65,7 @@ class FleetConfig:
     """
 
     profile: RobotProfile = field(default_factory=lambda: PROFILES['ideal'])
-    tracking: HeadingTracking = field(default_factory=HeadingTracking)
+    tracking: Tracking = field(default_factory=HeadingTracking)
     command_latency_s: float = 0.0
     watchdog_timeout_s: float = 0.5
     position_noise_m: float = 0.0

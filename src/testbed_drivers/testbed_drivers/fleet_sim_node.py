@@ -26,7 +26,7 @@ from swarm_msgs_py import commands as command_arrays
 from swarm_msgs_py import qos
 from swarm_msgs_py import state_matrix
 from swarm_msgs_py.errors import KinematicsError
-from swarm_msgs_py.kinematics import HeadingTracking, Pose
+from swarm_msgs_py.kinematics import HeadingTracking, PointTracking, Pose
 from swarm_msgs_py.node_kit import declare, Param, run, Values
 
 from testbed_drivers.contacts import ContactEvents, ContactLog
@@ -80,6 +80,10 @@ PARAMETERS = (
     Param('max_wheel_speed_mps', 0.0,
           "differential: wheel speed limit, m/s; 0: the profile's", low=0.0, high=10.0),
     Param('heading_gain', 3.0, 'Yaw rate per rad of heading error, 1/s', low=0.01, high=100.0),
+    Param('tracking_point_m', 0.0,
+          'Steer the point this far ahead of each centre onto the command (near-identity '
+          "map, reversing allowed; the controller's control_point_m), m; 0: turn the "
+          'heading at heading_gain', low=0.0, high=0.5),
     Param('command_latency_s', 0.0, 'Delay before a command takes effect, s',
           low=0.0, high=5.0, live=True),
     Param('watchdog_timeout_s', 0.5, 'A robot with no command this fresh stops, s',
@@ -123,7 +127,9 @@ def fleet_config(values: Values) -> FleetConfig:
     try:
         return FleetConfig(
             profile=robot,
-            tracking=HeadingTracking(heading_gain=values.heading_gain),
+            tracking=(PointTracking(projection_m=values.tracking_point_m)
+                      if values.tracking_point_m > 0.0
+                      else HeadingTracking(heading_gain=values.heading_gain)),
             command_latency_s=values.command_latency_s,
             watchdog_timeout_s=values.watchdog_timeout_s,
             position_noise_m=values.position_noise_m,

@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 import importlib
 from typing import Protocol, runtime_checkable
 
-from swarm_msgs_py.kinematics import BicycleLimits, DifferentialLimits, HeadingTracking
+from swarm_msgs_py.kinematics import (BicycleLimits, DifferentialLimits, HeadingTracking,
+                                      Tracking)
 
 from testbed_drivers.errors import DriverConfigError
 
@@ -36,7 +37,7 @@ class DriverConfig:
         player_index: position2d device index on each Player server.
         bicycle: Micro-car geometry and limits.
         differential: Khepera III geometry and wheel limits.
-        tracking: Heading gain and reverse policy of the command conversion.
+        tracking: The command conversion law (heading gain or control point) and reverse policy.
         reconnect_period_s: Pause between attempts to reopen a lost link, s.
         connect_timeout_s: Bound on one connection attempt or blocking write, s.
         initial_poses: Start pose (x m, y m, theta rad) of each robot, same order as
@@ -57,7 +58,7 @@ class DriverConfig:
     player_index: int = 0
     bicycle: BicycleLimits = field(default_factory=BicycleLimits)
     differential: DifferentialLimits = field(default_factory=DifferentialLimits)
-    tracking: HeadingTracking = field(default_factory=HeadingTracking)
+    tracking: Tracking = field(default_factory=HeadingTracking)
     reconnect_period_s: float = 0.5
     connect_timeout_s: float = 1.0
     initial_poses: tuple[tuple[float, float, float], ...] = ()
