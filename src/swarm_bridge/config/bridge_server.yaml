@@ -17,9 +17,14 @@
       key: ~/swarmnet-certs/uc.key
     send_rate_hz: 0.0
     heartbeat_period_s: 0.1
+    # Floors, first contact and ceilings of the timeouts that follow the round trip.
     dead_timeout_s: 1.0
+    dead_timeout_max_s: 10.0
     connect_timeout_s: 0.5
+    connect_timeout_initial_s: 2.0
+    connect_timeout_max_s: 4.0
     handshake_timeout_s: 2.0
+    handshake_timeout_max_s: 10.0
     # Connections not yet authenticated (README, "Hostile and broken peers").
     pre_handshake_timeout_s: 0.5
     max_pending_connections: 64

@@ -65,11 +65,21 @@ PARAMETERS = (
           'this rate, Hz', low=0.0, high=1000.0, live=True),
     Param('heartbeat_period_s', 0.1, 'period of heartbeats (clock echoes), s',
           low=0.01, high=5.0),
-    Param('dead_timeout_s', 1.0, 'a link with no frame for this long is dead, s',
+    Param('dead_timeout_s', 1.0, 'a link with no frame for this long is dead, at least; more '
+          'on a long path (one heartbeat + 3 x the round-trip timeout), s', low=0.05, high=60.0),
+    Param('dead_timeout_max_s', 10.0, 'the dead-link timeout at most, whatever the round '
+          'trip: a dead path is declared dead within this, s', low=0.05, high=60.0),
+    Param('connect_timeout_s', 0.5, 'one TCP connect attempt on a measured path gets its '
+          'round-trip timeout (smoothed RTT + 4 x its variation), at least this, s',
           low=0.05, high=60.0),
-    Param('connect_timeout_s', 0.5, 'give up one TCP connect attempt after, s',
-          low=0.05, high=60.0),
-    Param('handshake_timeout_s', 2.0, 'TLS handshake and hello must finish within, s',
+    Param('connect_timeout_initial_s', 2.0, 'one TCP connect attempt on a path never measured '
+          '(first contact), s', low=0.05, high=60.0),
+    Param('connect_timeout_max_s', 4.0, 'each connect attempt that times out doubles the '
+          "next one's timeout, up to this, s", low=0.05, high=60.0),
+    Param('handshake_timeout_s', 2.0, 'TLS handshake and hello must finish within this '
+          '(accepting), at least this (dialling: 2 x the round-trip timeout), s',
+          low=0.1, high=60.0),
+    Param('handshake_timeout_max_s', 10.0, "a dialler's handshake timeout at most, s",
           low=0.1, high=60.0),
     Param('pre_handshake_timeout_s', 0.5, 'an accepted connection that sends nothing for this '
           'long is closed, s (at most handshake_timeout_s)', low=0.05, high=60.0),
@@ -236,8 +246,12 @@ class BridgeNode(Node):
             listen_port=values.listen_port if role == 'server' else None,
             heartbeat_period_s=values.heartbeat_period_s,
             dead_timeout_s=values.dead_timeout_s,
+            dead_timeout_max_s=values.dead_timeout_max_s,
             connect_timeout_s=values.connect_timeout_s,
+            connect_timeout_initial_s=values.connect_timeout_initial_s,
+            connect_timeout_max_s=values.connect_timeout_max_s,
             handshake_timeout_s=values.handshake_timeout_s,
+            handshake_timeout_max_s=values.handshake_timeout_max_s,
             pre_handshake_timeout_s=values.pre_handshake_timeout_s,
             max_pending_connections=values.max_pending_connections,
             max_pending_per_source=values.max_pending_per_source,

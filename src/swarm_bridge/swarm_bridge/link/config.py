@@ -12,6 +12,7 @@ import re
 from swarm_bridge import protocol
 from swarm_bridge.certs import SITE_NAME, TlsFiles
 from swarm_bridge.errors import LinkError
+from swarm_bridge.link.timeouts import LinkTimeouts
 
 _PEER_SPEC = re.compile(rf'^(?P<name>{SITE_NAME.pattern.strip("^$")})'
                         r'(@(?P<host>\[[^\]]+\]|[^:@\[\]]+):(?P<port>\d{1,5}))?$')
@@ -58,6 +59,11 @@ class LinkConfig:
     ``listen_port`` None: do not listen (pure client); 0: any free port (tests). ``tls`` None
     disables TLS (plain TCP, only on explicit request). ``pre_handshake_timeout_s`` and the
     ``max_pending_*`` bound the connections not yet authenticated (``swarm_bridge.link.lobby``).
+    ``dead_timeout_s``, ``connect_timeout_s`` and ``handshake_timeout_s`` are floors, the
+    ``*_max_s`` ceilings and ``connect_timeout_initial_s`` the first contact's value of the
+    timeouts that follow the path's round trip (``timeouts``, ``swarm_bridge.link.timeouts``);
+    a floor above its ceiling wins, so a configuration of the former fixed timeouts keeps them
+    as its minimum.
     """
 
     site: str
@@ -67,8 +73,12 @@ class LinkConfig:
     listen_port: int | None = None
     heartbeat_period_s: float = 0.1
     dead_timeout_s: float = 1.0
+    dead_timeout_max_s: float = 10.0
     connect_timeout_s: float = 0.5
+    connect_timeout_initial_s: float = 2.0
+    connect_timeout_max_s: float = 4.0
     handshake_timeout_s: float = 2.0
+    handshake_timeout_max_s: float = 10.0
     pre_handshake_timeout_s: float = 0.5
     max_pending_connections: int = 64
     max_pending_per_source: int = 8
@@ -78,6 +88,18 @@ class LinkConfig:
     receive_queue_size: int = 100
     max_frame_bytes: int = protocol.DEFAULT_MAX_FRAME_BYTES
     delay_window: int = 1000
+
+    @property
+    def timeouts(self) -> LinkTimeouts:
+        """The round-trip-following timeouts these floors and ceilings make."""
+        return LinkTimeouts(
+            heartbeat_period_s=self.heartbeat_period_s,
+            connect_floor_s=self.connect_timeout_s,
+            connect_initial_s=self.connect_timeout_initial_s,
+            connect_ceiling_s=self.connect_timeout_max_s,
+            handshake_floor_s=self.handshake_timeout_s,
+            handshake_ceiling_s=self.handshake_timeout_max_s,
+            dead_floor_s=self.dead_timeout_s, dead_ceiling_s=self.dead_timeout_max_s)
 
     def check(self) -> None:
         """Raise LinkError naming the first inconsistent setting."""

@@ -3,7 +3,8 @@
 Pure module (no rclpy, no messages). ``Connection.run`` (the establishing thread) reads and
 handles frames until the link ends; a housekeeping thread of its own sends heartbeats (which
 double as clock echoes), writes what the socket could not take at once and declares the link
-dead when the peer goes silent for ``dead_timeout_s``.
+dead when the peer goes silent for ``dead_timeout_s``: a timeout that follows the path's
+round trip (``swarm_bridge.link.timeouts``), measured by the same echoes.
 """
 
 from __future__ import annotations
@@ -19,14 +20,18 @@ from swarm_bridge import protocol
 from swarm_bridge.accounting import ClockOffsetEstimator
 from swarm_bridge.errors import AccountingError, LinkClosed, ProtocolError
 from swarm_bridge.link.config import LinkConfig
-from swarm_bridge.link.framing import Channel
+from swarm_bridge.link.framing import Channel, set_user_timeout
 from swarm_bridge.link.peer import Peer, Received
+from swarm_bridge.link.timeouts import RttEstimator
 
 LOGGER = logging.getLogger(__name__)
 _OUTSTANDING_ECHOES = 64
 # Echoes sent back to back when a link comes up; READY waits for all their replies so that
 # the first states already get the best of several offset samples.
 INITIAL_ECHOES = 4
+# The kernel's give-up time (TCP_USER_TIMEOUT) is set again once the dead-link timeout has
+# moved this far from the value it was set for.
+_USER_TIMEOUT_SLACK = 0.1
 
 
 class Connection:
@@ -37,14 +42,18 @@ class Connection:
     dead when the peer goes silent. Each received matrix goes to ``deliver`` on the reader
     thread; ``clock_ns`` is the wall clock every frame is stamped with. ``clock`` is this
     connection's own offset estimate (the peer's ``clock`` while it is the peer's connection):
-    a connection being replaced never sees the newer one's, still empty.
+    a connection being replaced never sees the newer one's, still empty. ``path`` is its
+    round-trip estimate (the peer's ``path`` likewise), begun from the connection's first
+    measurement and fed by every echo; ``dead_timeout_s`` follows it.
     """
 
     def __init__(self, config: LinkConfig, peer: Peer, channel: Channel, epoch: int,
                  peer_max_frame_bytes: int, clock_ns: Callable[[], int],
-                 deliver: Callable[[Received], None]) -> None:
+                 deliver: Callable[[Received], None], path: RttEstimator) -> None:
         """Prepare the connection; ``run`` starts serving it."""
         self.config = config
+        self.timeouts = config.timeouts
+        self.path = path
         self.clock_ns = clock_ns
         self.deliver = deliver
         self.peer = peer
@@ -61,6 +70,11 @@ class Connection:
         self.closed_reason = ''
         self._wake = threading.Event()
         self._closed = threading.Event()
+
+    @property
+    def dead_timeout_s(self) -> float:
+        """Silence after which this link is dead, from its path's round trip now."""
+        return self.timeouts.dead_s(self.path)
 
     def run(self) -> str:
         """Serve the link until it ends; return why it ended (raise on a protocol error)."""
@@ -173,8 +187,9 @@ class Connection:
             raise ProtocolError(
                 f'echo {frame.echo_id} came back with t1 {frame.t1_ns}, sent {sent_ns}')
         try:
-            with self.peer.lock:  # The snapshot reads it.
-                self.clock.add(frame.t1_ns, frame.t2_ns, frame.t3_ns, recv_ns)
+            with self.peer.lock:  # The snapshot reads them.
+                sample = self.clock.add(frame.t1_ns, frame.t2_ns, frame.t3_ns, recv_ns)
+                self.path.add(sample.rtt_s)
         except AccountingError as error:
             raise ProtocolError(f'echo {frame.echo_id}: {error}') from None
         self.echo_replies += 1
@@ -204,18 +219,25 @@ class Connection:
         for _ in range(INITIAL_ECHOES - 1):
             self._send_echo()  # Back to back, each its own write, each timed on its own.
         next_beat = time.monotonic()
+        user_timeout_for: float | None = None  # The dead-link timeout it was set for.
         while not self._closed.is_set():
             now = time.monotonic()
             silent_s = now - self.last_rx
-            if silent_s > config.dead_timeout_s:
-                self.closed_reason = (f'no frame for {silent_s:.2f} s (dead_timeout_s '
-                                      f'{config.dead_timeout_s}): path is dead')
+            dead_timeout_s = self.dead_timeout_s
+            if silent_s > dead_timeout_s:
+                self.closed_reason = (
+                    f'no frame for {silent_s:.2f} s (dead-link timeout {dead_timeout_s:.2f} s '
+                    f'at a smoothed round trip of {self.path.srtt_s:.3f} s): path is dead')
                 channel.shutdown()
                 return
+            if (user_timeout_for is None or abs(dead_timeout_s - user_timeout_for)
+                    > _USER_TIMEOUT_SLACK * dead_timeout_s):
+                set_user_timeout(channel.sock, dead_timeout_s)
+                user_timeout_for = dead_timeout_s
             if now >= next_beat:
                 self._send_echo()
                 next_beat = now + config.heartbeat_period_s
-            timeout = max(0.0, min(next_beat, self.last_rx + config.dead_timeout_s)
+            timeout = max(0.0, min(next_beat, self.last_rx + dead_timeout_s)
                           - time.monotonic())
             if channel.pending:
                 if channel.wait_writable(timeout):

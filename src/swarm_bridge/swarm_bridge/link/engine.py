@@ -10,9 +10,12 @@ each hand-off is a wake-up, 0.1-0.3 ms on an idle machine.
 The engine listens for peers (server role: accepted connections wait in the lobby,
 ``swarm_bridge.link.lobby``, until authenticated) and/or dials them (client role), runs the
 handshake (``swarm_bridge.link.handshake``), then serves each link as a ``Connection``
-(heartbeats that double as clock echoes, a dead link after ``dead_timeout_s`` of silence,
-redials with a capped backoff). A second connection claiming a site whose link is healthy is
-refused. See the package README for the protocol.
+(heartbeats that double as clock echoes, a dead link after a silence, redials with a capped
+backoff). The connect, handshake and dead-link timeouts follow the path's round trip
+(``swarm_bridge.link.timeouts``): the TCP connect's duration (dialler) or the kernel's estimate
+(acceptor) starts each connection's, its echoes refine it, and the last connection's sets the
+next connect's timeout. A second connection claiming a site whose link is healthy is refused.
+See the package README for the protocol.
 
 The engine is the bridge's one seam to the network: the node uses only ``start``, ``stop``,
 ``submit_serialized``, ``skip``, ``inbound`` with ``on_receive``, ``snapshot``, ``peer_names``
@@ -38,10 +41,11 @@ from swarm_bridge.errors import LinkClosed, LinkError, ProtocolError
 from swarm_bridge.link.config import LinkConfig
 from swarm_bridge.link.connection import Connection
 from swarm_bridge.link.failures import FailureLog
-from swarm_bridge.link.framing import Channel, tune_socket
+from swarm_bridge.link.framing import Channel, kernel_rtt_s, tune_socket
 from swarm_bridge.link.handshake import Handshake, handshake
 from swarm_bridge.link.lobby import Lobby
 from swarm_bridge.link.peer import LinkSnapshot, Outgoing, Peer, Received
+from swarm_bridge.link.timeouts import RttEstimator
 from swarm_msgs_py import cdr
 from swarm_msgs_py.state_matrix import SiteStates
 
@@ -68,6 +72,7 @@ class LinkEngine:
         """
         config.check()
         self.config = config
+        self.timeouts = config.timeouts
         self.on_receive = on_receive
         self.clock_ns = clock_ns
         self.session_id = random.getrandbits(64)
@@ -195,6 +200,8 @@ class LinkEngine:
             with peer.lock:
                 delay = peer.delays.summary()
                 rtt_s, offset_s = peer.clock.rtt_s, peer.clock.offset_s
+                smoothed_rtt_s = peer.path.srtt_s
+                dead_timeout_s = self.timeouts.dead_s(peer.path)
                 sequence = peer.sequence
                 snapshots.append(LinkSnapshot(
                     peer=peer.name, connected=peer.connection is not None, sent=peer.sent,
@@ -203,7 +210,8 @@ class LinkEngine:
                     dropped_overflow=peer.queue.dropped + peer.inbound_dropped,
                     oversize=peer.oversize, connects=peer.connects,
                     refused_claims=peer.refused_claims, delay=delay,
-                    rtt_s=rtt_s, clock_offset_s=offset_s))
+                    rtt_s=rtt_s, clock_offset_s=offset_s, smoothed_rtt_s=smoothed_rtt_s,
+                    dead_timeout_s=dead_timeout_s))
         return snapshots
 
     def _spawn(self, name: str, target: Callable[..., object], *args: object) -> None:
@@ -225,32 +233,41 @@ class LinkEngine:
         if host is None or port is None:
             return
         backoff = config.backoff_initial_s
+        timed_out = 0  # Connect attempts in a row that timed out: each doubles the next's.
         while not self._stopping.is_set():
             started = time.monotonic()
+            timeout_s = self.timeouts.connect_s(peer.path, timed_out)
             try:
-                sock = socket.create_connection((host, port), timeout=config.connect_timeout_s)
-            except OSError as error:
+                sock = socket.create_connection((host, port), timeout=timeout_s)
+            except TimeoutError:
+                timed_out += 1
                 self._report_failure(
-                    peer, f'cannot connect to {host}:{port}: {error or "timed out"}')
+                    peer, f'cannot connect to {host}:{port}: timed out (after {timeout_s:.2f} '
+                    f's; next attempt {self.timeouts.connect_s(peer.path, timed_out):.2f} s)')
+            except OSError as error:
+                self._report_failure(peer, f'cannot connect to {host}:{port}: {error}')
             else:
+                timed_out = 0
+                # SYN to SYN-ACK: the new connection's first round-trip sample.
+                path = RttEstimator(time.monotonic() - started)
                 with sock:
-                    if self._dial_once(sock, peer):
+                    if self._dial_once(sock, peer, path):
                         backoff = config.backoff_initial_s
                         started = 0.0
             self._stopping.wait(max(0.0, started + backoff - time.monotonic()))
             backoff = min(backoff * 2, config.backoff_max_s)
 
-    def _dial_once(self, sock: socket.socket, dialled: Peer) -> bool:
+    def _dial_once(self, sock: socket.socket, dialled: Peer, path: RttEstimator) -> bool:
         """Secure, handshake and serve one dialled connection; True if it got established."""
         where = _address(sock)
         channel = Channel(sock, self.config.max_frame_bytes, self.clock_ns)
         with self._threads_lock:
             self._channels.add(channel)
         try:
-            tune_socket(sock, self.config.dead_timeout_s)
+            tune_socket(sock, self.timeouts.dead_s(path))
             hello, peer = handshake(channel, self._own_hello, self._client_tls, dialled,
-                                    self._peers, self.config.handshake_timeout_s, where)
-            connection = self._claim(channel, hello, peer, where)
+                                    self._peers, self.timeouts.handshake_s(path), where)
+            connection = self._claim(channel, hello, peer, where, path)
         except ProtocolError as error:
             self._report_failure(dialled, f'protocol error from {where}: {error}')
             self._say_bye(channel, str(error))
@@ -264,13 +281,15 @@ class LinkEngine:
         return True
 
     def _accepted_handshake(self, channel: Channel, where: str) -> Handshake:
-        tune_socket(channel.sock, self.config.dead_timeout_s)
+        # The lobby's own deadlines bound the handshake; the link sets its own give-up time.
+        tune_socket(channel.sock, self.timeouts.dead_ceiling_s)
         return Handshake(channel, self._own_hello, self._server_tls, None, self._peers, where)
 
     def _take_accepted(self, steps: Handshake, hello: protocol.Hello, peer: Peer,
                        where: str) -> None:
         """Take the lobby's hand-off: claim the peer's link (or raise), answer, serve it."""
-        connection = self._claim(steps.channel, hello, peer, where)
+        connection = self._claim(steps.channel, hello, peer, where,
+                                 RttEstimator(kernel_rtt_s(steps.channel.sock)))
         try:
             steps.reply()
         except OSError:
@@ -284,13 +303,13 @@ class LinkEngine:
         with connection.channel.sock:
             self._run(connection, where)
 
-    def _claim(self, channel: Channel, hello: protocol.Hello, peer: Peer,
-               where: str) -> Connection:
-        """Make a new connection the peer's, unless its current one is healthy.
+    def _claim(self, channel: Channel, hello: protocol.Hello, peer: Peer, where: str,
+               path: RttEstimator) -> Connection:
+        """Make a new connection (its round trip ``path``) the peer's, unless its current is healthy.
 
         Two live connections claiming one site (a stolen or copied key, or two bridges
-        configured as one site): the older one stays while it has been heard from within
-        ``dead_timeout_s``, the newer is refused (ProtocolError), logged and counted.
+        configured as one site): the older one stays while it has been heard from within its
+        dead-link timeout, the newer is refused (ProtocolError), logged and counted.
         """
         config = self.config
         with self._claims_lock:
@@ -299,7 +318,7 @@ class LinkEngine:
             current = peer.connection
             if current is not None:
                 silent_s = time.monotonic() - current.last_rx
-                if silent_s <= config.dead_timeout_s:
+                if silent_s <= current.dead_timeout_s:
                     with peer.lock:
                         peer.refused_claims += 1
                     raise ProtocolError(
@@ -315,9 +334,10 @@ class LinkEngine:
             with peer.lock:
                 peer.connects += 1
             connection = Connection(config, peer, channel, peer.connects, hello.max_frame_bytes,
-                                    self.clock_ns, self._deliver)
+                                    self.clock_ns, self._deliver, path)
             with peer.lock:
                 peer.clock = connection.clock
+                peer.path = path
             peer.connection = connection
             peer.last_failure = ''
         LOGGER.info('link %s up (%s, connection %d, %s)', peer.name, where, peer.connects,

@@ -15,6 +15,7 @@ import contextlib
 import select
 import socket
 import ssl
+import struct
 import threading
 import time
 from typing import Any
@@ -22,15 +23,42 @@ from typing import Any
 from swarm_bridge import protocol
 from swarm_bridge.errors import LinkClosed, ProtocolError
 
+# struct tcp_info (linux/tcp.h): eight one-byte fields, then u32 fields; tcpi_rtt (us) is the
+# sixteenth of those.
+_TCP_INFO_RTT = struct.Struct('=I')
+_TCP_INFO_RTT_OFFSET = 8 + 4 * 15
+_TCP_INFO_RTT_END = _TCP_INFO_RTT_OFFSET + _TCP_INFO_RTT.size
+
 
 def tune_socket(sock: socket.socket, dead_timeout_s: float) -> None:
     """No Nagle (one frame, one segment, now); let the kernel give up on a silent path too."""
     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_KEEPALIVE, 1)
-    for option, value in (('TCP_KEEPIDLE', 1), ('TCP_KEEPINTVL', 1), ('TCP_KEEPCNT', 3),
-                          ('TCP_USER_TIMEOUT', max(1000, int(2000 * dead_timeout_s)))):
+    for option, value in (('TCP_KEEPIDLE', 1), ('TCP_KEEPINTVL', 1), ('TCP_KEEPCNT', 3)):
         if hasattr(socket, option):
             sock.setsockopt(socket.IPPROTO_TCP, getattr(socket, option), value)
+    set_user_timeout(sock, dead_timeout_s)
+
+
+def set_user_timeout(sock: socket.socket, dead_timeout_s: float) -> None:
+    """Let the kernel drop data unacknowledged for twice the dead-link timeout (at least 1 s)."""
+    if hasattr(socket, 'TCP_USER_TIMEOUT'):  # Linux only.
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_USER_TIMEOUT,
+                        max(1000, int(2000 * dead_timeout_s)))
+
+
+def kernel_rtt_s(sock: socket.socket) -> float | None:
+    """The kernel's smoothed round trip of a connected TCP socket (TCP_INFO), None if none."""
+    if not hasattr(socket, 'TCP_INFO'):  # Linux only.
+        return None
+    try:
+        info = sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_INFO, _TCP_INFO_RTT_END)
+    except OSError:
+        return None
+    if len(info) < _TCP_INFO_RTT_END:
+        return None
+    (rtt_us,) = _TCP_INFO_RTT.unpack_from(info, _TCP_INFO_RTT_OFFSET)
+    return rtt_us * 1e-6 if rtt_us > 0 else None
 
 
 def remaining(deadline: float) -> float:

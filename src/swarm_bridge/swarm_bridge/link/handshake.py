@@ -104,8 +104,8 @@ class Handshake:
     def timeout_message(self, timeout_s: float) -> str:
         """Why the handshake ended unfinished after ``timeout_s``."""
         if not self.tls_done:
-            return f'TLS authentication failed: handshake not finished within {timeout_s} s'
-        return f'sent no hello within {timeout_s} s'
+            return f'TLS authentication failed: handshake not finished within {timeout_s:.3g} s'
+        return f'sent no hello within {timeout_s:.3g} s'
 
 
 def handshake(channel: Channel, own: protocol.Hello, tls: ssl.SSLContext | None,

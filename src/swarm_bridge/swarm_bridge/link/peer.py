@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 from swarm_bridge.accounting import (ClockOffsetEstimator, DelaySummary, DelayWindow,
                                      DropOldestQueue, SequenceTracker)
 from swarm_bridge.link.config import PeerSpec
+from swarm_bridge.link.timeouts import RttEstimator
 from swarm_msgs_py import cdr
 from swarm_msgs_py.state_matrix import SiteStates
 
@@ -75,14 +76,17 @@ class LinkSnapshot:
     delay: DelaySummary
     rtt_s: float
     clock_offset_s: float
+    smoothed_rtt_s: float
+    dead_timeout_s: float
 
 
 @dataclass
 class Peer:
     """The bookkeeping of one configured peer; ``lock`` guards the counters and estimates.
 
-    ``clock`` is the estimate of the current (or last) connection; ``refused_claims`` counts
-    connections refused because another, healthy, already held this peer's site.
+    ``clock`` and ``path`` (its round trip, which the timeouts follow) are the estimates of the
+    current (or last) connection; ``refused_claims`` counts connections refused because
+    another, healthy, already held this peer's site.
     """
 
     spec: PeerSpec
@@ -91,6 +95,7 @@ class Peer:
     lock: threading.Lock = field(default_factory=threading.Lock)
     sequence: SequenceTracker = field(default_factory=SequenceTracker)
     clock: ClockOffsetEstimator = field(default_factory=ClockOffsetEstimator)
+    path: RttEstimator = field(default_factory=RttEstimator)
     next_seq: int = 0
     sent: int = 0
     connects: int = 0
