@@ -305,7 +305,7 @@ class LinkEngine:
 
     def _claim(self, channel: Channel, hello: protocol.Hello, peer: Peer, where: str,
                path: RttEstimator) -> Connection:
-        """Make a new connection (its round trip ``path``) the peer's, unless its current is healthy.
+        """Make a new connection (round trip ``path``) the peer's, unless its current is healthy.
 
         Two live connections claiming one site (a stolen or copied key, or two bridges
         configured as one site): the older one stays while it has been heard from within its

@@ -48,7 +48,7 @@ def set_user_timeout(sock: socket.socket, dead_timeout_s: float) -> None:
 
 
 def kernel_rtt_s(sock: socket.socket) -> float | None:
-    """The kernel's smoothed round trip of a connected TCP socket (TCP_INFO), None if none."""
+    """Return the kernel's smoothed round trip of a connected TCP socket (TCP_INFO), or None."""
     if not hasattr(socket, 'TCP_INFO'):  # Linux only.
         return None
     try:

@@ -98,21 +98,21 @@ class LinkTimeouts:
     dead_ceiling_s: float = 10.0
 
     def connect_s(self, path: RttEstimator, timed_out_in_a_row: int = 0) -> float:
-        """One TCP connect attempt's timeout after ``timed_out_in_a_row`` attempts timed out."""
+        """Return a connect attempt's timeout after ``timed_out_in_a_row`` that timed out."""
         # Doubled from the floor at least: a short path's attempts grow 0.5, 1, 2 s...
         base = max(self.connect_floor_s, path.rto_s if path.known else self.connect_initial_s)
         doublings = min(max(timed_out_in_a_row, 0), _MAX_DOUBLINGS)
         return _clamp(base * 2 ** doublings, self.connect_floor_s, self.connect_ceiling_s)
 
     def handshake_s(self, path: RttEstimator) -> float:
-        """A dialler's time for TLS and the hellos, from the end of its TCP connect."""
+        """Return a dialler's time for TLS and the hellos, from the end of its TCP connect."""
         if not path.known:
             return self.handshake_ceiling_s
         return _clamp(HANDSHAKE_ROUND_TRIPS * path.rto_s, self.handshake_floor_s,
                       self.handshake_ceiling_s)
 
     def dead_s(self, path: RttEstimator) -> float:
-        """Silence after which a link is dead; the ceiling while the path is unmeasured."""
+        """Return the silence after which a link is dead (the ceiling while unmeasured)."""
         if not path.known:
             return self.dead_ceiling_s
         return _clamp(self.heartbeat_period_s + DEAD_LINK_RTOS * path.rto_s,
