@@ -60,7 +60,12 @@ class Received:
 
 @dataclass(frozen=True)
 class LinkSnapshot:
-    """Counters and estimates of one link at one instant (LinkStats fields)."""
+    """Counters and estimates of one link at one instant (LinkStats fields).
+
+    ``smoothed_rtt_s`` (NaN before the first connection) and ``dead_timeout_s`` are those of
+    the current or last connection's path (``swarm_bridge.link.timeouts``); LinkStats has no
+    field for them.
+    """
 
     peer: str
     connected: bool
