@@ -76,10 +76,10 @@ PARAMETERS = (
           '(first contact), s', low=0.05, high=60.0),
     Param('connect_timeout_max_s', 4.0, 'each connect attempt that times out doubles the '
           "next one's timeout, up to this, s", low=0.05, high=60.0),
-    Param('handshake_timeout_s', 2.0, 'TLS handshake and hello must finish within this '
-          '(accepting), at least this (dialling: 2 x the round-trip timeout), s',
+    Param('handshake_timeout_s', 2.0, 'TLS handshake and hello must finish within at least '
+          'this (dialling: 2 x the round-trip timeout; accepting: 1 x), s',
           low=0.1, high=60.0),
-    Param('handshake_timeout_max_s', 10.0, "a dialler's handshake timeout at most, s",
+    Param('handshake_timeout_max_s', 10.0, 'the handshake timeout at most, s',
           low=0.1, high=60.0),
     Param('pre_handshake_timeout_s', 0.5, 'an accepted connection that sends nothing for this '
           'long is closed, s (at most handshake_timeout_s)', low=0.05, high=60.0),

@@ -64,6 +64,13 @@ def test_first_contact_waits_for_a_one_second_round_trip_and_backs_off_to_the_ce
     assert DEFAULTS.handshake_s(unknown) == 10.0 and DEFAULTS.dead_s(unknown) == 10.0
 
 
+def test_an_acceptor_waits_one_round_trip_timeout_after_the_accept():
+    assert DEFAULTS.accepted_handshake_s(RttEstimator()) == 2.0  # No kernel estimate.
+    assert DEFAULTS.accepted_handshake_s(RttEstimator(0.0001)) == 2.0
+    assert DEFAULTS.accepted_handshake_s(RttEstimator(1.0)) == 3.0  # rto of one sample: 3 R.
+    assert DEFAULTS.accepted_handshake_s(RttEstimator(5.0)) == 10.0
+
+
 def test_a_short_path_that_keeps_timing_out_backs_off_from_the_floor():
     path = _path(0.001)
     assert [DEFAULTS.connect_s(path, n) for n in range(5)] == [0.5, 1.0, 2.0, 4.0, 4.0]
@@ -96,6 +103,7 @@ def test_every_timeout_is_bounded_by_its_ceiling():
     huge = _path(5.0, 7.0)
     assert DEFAULTS.connect_s(huge) == 4.0
     assert DEFAULTS.handshake_s(huge) == 10.0
+    assert DEFAULTS.accepted_handshake_s(huge) == 10.0
     assert DEFAULTS.dead_s(huge) == 10.0  # A dead path is declared dead within 10 s.
 
 

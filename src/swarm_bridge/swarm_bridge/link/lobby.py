@@ -10,7 +10,9 @@ the engine takes it. Unauthenticated connections must never crowd out a listed p
   it connected: a bridge speaks first at once), else the oldest. So connections from one
   address only ever push out each other, and a listed peer elsewhere always gets in.
 - A connection that sends nothing within ``pre_handshake_timeout_s``, or is not through its
-  handshake within ``handshake_timeout_s``, is closed.
+  handshake within its handshake timeout (one round-trip timeout from the kernel's estimate
+  at the accept, at least ``handshake_timeout_s``: ``swarm_bridge.link.timeouts``), is
+  closed.
 - A connection pushed out is parked: kept open, unread, until it would have timed out
   (closing it at once would only invite the flood's next connection at once, and a TLS
   handshake each), up to ``PARKED_PER_PLACE`` per place in the lobby.
@@ -36,9 +38,10 @@ from swarm_bridge import protocol
 from swarm_bridge.errors import LinkClosed, ProtocolError
 from swarm_bridge.link.config import LinkConfig
 from swarm_bridge.link.failures import FailureLog
-from swarm_bridge.link.framing import Channel
+from swarm_bridge.link.framing import Channel, kernel_rtt_s
 from swarm_bridge.link.handshake import Handshake
 from swarm_bridge.link.peer import Peer
+from swarm_bridge.link.timeouts import RttEstimator
 
 PARKED_PER_PLACE = 4
 ACCEPT_BURST = 64  # Connections accepted in a row before the others get served again.
@@ -48,10 +51,15 @@ _ACCEPT_PAUSE_S = 0.05  # Out of file descriptors: let the system breathe.
 
 @dataclass
 class Entry:
-    """One unauthenticated connection: where from, since when, whether it has spoken."""
+    """One unauthenticated connection: where from, since when, its time, whether it spoke.
+
+    ``total_s``: from its acceptance to its authentication, once it has spoken (at least the
+    idle limit).
+    """
 
     source: str
     accepted_at: float
+    total_s: float
     active: bool = False
 
 
@@ -68,9 +76,11 @@ class Admission:
         self.entries: dict[int, Entry] = {}
         self.sources: Counter[str] = Counter()
 
-    def admit(self, key: int, source: str, now: float,
-              idle: Callable[[int], bool]) -> tuple[int, float, bool] | None:
-        """Take ``key`` in; return the one it replaces (removed): key, arrival, had it spoken.
+    def admit(self, key: int, source: str, now: float, idle: Callable[[int], bool],
+              total_s: float) -> tuple[int, float, bool] | None:
+        """Take ``key`` in (``total_s`` to authenticate); return the one it replaces (removed).
+
+        The one replaced comes as its key, its arrival and whether it had spoken.
 
         ``idle(key)`` tells whether a connection not known to be active is still silent
         (the caller may look at its socket and ``activate`` it).
@@ -87,7 +97,7 @@ class Admission:
             entry = self.entries[victim]
             pushed_out = (victim, entry.accepted_at, entry.active)
             self.remove(victim)
-        self.entries[key] = Entry(source, now)
+        self.entries[key] = Entry(source, now, total_s)
         self.sources[source] += 1
         return pushed_out
 
@@ -112,10 +122,11 @@ class Admission:
             if not self.sources[entry.source]:
                 del self.sources[entry.source]
 
-    def expired(self, now: float, idle_s: float, total_s: float) -> list[tuple[int, bool]]:
-        """Return ``(key, was_idle)`` of each connection past its time (``idle_s`` <= ``total_s``).
+    def expired(self, now: float, idle_s: float) -> list[tuple[int, bool]]:
+        """Return ``(key, was_idle)`` of each connection past its time.
 
-        An idle one may stay ``idle_s`` from its acceptance, an active one ``total_s``.
+        An idle one may stay ``idle_s`` from its acceptance, an active one its ``total_s``
+        (never less than ``idle_s``).
         """
         due = []
         for key, entry in self.entries.items():
@@ -123,16 +134,16 @@ class Admission:
                 break  # This one and every later one are within both limits.
             if not entry.active:
                 due.append((key, True))
-            elif entry.accepted_at + total_s <= now:
+            elif entry.accepted_at + entry.total_s <= now:
                 due.append((key, False))
         return due
 
-    def next_deadline(self, idle_s: float, total_s: float) -> float | None:
+    def next_deadline(self, idle_s: float) -> float | None:
         """Return when the next connection runs out of time, None if none waits."""
         first_idle = next((e.accepted_at + idle_s for e in self.entries.values()
                            if not e.active), None)
-        first_active = next((e.accepted_at + total_s for e in self.entries.values()
-                             if e.active), None)
+        first_active = min((e.accepted_at + e.total_s for e in self.entries.values()
+                            if e.active), default=None)
         times = [t for t in (first_idle, first_active) if t is not None]
         return min(times) if times else None
 
@@ -141,6 +152,7 @@ class Admission:
 class _Waiting:
     steps: Handshake
     where: str
+    handshake_timeout_s: float
     writing: bool = False
 
 
@@ -161,6 +173,7 @@ class Lobby:
                  failures: FailureLog, clock_ns: Callable[[], int]) -> None:
         """Prepare the lobby of ``listener`` (bound and listening)."""
         self.config = config
+        self.timeouts = config.timeouts
         self.admission = Admission(config.max_pending_connections,
                                    config.max_pending_per_source)
         self.failures = failures
@@ -209,8 +222,7 @@ class Lobby:
     def _timeout(self) -> float:
         config, now = self.config, time.monotonic()
         times = [now + _TICK_S]
-        deadline = self.admission.next_deadline(config.pre_handshake_timeout_s,
-                                                config.handshake_timeout_s)
+        deadline = self.admission.next_deadline(config.pre_handshake_timeout_s)
         if deadline is not None:
             times.append(deadline)
         if self._parked:
@@ -247,10 +259,14 @@ class Lobby:
             return
         key = next(self._keys)
         now = time.monotonic()
-        pushed_out = self.admission.admit(key, source, now, self._still_idle)
+        # The kernel measured SYN-ACK to ACK: the acceptor's handshake takes one round trip.
+        handshake_timeout_s = self.timeouts.accepted_handshake_s(
+            RttEstimator(kernel_rtt_s(sock)))
+        pushed_out = self.admission.admit(key, source, now, self._still_idle,
+                                          handshake_timeout_s)
         if pushed_out is not None:
             self._push_out(*pushed_out)
-        self._waiting[key] = _Waiting(steps, where)
+        self._waiting[key] = _Waiting(steps, where, handshake_timeout_s)
         self._selector.register(sock, selectors.EVENT_READ, key)
 
     def _still_idle(self, key: int) -> bool:
@@ -275,7 +291,7 @@ class Lobby:
             self.failures.report('pushed out mid-handshake by newer connections from its '
                                  'address (parked: kept open, unread, until its handshake '
                                  'timeout)', waiting.where)
-            until = accepted_at + config.handshake_timeout_s
+            until = accepted_at + waiting.handshake_timeout_s
         else:
             self.failures.report('pushed out unheard by newer connections from its address '
                                  '(parked: kept open, unread, until its pre-handshake '
@@ -324,13 +340,12 @@ class Lobby:
         if self._listening_again is not None and now >= self._listening_again:
             self._listening_again = None
             self._selector.register(self._listener, selectors.EVENT_READ, 'listener')
-        for key, was_idle in self.admission.expired(now, config.pre_handshake_timeout_s,
-                                                    config.handshake_timeout_s):
+        for key, was_idle in self.admission.expired(now, config.pre_handshake_timeout_s):
             waiting = self._waiting[key]
             if was_idle:
                 cause = f'sent nothing within {config.pre_handshake_timeout_s} s of connecting'
             else:
-                cause = waiting.steps.timeout_message(config.handshake_timeout_s)
+                cause = waiting.steps.timeout_message(waiting.handshake_timeout_s)
             self._fail(key, waiting, cause, cause)
 
     def _fail(self, key: int, waiting: _Waiting, cause: str, bye: str | None) -> None:

@@ -10,8 +10,9 @@ floor and a ceiling of the configuration:
   measured (first contact: long enough for a 1 s round trip); doubled after each attempt in a
   row that timed out, up to the ceiling (a path that has grown since it was measured, or a
   first guess too short, still gets attempts long enough);
-- handshake (dialler, after the TCP connect): ``HANDSHAKE_ROUND_TRIPS`` times ``rto`` (TLS and
-  the two hellos take two round trips);
+- handshake: a dialler's, after the TCP connect, ``HANDSHAKE_ROUND_TRIPS`` times ``rto`` (TLS
+  and the two hellos take two round trips); an acceptor's, from the accept, one ``rto`` (the
+  dialler's first TLS flight comes with the accept);
 - dead link (no frame for that long): one heartbeat plus ``DEAD_LINK_RTOS`` times ``rto``, so
   that a segment TCP has to send twice (after its own ``rto``, then twice that) does not end a
   link. A path whose round trip grows keeps its link: the samples raise ``rto`` as it grows.
@@ -110,6 +111,15 @@ class LinkTimeouts:
             return self.handshake_ceiling_s
         return _clamp(HANDSHAKE_ROUND_TRIPS * path.rto_s, self.handshake_floor_s,
                       self.handshake_ceiling_s)
+
+    def accepted_handshake_s(self, path: RttEstimator) -> float:
+        """Return an acceptor's time from the accept to the peer's hello (the floor unmeasured).
+
+        Its peer's TLS flight comes with the accept; the rest takes one round trip.
+        """
+        if not path.known:
+            return self.handshake_floor_s
+        return _clamp(path.rto_s, self.handshake_floor_s, self.handshake_ceiling_s)
 
     def dead_s(self, path: RttEstimator) -> float:
         """Return the silence after which a link is dead (the ceiling while unmeasured)."""
