@@ -13,6 +13,9 @@ the server (the client offers one every 20 ms once linked: the hellos, then four
 way before READY). ``--fixed`` adds the same runs with the former fixed timeouts (connect
 0.5 s, handshake 2 s, dead link 1 s: the round-trip-following ones pinned there), which never
 link over 500 ms one way. A run that does not link within ``--limit-s`` is shown as failed.
+
+``--cut-s S`` measures the recovery instead: once linked, the path is cut (a blackhole) for
+S s, then restored; printed is the time from the restore to the first matrix across again.
 """
 
 from __future__ import annotations
@@ -62,6 +65,29 @@ def one_run(relay, certs: dict, limit_s: float, settings: dict) -> tuple[float, 
     return None
 
 
+def one_recovery(relay, certs: dict, limit_s: float, cut_s: float,
+                 settings: dict) -> float | None:
+    """Link, cut the path ``cut_s``, restore; return s from the restore to a matrix across."""
+    with linked_engines(relay, certs, **settings) as (server, at_server, client, _, started):
+        while not (connected(client, 'uc') and connected(server, 'ucla')):
+            if time.monotonic() > started + limit_s:
+                return None
+            time.sleep(_POLL_S)
+        relay.cut(True)
+        time.sleep(cut_s)
+        relay.cut(False)
+        restored = time.monotonic()
+        before = len(at_server.items)
+        seq = 0
+        while time.monotonic() < restored + limit_s:
+            if len(at_server.items) > before:
+                return time.monotonic() - restored
+            client.submit(make_states('ucla', seq), time.time_ns())
+            seq += 1
+            time.sleep(0.02)
+    return None
+
+
 def summary(results: list[tuple[float, float] | None]) -> str:
     """Median and worst of the linked runs, and how many failed."""
     done = [result for result in results if result is not None]
@@ -83,6 +109,8 @@ def main() -> int:
     parser.add_argument('--limit-s', type=float, default=10.0)
     parser.add_argument('--fixed', action='store_true',
                         help='also run with the former fixed timeouts')
+    parser.add_argument('--cut-s', type=float, default=None,
+                        help='measure the recovery after a cut of this many seconds')
     args = parser.parse_args()
     logging.getLogger('swarm_bridge').setLevel(logging.ERROR)  # No 'link down' per run.
     delays_ms = [float(text) for text in args.delays_ms.split(',')]
@@ -91,6 +119,17 @@ def main() -> int:
         variants.append(('former fixed timeouts', FIXED))
     with tempfile.TemporaryDirectory() as workdir:
         certs = make_certs(pathlib.Path(workdir), ['ucla', 'uc'])
+        if args.cut_s is not None:
+            print(f'{args.trials} trials per point: s from the end of a {args.cut_s:.0f} s cut '
+                  'to the first matrix across')
+            for name, settings in variants:
+                for delay_ms in delays_ms:
+                    with relayed_path(Impairment(delay_s=delay_ms / 1000.0)) as relay:
+                        times = [one_recovery(relay, certs, args.limit_s, args.cut_s, settings)
+                                 for _ in range(args.trials)]
+                    shown = ' '.join('failed' if t is None else f'{t:.2f}' for t in times)
+                    print(f'{name:<22} {delay_ms:6.0f} ms  {shown}', flush=True)
+            return 0
         print(f'{args.trials} trials per point, limit {args.limit_s:.0f} s; seconds from the '
               'first dial, median and worst')
         print(f'{"timeouts":<22} {"one way":>8}  {"linked":>15}  {"first matrix":>15}')

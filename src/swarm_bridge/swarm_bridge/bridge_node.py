@@ -73,9 +73,11 @@ PARAMETERS = (
           'round-trip timeout (smoothed RTT + 4 x its variation), at least this, s',
           low=0.05, high=60.0),
     Param('connect_timeout_initial_s', 2.0, 'one TCP connect attempt on a path never measured '
-          '(first contact), s', low=0.05, high=60.0),
-    Param('connect_timeout_max_s', 4.0, 'each connect attempt that times out doubles the '
-          "next one's timeout, up to this, s", low=0.05, high=60.0),
+          '(first contact), and at least every 8th in a row that timed out on a measured '
+          'one, s', low=0.05, high=60.0),
+    Param('connect_timeout_max_s', 4.0, 'one TCP connect attempt at most (on a path never '
+          "measured, each that times out doubles the next one's timeout), s",
+          low=0.05, high=60.0),
     Param('handshake_timeout_s', 2.0, 'TLS handshake and hello must finish within at least '
           'this (dialling: 2 x the round-trip timeout; accepting: 1 x), s',
           low=0.1, high=60.0),

@@ -56,6 +56,7 @@ def test_a_short_path_gets_the_former_fixed_timeouts():
 def test_first_contact_waits_for_a_one_second_round_trip_and_backs_off_to_the_ceiling():
     unknown = RttEstimator()
     assert [DEFAULTS.connect_s(unknown, n) for n in range(4)] == [2.0, 4.0, 4.0, 4.0]
+    assert DEFAULTS.connect_s(unknown, 10_000) == 4.0  # No overflow.
     # A second contact over a 1 s round trip: one connect sample (rto 3 s) then the
     # handshake's two round trips get 2 x 3 = 6 s, the dead-link check 0.1 + 3 x 3 = 9.1 s.
     first = RttEstimator(1.0)
@@ -71,17 +72,20 @@ def test_an_acceptor_waits_one_round_trip_timeout_after_the_accept():
     assert DEFAULTS.accepted_handshake_s(RttEstimator(5.0)) == 10.0
 
 
-def test_a_short_path_that_keeps_timing_out_backs_off_from_the_floor():
+def test_a_short_path_in_a_cut_keeps_short_attempts_and_tries_a_long_one_every_eighth():
     path = _path(0.001)
-    assert [DEFAULTS.connect_s(path, n) for n in range(5)] == [0.5, 1.0, 2.0, 4.0, 4.0]
-    assert DEFAULTS.connect_s(path, 10_000) == 4.0  # No overflow.
+    assert [DEFAULTS.connect_s(path, n) for n in range(18)] == (
+        [0.5] * 8 + [2.0] + [0.5] * 7 + [2.0, 0.5])
+    # A measured path whose rto is over the first contact's value keeps its rto, capped.
+    assert [DEFAULTS.connect_s(_path(1.0), n) for n in (0, 8)] == [3.0, 3.0]
+    assert DEFAULTS.connect_s(_path(2.0), 8) == 4.0
 
 
 def test_a_measured_long_path_redials_with_its_own_timeout():
     # Steady 1 s: rto 1.25 s, above the 0.5 s floor; the SYN-ACK comes after 1 s.
     steady = _path(*[1.0] * 40)
-    assert DEFAULTS.connect_s(steady) == 1.25
-    assert DEFAULTS.connect_s(steady, 1) == 2.5
+    assert DEFAULTS.connect_s(steady) == DEFAULTS.connect_s(steady, 1) == 1.25
+    assert DEFAULTS.connect_s(steady, 8) == 2.0
     # Two samples of 1 s: rto 2.5 s, so the dead-link check waits 0.1 + 7.5 s.
     assert DEFAULTS.dead_s(_path(1.0, 1.0)) == pytest.approx(7.6)
     assert DEFAULTS.dead_s(steady) == pytest.approx(0.1 + 3 * 1.25)

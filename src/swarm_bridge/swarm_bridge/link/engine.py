@@ -233,18 +233,21 @@ class LinkEngine:
         if host is None or port is None:
             return
         backoff = config.backoff_initial_s
-        timed_out = 0  # Connect attempts in a row that timed out: each doubles the next's.
+        timed_out = 0  # Connect attempts in a row that timed out (they set the next's time).
+        timed_out_message = ''
         while not self._stopping.is_set():
             started = time.monotonic()
             timeout_s = self.timeouts.connect_s(peer.path, timed_out)
             try:
                 sock = socket.create_connection((host, port), timeout=timeout_s)
             except TimeoutError:
+                if not timed_out:  # One message for the whole run: said once.
+                    timed_out_message = (f'cannot connect to {host}:{port}: attempts time out '
+                                         f'(the first after {timeout_s:.2f} s)')
                 timed_out += 1
-                self._report_failure(
-                    peer, f'cannot connect to {host}:{port}: timed out (after {timeout_s:.2f} '
-                    f's; next attempt {self.timeouts.connect_s(peer.path, timed_out):.2f} s)')
-            except OSError as error:
+                self._report_failure(peer, timed_out_message)
+            except OSError as error:  # Refused, unreachable: an answer, not a timeout.
+                timed_out = 0
                 self._report_failure(peer, f'cannot connect to {host}:{port}: {error}')
             else:
                 timed_out = 0

@@ -6,10 +6,11 @@ here at least ``1.25 srtt``, so that a redial over a steady path never times out
 SYN-ACK); ``LinkTimeouts`` turns an estimate into the three timeouts, each clamped between a
 floor and a ceiling of the configuration:
 
-- connect: ``rto`` of the last connection's path, or ``connect_initial_s`` on a path never
-  measured (first contact: long enough for a 1 s round trip); doubled after each attempt in a
-  row that timed out, up to the ceiling (a path that has grown since it was measured, or a
-  first guess too short, still gets attempts long enough);
+- connect: ``rto`` of the last connection's path, and every ``LONG_ATTEMPT_EVERY``-th attempt
+  in a row that timed out at least ``connect_initial_s`` (a path that has grown to a 1 s round
+  trip since still links); on a path never measured ``connect_initial_s`` (first contact: long
+  enough for a 1 s round trip), doubled after each attempt in a row that timed out, up to the
+  ceiling;
 - handshake: a dialler's, after the TCP connect, ``HANDSHAKE_ROUND_TRIPS`` times ``rto`` (TLS
   and the two hellos take two round trips); an acceptor's, from the accept, one ``rto`` (the
   dialler's first TLS flight comes with the accept);
@@ -38,6 +39,8 @@ RTTVAR_WEIGHT = 4
 MIN_VARIATION_SHARE = 1 / 4
 HANDSHAKE_ROUND_TRIPS = 2
 DEAD_LINK_RTOS = 3
+# On a measured path, every this many connect attempts in a row that timed out, a long one.
+LONG_ATTEMPT_EVERY = 8
 # Doublings past this change nothing (every ceiling is far below 2**30 floors).
 _MAX_DOUBLINGS = 30
 
@@ -99,11 +102,22 @@ class LinkTimeouts:
     dead_ceiling_s: float = 10.0
 
     def connect_s(self, path: RttEstimator, timed_out_in_a_row: int = 0) -> float:
-        """Return a connect attempt's timeout after ``timed_out_in_a_row`` that timed out."""
-        # Doubled from the floor at least: a short path's attempts grow 0.5, 1, 2 s...
-        base = max(self.connect_floor_s, path.rto_s if path.known else self.connect_initial_s)
-        doublings = min(max(timed_out_in_a_row, 0), _MAX_DOUBLINGS)
-        return _clamp(base * 2 ** doublings, self.connect_floor_s, self.connect_ceiling_s)
+        """Return a connect attempt's timeout after ``timed_out_in_a_row`` that timed out.
+
+        A path never measured backs off, doubling from the first contact's value to the
+        ceiling. A measured one keeps its own ``rto`` (a new SYN every 0.5 s on a short path
+        in a cut, where longer attempts would wait for the kernel's resent SYNs, 1 s and
+        3 s in), but every ``LONG_ATTEMPT_EVERY``-th attempt in a row that timed out gets the
+        first contact's value, in case the path has grown to a long round trip since.
+        """
+        if not path.known:
+            doublings = min(max(timed_out_in_a_row, 0), _MAX_DOUBLINGS)
+            return _clamp(self.connect_initial_s * 2 ** doublings, self.connect_floor_s,
+                          self.connect_ceiling_s)
+        own = path.rto_s
+        if timed_out_in_a_row > 0 and timed_out_in_a_row % LONG_ATTEMPT_EVERY == 0:
+            own = max(own, self.connect_initial_s)
+        return _clamp(own, self.connect_floor_s, self.connect_ceiling_s)
 
     def handshake_s(self, path: RttEstimator) -> float:
         """Return a dialler's time for TLS and the hellos, from the end of its TCP connect."""
