@@ -64,6 +64,7 @@ WALLS = ('x_min', 'x_max', 'y_min', 'y_max')
 _CUT_ROUNDS = 8
 _POLYGON_SIDES = 16
 _SPEED_TOLERANCE = 1e-9
+_POLYGON_TOLERANCE = 1e-6
 _FEASIBLE_TOLERANCE = 1e-12
 _XY = np.array([0, 1])
 # A robot outside the bounds is sent back at up to this fraction of the speed limit.
@@ -456,7 +457,10 @@ def _solve(rows: FloatArray, bounds: FloatArray, labels: list[tuple[str, int, in
         result = start.copy()
         result[involved] += step.reshape(-1, 2)
         speeds = np.hypot(result[involved, 0], result[involved, 1])
-        too_fast = np.flatnonzero(speeds > v_max * (1.0 + _SPEED_TOLERANCE))
+        # Inside the 16-gon the speed is bounded up to the solver's rounding (NNLS solves to
+        # about 1e-9 of the largest row, not exactly): a looser tolerance in its round.
+        tolerance = _SPEED_TOLERANCE if round_number <= _CUT_ROUNDS else _POLYGON_TOLERANCE
+        too_fast = np.flatnonzero(speeds > v_max * (1.0 + tolerance))
         if not too_fast.size:
             active = [labels[k] for k in np.flatnonzero(weights[:len(labels)] > 0.0)]
             capped = {speed_owner[k] for k in np.flatnonzero(weights[len(labels):] > 0.0)}
@@ -469,8 +473,9 @@ def _solve(rows: FloatArray, bounds: FloatArray, labels: list[tuple[str, int, in
             else:
                 for direction in polygon:
                     add_cut(int(k), direction, v_max * math.cos(math.pi / _POLYGON_SIDES))
-    raise SafetyError(f'speed limit not met after {_CUT_ROUNDS} cuts and the 16-gon '
-                      '(a bug: the inscribed polygon bounds the speed)')
+    # Not even the polygon held (rounding beyond its tolerance): no certified command, so
+    # the step is infeasible and the caller brakes, rather than sending an unchecked one.
+    return None
 
 
 def _least_distance(a: FloatArray, b: FloatArray) -> tuple[FloatArray | None, FloatArray]:

@@ -22,6 +22,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 from swarm_control import safety
 from swarm_control.errors import SafetyError
+from swarm_control.limits import MAX_CONTROL_POINT_M
 from swarm_msgs.msg import CommandArray, SafetyStatus, StateMatrix
 from swarm_msgs_py import commands as command_arrays
 from swarm_msgs_py import qos, state_matrix
@@ -51,6 +52,10 @@ PARAMETERS = (
           low=0.01, high=60.0),
     Param('rate_hz', 50.0, 'Filtered command messages per second, Hz', low=1.0, high=500.0),
     Param('status_rate_hz', 2.0, 'safety/status messages per second, Hz', low=0.1, high=50.0),
+    Param('control_point_m', 0.0,
+          "The robots' drivers steer the point this far ahead of each centre onto its command "
+          "(the controller's control_point_m): bodies are kept apart at those points, their "
+          'radius grown by it, m', low=0.0, high=MAX_CONTROL_POINT_M),
 )
 """The safety filter's parameters (all read-only)."""
 
@@ -77,7 +82,12 @@ class SafetyFilterNode(Node):
             margin_m=values.margin_m, gamma=values.gamma, barrier=values.barrier,
             max_speed_mps=values.max_speed_mps,
             arena_min=tuple(values.arena_min), arena_max=tuple(values.arena_max))
-        self._radius = safety.body_radius(values.robot_type, values.virtual_radius_m)
+        # Commands move the control points (the near-identity map): a body of radius r
+        # round the centre lies within r + l of its point, so the points are filtered
+        # as bodies of that radius, as Robotarium certifies its projected points.
+        self._control_point_m: float = values.control_point_m
+        self._radius = (safety.body_radius(values.robot_type, values.virtual_radius_m)
+                        + self._control_point_m)
         self._stale_timeout_ns = int(values.stale_timeout_s * 1e9)
         self._command_timeout_ns = int(values.command_timeout_s * 1e9)
         self._states: state_matrix.SiteStates | None = None
@@ -108,7 +118,8 @@ class SafetyFilterNode(Node):
         self.create_timer(1.0 / values.status_rate_hz, self._publish_status)
         self.get_logger().info(
             f'safety filter of site {self._site}: {values.robot_type} bodies of radius '
-            f'{self._radius * 1000:.1f} mm, margin {values.margin_m:g} m, {values.barrier} '
+            f'{self._radius * 1000:.1f} mm (control point {self._control_point_m:g} m), '
+            f'margin {values.margin_m:g} m, {values.barrier} '
             f'barrier gamma {values.gamma:g}, at most {values.max_speed_mps:g} m/s, '
             f'{values.rate_hz:g} Hz')
 
@@ -192,9 +203,20 @@ class SafetyFilterNode(Node):
             <= self._command_timeout_ns for robot_id in states.ids.tolist()], dtype=bool)
         desired = np.array([self._desired.get(robot_id, (0.0, 0.0, 0))[:2]
                             for robot_id in states.ids.tolist()], dtype=float).reshape(-1, 2)
-        result = safety.filter_velocities(
-            states.ids, states.positions, np.full(len(states.ids), self._radius), desired,
-            self._settings, controlled=controlled, velocities=states.velocities)
+        positions = states.positions + self._control_point_m * np.column_stack(
+            (np.cos(states.theta), np.sin(states.theta)))
+        try:
+            result = safety.filter_velocities(
+                states.ids, positions, np.full(len(states.ids), self._radius), desired,
+                self._settings, controlled=controlled, velocities=states.velocities)
+        except SafetyError as error:
+            # No certified command this period: every robot of the site brakes.
+            self._periods += 1
+            self._infeasible_periods += 1
+            self.get_logger().error(f'safety filter step failed, every robot stopped: {error}',
+                                    throttle_duration_sec=5.0)
+            self._publish_zeros(sorted(self._known), 'stopped')
+            return
         self._periods += 1
         self._infeasible_periods += not result.feasible
         self._min_clearance = min(self._min_clearance, result.min_clearance_m)

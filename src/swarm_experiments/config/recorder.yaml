@@ -3,7 +3,8 @@
 /**:
   ros__parameters:
     # Relative to the node's namespace (/<site>); absolute names also work.
-    topics: [states, remote/states, commands, ground_truth, leader/path, leader/reference,
-             controller/status, driver/status, bridge/link_stats, swarm/markers]
+    topics: [states, remote/states, commands, commands_desired, ground_truth, leader/path,
+             leader/reference, controller/status, driver/status, safety/status,
+             fleet_sim/contacts, bridge/link_stats, swarm/markers]
     storage: mcap               # mcap or sqlite3 (read-only)
     discovery_period_s: 0.2     # how often to look for topics not yet recorded, s

@@ -54,6 +54,13 @@ PLAYER_BASE_PORT = 20000
 # further apart in speed and come closer with one, so they keep the heading law.
 TRACKING_POINT_M = {'virtual': 0.0, 'tracked': 0.0, 'microcar': 0.0, 'khepera3': 0.05}
 
+# The safety filter's robot_type per testbed with robot bodies (the real drivers). The
+# virtual and tracked testbeds (fleet_sim's robots, which it pushes apart itself) run without
+# it: they reproduce the paper's idealised swarm, which the filter would hold back
+# (bench/RESULTS.md).
+SAFETY_BODIES = {'microcar': 'microcar', 'khepera3': 'khepera3'}
+DESIRED_COMMANDS = 'commands:=commands_desired'
+
 _SITE_NAME = re.compile(r'^[a-z][a-z0-9_]*$')
 
 
@@ -251,10 +258,12 @@ class _SiteBuilder:
         self.leader_param = f'leader_id:={-1 if site.leader is None else site.leader}'
 
     def node(self, name: str, package: str, executable: str, config: str,
-             *params: str) -> None:
-        """Add a ROS node in ``/<site>`` with its config YAML and ``name:=value`` params."""
+             *params: str, remaps: Sequence[str] = ()) -> None:
+        """Add a ROS node in ``/<site>`` with its config YAML, ``name:=value`` params and remaps."""
         argv = [*self.installation.command(package, executable),
                 '--ros-args', '-r', f'__ns:=/{self.site.name}']
+        for remap in remaps:
+            argv += ['-r', remap]
         params_file = self.installation.params_file(package, config)
         if params_file is not None:
             argv += ['--params-file', str(params_file)]
@@ -277,14 +286,24 @@ class _SiteBuilder:
                       f'bag_path:={self.run_dir / "bags" / site.name}')
         {'virtual': self.virtual, 'tracked': self.tracked, 'microcar': self.microcar,
          'khepera3': self.khepera3}[site.testbed]()
+        control_point = TRACKING_POINT_M[site.testbed]
+        remaps: tuple[str, ...] = ()
+        if site.testbed in SAFETY_BODIES:
+            # Robot bodies: every command passes the safety filter. The controller and the
+            # leader publish what they want on commands_desired, the filter the commands
+            # the robots get.
+            remaps = (DESIRED_COMMANDS,)
+            self.node('safety_filter', 'swarm_control', 'safety_filter', 'safety_filter',
+                      f'site:={site.name}', f'robot_type:={SAFETY_BODIES[site.testbed]}',
+                      f'control_point_m:={control_point}', *ARENA_PARAMS)
         points = (f"site_control_points:=[{', '.join(site.control_points)}]",
                   ) if site.control_points else ()
         self.node('controller', 'swarm_control', 'controller', 'controller',
-                  f'site:={site.name}', *ARENA_PARAMS,
-                  f'control_point_m:={TRACKING_POINT_M[site.testbed]}', *points)
+                  f'site:={site.name}', *ARENA_PARAMS, f'control_point_m:={control_point}',
+                  *points, remaps=remaps)
         if site.leader is not None:
             self.node('leader', 'swarm_control', 'leader', 'leader', f'site:={site.name}',
-                      f'leader_id:={site.leader}')
+                      f'leader_id:={site.leader}', remaps=remaps)
         if site.role != 'none':
             self.bridge()
         return SitePlan(site, self.run_dir, tuple(self.steps), dict(self.files))

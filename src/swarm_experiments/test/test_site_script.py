@@ -130,7 +130,7 @@ def test_khepera3_testbed_runs_the_driver_against_fake_player_servers(tmp_path):
         ucla[ucla.index('--poses') + 1].split(';')[0]
 
 
-def test_kheperas_track_their_control_points_and_both_controllers_model_them_there(tmp_path):
+def test_robot_testbeds_pass_the_safety_filter_and_kheperas_track_their_points(tmp_path):
     uc, ucla = experiment_sites('3', 40, 7447, uc_testbed='khepera3')
     uc_steps, ucla_steps = plan_of(tmp_path, uc), plan_of(tmp_path, ucla)
     assert {'tracking_point_m:=0.05', 'allow_reverse:=true'} <= set(uc_steps['uc/driver'].argv)
@@ -140,10 +140,22 @@ def test_kheperas_track_their_control_points_and_both_controllers_model_them_the
     assert 'tracking_point_m:=0.05' not in ucla_steps['ucla/driver'].argv
     assert {'control_point_m:=0.0', 'site_control_points:=[uc=0.05]'} <= set(
         ucla_steps['ucla/controller'].argv)
+    # Robot bodies: the safety filter sits between the controller and leader and the driver.
+    for name, steps in (('uc', uc_steps), ('ucla', ucla_steps)):
+        safety = steps[f'{name}/safety_filter'].argv
+        assert f"robot_type:={'khepera3' if name == 'uc' else 'microcar'}" in safety
+        for node in ('controller', 'leader') if name == 'ucla' else ('controller',):
+            argv = steps[f'{name}/{node}'].argv
+            assert argv[argv.index('commands:=commands_desired') - 1] == '-r'
+        assert 'commands:=commands_desired' not in steps[f'{name}/driver'].argv
+    assert 'control_point_m:=0.05' in uc_steps['uc/safety_filter'].argv
     # Alike sites need no per-site entry.
     uc2, _ = experiment_sites('2', 40, 7447)
     controller = plan_of(tmp_path, uc2)['uc/controller'].argv
     assert not any(arg.startswith('site_control_points:=') for arg in controller)
+    # fleet_sim's virtual robots run without the filter (they reproduce the paper's swarm).
+    assert 'uc/safety_filter' not in plan_of(tmp_path, uc2)
+    assert 'commands:=commands_desired' not in controller
 
 
 def test_tracked_testbed_puts_the_tracker_between_fleet_sim_and_the_controller(tmp_path):
@@ -301,6 +313,7 @@ def test_with_a_ros2_cli_every_step_goes_through_ros2_run(tmp_path):
     executables = {'recorder': ('swarm_experiments', 'recorder'),
                    'fake_microcar': ('testbed_drivers', 'fake_microcar'),
                    'driver': ('testbed_drivers', 'driver'),
+                   'safety_filter': ('swarm_control', 'safety_filter'),
                    'controller': ('swarm_control', 'controller'),
                    'leader': ('swarm_control', 'leader'),
                    'make_certs': ('swarm_bridge', 'make_certs'),

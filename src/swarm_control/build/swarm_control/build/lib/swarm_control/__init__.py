@@ -1,0 +1,58 @@
+"""swarm_control: the paper's swarm model, the leader's paths, the controller and leader nodes.
+
+Pure modules (numpy, scipy, yaml, matplotlib; no rclpy, no messages):
+
+- ``model``: the model (Morse potential, alignment, leader attraction) and its integrators;
+- ``units``: model units to arena metres and seconds (``ModelScale``);
+- ``paths``: the leader's paths (circle, figure-eight, waypoints, hold);
+- ``state_book``: the newest states of every site, merged by (site, id) (``StateBook``);
+- ``limits``: command limits: turn rate, speed, arena walls (``Limits``, ``TurnLimiter``);
+- ``safety``: the safety filter's core: barrier certificates between bodies and walls, the
+  speed limit (``filter_velocities``, ``SafetySettings``, ``body_radius``);
+- ``control``: one model step per control period for the followers, the leader's steering,
+  the controller's settings (``ControllerConfig``);
+- ``plausibility``: what an incoming state matrix may hold (``Plausibility``: robot count,
+  positions near the arena, speeds, stamps not ahead of the clock);
+- ``fault_log``: per-cause fault logging, once at the start and once at the end
+  (``FaultLog``);
+- ``scenario``: offline scenarios (YAML), their start and a run of the model alone;
+- ``closed_loop``: a scenario through per-site controllers, simulated robots, delayed links;
+- ``metrics``, ``figures``: the paper's figures of merit and figures (also for
+  swarm_experiments);
+- ``simulate``: the ``simulate`` command;
+- ``errors``: ``ControlError``, the base of every error of the package, and its errors.
+
+Node modules (import rclpy): ``controller_node`` (executable ``controller``),
+``leader_node`` (executable ``leader``) and ``safety_filter_node`` (``safety_filter``).
+Importing this package never imports rclpy (nor matplotlib: ``figures`` and ``simulate`` are
+imported on demand).
+"""
+
+from swarm_control.closed_loop import run_closed_loop
+from swarm_control.control import (Commands, ControllerConfig, follower_commands, followers,
+                                   leader_velocity)
+from swarm_control.errors import (ControlError, FigureError, ImplausibleStates, MetricsError,
+                                  ModelError, OutputError, PathError, SafetyError, ScaleError,
+                                  ScenarioError, SettingsError)
+from swarm_control.fault_log import FaultEvent, FaultLog
+from swarm_control.limits import limit_commands, Limits, TurnLimiter
+from swarm_control.metrics import metrics_over_time, swarm_metrics, SwarmMetrics
+from swarm_control.model import MorseParams, SwarmState
+from swarm_control.paths import LeaderPath, make_path
+from swarm_control.plausibility import Plausibility
+from swarm_control.safety import (body_radius, filter_velocities, Intervention,
+                                  SafetyResult, SafetySettings)
+from swarm_control.scenario import load_scenario, LoopSettings, Run, Scenario
+from swarm_control.state_book import MergedSwarm, StateBook
+from swarm_control.units import ModelScale
+
+__all__ = [
+    'Commands', 'ControlError', 'ControllerConfig', 'FaultEvent', 'FaultLog', 'FigureError',
+    'ImplausibleStates', 'Intervention', 'LeaderPath', 'Limits', 'LoopSettings', 'MergedSwarm',
+    'MetricsError', 'ModelError', 'ModelScale', 'MorseParams', 'OutputError', 'PathError',
+    'Plausibility', 'Run', 'SafetyError', 'SafetyResult', 'SafetySettings', 'ScaleError',
+    'Scenario', 'ScenarioError', 'SettingsError', 'StateBook', 'SwarmMetrics', 'SwarmState',
+    'TurnLimiter', 'body_radius', 'filter_velocities', 'follower_commands', 'followers',
+    'leader_velocity', 'limit_commands', 'load_scenario', 'make_path', 'metrics_over_time',
+    'run_closed_loop', 'swarm_metrics',
+]

@@ -1,0 +1,323 @@
+"""The controller's and the leader's pure core: one model step per period, leader steering.
+
+No rclpy, no messages: the nodes file their states in a ``state_book.StateBook`` and call
+``follower_commands`` on the merged swarm every period (the model steps one control period
+from the measured states; ``limits.limit_commands`` clamps the result), and
+``leader_velocity`` for the leader robot. ``ControllerConfig`` validates the controller's live
+settings together. Arena units (m, m/s, s, rad) unless stated; the model runs in model units
+through ``units.ModelScale``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+import math
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from swarm_control import model, paths, units
+from swarm_control.errors import ModelError, SettingsError
+from swarm_control.limits import (limit_commands, Limits, MAX_CONTROL_POINT_M,
+                                  TurnLimiter)
+from swarm_control.plausibility import Plausibility
+from swarm_control.state_book import MergedSwarm
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int32]
+
+
+@dataclass(frozen=True)
+class Commands:
+    """Velocities for the local followers.
+
+    Attributes:
+        ids: Robot ids, shape (M,).
+        velocities: Limited command velocities, (M, 2), m/s.
+        model_velocities: The model's new velocities before limiting, (M, 2), m/s.
+
+    """
+
+    ids: IntArray
+    velocities: FloatArray
+    model_velocities: FloatArray
+
+
+def followers(swarm: MergedSwarm) -> npt.NDArray[np.bool_]:
+    """Return the rows the controller commands: the local robots but the leader, (N,)."""
+    commanded = swarm.local.copy()
+    if swarm.leader_index is not None:
+        commanded[swarm.leader_index] = False
+    return commanded
+
+
+def _control_point_offsets(swarm: MergedSwarm, control_point_m: float,
+                           site_points: Mapping[str, float] | None) -> FloatArray:
+    points = site_points or {}
+    return np.array([points.get(site, control_point_m) for site in swarm.sites],
+                    dtype=np.float64)
+
+
+def control_points(swarm: MergedSwarm, control_point_m: float,
+                   site_points: Mapping[str, float] | None = None) -> FloatArray:
+    """Return the positions the model uses, (N, 2), m: each robot at its control point.
+
+    A robot whose driver tracks the point ``l`` ahead of its centre
+    (``swarm_msgs_py.kinematics.PointTracking``) is that point to the model; ``l`` is
+    ``site_points[site]`` for the sites listed there, else ``control_point_m`` (every site's
+    robots alike); 0 leaves a robot at its centre. Every site's controller must place every
+    robot at the same point: a swarm modelled at points by one site and centres by another
+    loses its cohesion.
+    """
+    offsets = _control_point_offsets(swarm, control_point_m, site_points)
+    positions = swarm.positions.copy()
+    positions[:, 0] += offsets * np.cos(swarm.theta)
+    positions[:, 1] += offsets * np.sin(swarm.theta)
+    return positions
+
+
+def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: units.ModelScale,
+                      period_s: float, limits: Limits, *, method: str = 'rk4',
+                      cutoff: float | None = None, limiter: TurnLimiter | None = None,
+                      now_s: float = 0.0, control_point_m: float = 0.0,
+                      site_points: Mapping[str, float] | None = None) -> Commands:
+    """Step the model one control period from the measured states; command local followers.
+
+    The leader (if known) is extrapolated at its measured velocity over the period; the model
+    integrates every other robot (local and remote) and the local followers' new velocities,
+    mapped to m/s, become their commands after ``limit_commands``.
+
+    With ``control_point_m`` > 0 the robots track their control points (their drivers use
+    ``PointTracking`` at that distance; ``site_points`` names other distances per site): the
+    model takes them at those points (``control_points``), and a local follower's velocity
+    is its last command while the limiter remembers it, since that is the point's velocity.
+    The measured velocity would be the lagging centre's; a model restarted from it every
+    period loses each turn the robot has not completed yet, and the swarm falls behind.
+
+    Args:
+        swarm: The merged fresh states.
+        params: Model gains (model units).
+        scale: Model-to-arena scales.
+        period_s: Control period, s.
+        limits: Command limits and arena.
+        method: Integrator, ``rk4`` or ``semi_implicit``.
+        cutoff: Morse cutoff in model units, or None for all pairs.
+        limiter: The caller's TurnLimiter (it remembers the commands it limits); None
+            limits turns from the robots' measured headings.
+        now_s: The time of the commands, s, for ``limiter``.
+        control_point_m: Distance of the robots' control points ahead of their centres,
+            m; 0: the robots track their centres' velocity.
+        site_points: Control point distances of the sites whose robots differ, m.
+
+    Returns:
+        The commands of the local robots other than the leader.
+
+    Raises:
+        ModelError: The step gave a non-finite command (``limiter`` is then left as it was).
+
+    """
+    if not (math.isfinite(period_s) and period_s > 0.0):
+        raise SettingsError(f'period_s must be finite and > 0, got {period_s}')
+    commanded = followers(swarm)
+    ids = swarm.ids[commanded]
+    for name, value in (('control_point_m', control_point_m), *(site_points or {}).items()):
+        if not (math.isfinite(value) and 0.0 <= value <= MAX_CONTROL_POINT_M):
+            raise SettingsError(f'control point of {name} must be in '
+                                f'[0, {MAX_CONTROL_POINT_M}] m, got {value}')
+    limiter = limiter or TurnLimiter()
+    arena_positions = control_points(swarm, control_point_m, site_points)
+    arena_velocities = swarm.velocities.copy()
+    tracking_points = commanded & (_control_point_offsets(swarm, control_point_m,
+                                                          site_points) > 0.0)
+    arena_velocities[tracking_points] = limiter.commanded_velocities(
+        swarm.ids[tracking_points], swarm.velocities[tracking_points], now_s)
+    positions = scale.positions_to_model(arena_positions)
+    velocities = scale.velocities_to_model(arena_velocities)
+    motion: model.LeaderMotion | None = None
+    if swarm.leader_index is not None:
+        leader_position = positions[swarm.leader_index].copy()
+        leader_velocity = velocities[swarm.leader_index].copy()
+
+        def extrapolated(t: float) -> tuple[FloatArray, FloatArray]:
+            return leader_position + leader_velocity * t, leader_velocity
+        motion = extrapolated
+    new = model.step(model.SwarmState(0.0, positions, velocities),
+                     scale.time_to_model(period_s), params, leader=motion,
+                     leader_index=swarm.leader_index, method=method, cutoff=cutoff)
+    desired = scale.velocities_to_arena(new.velocities[commanded])
+    references = limiter.references(ids, arena_velocities[commanded], swarm.theta[commanded],
+                                    now_s)
+    limited = limit_commands(arena_positions[commanded], references, desired, limits, period_s)
+    finite = np.isfinite(limited).all(axis=1)
+    if not finite.all():
+        # Before the limiter remembers anything: no state survives from a step that failed.
+        raise ModelError(f'the model step gave non-finite commands for robot ids '
+                         f'{ids[~finite].tolist()}')
+    limiter.remember(ids, limited, now_s)
+    return Commands(ids=ids, velocities=limited, model_velocities=desired)
+
+
+def leader_velocity(path: paths.LeaderPath, t_s: float, measured_position: FloatArray,
+                    gain_per_s: float, max_speed_mps: float) -> FloatArray:
+    """Velocity that steers the leader robot along ``path``: feed-forward plus P correction.
+
+    Args:
+        path: The leader's path, arena metres and seconds.
+        t_s: Time on the path's clock, s.
+        measured_position: The leader robot's measured position, (2,), m.
+        gain_per_s: Proportional gain on the position error, 1/s (>= 0).
+        max_speed_mps: Speed limit, m/s (> 0).
+
+    Returns:
+        The command velocity, (2,), m/s, at most ``max_speed_mps``.
+
+    """
+    if not (math.isfinite(gain_per_s) and gain_per_s >= 0.0):
+        raise SettingsError(f'gain_per_s must be >= 0, got {gain_per_s}')
+    if not (math.isfinite(max_speed_mps) and max_speed_mps > 0.0):
+        raise SettingsError(f'max_speed_mps must be > 0, got {max_speed_mps}')
+    command = path.velocity(t_s) + gain_per_s * (path.position(t_s) - measured_position)
+    speed = float(np.hypot(*command))
+    if speed > max_speed_mps:
+        command = command * (max_speed_mps / speed)
+    return np.asarray(command, dtype=np.float64)
+
+
+GAIN_NAMES: tuple[str, ...] = ('C0', 'Cl', 'Cr', 'Ca', 'lr', 'la', 'alpha', 'beta')
+"""The MorseParams fields, also the controller's live gain parameters."""
+
+SETTING_NAMES: tuple[str, ...] = (
+    *GAIN_NAMES, 'length_scale_m', 'time_scale_s', 'max_speed_mps', 'max_turn_rate_rps',
+    'arena_min', 'arena_max', 'arena_margin_m', 'integrator', 'cutoff', 'stale_timeout_s',
+    'extrapolate_states', 'max_robots', 'input_margin_m', 'max_input_speed_mps',
+    'clock_tolerance_s', 'control_point_m', 'site_control_points')
+"""The controller's live settings: the keys of ``ControllerConfig.from_values``."""
+
+_DEFAULT_PLAUSIBILITY = Plausibility()
+OPTIONAL_SETTINGS: dict[str, Any] = {
+    'extrapolate_states': True,
+    'max_robots': _DEFAULT_PLAUSIBILITY.max_robots,
+    'input_margin_m': _DEFAULT_PLAUSIBILITY.position_margin_m,
+    'max_input_speed_mps': _DEFAULT_PLAUSIBILITY.max_speed_mps,
+    'clock_tolerance_s': _DEFAULT_PLAUSIBILITY.clock_tolerance_s,
+    'control_point_m': 0.0,
+    'site_control_points': ()}
+"""The settings ``ControllerConfig.from_values`` may be given without, and their defaults."""
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """The controller's live settings, validated together.
+
+    Attributes:
+        params: Model gains (model units).
+        scale: Model-to-arena scales.
+        limits: Command limits and arena.
+        integrator: ``rk4`` or ``semi_implicit``.
+        cutoff: Morse cutoff, model units, or None for all pairs.
+        stale_timeout_s: States older than this are left out, s.
+        extrapolate: Predict delayed states to now at their measured velocity.
+        plausibility: What an incoming state matrix may hold to be used (the arena is
+            ``limits``' arena).
+        control_point_m: The robots' control point ahead of their centres, m
+            (``follower_commands``); 0: their centres.
+        site_points: Control point distances of the sites whose robots differ, m.
+
+    """
+
+    params: model.MorseParams
+    scale: units.ModelScale
+    limits: Limits
+    integrator: str
+    cutoff: float | None
+    stale_timeout_s: float
+    extrapolate: bool = True
+    plausibility: Plausibility = _DEFAULT_PLAUSIBILITY
+    control_point_m: float = 0.0
+    site_points: Mapping[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any]) -> ControllerConfig:
+        """Build from parameter values (names as the controller node's).
+
+        Keys: ``SETTING_NAMES`` (those of ``OPTIONAL_SETTINGS`` may be left out: their
+        defaults); ``cutoff`` 0 means all pairs.
+
+        Raises:
+            ControlError: A missing or bad setting (``SettingsError``), or gains or scales
+                the model refuses (``ModelError``, ``ScaleError``); the message names it.
+
+        """
+        missing = [name for name in SETTING_NAMES
+                   if name not in values and name not in OPTIONAL_SETTINGS]
+        if missing:
+            raise SettingsError(f'missing settings {missing}')
+        params = model.MorseParams(**{name: float(values[name]) for name in GAIN_NAMES})
+        scale = units.ModelScale(float(values['length_scale_m']), float(values['time_scale_s']))
+        arena_min, arena_max = list(values['arena_min']), list(values['arena_max'])
+        if len(arena_min) != 2 or len(arena_max) != 2:
+            raise SettingsError(
+                f'arena_min and arena_max must be [x, y], got {arena_min} and {arena_max}')
+        limits = Limits(
+            max_speed_mps=float(values['max_speed_mps']),
+            max_turn_rate_rps=float(values['max_turn_rate_rps']),
+            arena_min=(float(arena_min[0]), float(arena_min[1])),
+            arena_max=(float(arena_max[0]), float(arena_max[1])),
+            arena_margin_m=float(values['arena_margin_m']))
+        integrator = str(values['integrator'])
+        if integrator not in model.INTEGRATORS:
+            raise SettingsError(
+                f'integrator must be one of {model.INTEGRATORS}, got {integrator!r}')
+        cutoff = float(values['cutoff'])
+        if not (math.isfinite(cutoff) and cutoff >= 0.0):
+            raise SettingsError(f'cutoff must be >= 0 (0 = all pairs), got {cutoff}')
+        timeout = float(values['stale_timeout_s'])
+        if not (math.isfinite(timeout) and timeout > 0.0):
+            raise SettingsError(f'stale_timeout_s must be > 0, got {timeout}')
+        values = {**OPTIONAL_SETTINGS, **values}
+        extrapolate = values['extrapolate_states']
+        if not isinstance(extrapolate, bool):
+            raise SettingsError(f'extrapolate_states must be true or false, got {extrapolate!r}')
+        max_robots = values['max_robots']
+        if isinstance(max_robots, bool) or not isinstance(max_robots, int):
+            raise SettingsError(f'max_robots must be an integer, got {max_robots!r}')
+        plausibility = Plausibility(
+            max_robots=max_robots, arena_min=limits.arena_min, arena_max=limits.arena_max,
+            position_margin_m=float(values['input_margin_m']),
+            max_speed_mps=float(values['max_input_speed_mps']),
+            clock_tolerance_s=float(values['clock_tolerance_s']))
+        control_point = float(values['control_point_m'])
+        if not (math.isfinite(control_point) and 0.0 <= control_point <= MAX_CONTROL_POINT_M):
+            raise SettingsError(f'control_point_m must be in [0, {MAX_CONTROL_POINT_M}] m, '
+                                f'got {control_point}')
+        return cls(params=params, scale=scale, limits=limits, integrator=integrator,
+                   cutoff=cutoff if cutoff > 0.0 else None, stale_timeout_s=timeout,
+                   extrapolate=extrapolate, plausibility=plausibility,
+                   control_point_m=control_point,
+                   site_points=parse_site_points(values['site_control_points']))
+
+
+def parse_site_points(entries: Sequence[str]) -> dict[str, float]:
+    """Parse ``site=metres`` entries (``site_control_points``) into a mapping.
+
+    Raises:
+        SettingsError: An entry without ``=``, an empty site, a site named twice, or a
+            distance that is not a number in [0, MAX_CONTROL_POINT_M].
+
+    """
+    points: dict[str, float] = {}
+    for entry in entries:
+        site, sep, text = str(entry).partition('=')
+        site = site.strip()
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not sep or not site or site in points or not (
+                math.isfinite(value) and 0.0 <= value <= MAX_CONTROL_POINT_M):
+            raise SettingsError(
+                f'site_control_points entry {entry!r} must be site=metres, each site once, '
+                f'metres in [0, {MAX_CONTROL_POINT_M}]')
+        points[site] = value
+    return points
