@@ -32,6 +32,9 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- From PyPI (requirements/system-ros-extras.txt with a system ROS). -->
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- reindex reads a damaged MCAP file with the mcap package's stream reader; the tests open
+       repaired bags with mcap-ros2-support too. Neither has a rosdep key: both are pinned in
+       requirements/ (python.txt, system-ros-extras.txt; dev.txt for mcap-ros2-support). -->
   <!-- ip netns exec: sites in network namespaces (netem). -->
   <exec_depend>iproute2</exec_depend>
 

@@ -28,6 +28,7 @@ setup(
         'console_scripts': [
             'recorder = swarm_experiments.recorder_node:main',
             'analyze = swarm_experiments.analyze:main',
+            'reindex = swarm_experiments.reindex:main',
             'experiment = swarm_experiments.experiment:main',
             'site = swarm_experiments.bringup:main',
         ],

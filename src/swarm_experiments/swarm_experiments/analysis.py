@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from swarm_experiments.bag import read_messages
+from swarm_experiments.bag import is_bag_dir, read_messages
 from swarm_experiments.errors import AnalysisError, BagError
 from swarm_experiments.frames import (finite_or_none, FloatArray, merge_frame, swarm_metrics,
                                       SwarmFrame)
@@ -222,7 +222,7 @@ def load_run(run_dir: pathlib.Path, view: str | None = None,
              period_s: float = 0.1) -> Run:
     """Read every bag and link log of ``run_dir``; raise AnalysisError if there is no bag."""
     bags_dir = run_dir / 'bags'
-    bag_paths = sorted(p for p in bags_dir.iterdir() if (p / 'metadata.yaml').exists()) \
+    bag_paths = sorted(p for p in bags_dir.iterdir() if is_bag_dir(p)) \
         if bags_dir.is_dir() else []
     if not bag_paths:
         raise AnalysisError(f'{run_dir}: no rosbag2 bag (bags/<site>/metadata.yaml)')

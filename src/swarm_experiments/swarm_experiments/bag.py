@@ -8,23 +8,36 @@ have the same attribute names as the ROS messages.
 Custom types (``swarm_msgs``) are registered from the ``.msg`` text installed in
 ``share/swarm_msgs/msg``; the standard ROS 2 Jazzy types come with rosbags' Jazzy store. A bag
 written here is readable by ``ros2 bag info`` / ``ros2 bag play`` on a full install.
+
+Crash safety: ``BagWriter.flush_if_due`` closes the pending MCAP chunk (or commits the sqlite3
+transaction) once its oldest message is ``flush_period_s`` old (``flush.FlushSchedule``), so a
+writer killed with SIGKILL leaves every message but the last period's in the file. Such a bag
+has no MCAP summary, footer or metadata.yaml; ``reindex`` repairs it, and ``read_messages`` and
+``topic_counts`` call it on a bag that needs it.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
+import logging
 import pathlib
+import time
 from types import TracebackType
-from typing import Any, Literal
+from typing import Any, Callable, Literal
 
 from rosbags.interfaces import (Connection, Qos, QosDurability, QosHistory, QosLiveliness,
                                 QosReliability, QosTime)
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.rosbag2.errors import ReaderError, WriterError
+from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores, TypesysError
 from rosbags.typesys.store import Typestore
 from swarm_experiments.errors import BagError
+from swarm_experiments.flush import FlushSchedule
+
+_log = logging.getLogger(__name__)
 
 # rosbag2 metadata version written by Jazzy's rosbag2 (rosbags writes 8 or 9).
 BAG_VERSION: Literal[9] = 9
@@ -127,19 +140,24 @@ class BagWriter:
     """A rosbag2 bag being written: topics added as they are discovered, raw CDR messages.
 
     Use as a context manager, or call ``open`` and ``close``; ``close`` writes metadata.yaml.
+    Call ``flush_if_due`` every ``flush_check_period_s`` so that a crash loses at most the last
+    ``flush_period_s`` (plus that check period) of messages.
     """
 
-    def __init__(self, path: pathlib.Path, typestore: Typestore,
-                 storage: str = 'mcap') -> None:
+    def __init__(self, path: pathlib.Path, typestore: Typestore, storage: str = 'mcap',
+                 flush_period_s: float = 0.5,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         """Prepare a new bag at ``path`` (a directory that must not exist yet).
 
         Args:
             path: Bag directory to create.
             typestore: Types known to the bag (see ``build_typestore``).
             storage: ``mcap`` (default) or ``sqlite3``.
+            flush_period_s: Longest a written message waits in memory, s.
+            clock: Monotonic seconds (for the flush schedule).
 
         Raises:
-            BagError: The path exists or the storage is unknown.
+            BagError: The path exists, the storage is unknown or the period not positive.
 
         """
         plugins = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
@@ -154,6 +172,8 @@ class BagWriter:
         self._connections: dict[str, Connection] = {}
         self._counts: dict[str, int] = {}
         self._open = False
+        self._schedule = FlushSchedule(flush_period_s)
+        self._clock = clock
 
     def open(self) -> BagWriter:  # noqa: A003 (the file-like name)
         """Create the bag directory and its storage file."""
@@ -162,6 +182,7 @@ class BagWriter:
         except WriterError as error:
             raise BagError(f'cannot create bag {self.path}: {error}') from None
         self._open = True
+        self.flush()  # the MCAP header: a bag killed now is recognisable, not 0 bytes
         return self
 
     def knows_type(self, msgtype: str) -> bool:
@@ -204,6 +225,39 @@ class BagWriter:
             raise BagError(f'{self.path}: topic {topic} was not added')
         self._writer.write(connection, timestamp_ns, data)
         self._counts[topic] += 1
+        self._schedule.written(self._clock())
+
+    @property
+    def flush_check_period_s(self) -> float:
+        """How often to call ``flush_if_due``, s."""
+        return self._schedule.check_period_s
+
+    def flush_if_due(self) -> bool:
+        """Flush if the oldest unflushed message is one period old; return whether it did.
+
+        Raises:
+            OSError: The file cannot be written (the messages stay pending).
+
+        """
+        if not self._schedule.due(self._clock()):
+            return False
+        self.flush()
+        return True
+
+    def flush(self) -> None:
+        """Hand every message written so far to the operating system (a complete MCAP chunk).
+
+        This reaches into rosbags' storage writers (pinned version): rosbags closes an MCAP
+        chunk only when it holds 1 MiB, and commits sqlite3 only on close.
+        """
+        storage = self._writer.storage
+        if isinstance(storage, McapWriter):
+            if storage.chunk.msgs:  # schemas and channels alone stay with the next message
+                storage.close_chunk()
+            storage.bio.flush()
+        elif isinstance(storage, Sqlite3Writer):
+            storage.conn.commit()
+        self._schedule.flushed()
 
     @property
     def closed(self) -> bool:
@@ -255,8 +309,22 @@ def _bag_typestore(reader: Reader, base: Typestore | None) -> Typestore:
     return typestore
 
 
+def is_bag_dir(path: pathlib.Path) -> bool:
+    """Whether ``path`` is a bag folder: metadata.yaml, or an MCAP file a crash left alone."""
+    return (path / 'metadata.yaml').is_file() or (path.is_dir() and any(path.glob('*.mcap')))
+
+
+def _repair_if_needed(path: pathlib.Path) -> None:
+    """Reindex a bag a crash left unreadable, and say so (stderr by default)."""
+    from swarm_experiments.reindex import repair_if_needed  # reindex imports this module
+    report = repair_if_needed(path)
+    if report is not None:
+        _log.warning('%s', report.summary())
+
+
 def topic_counts(path: pathlib.Path) -> dict[str, tuple[str, int]]:
-    """Return ``{topic: (msgtype, message count)}`` from a bag's metadata."""
+    """Return ``{topic: (msgtype, message count)}`` from a bag's metadata (reindexed if needed)."""
+    _repair_if_needed(path)
     try:
         with Reader(path) as reader:
             return {name: (info.msgtype or '', info.msgcount)
@@ -269,11 +337,14 @@ def read_messages(path: pathlib.Path, topics: Iterable[str] | None = None,
                   typestore: Typestore | None = None) -> Iterator[BagMessage]:
     """Yield the messages of ``topics`` (all when None) in log-time order.
 
+    A bag a crash left without footer or metadata.yaml is first repaired (``reindex``).
+
     Raises:
         BagError: The bag is missing, unreadable or holds a malformed message.
 
     """
     wanted = None if topics is None else set(topics)
+    _repair_if_needed(path)
     try:
         with Reader(path) as reader:
             store = _bag_typestore(reader, typestore)

@@ -5,6 +5,8 @@ available (PyPI ROS): it looks for the publishers of each topic, subscribes with
 once the topic exists (with a QoS compatible with every publisher: best effort if any offers
 only that, transient local if all offer it, so latched paths arrive), and writes the CDR bytes
 with their receive time. metadata.yaml is written when the node stops (SIGINT or SIGTERM).
+Received messages reach the file at most ``flush_period_s`` (plus a quarter of it) after they
+arrive, so a recorder killed with SIGKILL loses no more than that; ``reindex`` repairs the bag.
 """
 
 from __future__ import annotations
@@ -41,6 +43,9 @@ PARAMETERS = (
     Param('discovery_period_s', 0.5,
           'How often to look for publishers of topics not yet recorded, s',
           low=0.05, high=10.0, live=True),
+    Param('flush_period_s', 0.5,
+          'Longest a received message waits in memory (all a SIGKILL loses, plus 25 %), s',
+          low=0.05, high=0.8),
 )
 
 
@@ -106,10 +111,12 @@ class RecorderNode(Node):
         self._refused: set[str] = set()
         self._bag = BagWriter(pathlib.Path(values.bag_path),
                               build_typestore(installed_msg_dirs()),
-                              storage=values.storage).open()
+                              storage=values.storage,
+                              flush_period_s=values.flush_period_s).open()
         # Last: the timer and the subscriptions _discover creates call back into a built node.
         self.add_post_set_parameters_callback(self._apply)
         self._discovery_timer = self.create_timer(values.discovery_period_s, self._discover)
+        self._flush_timer = self.create_timer(self._bag.flush_check_period_s, self._flush)
         self.get_logger().info(
             f'{RECORDER_READY} {values.bag_path} ({values.storage}), {len(self._topics)} topics')
         self._discover()
@@ -161,6 +168,13 @@ class RecorderNode(Node):
                     f'{topic}: message not written ({self.failed_writes[topic]} so far): '
                     f'{error}', throttle_duration_sec=5.0)
         return write
+
+    def _flush(self) -> None:
+        try:
+            self._bag.flush_if_due()
+        except OSError as error:
+            self.get_logger().error(f'bag {self._bag.path}: cannot flush (retried): {error}',
+                                    throttle_duration_sec=5.0)
 
     def destroy_node(self) -> None:
         """Close the bag (metadata.yaml), then destroy the node."""
