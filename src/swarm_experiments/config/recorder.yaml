@@ -7,3 +7,4 @@
              controller/status, driver/status, bridge/link_stats, swarm/markers]
     storage: mcap               # mcap or sqlite3 (read-only)
     discovery_period_s: 0.2     # how often to look for topics not yet recorded, s
+    flush_period_s: 0.5         # a SIGKILL loses at most 1.25 x this, s (read-only)

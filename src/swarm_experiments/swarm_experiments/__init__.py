@@ -12,6 +12,8 @@ Pure modules (no rclpy; mypy-checked):
 - ``netem``: experiments in network namespaces over an impaired path (``swarm_testing``);
 - ``progress``: the runner's progress line;
 - ``bag``: rosbag2 bags written and read with rosbags;
+- ``flush``: when a bag being written hands its messages to the file;
+- ``reindex``: a bag a crash left without footer or metadata.yaml repaired; the command;
 - ``frames``: the whole swarm at an instant and over time, with its metrics;
 - ``analysis``: a run folder read back (bags, link logs) and its summary;
 - ``figures``: the run's figures (matplotlib); ``analyze``: the ``analyze`` command.
@@ -38,6 +40,7 @@ _LAZY = {
     'ProcessSpec': 'supervisor', 'Supervisor': 'supervisor',
     'run_sites': 'experiment',
     'BagWriter': 'bag', 'read_messages': 'bag',
+    'needs_reindex': 'reindex', 'ReindexReport': 'reindex',
     'SwarmFrame': 'frames', 'merge_frame': 'frames', 'swarm_metrics': 'frames',
     'trajectories': 'frames',
     'Run': 'analysis', 'load_run': 'analysis', 'summarize': 'analysis',

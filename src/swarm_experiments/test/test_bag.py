@@ -96,3 +96,38 @@ def test_typestore_needs_msg_files(tmp_path):
     (tmp_path / 'Pair.msg').write_text('float64 a\nint32 b\n')
     store = build_typestore({'pair_msgs': pathlib.Path(tmp_path)})
     assert 'pair_msgs/msg/Pair' in store.fielddefs
+
+
+def test_flush_hands_messages_to_the_file_on_schedule(tmp_path):
+    now = [0.0]
+    data = TYPESTORE.serialize_cdr(state_matrix('uc', 1, 1, [101], [[0.5, 0.25]], [[0, 0]]),
+                                   STATE)
+    with BagWriter(tmp_path / 'bag', TYPESTORE, flush_period_s=0.5,
+                   clock=lambda: now[0]) as bag:
+        mcap = tmp_path / 'bag' / 'bag.mcap'
+        header = mcap.stat().st_size
+        assert header > 0, 'the MCAP header is written as the bag opens'
+        bag.add_topic('/uc/states', STATE)
+        assert not bag.flush_if_due(), 'nothing written yet'
+        bag.write('/uc/states', 1, data)
+        now[0] = 0.49
+        assert not bag.flush_if_due() and mcap.stat().st_size == header
+        now[0] = 0.5
+        assert bag.flush_if_due() and mcap.stat().st_size > header
+        assert not bag.flush_if_due(), 'flushed: nothing pending'
+        assert bag.flush_check_period_s == pytest.approx(0.125)
+
+
+def test_flush_commits_a_sqlite3_bag(tmp_path):
+    import sqlite3
+    now = [0.0]
+    with BagWriter(tmp_path / 'bag', TYPESTORE, storage='sqlite3',
+                   clock=lambda: now[0]) as bag:
+        bag.add_topic('/uc/states', STATE)
+        bag.write('/uc/states', 1, TYPESTORE.serialize_cdr(
+            state_matrix('uc', 1, 1, [101], [[0.5, 0.25]], [[0, 0]]), STATE))
+        now[0] = 1.0
+        assert bag.flush_if_due()
+        (db,) = (tmp_path / 'bag').glob('*.db3')
+        with sqlite3.connect(db) as other:
+            assert other.execute('select count(*) from messages').fetchone() == (1,)

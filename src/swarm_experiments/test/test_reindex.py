@@ -1,6 +1,5 @@
 """reindex: bags a crash left without footer or metadata.yaml, repaired for both readers."""
 
-import pathlib
 import shutil
 
 from bagtools import state_matrix, TYPESTORE
@@ -41,7 +40,7 @@ def write_50hz(bag, clock, seqs):
 
 
 def killed_copy(bag_dir, name):
-    """What a SIGKILL leaves: the folder as the operating system holds it, nothing closed."""
+    """Copy the folder as a SIGKILL leaves it: what the operating system holds, nothing closed."""
     copy = bag_dir.parent / name
     shutil.copytree(bag_dir, copy)
     return copy
@@ -135,8 +134,8 @@ def test_an_empty_bag_is_named_empty_and_left_readable(tmp_path, content, capsys
     assert not (bag / 'ucla.mcap.damaged').exists()
 
 
-def test_command_leaves_an_intact_bag_alone_and_names_what_is_not_a_bag(writing, tmp_path,
-                                                                         capsys):
+def test_command_leaves_an_intact_bag_alone_and_names_what_is_not_a_bag(
+        writing, tmp_path, capsys):
     bag, clock = writing
     write_50hz(bag, clock, range(5))
     bag.close()
