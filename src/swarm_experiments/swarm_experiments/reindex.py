@@ -24,7 +24,7 @@ import struct
 import sys
 from typing import BinaryIO
 
-from mcap.exceptions import EndOfFile, InvalidMagic, McapError
+from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Channel, DataEnd, Message, Schema
 from mcap.stream_reader import StreamReader
 from rosbags.interfaces import Connection
@@ -143,12 +143,15 @@ def _mcap_files(path: pathlib.Path) -> list[pathlib.Path]:
 
 
 def _has_footer(mcap: pathlib.Path) -> bool:
-    with mcap.open('rb') as stream:
-        size = stream.seek(0, 2)
-        if size < 2 * len(MCAP_MAGIC):
-            return False
-        stream.seek(-len(MCAP_MAGIC), 2)
-        return stream.read() == MCAP_MAGIC
+    try:
+        with mcap.open('rb') as stream:
+            size = stream.seek(0, 2)
+            if size < 2 * len(MCAP_MAGIC):
+                return False
+            stream.seek(-len(MCAP_MAGIC), 2)
+            return stream.read() == MCAP_MAGIC
+    except OSError as error:
+        raise BagError(f'cannot read {mcap}: {error}') from None
 
 
 def needs_reindex(path: pathlib.Path) -> str | None:
@@ -254,6 +257,13 @@ def reindex(path: pathlib.Path, reason: str | None = None) -> ReindexReport:
             bag cannot be written.
 
     """
+    try:
+        return _reindex(path, reason)
+    except OSError as error:
+        raise BagError(f'cannot reindex {path}: {error}') from None
+
+
+def _reindex(path: pathlib.Path, reason: str | None) -> ReindexReport:
     if not path.is_dir():
         raise BagError(f'cannot reindex {path}: no such bag folder')
     files = _mcap_files(path)
@@ -274,10 +284,7 @@ def reindex(path: pathlib.Path, reason: str | None = None) -> ReindexReport:
         try:
             writer.open()
             scan = _Scan(writer)
-            try:
-                good_end = _copy_records(source, scan) if size >= len(MCAP_MAGIC) else 0
-            except InvalidMagic:
-                good_end = 0
+            good_end = _copy_records(source, scan) if size >= len(MCAP_MAGIC) else 0
             writer.close()
         except (WriterError, OSError) as error:
             shutil.rmtree(work, ignore_errors=True)
@@ -293,8 +300,10 @@ def reindex(path: pathlib.Path, reason: str | None = None) -> ReindexReport:
     kept = None
     if unreadable and good_end:
         kept = source_path.with_name(source_path.name + '.damaged')
-        if kept.exists():
-            raise BagError(f'cannot reindex {path}: {kept.name} exists already')
+        number = 1
+        while kept.exists():  # an earlier repair's
+            kept = source_path.with_name(f'{source_path.name}.damaged.{number}')
+            number += 1
         source_path.rename(kept)
     else:
         source_path.unlink()

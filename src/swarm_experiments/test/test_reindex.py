@@ -102,6 +102,16 @@ def test_a_chunk_cut_short_is_reported_and_the_original_kept(writing):
     assert mcap_seqs(killed) == list(range(25))
 
 
+def test_a_stale_metadata_yaml_beside_a_footerless_file_is_replaced(writing, tmp_path):
+    bag, clock = writing
+    write_50hz(bag, clock, range(30))
+    killed = killed_copy(bag.path, 'killed')
+    (killed / 'metadata.yaml').write_text('rosbag2_bagfile_information: {message_count: 0}\n')
+    assert needs_reindex(killed) == 'bag.mcap has no footer'
+    assert reindex(killed).message_count == 25
+    assert topic_counts(killed) == {TOPIC: (STATE, 25)}
+
+
 def test_reading_a_crashed_bag_repairs_it_first(writing, caplog):
     bag, clock = writing
     write_50hz(bag, clock, range(30))
