@@ -63,6 +63,25 @@ else
   echo "$wanted" > "$stamp"
 fi
 
+# The run report's browser test loads report.html in headless Chromium (the distribution's).
+if ! command -v chromium >/dev/null && ! command -v chromium-browser >/dev/null; then
+  case "$( (. /etc/os-release && echo "$ID") 2>/dev/null)" in
+    debian) browser=chromium ;;
+    ubuntu) browser=chromium-browser ;;
+    *) browser= ;;
+  esac
+  apt_log=/tmp/swarmnet-setup-chromium.log
+  if [ -n "$browser" ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "setup: installing $browser (apt) for the run report's browser test"
+    { apt-get install -y -qq "$browser" \
+        || { apt-get update -qq && apt-get install -y -qq "$browser"; }; } >"$apt_log" 2>&1 \
+      || echo "setup: apt-get install $browser failed (see $apt_log)" >&2
+  else
+    echo "setup: no chromium: the run report's browser test will skip" \
+      "(as root on Debian: apt-get install chromium)"
+  fi
+fi
+
 if [ "$build" = 1 ]; then
   # shellcheck disable=SC1091
   . "$root/scripts/env.sh"

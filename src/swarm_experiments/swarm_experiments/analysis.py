@@ -98,6 +98,8 @@ class SiteRecord:
         leader_path: The leader's planned path, (K, 2) m, or None if not recorded.
         link_stats: The last ``bridge/link_stats`` per peer, as dicts of the message fields.
         rejected: Messages that failed validation, with the reason (never silently dropped).
+        contacts: The last ``fleet_sim/contacts`` diagnostic's values (counts, clearances),
+            or None when the bag holds none.
 
     """
 
@@ -107,6 +109,7 @@ class SiteRecord:
     leader_path: FloatArray | None = None
     link_stats: dict[str, dict[str, Any]] = field(default_factory=dict)
     rejected: list[str] = field(default_factory=list)
+    contacts: dict[str, str] | None = None
 
     @property
     def has_leader(self) -> bool:
@@ -133,7 +136,8 @@ def read_site_bag(path: pathlib.Path, site: str | None = None) -> SiteRecord:
     record = SiteRecord(site)
     prefix = f'/{site}/'
     topics = {prefix + t: t for t in
-              ('states', 'remote/states', 'leader/path', 'bridge/link_stats')}
+              ('states', 'remote/states', 'leader/path', 'bridge/link_stats',
+               'fleet_sim/contacts')}
     try:
         for message in read_messages(path, topics):
             kind = topics[message.topic]
@@ -150,6 +154,9 @@ def read_site_bag(path: pathlib.Path, site: str | None = None) -> SiteRecord:
                 record.leader_path = np.array(
                     [[p.pose.position.x, p.pose.position.y] for p in poses],
                     dtype=np.float64).reshape(-1, 2)
+            elif kind == 'fleet_sim/contacts':
+                record.contacts = {value.key: value.value
+                                   for status in message.msg.status for value in status.values}
             else:
                 stats = message.msg
                 record.link_stats[stats.peer] = {
@@ -276,6 +283,7 @@ def summarize(run: Run, settle_s: float = 5.0) -> dict[str, Any]:
             site: {'states': len(r.states), 'remote_states': len(r.remote)}
             for site, r in run.sites.items()},
         'rejected_messages': {site: r.rejected for site, r in run.sites.items() if r.rejected},
+        'contacts': {site: r.contacts for site, r in run.sites.items() if r.contacts is not None},
         'delay': delay,
         'final': final,
         'settled': settled,

@@ -2,8 +2,9 @@
 
 Reads ``bags/<site>/`` (rosbag2) and ``links/link_*.csv`` (bridge delay logs) and writes
 ``figures/snapshots.png``, ``figures/delay.png`` (when there are link logs),
-``figures/speeds.png`` and ``summary.json``. ``run.json`` (what the runner started) is copied
-into the summary when present. Works on any run folder with that layout, real robots included.
+``figures/delay_histogram.png``, ``figures/speeds.png``, ``summary.json`` and ``report.html``
+(the page of all of it, ``report``). ``run.json`` (what the runner started) is copied into the
+summary when present. Works on any run folder with that layout, real robots included.
 """
 
 from __future__ import annotations
@@ -14,13 +15,18 @@ import pathlib
 import sys
 from typing import Any
 
-from swarm_experiments.analysis import load_run, summarize
+from swarm_control.figures import site_colors
+
+from swarm_experiments.analysis import load_run, Run, summarize
 from swarm_experiments.errors import AnalysisError, ExperimentError
-from swarm_experiments.figures import plot_delays, plot_snapshots, plot_speeds
+from swarm_experiments.figures import (plot_delay_histograms, plot_delays, plot_snapshots,
+                                       plot_speeds)
+from swarm_experiments.frames import trajectories
+from swarm_experiments.report import build_report, replay_data
 
 
 def analyze(run_dir: pathlib.Path, view: str | None = None) -> dict[str, Any]:
-    """Write the figures and summary.json of ``run_dir``; return the summary."""
+    """Write the figures, summary.json and report.html of ``run_dir``; return the summary."""
     run = load_run(run_dir, view=view)
     summary = summarize(run)
     figures = run_dir / 'figures'
@@ -29,7 +35,8 @@ def analyze(run_dir: pathlib.Path, view: str | None = None) -> dict[str, Any]:
     missing = {}
     for name, plot, wanted in (('snapshots', plot_snapshots, True),
                                ('speeds', plot_speeds, True),
-                               ('delay', plot_delays, bool(run.links))):
+                               ('delay', plot_delays, bool(run.links)),
+                               ('delay_histogram', plot_delay_histograms, bool(run.links))):
         if not wanted:
             continue
         try:
@@ -46,7 +53,19 @@ def analyze(run_dir: pathlib.Path, view: str | None = None) -> dict[str, Any]:
         except ValueError as error:
             raise AnalysisError(f'{run_info}: not JSON: {error}') from None
     (run_dir / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+    write_report(run, summary, made)
     return summary
+
+
+def write_report(run: Run, summary: dict[str, Any], figures: list[pathlib.Path]) -> pathlib.Path:
+    """Write ``report.html`` of ``run`` from its summary and figure files; return its path."""
+    rows = trajectories(run.frames)
+    replay = None if rows is None else replay_data(
+        rows, run.sites[run.view].leader_path, site_colors(rows.sites))
+    page = build_report(summary, {p.stem: p.read_bytes() for p in figures}, replay)
+    path = run.path / 'report.html'
+    path.write_text(page, encoding='utf-8')
+    return path
 
 
 def format_summary(summary: dict[str, Any]) -> str:
@@ -80,8 +99,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f'analyze: {error}', file=sys.stderr)
         return 1
     print(format_summary(summary))
-    print(f'analyze: wrote {args.run_dir / "summary.json"} and '
-          + ', '.join(summary['figures']))
+    print(f'analyze: wrote {args.run_dir / "summary.json"}, {args.run_dir / "report.html"} '
+          'and ' + ', '.join(summary['figures']))
     return 0
 
 

@@ -35,7 +35,8 @@ from swarm_experiments.bringup import run_once_steps, signals_stop, start_nodes,
 from swarm_experiments.errors import AnalysisError, ExperimentError, SupervisorError
 from swarm_experiments.figures import plot_sweep
 from swarm_experiments.plan import (experiment_sites, EXPERIMENTS, free_tcp_port,
-                                    SETTLE_AFTER_SOURCES_S, site_plan, SiteConfig, SitePlan)
+                                    SETTLE_AFTER_SOURCES_S, site_plan, SiteConfig, SitePlan,
+                                    Step)
 from swarm_experiments.progress import Progress, received_counts
 from swarm_experiments.supervisor import Supervisor
 
@@ -50,6 +51,17 @@ def default_run_dir(experiment: str) -> pathlib.Path:
     """``runs/<UTC time>-exp<experiment>`` under the current directory."""
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime('%Y%m%d-%H%M%S')
     return pathlib.Path('runs') / f'{stamp}-exp{experiment}'
+
+
+def command_line(step: Step, netns: str | None) -> str:
+    """Return the command the runner starts for ``step``, as a shell would run it.
+
+    Nodes run inside the site's network namespace (``ip netns exec``); one-shot steps (the
+    certificates) run on the host. Variables the step sets come first (``env K=V ...``).
+    """
+    argv = step.process(netns).argv if step.kind == 'node' else step.argv
+    env = [f'{key}={value}' for key, value in step.env.items()]
+    return shlex.join(['env', *env, *argv] if env else list(argv))
 
 
 def run_sites(sites: list[SiteConfig], run_dir: pathlib.Path, duration_s: float, *,
@@ -86,7 +98,8 @@ def run_sites(sites: list[SiteConfig], run_dir: pathlib.Path, duration_s: float,
     info = {'experiment': experiment, 'duration_s': duration_s,
             'started_utc': datetime.datetime.now(datetime.timezone.utc).isoformat(),
             'sites': [dataclasses.asdict(s) for s in sites],
-            'processes': {plan.site.name: [shlex.join(step.argv) for step in plan.steps]
+            'processes': {plan.site.name: [command_line(step, plan.site.netns)
+                                           for step in plan.steps]
                           for plan in plans}}
     info.update(extra or {})
     (run_dir / 'run.json').write_text(json.dumps(info, indent=2) + '\n')

@@ -79,6 +79,27 @@ def plot_delays(run: Run, path: pathlib.Path) -> pathlib.Path:
     return path
 
 
+def plot_delay_histograms(run: Run, path: pathlib.Path, bins: int = 40) -> pathlib.Path:
+    """Histogram of the transfer delay, one panel per direction; return the PNG path."""
+    links = [link for link in run.links if link.delay_s.size]
+    if not links:
+        raise AnalysisError(f'{run.path}: no delay logged on any link')
+    palette = control_figures.site_colors(sorted({link.peer for link in links}))
+    fig, axes = plt.subplots(1, len(links), figsize=(4.5 * len(links), 3.2), squeeze=False)
+    for ax, link in zip(axes[0], links):
+        ax.hist(link.delay_s * 1e3, bins=bins, color=palette[link.peer], alpha=0.8)
+        ax.set_xlabel('delay (ms)')
+        ax.set_ylabel('matrices')
+        ax.set_title(f'{link.peer.upper()} to {link.site.upper()}: p50 '
+                     f'{np.percentile(link.delay_s, 50) * 1e3:.2f} ms, p95 '
+                     f'{np.percentile(link.delay_s, 95) * 1e3:.2f} ms', fontsize=9)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_sweep(points: Sequence[Mapping[str, Any]], path: pathlib.Path,
                metric: str = 'leader_distance_mean') -> pathlib.Path:
     """Cohesion against emulated delay, one line per loss rate; return the PNG path.
