@@ -10,11 +10,13 @@ Pure modules (no rclpy; mypy-checked):
 - ``bringup``: starting a plan (recorders first), and the ``site`` command;
 - ``experiment``: the ``experiment`` command and ``run_sites``;
 - ``netem``: experiments in network namespaces over an impaired path (``swarm_testing``);
-- ``progress``: the runner's progress line;
+- ``progress``: the runner's progress line, a long run's bar and time left;
+- ``sweep``: a sweep's points (failed ones kept, with the reason) and ``sweep.json``;
 - ``bag``: rosbag2 bags written and read with rosbags;
 - ``frames``: the whole swarm at an instant and over time, with its metrics;
 - ``analysis``: a run folder read back (bags, link logs) and its summary;
-- ``figures``: the run's figures (matplotlib); ``analyze``: the ``analyze`` command.
+- ``figures``: the run's figures (matplotlib); ``report``: the run's ``report.html``;
+- ``analyze``: the ``analyze`` command.
 
 Node-side modules (import rclpy): ``recorder_node`` (the ``recorder`` node) and ``monitor``
 (the runner's view of each site over ROS).
@@ -41,6 +43,8 @@ _LAZY = {
     'SwarmFrame': 'frames', 'merge_frame': 'frames', 'swarm_metrics': 'frames',
     'trajectories': 'frames',
     'Run': 'analysis', 'load_run': 'analysis', 'summarize': 'analysis',
+    'build_report': 'report', 'replay_data': 'report',
+    'sweep_document': 'sweep', 'sweep_point': 'sweep',
 }
 
 __all__ = ['AnalysisError', 'BagError', 'ExperimentError', 'PlanError', 'SupervisorError',

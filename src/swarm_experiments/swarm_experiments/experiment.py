@@ -20,6 +20,7 @@ ended and the last lines of its log.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 import dataclasses
 import datetime
 import json
@@ -33,12 +34,12 @@ from typing import Any, TextIO
 from swarm_experiments.analyze import analyze, format_summary
 from swarm_experiments.bringup import run_once_steps, signals_stop, start_nodes, StopSignal
 from swarm_experiments.errors import AnalysisError, ExperimentError, SupervisorError
-from swarm_experiments.figures import plot_sweep
 from swarm_experiments.plan import (experiment_sites, EXPERIMENTS, free_tcp_port,
                                     SETTLE_AFTER_SOURCES_S, site_plan, SiteConfig, SitePlan,
                                     Step)
 from swarm_experiments.progress import Progress, received_counts
 from swarm_experiments.supervisor import Supervisor
+from swarm_experiments.sweep import DEFAULT_DELAYS_MS, DEFAULT_LOSSES_PERCENT
 
 # Default run length, s: long enough for the swarm to gather round the leader and follow it
 # most of a lap of its circle (1 m radius at 0.2 m/s: 31 s per lap).
@@ -66,7 +67,8 @@ def command_line(step: Step, netns: str | None) -> str:
 
 def run_sites(sites: list[SiteConfig], run_dir: pathlib.Path, duration_s: float, *,
               experiment: str, extra: dict[str, Any] | None = None,
-              progress: bool = True, stream: TextIO = sys.stdout) -> dict[str, Any]:
+              progress: bool = True, stream: TextIO = sys.stdout,
+              progress_prefix: Callable[[], str] | None = None) -> dict[str, Any]:
     """Bring up ``sites``, run for ``duration_s``, stop everything, analyse the run folder.
 
     Args:
@@ -77,6 +79,7 @@ def run_sites(sites: list[SiteConfig], run_dir: pathlib.Path, duration_s: float,
         extra: More run.json content (e.g. the impairment).
         progress: Show the progress line.
         stream: Where progress and the summary go.
+        progress_prefix: Text in front of the progress line (a sweep's bar).
 
     Returns:
         The summary (also written to ``run_dir/summary.json``).
@@ -107,7 +110,8 @@ def run_sites(sites: list[SiteConfig], run_dir: pathlib.Path, duration_s: float,
     interrupted = False
     try:
         with signals_stop(), Supervisor(run_dir / 'logs') as supervisor:
-            monitor, started = _bring_up(supervisor, plans, run_dir / 'links', stream)
+            monitor, started = _bring_up(supervisor, plans, run_dir / 'links', stream,
+                                         progress_prefix)
             try:
                 while (elapsed := time.monotonic() - started) < duration_s:
                     supervisor.check_alive()
@@ -138,7 +142,8 @@ def run_sites(sites: list[SiteConfig], run_dir: pathlib.Path, duration_s: float,
 
 
 def _bring_up(supervisor: Supervisor, plans: list[SitePlan], links_dir: pathlib.Path,
-              stream: TextIO) -> tuple[Progress, float]:
+              stream: TextIO, prefix: Callable[[], str] | None = None
+              ) -> tuple[Progress, float]:
     """Start every site and wait until all are up; return the watcher and the start time.
 
     Raises:
@@ -154,7 +159,8 @@ def _bring_up(supervisor: Supervisor, plans: list[SitePlan], links_dir: pathlib.
         raise ExperimentError(f'not every site came up: {error}') from None
     started = time.monotonic()
     # Namespaced sites are out of the runner's DDS reach: progress from the CSVs.
-    monitor = Progress(sites, stream, use_ros=all(s.netns is None for s in sites))
+    monitor = Progress(sites, stream, use_ros=all(s.netns is None for s in sites),
+                       prefix=prefix)
     try:
         _wait_up(supervisor, monitor, started, sites, links_dir)
     except BaseException:
@@ -219,10 +225,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--delay-ms', type=float, default=60.0, help='netem: one-way delay')
     parser.add_argument('--jitter-ms', type=float, default=10.0, help='netem: delay jitter')
     parser.add_argument('--loss-percent', type=float, default=1.0, help='netem: packet loss')
-    parser.add_argument('--delays-ms', type=_numbers, default='0,100,250,500',
-                        help='sweep: delays, comma-separated')
-    parser.add_argument('--losses-percent', type=_numbers, default='0,5,15',
-                        help='sweep: losses, comma-separated')
+    parser.add_argument('--delays-ms', type=_numbers,
+                        default=','.join(f'{d:g}' for d in DEFAULT_DELAYS_MS),
+                        help='sweep: one-way delays, comma-separated (default: %(default)s)')
+    parser.add_argument('--losses-percent', type=_numbers,
+                        default=','.join(f'{p:g}' for p in DEFAULT_LOSSES_PERCENT),
+                        help='sweep: losses, comma-separated (default: %(default)s)')
     parser.add_argument('--ucla-testbed', choices=('virtual', 'tracked', 'microcar'),
                         default=None,
                         help='experiments 1-3: UCLA as fleet_sim, as fleet_sim seen by the real '
@@ -251,10 +259,9 @@ def main(argv: list[str] | None = None) -> int:
                                 progress=not args.no_progress)
             else:
                 duration = 30.0 if args.duration is None else args.duration
-                points = netem.run_sweep(out, duration, args.domain_base, args.delays_ms,
-                                         args.losses_percent, progress=not args.no_progress)
-                plot_sweep(points, out / 'sweep.png')
-                print(f'experiment: sweep figure {out / "sweep.png"}')
+                netem.run_sweep(out, duration, args.domain_base, args.delays_ms,
+                                args.losses_percent, progress=not args.no_progress)
+                print(f'experiment: sweep {out / "sweep.json"}, figure {out / "sweep.png"}')
     except ExperimentError as error:
         print(f'experiment: {error}', file=sys.stderr)
         return 1

@@ -23,6 +23,7 @@ from swarm_control import figures as control_figures  # noqa: E402
 from swarm_experiments.analysis import Run  # noqa: E402
 from swarm_experiments.errors import AnalysisError  # noqa: E402
 from swarm_experiments.frames import trajectories  # noqa: E402
+from swarm_experiments.sweep import sweep_series  # noqa: E402
 
 
 METRIC_LABELS = {'leader_distance_mean': 'mean distance to the leader (m)',
@@ -102,33 +103,50 @@ def plot_delay_histograms(run: Run, path: pathlib.Path, bins: int = 40) -> pathl
 
 def plot_sweep(points: Sequence[Mapping[str, Any]], path: pathlib.Path,
                metric: str = 'leader_distance_mean') -> pathlib.Path:
-    """Cohesion against emulated delay, one line per loss rate; return the PNG path.
+    """Cohesion, speed spread, speed ratio and contacts against delay; return the PNG path.
+
+    One line per loss rate; a failed point is a cross on the panel's floor labelled
+    ``failed`` (its reason is in sweep.json), never left out. Without contacts in any
+    point's bags the last panel shows the settled closest pair instead.
 
     Args:
-        points: One dict per run with ``delay_ms``, ``loss_percent`` and ``settled`` (the
-            summary's settled swarm metrics).
+        points: ``sweep.sweep_point`` dicts (``delay_ms``, ``loss_percent``, ``status``,
+            ``settled``, ``speed_ratio``, ``contacts``).
         path: PNG to write.
-        metric: Which settled metric to draw (default: mean follower distance to the
+        metric: The first panel's settled metric (default: mean follower distance to the
             leader, m).
 
     """
-    losses = sorted({float(p['loss_percent']) for p in points})
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for loss in losses:
-        chosen = sorted((p for p in points if float(p['loss_percent']) == loss),
-                        key=lambda p: float(p['delay_ms']))
-        delays = [float(p['delay_ms']) for p in chosen]
-        for ax, key in zip(axes, (metric, 'speed_std')):
-            values = [p['settled'].get(key) for p in chosen]
-            ax.plot(delays, [np.nan if v is None else v for v in values], 'o-',
+    recorded = any(p.get('contacts') for p in points)
+    panels = ((metric, METRIC_LABELS.get(metric, metric.replace('_', ' '))),
+              ('speed_std', 'speed spread (m/s)'),
+              ('speed_ratio', "followers' mean speed / leader's"),
+              ('contacts', 'body contacts') if recorded else
+              ('closest_pair', 'closest pair (m; contacts not recorded)'))
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5))
+    colors = plt.rcParams['axes.prop_cycle'].by_key()['color']
+    any_failed = False
+    for ax, (key, label) in zip(axes.flat, panels):
+        for k, (loss, (delays, values, failed)) in enumerate(sweep_series(points, key).items()):
+            color = colors[k % len(colors)]
+            ax.plot(delays, [np.nan if v is None else v for v in values], 'o-', color=color,
                     label=f'loss {loss:g} %')
-    axes[0].set_ylabel(METRIC_LABELS.get(metric, metric.replace('_', ' ')))
-    axes[1].set_ylabel('speed spread (m/s)')
-    for ax in axes:
+            if failed:
+                any_failed = True
+                # On the floor of the panel (axes coordinates in y), whatever the data range.
+                floor = ax.get_xaxis_transform()
+                ax.plot(failed, [0.04] * len(failed), 'X', color=color, markersize=11,
+                        markeredgecolor='black', transform=floor)
+                for delay in failed:
+                    ax.annotate('failed', (delay, 0.04), xycoords=floor, xytext=(0, 9),
+                                textcoords='offset points', ha='center', fontsize=7,
+                                color=color)
+        ax.set_ylabel(label)
         ax.set_xlabel('one-way delay (ms)')
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle('Swarm cohesion as the link degrades')
+    fig.suptitle('Swarm cohesion as the link degrades'
+                 + (' (X: the point failed; reason in sweep.json)' if any_failed else ''))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

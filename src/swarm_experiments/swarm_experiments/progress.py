@@ -1,4 +1,7 @@
-"""The runner's one progress line: elapsed time, matrices each way, delay, swarm metrics.
+"""The runner's progress line, and the bar of a long run (a sweep: points done, time left).
+
+The line: elapsed time, matrices each way, delay, swarm metrics; a sweep puts its bar in
+front of it.
 
 Pure module until ``use_ros``: then it watches each site over ROS (``monitor``, one rclpy
 context per site domain, imported only then); sites in network namespaces are out of the
@@ -7,6 +10,8 @@ runner's DDS reach, and their progress comes from the bridges' delay logs.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+import math
 import pathlib
 import shutil
 import time
@@ -31,12 +36,59 @@ def received_counts(links_dir: pathlib.Path) -> dict[tuple[str, str], int]:
     return counts
 
 
+def format_duration(seconds: float) -> str:
+    """Return a duration a person reads at a glance: ``42 s``, ``3 min 05 s``, ``1 h 02 min``."""
+    if not math.isfinite(seconds) or seconds < 0:
+        raise ValueError(f'not a duration: {seconds!r} s')
+    whole = int(round(seconds))
+    if whole < 60:
+        return f'{whole} s'
+    if whole < 3600:
+        return f'{whole // 60} min {whole % 60:02d} s'
+    return f'{whole // 3600} h {whole % 3600 // 60:02d} min'
+
+
+def progress_bar(fraction: float, width: int = 20) -> str:
+    """Return ``[#####---------------]`` filled to ``fraction`` (clamped to 0..1)."""
+    filled = int(round(min(1.0, max(0.0, fraction)) * width))
+    return '[' + '#' * filled + '-' * (width - filled) + ']'
+
+
+def run_progress(done: int, total: int, current_elapsed_s: float, estimate_s: float,
+                 unit: str = 'points') -> str:
+    """Return the bar of a run of ``total`` parts: ``3/18 points [###---] 14 % | 9 min left``.
+
+    Args:
+        done: Parts finished.
+        total: Parts in all.
+        current_elapsed_s: How long the part under way has run, s (0 between parts).
+        estimate_s: How long a part takes, s (the mean of those done, or a first guess).
+        unit: What a part is called.
+
+    """
+    if total < 1 or not 0 <= done <= total or estimate_s <= 0:
+        raise ValueError(f'bad progress: {done} of {total} {unit}, {estimate_s} s each')
+    running = done < total
+    current = min(1.0, current_elapsed_s / estimate_s) if running else 0.0
+    left_s = (max(0.0, estimate_s - current_elapsed_s) + estimate_s * (total - done - 1)
+              if running else 0.0)
+    fraction = (done + current) / total
+    shown = done + 1 if running else done
+    return (f'{shown}/{total} {unit} {progress_bar(fraction)} {fraction * 100:3.0f} % | '
+            + (f'about {format_duration(left_s)} left' if running else 'done'))
+
+
 class Progress:
     """Watches the sites of a run and writes the progress line."""
 
-    def __init__(self, sites: list[SiteConfig], stream: TextIO, use_ros: bool) -> None:
-        """Watch ``sites`` (over ROS when ``use_ros``, else from the link CSVs)."""
+    def __init__(self, sites: list[SiteConfig], stream: TextIO, use_ros: bool,
+                 prefix: Callable[[], str] | None = None) -> None:
+        """Watch ``sites`` (over ROS when ``use_ros``, else from the link CSVs).
+
+        ``prefix`` gives text put in front of the line each time (a sweep's bar).
+        """
         self.stream = stream
+        self._prefix = prefix
         self.tty = stream.isatty()
         self._last_print = 0.0
         self._monitors: list[Any] = []
@@ -72,7 +124,8 @@ class Progress:
 
     def line(self, elapsed_s: float, duration_s: float, links_dir: pathlib.Path) -> str:
         """Return the progress text now."""
-        parts = [f'[{elapsed_s:5.1f}/{duration_s:.0f} s]']
+        parts = [self._prefix()] if self._prefix is not None else []
+        parts.append(f'[{elapsed_s:5.1f}/{duration_s:.0f} s]')
         if not self._monitors:
             for (site, peer), count in received_counts(links_dir).items():
                 parts.append(f'{peer}->{site} {count} rx')
