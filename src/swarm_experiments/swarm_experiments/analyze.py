@@ -1,10 +1,11 @@
-"""``analyze RUN_DIR``: the figures and summary.json of a recorded run, remade from its files.
+"""``analyze RUN_DIR``: the figures, summary.json and report of a run, remade from its files.
 
 Reads ``bags/<site>/`` (rosbag2) and ``links/link_*.csv`` (bridge delay logs) and writes
 ``figures/snapshots.png``, ``figures/delay.png`` (when there are link logs),
 ``figures/delay_histogram.png``, ``figures/speeds.png``, ``summary.json`` and ``report.html``
-(the page of all of it, ``report``). ``run.json`` (what the runner started) is copied into the
-summary when present. Works on any run folder with that layout, real robots included.
+(the page of all of it, ``report``). ``run.json`` (what the runner started) and ``relay.json``
+(a netem run's relay counts) are copied into the summary when present. Works on any run
+folder with that layout, real robots included.
 """
 
 from __future__ import annotations
@@ -46,12 +47,13 @@ def analyze(run_dir: pathlib.Path, view: str | None = None) -> dict[str, Any]:
             missing[name] = str(error)
     summary['figures'] = [str(p.relative_to(run_dir)) for p in made]
     summary['figures_not_made'] = missing
-    run_info = run_dir / 'run.json'
-    if run_info.exists():
-        try:
-            summary['experiment'] = json.loads(run_info.read_text())
-        except ValueError as error:
-            raise AnalysisError(f'{run_info}: not JSON: {error}') from None
+    for key, name in (('experiment', 'run.json'), ('relay', 'relay.json')):
+        info = run_dir / name
+        if info.exists():
+            try:
+                summary[key] = json.loads(info.read_text())
+            except ValueError as error:
+                raise AnalysisError(f'{info}: not JSON: {error}') from None
     (run_dir / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     write_report(run, summary, made)
     return summary

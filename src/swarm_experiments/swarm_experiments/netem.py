@@ -15,6 +15,8 @@ import sys
 import time
 from typing import Any, TextIO
 
+from swarm_experiments.analysis import load_run
+from swarm_experiments.analyze import write_report
 from swarm_experiments.errors import ExperimentError
 from swarm_experiments.experiment import run_sites
 from swarm_experiments.figures import plot_sweep
@@ -70,10 +72,14 @@ def run_netem(out: pathlib.Path, duration_s: float, domain_base: int, delay_ms: 
             summary = run_sites(sites, out, duration_s, experiment='netem', extra=extra,
                                 progress=progress, stream=stream,
                                 progress_prefix=progress_prefix)
-            # Packets the relay forwarded and dropped, per direction (a_to_b: UCLA to UC).
+            # Packets the relay forwarded and dropped, per direction (a_to_b: UCLA to UC),
+            # kept beside the bags so that analyze keeps them in a remade summary.
             summary['relay'] = {direction: asdict(counts)
                                 for direction, counts in relay.stats().items()}
+            (out / 'relay.json').write_text(json.dumps(summary['relay'], indent=2) + '\n')
             (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+            write_report(load_run(out), summary,
+                         [out / figure for figure in summary['figures']])
             return summary
     except ImpairError as error:
         raise ExperimentError(f'network impairment: {error}') from None

@@ -39,7 +39,8 @@ table { border-collapse: collapse; margin: 0.5em 0 1em; }
 th, td { border: 1px solid #ccc; padding: 0.2em 0.6em; text-align: right; }
 th:first-child, td:first-child { text-align: left; }
 img { max-width: 100%; }
-pre { background: #f4f4f4; padding: 0.6em; overflow-x: auto; font-size: 0.85em; }
+pre { background: #f4f4f4; padding: 0.6em; font-size: 0.85em; white-space: pre-wrap;
+      overflow-wrap: anywhere; }
 .bad { color: #b00; } .ok { color: #070; } .note { color: #666; }
 #replay-svg { width: 600px; height: 600px; border: 1px solid #ccc; background: #fff; }
 #replay-controls { margin: 0.5em 0; } #replay-slider { width: 480px; vertical-align: middle; }

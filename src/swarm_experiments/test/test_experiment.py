@@ -143,6 +143,9 @@ def test_netem_puts_the_configured_delay_between_the_sites(tmp_path, ros_domains
         # figure, and CPU load only adds.
         assert 0.036 < delay['p50_s'] < 0.2, delay
     assert summary['relay']['a_to_b']['forwarded'] > 0
+    # Kept beside the bags for analyze, and shown on the report page.
+    assert json.loads((run_dir / 'relay.json').read_text()) == summary['relay']
+    assert 'relay direction' in (run_dir / 'report.html').read_text()
     after = set(subprocess.run(['ip', 'netns', 'list'], capture_output=True, text=True,
                                check=True).stdout.split())
     assert not {ns for ns in after - before if ns.startswith('swx')}, 'namespaces left behind'

@@ -84,6 +84,8 @@ def analyzed(tmp_path_factory):
         'experiment': '2', 'started_utc': '2026-12-17T08:00:00+00:00',
         'processes': {'ucla': ['/x/lib/swarm_control/controller --ros-args -r __ns:=/ucla'],
                       'uc': ['ip netns exec swx-b /x/lib/swarm_bridge/bridge']}}))
+    # A netem run's relay counts, saved by the runner, read back by analyze.
+    (run / 'relay.json').write_text(json.dumps({'a_to_b': {'forwarded': 120, 'lost': 3}}))
     return run, analyze(run)
 
 
@@ -132,6 +134,8 @@ def test_analyze_writes_a_self_contained_report_with_every_section(analyzed):
     assert 'uc-&gt;ucla: the link reconnected 2 times' in page
     assert 'ucla: 2 body contacts (1 between robots, 1 with walls)' in page
     assert summary['contacts']['ucla']['min_clearance_m'] == '0.0123'
+    assert summary['relay'] == {'a_to_b': {'forwarded': 120, 'lost': 3}}
+    assert 'relay direction' in page
     # The replay: every robot at every kept instant, the leader marked.
     replay = json.loads(re.search(r'id="replay-data">(.*?)</script>', page, re.S).group(1))
     assert replay['sites'] == ['ucla'] * 3 + ['uc'] * 2 and replay['leader'] == 0
