@@ -38,6 +38,7 @@ from swarm_experiments.plan import (experiment_sites, EXPERIMENTS, free_tcp_port
                                     SETTLE_AFTER_SOURCES_S, site_plan, SiteConfig, SitePlan,
                                     Step)
 from swarm_experiments.progress import Progress, received_counts
+from swarm_experiments.report import build_report, FIGURE_CAPTIONS
 from swarm_experiments.supervisor import Supervisor
 from swarm_experiments.sweep import DEFAULT_DELAYS_MS, DEFAULT_LOSSES_PERCENT
 
@@ -127,6 +128,9 @@ def run_sites(sites: list[SiteConfig], run_dir: pathlib.Path, duration_s: float,
     except (KeyboardInterrupt, StopSignal):
         interrupted = True
         stream.write('\nexperiment: interrupted; every node stopped\n')
+    except ExperimentError as error:
+        record_failure(run_dir, info, str(error))
+        raise
     try:
         summary = analyze(run_dir)
     except AnalysisError as error:
@@ -139,6 +143,23 @@ def run_sites(sites: list[SiteConfig], run_dir: pathlib.Path, duration_s: float,
     if interrupted:
         raise KeyboardInterrupt from None
     return summary
+
+
+def record_failure(run_dir: pathlib.Path, info: dict[str, Any], error: str) -> None:
+    """Leave a failed run's folder readable: the error in run.json, and its report page.
+
+    The report holds what was recorded before the failure; when nothing can be analysed
+    (no bag) it is a page of the error, the command lines and why there is nothing else.
+    """
+    info['error'] = error
+    (run_dir / 'run.json').write_text(json.dumps(info, indent=2) + '\n')
+    try:
+        analyze(run_dir)
+    except AnalysisError as why:
+        summary = {'run': str(run_dir), 'experiment': info,
+                   'figures_not_made': {name: str(why) for name in FIGURE_CAPTIONS}}
+        (run_dir / 'report.html').write_text(build_report(summary, {}, None),
+                                             encoding='utf-8')
 
 
 def _bring_up(supervisor: Supervisor, plans: list[SitePlan], links_dir: pathlib.Path,

@@ -257,6 +257,9 @@ def _commands_section(summary: Mapping[str, Any]) -> str:
 def problems(summary: Mapping[str, Any]) -> list[str]:
     """Return what went wrong in the run, one sentence each (empty: nothing seen)."""
     found = []
+    error = (summary.get('experiment') or {}).get('error')
+    if error:
+        found.append(f'the run failed: {error}')
     for site, rejected in summary.get('rejected_messages', {}).items():
         found.append(f'{site}: {len(rejected)} messages rejected (failed validation)')
     for direction, entry in summary.get('delay', {}).items():

@@ -169,3 +169,7 @@ def test_a_site_that_fails_to_come_up_names_the_node_its_status_and_its_last_lin
         f'not every site came up: uc/bridge exited with status 1; {which} of {log}:'
     assert lines[1:len(last) + 1] == [f'    {line}' for line in last]
     assert processes_of(run_dir) == []
+    # The folder still tells what happened: the error in run.json and on the report page.
+    assert json.loads((run_dir / 'run.json').read_text())['error'] == str(caught.value)
+    assert 'the run failed: not every site came up: uc/bridge exited with status 1' in \
+        (run_dir / 'report.html').read_text()

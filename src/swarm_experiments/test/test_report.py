@@ -160,6 +160,13 @@ def test_a_page_names_what_is_missing_instead_of_inventing_it():
                                  'figure snapshots not made: no frame holds the whole swarm']
 
 
+def test_a_failed_run_says_so_first():
+    summary = {'run': 'runs/x', 'experiment': {'error': "sites ['uc'] not up after 30 s"}}
+    assert problems(summary) == ["the run failed: sites ['uc'] not up after 30 s"]
+    assert 'the run failed: sites [&#x27;uc&#x27;] not up after 30 s' in \
+        build_report(summary, {}, None)
+
+
 def test_a_script_closing_tag_in_the_data_cannot_end_the_script():
     replay = {'times': [0.0], 'sites': ['</script><b>'], 'ids': [1], 'leader': None,
               'colors': {}, 'positions': [[[0, 0]]], 'path': [], 'arena': [0, 0, 1, 1],
