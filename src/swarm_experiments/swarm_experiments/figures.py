@@ -126,6 +126,9 @@ def plot_sweep(points: Sequence[Mapping[str, Any]], path: pathlib.Path,
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.5))
     colors = plt.rcParams['axes.prop_cycle'].by_key()['color']
     any_failed = False
+    delays = [float(p['delay_ms']) for p in points]
+    low, high = (min(delays), max(delays)) if delays else (0.0, 1.0)
+    span = high - low or 100.0
     for ax, (key, label) in zip(axes.flat, panels):
         for k, (loss, (delays, values, failed)) in enumerate(sweep_series(points, key).items()):
             color = colors[k % len(colors)]
@@ -142,6 +145,8 @@ def plot_sweep(points: Sequence[Mapping[str, Any]], path: pathlib.Path,
                                 textcoords='offset points', ha='center', fontsize=7,
                                 color=color)
         ax.set_ylabel(label)
+        # Every panel spans every delay, even one where no point has a value.
+        ax.set_xlim(low - 0.05 * span, high + 0.05 * span)
         ax.set_xlabel('one-way delay (ms)')
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
