@@ -78,6 +78,19 @@ def run_progress(done: int, total: int, current_elapsed_s: float, estimate_s: fl
             + (f'about {format_duration(left_s)} left' if running else 'done'))
 
 
+def run_clock(elapsed_s: float, duration_s: float, bar: bool = True) -> str:
+    """Return one run's clock: ``[ 12.3/60 s] [##--------] 48 s left``.
+
+    Without ``bar``: the first part only (a sweep's bar has the time left).
+    """
+    clock = f'[{elapsed_s:5.1f}/{duration_s:.0f} s]'
+    if not bar:
+        return clock
+    fraction = elapsed_s / duration_s if duration_s > 0 else 1.0
+    left_s = max(0.0, duration_s - elapsed_s)
+    return f'{clock} {progress_bar(fraction, 10)} {format_duration(left_s)} left'
+
+
 class Progress:
     """Watches the sites of a run and writes the progress line."""
 
@@ -124,8 +137,9 @@ class Progress:
 
     def line(self, elapsed_s: float, duration_s: float, links_dir: pathlib.Path) -> str:
         """Return the progress text now."""
+        # A sweep's prefix has the bar and the time left of the whole sweep.
         parts = [self._prefix()] if self._prefix is not None else []
-        parts.append(f'[{elapsed_s:5.1f}/{duration_s:.0f} s]')
+        parts.append(run_clock(elapsed_s, duration_s, bar=self._prefix is None))
         if not self._monitors:
             for (site, peer), count in received_counts(links_dir).items():
                 parts.append(f'{peer}->{site} {count} rx')

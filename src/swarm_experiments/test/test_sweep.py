@@ -5,7 +5,7 @@ import json
 import pytest
 from swarm_experiments.experiment import main as experiment_main
 from swarm_experiments.figures import plot_sweep
-from swarm_experiments.progress import format_duration, progress_bar, run_progress
+from swarm_experiments.progress import format_duration, progress_bar, run_clock, run_progress
 from swarm_experiments.sweep import (contacts, point_name, speed_ratio, sweep_document,
                                      sweep_point, sweep_series)
 
@@ -115,6 +115,10 @@ def test_progress_bar_and_time_left():
     assert run_progress(18, 18, 0.0, 60.0) == '18/18 points [####################] 100 % | done'
     with pytest.raises(ValueError, match='bad progress'):
         run_progress(3, 2, 0.0, 60.0)
+    # One run's clock: the bar and time left, or (behind a sweep's bar) the clock alone.
+    assert run_clock(12.34, 60.0) == '[ 12.3/60 s] [##--------] 48 s left'
+    assert run_clock(61.0, 60.0) == '[ 61.0/60 s] [##########] 0 s left'
+    assert run_clock(12.34, 60.0, bar=False) == '[ 12.3/60 s]'
 
 
 def test_run_sweep_keeps_a_failed_point_and_shows_its_bar(monkeypatch, tmp_path):
