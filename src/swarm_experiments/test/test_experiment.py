@@ -143,6 +143,9 @@ def test_netem_puts_the_configured_delay_between_the_sites(tmp_path, ros_domains
         # figure, and CPU load only adds.
         assert 0.036 < delay['p50_s'] < 0.2, delay
     assert summary['relay']['a_to_b']['forwarded'] > 0
+    # Kept beside the bags for analyze, and shown on the report page.
+    assert json.loads((run_dir / 'relay.json').read_text()) == summary['relay']
+    assert 'relay direction' in (run_dir / 'report.html').read_text()
     after = set(subprocess.run(['ip', 'netns', 'list'], capture_output=True, text=True,
                                check=True).stdout.split())
     assert not {ns for ns in after - before if ns.startswith('swx')}, 'namespaces left behind'
@@ -166,3 +169,7 @@ def test_a_site_that_fails_to_come_up_names_the_node_its_status_and_its_last_lin
         f'not every site came up: uc/bridge exited with status 1; {which} of {log}:'
     assert lines[1:len(last) + 1] == [f'    {line}' for line in last]
     assert processes_of(run_dir) == []
+    # The folder still tells what happened: the error in run.json and on the report page.
+    assert json.loads((run_dir / 'run.json').read_text())['error'] == str(caught.value)
+    assert 'the run failed: not every site came up: uc/bridge exited with status 1' in \
+        (run_dir / 'report.html').read_text()
