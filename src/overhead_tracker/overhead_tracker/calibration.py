@@ -86,6 +86,17 @@ class CameraCalibration:
                                           P=self.camera_matrix)
         return np.asarray(undistorted.reshape(-1, 2), dtype=np.float64)
 
+    def distort(self, pixels: FloatArray) -> FloatArray:
+        """Map undistorted image points (N, 2), px, to the lens's pixels; identity without."""
+        points = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+        if self.camera_matrix is None or self.dist_coeffs is None:
+            return points
+        rays = np.column_stack((points, np.ones(points.shape[0]))) @ np.linalg.inv(
+            self.camera_matrix).T
+        projected, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), self.camera_matrix,
+                                         self.dist_coeffs)
+        return np.asarray(projected.reshape(-1, 2), dtype=np.float64)
+
     def to_arena(self, pixels: FloatArray) -> FloatArray:
         """Map image points (N, 2), px, to arena points (N, 2), m."""
         return apply_homography(self.image_to_arena, self.undistort(pixels))

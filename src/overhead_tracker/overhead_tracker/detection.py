@@ -18,7 +18,10 @@ Corner refinement (``refine``):
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+import functools
+import math
 from typing import Any
 
 import cv2
@@ -103,18 +106,21 @@ class EdgeRefiner:
         profile_cells: Half length of a profile, in tag cells (the border is one cell wide).
         max_profile_px: Upper bound on the half profile length, px.
         iterations: Re-centre the profiles on the fitted edges this many times.
+        cells: Cells across the black square (the border included).
+        min_contrast: Least grey-level step across an edge for its fit to be used.
 
     """
 
     def __init__(self, samples_per_edge: int = 16, edge_margin: float = 0.12,
                  profile_cells: float = 0.85, max_profile_px: float = 3.0,
-                 iterations: int = 2, cells: int = 8) -> None:
+                 iterations: int = 2, cells: int = 8, min_contrast: float = 15.0) -> None:
         self._samples = samples_per_edge
         self._margin = edge_margin
         self._profile_cells = profile_cells
         self._max_profile = max_profile_px
         self._iterations = iterations
         self._cells = cells
+        self._min_contrast = min_contrast
         self._steps = 13
 
     def refine(self, gray: npt.NDArray[np.uint8], corners: FloatArray) -> FloatArray:
@@ -159,7 +165,7 @@ class EdgeRefiner:
         contrast = (profiles[..., -2:].mean(axis=-1) - profiles[..., :2].mean(axis=-1))
         contrast = np.median(contrast, axis=-1)[..., None, None]
         edge_points = base + crossing[..., None] * outward[:, :, None, :]
-        good = (contrast[..., 0, 0] > 15.0)
+        good = (contrast[..., 0, 0] > self._min_contrast)
         lines = _fit_lines(edge_points)                         # (N, 4, 3): a, b, c
         result = corners.copy()
         for k in range(4):
@@ -172,6 +178,113 @@ class EdgeRefiner:
             use = ok & good[:, k] & good[:, (k - 1) % 4] & (moved < 1.5 * cell[:, 0, 0])
             result[use, k] = intersection[use]
         return result
+
+
+class SoftDecoder:
+    """Read a tag's id from blurred, noisy cell levels by matching every code (soft decoding).
+
+    A hard threshold per cell misreads the bits of small blurred tags (a white cell between
+    black ones stays below the midpoint). Instead, each code of the dictionary, in each of its
+    four rotations, is blurred as the camera would (a Gaussian of ``blur_cells`` cell widths,
+    several tried) with its border ring black and quiet zone white, and fitted to the levels
+    measured at the cell centres (an offset and a contrast, least squares). The best code is
+    accepted when its residual is clearly smaller than that of the best code of any other id
+    (``ratio``) and its contrast is at least ``min_contrast`` grey levels.
+    """
+
+    def __init__(self, dictionary: cv2.aruco.Dictionary,
+                 blur_cells: tuple[float, ...] = (0.2, 0.35, 0.5, 0.65),
+                 motion_cells: tuple[float, ...] = (),
+                 ratio: float = 0.45, min_contrast: float = 15.0,
+                 shortlist: int = 48) -> None:
+        size = dictionary.markerSize
+        codes, ids, rotations = [], [], []
+        for tag_id in range(dictionary.bytesList.shape[0]):
+            bits = cv2.aruco.Dictionary.getBitsFromByteList(
+                dictionary.bytesList[tag_id:tag_id + 1], size)
+            for turn in range(4):
+                # A code turned a quarter counter-clockwise ``turn`` times is what aruco's
+                # identify() reports as rotation ``turn``.
+                codes.append(np.rot90(bits, turn))
+                ids.append(tag_id)
+                rotations.append(turn)
+        self._ids = np.asarray(ids, dtype=np.int64)
+        self._rotations = np.asarray(rotations, dtype=np.int64)
+        self._ratio = ratio
+        self._min_contrast = min_contrast
+        # Cells: 2 of floor, the quiet zone, the border, the data, and again (size + 8).
+        total = size + 8
+        grids = np.full((len(codes), total, total), 0.5)
+        grids[:, 2:-2, 2:-2] = 1.0
+        grids[:, 3:-3, 3:-3] = 0.0
+        grids[:, 4:-4, 4:-4] = np.asarray(codes, dtype=np.float64)
+        offsets = np.arange(-2, 3, dtype=np.float64)
+        kernels = []
+        for sigma in blur_cells:
+            kernel = (np.array([_normal_cdf((d + 0.5) / sigma) for d in offsets])
+                      - np.array([_normal_cdf((d - 0.5) / sigma) for d in offsets]))
+            kernels.append((kernel, kernel))
+        for length in motion_cells:
+            # A box of ``length`` cells (motion blur along a tag axis) on top of the least blur.
+            box = np.clip(length / 2.0 + 0.5 - np.abs(offsets), 0.0, 1.0)
+            least = kernels[0][0]
+            smeared = np.convolve(box, least, mode='same')
+            kernels.extend([(smeared, least), (least, smeared)])
+        templates = []
+        for across, along in kernels:
+            across, along = across / across.sum(), along / along.sum()
+            rows = sum(across[k] * grids[:, k:k + total - 4, :] for k in range(5))
+            blurred = sum(along[k] * rows[:, :, k:k + total - 4] for k in range(5))
+            # The quiet zone, border and data cells: (C, (size + 4)^2).
+            template = blurred.reshape(len(codes), -1)
+            templates.append(template - template.mean(axis=1, keepdims=True))
+        self._centred = np.stack(templates, axis=1)                 # (C, blurs, cells)
+        self._energy = (self._centred ** 2).sum(axis=2)             # (C, blurs)
+        self._bits = np.asarray(codes, dtype=np.float64).reshape(len(codes), -1)
+        self._shortlist = min(shortlist, len(codes))
+
+    def decode(self, levels: FloatArray, min_contrast: float | None = None
+               ) -> tuple[int, int] | None:
+        """Return (id, aruco rotation) of the cell levels (quiet zone to quiet zone), or None.
+
+        ``min_contrast`` overrides the decoder's least contrast, grey levels.
+        """
+        least = self._min_contrast if min_contrast is None else min_contrast
+        grid = np.asarray(levels, dtype=np.float64)
+        observed = grid.reshape(-1) - grid.mean()
+        # Only the codes nearest the hard-threshold bits (Hamming) are fitted: the true code
+        # and its nearest rivals are among them, and the fit of all codes is 50 times slower.
+        data = grid[2:-2, 2:-2].reshape(-1)
+        bits = (data > (data.max() + data.min()) / 2.0).astype(np.float64)
+        hamming = self._bits @ (1.0 - bits) + (1.0 - self._bits) @ bits
+        near = np.argpartition(hamming, self._shortlist - 1)[:self._shortlist]
+        centred, energy = self._centred[near], self._energy[near]
+        projection = centred @ observed                              # (K, blurs)
+        contrast = projection / energy
+        residual = float((observed ** 2).sum()) - contrast * projection
+        residual[contrast <= 0] = np.inf
+        blur = residual.argmin(axis=1)
+        best_residual = residual[np.arange(near.shape[0]), blur]
+        best_contrast = contrast[np.arange(near.shape[0]), blur]
+        ids = self._ids[near]
+        order = np.argsort(best_residual)
+        first = int(order[0])
+        others = order[ids[order] != ids[first]]
+        if not others.size or best_contrast[first] < least:
+            return None
+        if best_residual[first] > self._ratio * best_residual[int(others[0])]:
+            return None
+        return int(ids[first]), int(self._rotations[near[first]])
+
+
+@functools.lru_cache(maxsize=None)
+def _soft_decoder(dictionary: str, motion_cells: tuple[float, ...]) -> SoftDecoder:
+    """One soft decoder per dictionary for the process (its templates take a moment)."""
+    return SoftDecoder(dictionary_by_name(dictionary), motion_cells=motion_cells)
+
+
+def _normal_cdf(value: float) -> float:
+    return 0.5 * (1.0 + math.erf(value / math.sqrt(2.0)))
 
 
 def _deduplicate(ids: npt.NDArray[np.int64],
@@ -266,6 +379,8 @@ class TagDetector:
         self._parameters.minCornerDistanceRate = 0.01
         self._detectors: dict[int, cv2.aruco.ArucoDetector] = {}
         self._edges = EdgeRefiner(cells=self._dictionary.markerSize + 2)
+        self._soft = _soft_decoder(dictionary.lower(), (1.0, 2.0, 3.0))
+        self._faint_edges = EdgeRefiner(cells=self._dictionary.markerSize + 2, min_contrast=8.0)
 
     def _detector_for(self, longest_side: int) -> cv2.aruco.ArucoDetector:
         detector = self._detectors.get(longest_side)
@@ -328,16 +443,9 @@ class TagDetector:
 
         aruco reads the bits of a small tag from its raw contour corners; half a pixel off on a
         2-pixel cell misreads bits. Re-reading the candidates it rejected from refined corners
-        recovers most of those tags; the dictionary's Hamming distance guards the ids.
+        (``_read``) recovers most of those tags; the dictionary's Hamming distance guards the
+        ids.
         """
-        cells = self._dictionary.markerSize + 2
-        # Cell centres of a ring of quiet zone, the border and the data, 3x3 samples per cell.
-        grid = np.arange(-1, cells + 1, dtype=np.float64)
-        sub = np.array([0.3, 0.5, 0.7])
-        coords = (grid[:, None] + sub[None, :]).reshape(-1)
-        uu, vv = np.meshgrid(coords, coords)
-        canonical = np.stack((uu.ravel(), vv.ravel()), axis=1) / cells
-        square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
         centres = accepted.mean(axis=1)
         ids: list[int] = []
         quads: list[FloatArray] = []
@@ -346,31 +454,139 @@ class TagDetector:
             if centres.size and (np.linalg.norm(centres - centre, axis=1)
                                  < 0.5 * np.linalg.norm(quad[0] - quad[2])).any():
                 continue
-            matrix = cv2.getPerspectiveTransform(square.astype(np.float32),
-                                                 quad.astype(np.float32)).astype(np.float64)
-            points = canonical @ matrix[:, :2].T + matrix[:, 2]
-            points = (points[:, :2] / points[:, 2:3]).astype(np.float32)
-            samples = cv2.remap(gray, points[:, 0].reshape(1, -1), points[:, 1].reshape(1, -1),
-                                interpolation=cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
-            n = cells + 2
-            levels = samples.reshape(n, 3, n, 3).mean(axis=(1, 3))
-            quiet = np.concatenate((levels[0], levels[-1], levels[1:-1, 0], levels[1:-1, -1]))
-            ring = levels[1:-1, 1:-1]
-            border = np.concatenate((ring[0], ring[-1], ring[1:-1, 0], ring[1:-1, -1]))
-            dark, light = float(np.median(border)), float(np.median(quiet))
-            if light - dark < 20.0:
+            decoded = self._read(gray, quad, 20.0)
+            if decoded is None:
                 continue
-            threshold = (dark + light) / 2.0
-            if (border > threshold).sum() > 2:
-                continue
-            bits = (ring[1:-1, 1:-1] > threshold).astype(np.uint8)
-            ok, tag_id, rotation = self._dictionary.identify(bits, 0.6)
-            if not ok:
-                continue
-            ids.append(int(tag_id))
-            quads.append(np.roll(quad, int(rotation), axis=0))
+            ids.append(decoded[0])
+            quads.append(np.roll(quad, decoded[1], axis=0))
             centres = np.vstack((centres.reshape(-1, 2), centre))
         if not ids:
             return np.zeros(0, dtype=np.int64), np.zeros((0, 4, 2))
         return np.asarray(ids, dtype=np.int64), np.stack(quads)
+
+    def _read(self, gray: npt.NDArray[np.uint8], quad: FloatArray,
+              min_contrast: float) -> tuple[int, int] | None:
+        """Return (id, rotation) of the tag in a quad (clockwise corners), or None.
+
+        The cell levels (3x3 samples per cell, from a ring of quiet zone in) are read with a
+        threshold halfway between the border and the quiet zone and identified with aruco's
+        error correction; failing that, soft-decoded (``SoftDecoder``: blur-tolerant).
+        """
+        cells = self._dictionary.markerSize + 2
+        matrix = cv2.getPerspectiveTransform(_UNIT_SQUARE, quad.astype(np.float32))
+        points = _cell_samples(cells) @ matrix[:, :2].T + matrix[:, 2]
+        points = (points[:, :2] / points[:, 2:3]).astype(np.float32)
+        samples = cv2.remap(gray, points[:, 0].reshape(1, -1), points[:, 1].reshape(1, -1),
+                            interpolation=cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+        n = cells + 2
+        levels = samples.reshape(n, 3, n, 3).mean(axis=(1, 3))
+        quiet = np.concatenate((levels[0], levels[-1], levels[1:-1, 0], levels[1:-1, -1]))
+        ring = levels[1:-1, 1:-1]
+        border = np.concatenate((ring[0], ring[-1], ring[1:-1, 0], ring[1:-1, -1]))
+        dark, light = float(np.median(border)), float(np.median(quiet))
+        if light - dark < min_contrast:
+            return None
+        threshold = (dark + light) / 2.0
+        if (border > threshold).sum() <= 2:
+            bits = (ring[1:-1, 1:-1] > threshold).astype(np.uint8)
+            ok, tag_id, rotation = self._dictionary.identify(bits, 0.6)
+            if ok:
+                return int(tag_id), int(rotation)
+        return self._soft.decode(levels, min_contrast)
+
+    def detect_guided(self, frame: Any, predicted: Mapping[int, FloatArray],
+                      found: Detections) -> Detections:
+        """Look for tags where they are expected and the full-frame detection missed them.
+
+        ``predicted`` maps tag ids to their expected image corners (4, 2), detector order
+        (from the tracks). Each expected tag not in ``found`` is edge-fitted from its predicted
+        corners (accepting half the contrast the full-frame search needs: a faint tag) and
+        read as in ``_read``; it is accepted only with the expected id, and not where a
+        found tag already is. Returns the tags added (their corners in detector order).
+        """
+        gray = as_gray(frame)
+        height, width = gray.shape
+        known = set(found.ids.tolist())
+        centres = found.corners.mean(axis=1) if found.count else np.zeros((0, 2))
+        ids: list[int] = []
+        quads: list[FloatArray] = []
+        for tag_id, corners in predicted.items():
+            quad = np.asarray(corners, dtype=np.float64).reshape(4, 2)
+            centre = quad.mean(axis=0)
+            side = float(np.linalg.norm(quad[0] - quad[1]))
+            if tag_id in known or not (side > 0.0 and 0.0 <= centre[0] < width
+                                       and 0.0 <= centre[1] < height):
+                continue
+            if centres.size and (np.linalg.norm(centres - centre, axis=1) < side).any():
+                continue
+            refined = self._faint_edges.refine(gray, quad[None])[0]
+            decoded = self._read(gray, refined, 10.0)
+            if decoded is None or decoded[0] != tag_id:
+                continue
+            ids.append(tag_id)
+            quads.append(np.roll(refined, decoded[1], axis=0))
+        if not ids:
+            return Detections.empty()
+        return Detections(ids=np.asarray(ids, dtype=np.int64), corners=np.stack(quads))
+
+    def detect_blobs(self, frame: Any, side_px: float, wanted: set[int],
+                     found: Detections) -> Detections:
+        """Find tags of ``wanted`` ids that no contour shows, as dark square blobs.
+
+        Blur (motion blur above all) breaks the thin black border into pieces, and aruco then
+        finds no quad at all. The whole tag is still a dark square on its white quiet zone: a
+        threshold against the local mean over twice the tag side (``side_px``, from the tags
+        found), closed to fill the white bits, gives one blob per tag; its rotated bounding
+        box seeds the edge fit, then the tag is read as in ``_read``. Only ids in ``wanted``
+        are kept, and not where a found tag already is.
+        """
+        gray = as_gray(frame)
+        window = int(2 * side_px) | 1
+        mean = cv2.blur(gray, (window, window))
+        below = (gray.astype(np.int16) < mean.astype(np.int16) - 20).astype(np.uint8)
+        close = max(int(round(side_px / 3.0)), 1)
+        dark = cv2.morphologyEx(below, cv2.MORPH_CLOSE,
+                                cv2.getStructuringElement(cv2.MORPH_RECT, (close, close)))
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(dark, connectivity=8)
+        area = stats[1:, cv2.CC_STAT_AREA]
+        extent = np.maximum(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT])
+        plausible = 1 + np.flatnonzero((area > 0.5 * side_px ** 2) & (area < 1.8 * side_px ** 2)
+                                       & (extent < 1.8 * side_px))
+        centres = found.corners.mean(axis=1) if found.count else np.zeros((0, 2))
+        ids: list[int] = []
+        quads: list[FloatArray] = []
+        for label in plausible.tolist():
+            x, y, w, h = stats[label, :4]
+            mask = labels[y:y + h, x:x + w] == label
+            vv, uu = np.nonzero(mask)
+            points = np.column_stack((uu + x, vv + y)).astype(np.float32)
+            box = cv2.boxPoints(cv2.minAreaRect(points)).astype(np.float64)
+            centre = box.mean(axis=0)
+            if centres.size and (np.linalg.norm(centres - centre, axis=1) < side_px).any():
+                continue
+            shifted = np.roll(box, -1, axis=0)
+            if (box[:, 0] * shifted[:, 1] - shifted[:, 0] * box[:, 1]).sum() < 0:
+                box = box[::-1].copy()
+            refined = self._faint_edges.refine(gray, box[None])[0]
+            decoded = self._read(gray, refined, 20.0)
+            if decoded is None or decoded[0] not in wanted or decoded[0] in ids:
+                continue
+            ids.append(decoded[0])
+            quads.append(np.roll(refined, decoded[1], axis=0))
+            centres = np.vstack((centres.reshape(-1, 2), centre))
+        if not ids:
+            return Detections.empty()
+        return Detections(ids=np.asarray(ids, dtype=np.int64), corners=np.stack(quads))
+
+
+_UNIT_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], dtype=np.float32)
+
+
+@functools.lru_cache(maxsize=None)
+def _cell_samples(cells: int) -> FloatArray:
+    """Sample points of a tag's cells, a ring of quiet zone included, 3x3 per cell (unit)."""
+    grid = np.arange(-1, cells + 1, dtype=np.float64)
+    coords = (grid[:, None] + np.array([0.3, 0.5, 0.7])[None, :]).reshape(-1)
+    uu, vv = np.meshgrid(coords, coords)
+    return np.asarray(np.stack((uu.ravel(), vv.ravel()), axis=1) / cells, dtype=np.float64)
