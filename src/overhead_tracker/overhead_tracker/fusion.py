@@ -42,7 +42,7 @@ def fuse(measurements: Sequence[RobotMeasurement], t: float,
         if len(group) == 1 and group[0].t == t:
             fused.append(group[0])     # one camera saw it: nothing to combine
             continue
-        velocity = velocity_of(robot_id) if len({m.t for m in group}) > 1 else None
+        velocity = velocity_of(robot_id) if any(m.t != t for m in group) else None
         information = np.zeros((2, 2))
         weighted = np.zeros(2)
         sin_sum = cos_sum = weight_sum = 0.0

@@ -11,19 +11,21 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+import math
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from overhead_tracker.arena import Arena
+from overhead_tracker.arena import Arena, tag_corners
 from overhead_tracker.calibration import (CameraCalibration, estimate_calibration,
                                           ReferenceAccumulator)
 from overhead_tracker.detection import Detections, TagDetector
 from overhead_tracker.errors import CalibrationError, DetectionError, TrackerError
 from overhead_tracker.filtering import FilterSettings, RobotEstimate, TrackSet
 from overhead_tracker.fusion import fuse
-from overhead_tracker.measurement import (measure_tags, MeasurementSettings, robot_measurements,
+from overhead_tracker.measurement import (measure_tags, MeasurementSettings,
+                                          parallax_factors, robot_measurements,
                                           RobotMeasurement, TagPose)
 
 FloatArray = npt.NDArray[np.float64]
@@ -102,6 +104,12 @@ class PipelineSettings:
         calibration_frames: Frames of reference-tag corners averaged per calibration.
         min_reference_tags: Fewest reference tags for a calibration.
         auto_calibrate: Estimate a calibration from the reference tags when a camera has none.
+        guided_search: Look for each tracked robot's tag where its track predicts it when the
+            full-frame detection misses it (``TagDetector.detect_guided``), and for robots not
+            tracked yet as dark blobs (``TagDetector.detect_blobs``).
+        readout_s: Rolling shutter of the cameras: time from the first to the last row, s
+            (frames stamped at their middle row); each tag is measured at its row's time.
+            0: global shutter.
 
     """
 
@@ -110,6 +118,8 @@ class PipelineSettings:
     calibration_frames: int = 10
     min_reference_tags: int = 2
     auto_calibrate: bool = True
+    guided_search: bool = True
+    readout_s: float = 0.0
 
 
 class TrackingPipeline:
@@ -248,6 +258,8 @@ class TrackingPipeline:
                                 f'camera {frame.camera}: frame is {size[0]}x{size[1]} but the '
                                 f'calibration is for {calibration.image_size[0]}x'
                                 f'{calibration.image_size[1]}')
+        if self.settings.guided_search:
+            detections = self._search_missing(frame, calibration, detections)
         tags = measure_tags(detections, calibration, self.settings.measurement,
                             self._tag_heights(detections))
         ids = [tag.tag_id for tag in tags]
@@ -259,6 +271,53 @@ class TrackingPipeline:
                                 f'camera {frame.camera}: tag ids {repeated} seen twice in one '
                                 f'frame; not used')
         return CameraResult(frame.camera, frame.stamp_ns, detections, tags)
+
+    def _search_missing(self, frame: CameraFrame, calibration: CameraCalibration,
+                        detections: Detections) -> Detections:
+        """Add the robot tags the full-frame detection missed.
+
+        First where their tracks expect them, then (robots not tracked yet) as dark blobs the
+        size of the robot tags found.
+        """
+        predicted = self._predicted_corners(calibration, frame.stamp_ns * 1e-9)
+        if predicted:
+            detections = _joined(detections, self.detector.detect_guided(
+                frame.image, predicted, detections))
+        wanted = set(self.arena.robots) - set(detections.ids.tolist())
+        robots = np.isin(detections.ids, list(self.arena.robots))
+        if wanted and robots.any():
+            corners = detections.corners[robots]
+            side = float(np.median(np.linalg.norm(corners - np.roll(corners, -1, axis=1),
+                                                  axis=2)))
+            detections = _joined(detections, self.detector.detect_blobs(
+                frame.image, side, wanted, detections))
+        return detections
+
+    def _predicted_corners(self, calibration: CameraCalibration,
+                           t: float) -> dict[int, FloatArray]:
+        """Image corners of every tracked robot's tag, predicted by its track to time ``t``.
+
+        The inverse of the measurement: robot pose to tag pose (offsets), tag corners to the
+        floor (parallax of a raised tag), through the homography and the lens.
+        """
+        predicted: dict[int, FloatArray] = {}
+        centre = calibration.camera_centre()
+        for robot_id in self.tracks.ids:
+            robot = self.arena.robot(robot_id)
+            track = self.tracks.track(robot_id)
+            if robot is None or track is None:
+                continue
+            estimate = track.estimate(t)
+            cos_t, sin_t = math.cos(estimate.theta), math.sin(estimate.theta)
+            dx, dy = robot.tag_offset_m
+            corners = tag_corners(float(estimate.position[0]) + cos_t * dx - sin_t * dy,
+                                  float(estimate.position[1]) + sin_t * dx + cos_t * dy,
+                                  estimate.theta - robot.heading_offset_rad, robot.tag_size_m)
+            if centre is not None and robot.tag_height_m != 0.0:
+                factor = float(parallax_factors(calibration, np.array([robot.tag_height_m]))[0])
+                corners = centre[:2] + (corners - centre[:2]) / factor
+            predicted[robot_id] = calibration.distort(calibration.to_image(corners))
+        return predicted
 
     def _velocity_of(self, robot_id: int, t: float) -> tuple[FloatArray, FloatArray] | None:
         track = self.tracks.track(robot_id)
@@ -280,8 +339,16 @@ class TrackingPipeline:
         t = stamp_ns * 1e-9
         measurements: list[RobotMeasurement] = []
         for result in results:
-            measurements.extend(robot_measurements(result.tags, self.arena,
-                                                   result.stamp_ns * 1e-9))
+            frame_t = result.stamp_ns * 1e-9
+            if self.settings.readout_s == 0.0 or result.camera not in self._image_size:
+                measurements.extend(robot_measurements(result.tags, self.arena, frame_t))
+                continue
+            # Rolling shutter: a tag is seen when its rows are read, not at the frame time.
+            rows = self._image_size[result.camera][1]
+            for tag in result.tags:
+                row = float(tag.corners_px[:, 1].mean())
+                offset = (row / max(rows - 1, 1) - 0.5) * self.settings.readout_s
+                measurements.extend(robot_measurements([tag], self.arena, frame_t + offset))
         fused = fuse(measurements, t, lambda i: self._velocity_of(i, t))
         refused = self.tracks.update(fused)
         lost = self.tracks.drop_lost(t)
@@ -289,3 +356,10 @@ class TrackingPipeline:
         return StepResult(stamp_ns=stamp_ns, cameras=results, measurements=fused,
                           estimates=self.tracks.estimates(t), lost=lost, calibrated=calibrated,
                           refused=refused)
+
+
+def _joined(first: Detections, second: Detections) -> Detections:
+    if not second.count:
+        return first
+    return Detections(ids=np.concatenate((first.ids, second.ids)),
+                      corners=np.concatenate((first.corners, second.corners)))
