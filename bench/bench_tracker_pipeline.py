@@ -9,6 +9,23 @@ Run from the repository root with the environment sourced::
 PNG and JPEG files, then ``track`` run on each folder without and with its decode thread,
 alternating, in one run (frames/s of the whole command, decoding included).
 
+Camera impairments (issue 14)::
+
+    python bench/bench_tracker_pipeline.py --impairments all [--frames 120] [--seed 1414]
+    python bench/bench_tracker_pipeline.py --noise 5 --blur 1.3 [--motion-blur-px 8] [--jpeg 70]
+        [--gain 0.4] [--dark-offset 8] [--shot-noise 0.5] [--k1 -0.15] [--k2 0.03]
+        [--rolling-shutter-ms 30] [--cable] [--hand] [--glare]
+
+renders the scene with each named impairment set (``--impairments``, comma-separated, or
+``all``; see IMPAIRMENTS), or with the one set the flags describe, on frames of ``--seed``
+(fleet and noise; the tests never use it), and prints per set the found %, position RMS (mm)
+and heading RMS (deg) of the filtered and the raw swarmnet poses and of naive aruco.
+``--motion-blur-px`` sets the exposure so that the fastest robot (0.3 m/s) smears that many
+pixels (the others less, along their paths); with ``--k1``/``--k2`` the tracker is given the
+lens (as ``calibrate_intrinsics`` would), with ``--rolling-shutter-ms`` its readout time
+(``PipelineSettings.readout_s``). The raw rows' velocity column is of no use with a rolling
+shutter (differences of poses taken at different times).
+
 Scene (issue 4): a 2.0 x 1.5 m arena, 4 reference tags (80 mm) near the corners and 20 robots
 with 40 mm AprilTag 36h11 tags driving circles at 0.05-0.3 m/s, seen at 60 fps by a camera
 tilted 8 degrees, with blur (0.8 px), noise (3 grey levels) and uneven light. Frames are
@@ -28,6 +45,7 @@ Methods:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import pathlib
@@ -44,8 +62,9 @@ from overhead_tracker.filtering import FilterSettings
 from overhead_tracker.measurement import measure_tags, MeasurementSettings, robot_measurements
 from overhead_tracker.offline import track_main
 from overhead_tracker.pipeline import CameraFrame, PipelineSettings, TrackingPipeline
-from overhead_tracker.synthetic import (CircleFleet, Effects, overhead_view, reference_poses,
-                                        robot_tag_poses, SceneRenderer)
+from overhead_tracker.synthetic import (Cable, CircleFleet, Effects, Glare, Occluder,
+                                        overhead_view, reference_poses, robot_tag_poses,
+                                        SceneRenderer)
 from pupil_apriltags import Detector
 from swarm_msgs_py.angles import wrap_angle
 
@@ -66,19 +85,96 @@ def make_arena() -> Arena:
         'robots': [{'id': i} for i in range(20)]}, 'bench arena')
 
 
-def render(arena, size, frames):
+def render(arena, size, frames, impairment=None, seed=None):
+    """Frames and truths of the scene; with an impairment, its effects on frames of ``seed``."""
     view = overhead_view(size[0], size[1], arena.size_m, margin_m=0.03, tilt_deg=8.0)
     renderer = SceneRenderer(view)
-    fleet = CircleFleet(20, arena.size_m, seed=3)
-    rng = np.random.default_rng(0)
+    fleet = CircleFleet(20, arena.size_m, seed=3 if seed is None else seed)
+    rng = np.random.default_rng(0 if seed is None else seed)
+    effects = EFFECTS if impairment is None else impairment.effects(view, fleet)
     images, truths = [], []
     for k in range(frames):
         truth = fleet.at(k / FPS)
         tags = reference_poses(arena) + robot_tag_poses(
-            arena, truth.ids, truth.positions[:, 0], truth.positions[:, 1], truth.theta)
-        images.append(renderer.render(tags, EFFECTS, rng))
+            arena, truth.ids, truth.positions[:, 0], truth.positions[:, 1], truth.theta,
+            truth.velocities, fleet.turn_rates)
+        frame_effects = effects if impairment is None else impairment.per_frame(
+            effects, k, renderer, tags, rng)
+        images.append(renderer.render(tags, frame_effects, rng))
         truths.append(truth)
     return images, truths, fleet
+
+
+@dataclasses.dataclass(frozen=True)
+class Impairment:
+    """A set of camera impairments on top of the bench's default effects (EFFECTS)."""
+
+    noise: float = EFFECTS.noise_sigma
+    blur: float = EFFECTS.blur_sigma_px
+    motion_blur_px: float = 0.0
+    jpeg: int = 0
+    gain: float = 1.0
+    dark_offset: float = 0.0
+    shot_noise: float = 0.0
+    k1: float = 0.0
+    k2: float = 0.0
+    rolling_shutter_ms: float = 0.0
+    cable: bool = False
+    hand: bool = False
+    glare: bool = False
+
+    @property
+    def dist_coeffs(self):
+        return (self.k1, self.k2) if (self.k1, self.k2) != (0.0, 0.0) else ()
+
+    def effects(self, view, fleet):
+        """Return the effects common to all frames; the exposure gives the fastest its blur."""
+        centre = np.array([[1.0, 0.75], [1.1, 0.75]])
+        px_per_m = float(np.linalg.norm(np.diff(view.project(centre), axis=0))) / 0.1
+        exposure = self.motion_blur_px / (px_per_m * float(fleet.speeds.max()))
+        return dataclasses.replace(
+            EFFECTS, noise_sigma=self.noise, blur_sigma_px=self.blur, exposure_s=exposure,
+            jpeg_quality=self.jpeg, gain=self.gain, dark_offset=self.dark_offset,
+            shot_noise=self.shot_noise, dist_coeffs=self.dist_coeffs,
+            readout_s=self.rolling_shutter_ms * 1e-3)
+
+    def per_frame(self, effects, k, renderer, tags, rng):
+        """Occluders that move: a cable sweeping the arena, a hand, glare on 3 robot tags."""
+        width, height = renderer.view.width, renderer.view.height
+        corners = renderer.true_corners(tags, effects.dist_coeffs)
+        robots = corners[4:].mean(axis=1)
+        side = float(np.linalg.norm(corners[4, 0] - corners[4, 1]))
+        cables, occluders, glares = (), (), ()
+        if self.cable:
+            # A cable from the top to the bottom edge, sagging, sweeping 4 px a frame.
+            u = (0.15 + (k * 4.0 / width) % 0.7) * width
+            cables = (Cable(tuple((u + 40.0 * math.sin(math.pi * t), t * height)
+                                  for t in np.linspace(0.0, 1.0, 12)), width_px=5.0),)
+        if self.hand:
+            # A hand (disc of a tag's size) hovering over robot k // 20's tag, off its centre.
+            target = robots[(k // 20) % robots.shape[0]]
+            occluders = (Occluder(float(target[0] + 0.6 * side), float(target[1]), side * 0.8),)
+        if self.glare:
+            # Glare on the tags of 3 robots (changing every 10 frames), a quarter-tag wide.
+            chosen = np.random.default_rng(k // 10).choice(robots.shape[0], 3, replace=False)
+            glares = tuple(Glare(float(robots[i, 0] + 0.2 * side), float(robots[i, 1]),
+                                 radius_px=0.12 * side) for i in chosen)
+        return dataclasses.replace(effects, cables=cables, occluders=occluders, glares=glares)
+
+
+IMPAIRMENTS = {
+    'baseline': Impairment(),
+    'noise5-blur1.3': Impairment(noise=5.0, blur=1.3),
+    'motion8-jpeg70': Impairment(motion_blur_px=8.0, jpeg=70),
+    'motion8': Impairment(motion_blur_px=8.0),
+    'jpeg50': Impairment(jpeg=50),
+    'low-light': Impairment(gain=0.35, dark_offset=8.0, shot_noise=0.5, noise=3.0),
+    'distortion': Impairment(k1=-0.15, k2=0.03),
+    'rolling-shutter': Impairment(rolling_shutter_ms=30.0),
+    'cable': Impairment(cable=True),
+    'hand': Impairment(hand=True),
+    'glare': Impairment(glare=True),
+}
 
 
 class Scores:
@@ -120,11 +216,12 @@ def score_filtered(scores, result, truth):
         scores.velocity.append(np.linalg.norm(e.velocity - truth.velocities[e.robot_id]))
 
 
-def calibrate(arena, images, detect, size):
+def calibrate(arena, images, detect, size, lens=(None, None)):
     accumulator = ReferenceAccumulator(arena)
     for image in images[:WARMUP]:
         accumulator.add(detect(image))
-    return estimate_calibration('top', size, accumulator.mean_corners(), arena)
+    return estimate_calibration('top', size, accumulator.mean_corners(), arena,
+                                camera_matrix=lens[0], dist_coeffs=lens[1])
 
 
 def pupil_detect(decimate):
@@ -145,11 +242,13 @@ def pupil_detect(decimate):
 class Swarmnet:
     """The whole pipeline; scores its filtered estimates (and, optionally, raw poses)."""
 
-    def __init__(self, name, arena, images, motion_model, raw_name=None, windows=(5, 15)):
+    def __init__(self, name, arena, images, motion_model, raw_name=None, windows=(5, 15),
+                 lens=(None, None), readout_s=0.0):
         detector = TagDetector(refine='edge', threshold_windows=windows)
         size = (images[0].shape[1], images[0].shape[0])
-        self.calibration = calibrate(arena, images, detector.detect, size)
-        settings = PipelineSettings(filtering=FilterSettings(motion_model=motion_model))
+        self.calibration = calibrate(arena, images, detector.detect, size, lens)
+        settings = PipelineSettings(filtering=FilterSettings(motion_model=motion_model),
+                                    readout_s=readout_s)
         self.pipeline = TrackingPipeline(arena, ['top'], detector, {'top': self.calibration},
                                          settings)
         self.rows = {name: Scores()}
@@ -177,11 +276,11 @@ class Swarmnet:
 class PerFrame:
     """A detector's corners through the same homography, per frame, no filter."""
 
-    def __init__(self, name, arena, images, detect):
+    def __init__(self, name, arena, images, detect, lens=(None, None)):
         self.arena = arena
         self.detect = detect
         size = (images[0].shape[1], images[0].shape[0])
-        self.calibration = calibrate(arena, images, detect, size)
+        self.calibration = calibrate(arena, images, detect, size, lens)
         self.settings = MeasurementSettings()
         self.name = name
         self.rows = {name: Scores()}
@@ -246,16 +345,97 @@ def track_throughput(arena, sizes, frames, repeats=2):
                           f'{repeats * frames / total:>10.1f} {decode_fps:>16.1f}')
 
 
+def run_methods(methods, images, truths):
+    """Run the methods round robin over the frames, scoring after the warm-up."""
+    # Round robin, frame by frame, starting with another method each frame: a load change
+    # on the shared cores, or the cost of being first to touch a frame, hits every method.
+    for k, image in enumerate(images):
+        start = k % len(methods)
+        for method in methods[start:] + methods[:start]:
+            result = method.step(k, image)
+            if k >= WARMUP:
+                method.score(k, result, truths)
+
+
+def impairment_runs(arena, impairments, size, frames, seed):
+    """Per impairment set: found %, position and heading RMS of swarmnet and naive aruco."""
+    print(f'{size[0]}x{size[1]}, {frames} frames at {FPS:.0f} fps, 20 robots, seed {seed} '
+          f'(first {WARMUP} frames calibrate and are not scored)')
+    print(f'{"impairment":<18} {"method":<26} {"fps":>8} {"found %":>9} {"pos mm":>10} '
+          f'{"head deg":>9} {"vel mm/s":>10}')
+    for name, impairment in impairments.items():
+        images, truths, _ = render(arena, size, frames, impairment, seed)
+        view = overhead_view(size[0], size[1], arena.size_m, margin_m=0.03, tilt_deg=8.0)
+        lens = ((view.camera_matrix, np.array(impairment.dist_coeffs + (0.0,) * 3)[:5])
+                if impairment.dist_coeffs else (None, None))
+        methods = [Swarmnet('swarmnet (filtered)', arena, images, 'constant_velocity',
+                            raw_name='swarmnet (raw, no filter)', lens=lens,
+                            readout_s=impairment.rolling_shutter_ms * 1e-3),
+                   PerFrame('naive aruco subpix', arena, images,
+                            TagDetector(refine='subpix').detect, lens=lens)]
+        run_methods(methods, images, truths)
+        for method in methods:
+            fps = len(images) / method.seconds
+            for row_name, scores in method.rows.items():
+                print(f'{name:<18} ' + scores.row(row_name, fps))
+        sys.stdout.flush()
+
+
+def impairment_from_flags(args):
+    fields = {f.name: getattr(args, f.name) for f in dataclasses.fields(Impairment)
+              if getattr(args, f.name) is not None}
+    return Impairment(**fields) if fields else None
+
+
 def main() -> None:
     """Render, run every method, print the table."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--frames', type=int, default=120)
-    parser.add_argument('--sizes', default='1280x720,1920x1080')
+    parser.add_argument('--sizes', help='frame sizes, WxH comma-separated (default '
+                        '1280x720,1920x1080; impairment runs 1280x720)')
     parser.add_argument('--track-throughput', action='store_true',
                         help='measure the track command with and without its decode thread')
+    parser.add_argument('--impairments', default='',
+                        help=f'named impairment sets, comma-separated, or all: '
+                             f'{", ".join(IMPAIRMENTS)}')
+    parser.add_argument('--seed', type=int, default=1414,
+                        help='fleet and noise seed of the impairment runs')
+    parser.add_argument('--noise', type=float, help='read noise sigma, grey levels')
+    parser.add_argument('--blur', type=float, help='optical blur sigma, px')
+    parser.add_argument('--motion-blur-px', type=float,
+                        help='motion blur of the fastest robot, px')
+    parser.add_argument('--jpeg', type=int, help='JPEG quality')
+    parser.add_argument('--gain', type=float, help='light to grey levels (low light < 1)')
+    parser.add_argument('--dark-offset', type=float, help='black level, grey levels')
+    parser.add_argument('--shot-noise', type=float, help='grey levels per photo-electron')
+    parser.add_argument('--k1', type=float, help='radial distortion k1')
+    parser.add_argument('--k2', type=float, help='radial distortion k2')
+    parser.add_argument('--rolling-shutter-ms', type=float, help='readout time, ms')
+    parser.add_argument('--cable', action='store_const', const=True,
+                        help='a cable sweeping over the arena')
+    parser.add_argument('--hand', action='store_const', const=True,
+                        help='a hand over a robot tag')
+    parser.add_argument('--glare', action='store_const', const=True,
+                        help='glare on 3 robot tags')
     args = parser.parse_args()
     cv2.setNumThreads(1)
     arena = make_arena()
+    flagged = impairment_from_flags(args)
+    if args.impairments or flagged is not None:
+        names = list(IMPAIRMENTS) if args.impairments == 'all' else [
+            n for n in args.impairments.split(',') if n]
+        unknown = [n for n in names if n not in IMPAIRMENTS]
+        if unknown:
+            parser.error(f'unknown impairment sets {unknown}; known: {list(IMPAIRMENTS)}')
+        chosen = {n: IMPAIRMENTS[n] for n in names}
+        if flagged is not None:
+            chosen['flags'] = flagged
+        for size_text in (args.sizes or '1280x720').split(','):
+            impairment_runs(arena, chosen, tuple(int(v) for v in size_text.split('x')),
+                            args.frames, args.seed)
+        sys.stdout.flush()
+        os._exit(0)
+    args.sizes = args.sizes or '1280x720,1920x1080'
     if args.track_throughput:
         track_throughput(arena, [tuple(int(v) for v in text.split('x'))
                                  for text in args.sizes.split(',')], args.frames)
@@ -280,14 +460,7 @@ def main() -> None:
             PerFrame('pupil-apriltags dec 1', arena, images, pupil_detect(1.0)),
             PerFrame('pupil-apriltags dec 2', arena, images, pupil_detect(2.0)),
         ]
-        # Round robin, frame by frame, starting with another method each frame: a load change
-        # on the shared cores, or the cost of being first to touch a frame, hits every method.
-        for k, image in enumerate(images):
-            start = k % len(methods)
-            for method in methods[start:] + methods[:start]:
-                result = method.step(k, image)
-                if k >= WARMUP:
-                    method.score(k, result, truths)
+        run_methods(methods, images, truths)
         for method in methods:
             fps = len(images) / method.seconds
             for name, scores in method.rows.items():
