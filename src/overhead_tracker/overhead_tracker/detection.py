@@ -1,5 +1,8 @@
 """Tag detection with OpenCV's aruco module, and sub-pixel corners from a tag-edge fit.
 
+(Over 400 lines on purpose: the detector, its edge refiner, soft decoder and guided search
+share the tag geometry, the cell sampling and the dictionary's codes.)
+
 Pure module. Corners are image pixels with OpenCV's convention (pixel centres at integer
 coordinates), in the detector's order: top-left, top-right, bottom-right, bottom-left of the
 printed tag.

@@ -1,5 +1,8 @@
 """A synthetic overhead camera: renders the arena with tags at given poses, with ground truth.
 
+(Over 400 lines on purpose: the renderer and each camera impairment work on one image in one
+order, sensor last, and share its geometry.)
+
 Pure module (OpenCV and numpy). Used by the tests, the benchmark and, as a camera source of the
 tracker node, by a virtual testbed with the tracker in the loop. The renderer is geometrically
 exact (pixel centres at integer coordinates, as OpenCV uses them) and supersamples each tag, so
