@@ -20,7 +20,7 @@ from swarm_control import control
 from swarm_control.controller_node import ControllerNode
 from swarm_msgs.msg import CommandArray, ControllerStatus, StateMatrix
 from swarm_msgs_py import qos, state_matrix
-from swarm_testing.ros import DISCOVERY_TIMEOUT_S, spin_until
+from swarm_testing.ros import DISCOVERY_TIMEOUT_S, spin_until, spinning
 from two_contexts import two_contexts
 
 NAMESPACE = '/ctrl_bad'
@@ -161,12 +161,17 @@ def graph(ros_domain):
         feed = Feed(feed_context)
         node_executor.add_node(controller)
         feed_executor.add_node(feed.node)
-        executors = [node_executor, feed_executor]
+        # The controller spins on its own thread, as it runs: the test thread spins only the
+        # feed (the controller's 20 Hz work and the feed's must not take turns at one
+        # callback each on a loaded host, or states arrive stale).
+        executors = [feed_executor]
         try:
-            spin_until(executors, lambda: len(feed.commands) >= 5 and feed.logs and any(
-                s.remote_robots == 3 and not s.stale_sites for s in feed.status),
-                DISCOVERY_TIMEOUT_S + 5, 'commands, logs and a status with both sites fresh')
-            yield controller, feed, executors
+            with spinning(node_executor):
+                spin_until(executors, lambda: len(feed.commands) >= 5 and feed.logs and any(
+                    s.remote_robots == 3 and not s.stale_sites for s in feed.status),
+                    DISCOVERY_TIMEOUT_S + 5, 'commands, logs and a status with both sites '
+                    'fresh')
+                yield controller, feed, executors
         finally:
             controller.destroy_node()
             feed.node.destroy_node()

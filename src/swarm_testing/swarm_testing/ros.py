@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
 import contextlib
+import threading
 import time
 
 import rclpy
@@ -39,6 +40,26 @@ def executor_for(context: Context) -> Iterator[SingleThreadedExecutor]:
         yield executor
     finally:
         executor.shutdown()
+
+
+@contextlib.contextmanager
+def spinning(executor: Executor, join_timeout_s: float = 5.0) -> Iterator[Executor]:
+    """Spin ``executor`` on a thread of its own, as a node runs in production; stop on exit.
+
+    For a node under test whose timers and subscriptions must keep pace while the test
+    thread spins the probe (``spin_until`` with the probe's executor only): one thread
+    taking turns at one callback per executor falls behind a busy node on a loaded host.
+    The executor is shut down (its ``spin`` returns) and the thread joined on exit.
+    """
+    thread = threading.Thread(target=executor.spin, name='spinning', daemon=True)
+    thread.start()
+    try:
+        yield executor
+    finally:
+        executor.shutdown(timeout_sec=join_timeout_s)
+        thread.join(join_timeout_s)
+        if thread.is_alive():
+            raise TimeoutError(f'the executor thread did not stop within {join_timeout_s} s')
 
 
 def spin_until(executors: Executor | Sequence[Executor], condition: Callable[[], bool],
