@@ -19,6 +19,21 @@ def spec():
     return loaded
 
 
+_FIGURES = {}
+
+
+def unicycle_figures(spec, **changes):
+    """Settled figures of the shipped scenario with unicycles; one run per distinct setting.
+
+    Tests here ask for the same closed loop more than once (gain 20 /s both in the brisk and
+    the sluggish test): each is run once per module.
+    """
+    settings = dataclasses.replace(spec.closed_loop, robot='unicycle', **changes)
+    if settings not in _FIGURES:
+        _FIGURES[settings] = settled_figures(closed_loop.run_closed_loop(spec, settings))
+    return _FIGURES[settings]
+
+
 def settled_figures(run):
     over_time = metrics.metrics_over_time(run.positions, run.velocities, run.leader_index)
     settled = run.times >= SETTLED_S
@@ -69,9 +84,7 @@ def test_bad_closed_loop_settings(edit, match):
 
 
 def test_unicycles_that_turn_briskly_follow_like_ideal_robots(spec):
-    settings = dataclasses.replace(spec.closed_loop, robot='unicycle', robot_heading_gain=20.0,
-                                   robot_max_turn_rate_rps=20.0)
-    figures = settled_figures(closed_loop.run_closed_loop(spec, settings))
+    figures = unicycle_figures(spec, robot_heading_gain=20.0, robot_max_turn_rate_rps=20.0)
     print(f'unicycles, heading gain 20/s: {figures}')
     assert figures['spread'] < 0.05
     assert figures['mean_ratio_min'] > 0.9
@@ -83,9 +96,7 @@ def test_robots_that_track_their_control_points_follow_at_a_kheperas_turn_rate(s
     # The near-identity map (PointTracking, 5 cm ahead) and controllers that model each
     # robot at that point, moving at its last command: no heading gain, a Khepera III's
     # 6.8 rad/s; at the heading law's gain 6 /s the same robots reach 0.78 (bench/RESULTS.md).
-    settings = dataclasses.replace(spec.closed_loop, robot='unicycle',
-                                   robot_max_turn_rate_rps=6.8, robot_control_point_m=0.05)
-    figures = settled_figures(closed_loop.run_closed_loop(spec, settings))
+    figures = unicycle_figures(spec, robot_max_turn_rate_rps=6.8, robot_control_point_m=0.05)
     print(f'unicycles tracking points 5 cm ahead, 6.8 rad/s: {figures}')
     assert figures['spread'] < 0.05
     assert figures['mean_ratio_min'] > 0.9
@@ -98,10 +109,8 @@ def test_sluggish_heading_loops_make_the_swarm_lag(spec):
     # speed; with the paper's weak leader pull the swarm then falls behind (README).
     ratios = []
     for gain in (3.0, 10.0, 20.0):
-        settings = dataclasses.replace(spec.closed_loop, robot='unicycle',
-                                       robot_heading_gain=gain,
+        ratios.append(unicycle_figures(spec, robot_heading_gain=gain,
                                        robot_max_turn_rate_rps=max(3.0, gain))
-        ratios.append(settled_figures(closed_loop.run_closed_loop(spec, settings))
                       ['mean_ratio_min'])
     print(f'mean speed / leader speed at heading gains 3, 10, 20 /s: {ratios}')
     assert ratios[0] < 0.6 < ratios[1] < ratios[2]
