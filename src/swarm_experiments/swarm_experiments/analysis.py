@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from swarm_experiments.bag import is_bag_dir, read_messages
+from swarm_experiments.bag import is_bag_dir, read_messages, topic_counts
 from swarm_experiments.errors import AnalysisError, BagError
 from swarm_experiments.frames import (finite_or_none, FloatArray, merge_frame, swarm_metrics,
                                       SwarmFrame)
@@ -92,7 +92,7 @@ class SiteRecord:
     """What one site's bag holds, as arrays.
 
     Attributes:
-        site: The site (the bag's directory name).
+        site: The site (``bag_site``: the bag's directory name, as a rule).
         states: ``(log time ns, SiteStates)`` of its own ``states``.
         remote: ``(log time ns, SiteStates)`` of ``remote/states`` (any peer).
         leader_path: The leader's planned path, (K, 2) m, or None if not recorded.
@@ -130,9 +130,35 @@ def _stat_value(name: str, value: Any) -> bool | int | float | None:
     return int(value)
 
 
+def bag_site(path: pathlib.Path) -> str:
+    """Return the site whose topics the bag ``path`` holds (raise AnalysisError if unclear).
+
+    That is the bag folder's name (``ros2 bag record -o bags/<site>``, or this runner's bags),
+    unless no topic is under ``/<name>/``: a folder ``ros2 bag record`` named itself
+    (``rosbag2_<date>``) is read as the one site whose ``/<site>/states`` it holds.
+    """
+    try:
+        topics = sorted(topic_counts(path))
+    except BagError as error:
+        raise AnalysisError(str(error)) from None
+    if not topics or any(t.startswith(f'/{path.name}/') for t in topics):
+        return path.name
+    sites = sorted({t.split('/')[1] for t in topics
+                    if t.count('/') == 2 and t.endswith('/states')})
+    if len(sites) == 1:
+        return sites[0]
+    found = (f'/<site>/states topics of several sites ({", ".join(sites)})' if sites
+             else 'no /<site>/states topic')
+    raise AnalysisError(f'{path}: not a site bag: no topic under /{path.name}/ and {found} '
+                        f'(it holds {", ".join(topics)}); name the bag folder after its site')
+
+
 def read_site_bag(path: pathlib.Path, site: str | None = None) -> SiteRecord:
-    """Read one site's bag (topics under ``/<site>/``); raise AnalysisError if unreadable."""
-    site = site or path.name
+    """Read one site's bag (topics under ``/<site>/``); raise AnalysisError if unreadable.
+
+    ``site`` defaults to ``bag_site(path)``.
+    """
+    site = site or bag_site(path)
     record = SiteRecord(site)
     prefix = f'/{site}/'
     topics = {prefix + t: t for t in
@@ -211,7 +237,7 @@ class Run:
 
     Attributes:
         path: The run folder.
-        sites: One record per bag, in the order of ``bags/`` (sorted names).
+        sites: One record per bag by site, in the order of ``bags/`` (sorted names).
         links: One delay log per direction.
         view: The site whose view of the swarm the figures show.
         frames: The swarm over time (see ``swarm_timeline``).
@@ -233,7 +259,13 @@ def load_run(run_dir: pathlib.Path, view: str | None = None,
         if bags_dir.is_dir() else []
     if not bag_paths:
         raise AnalysisError(f'{run_dir}: no rosbag2 bag (bags/<site>/metadata.yaml)')
-    sites = {p.name: read_site_bag(p) for p in bag_paths}
+    sites: dict[str, SiteRecord] = {}
+    for bag_path in bag_paths:
+        record = read_site_bag(bag_path)
+        if record.site in sites:
+            raise AnalysisError(f'{run_dir}: two bags of site {record.site!r} in bags/ '
+                                f'(the second is {bag_path.name})')
+        sites[record.site] = record
     links = [load_link_log(p) for p in sorted((run_dir / 'links').glob('link_*_from_*.csv'))]
     if view is None:
         leaders = [s for s, r in sites.items() if r.has_leader]

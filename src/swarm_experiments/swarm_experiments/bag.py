@@ -350,6 +350,8 @@ def read_messages(path: pathlib.Path, topics: Iterable[str] | None = None,
             store = _bag_typestore(reader, typestore)
             connections = [c for c in reader.connections
                            if wanted is None or c.topic in wanted]
+            if not connections:
+                return  # rosbags reads an empty selection as "every topic"
             for connection, timestamp, raw in reader.messages(connections=connections):
                 try:
                     msg = store.deserialize_cdr(raw, connection.msgtype)

@@ -11,6 +11,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+from ros2bag import check_with_mcap_ros2
 from swarm_experiments.bag import read_messages, topic_counts, TopicQos
 from swarm_experiments.errors import BagError
 from swarm_experiments.recorder_node import message_class, RecorderNode, subscription_qos
@@ -99,6 +100,14 @@ def test_recorder_writes_every_message_with_the_offered_qos(tmp_path, ros_domain
         'transient_local'
     assert topics['/ucla/detections']['offered_qos_profiles'][0]['reliability'] == \
         'best_effort'
+    # An independent reader (mcap + mcap_ros2, as Foxglove) decodes every message.
+    decoded = check_with_mcap_ros2(bag)
+    assert {t: topics[t]['type'] for t in decoded} == {
+        '/ucla/states': 'swarm_msgs/msg/StateMatrix', '/ucla/leader/path': 'nav_msgs/msg/Path',
+        '/ucla/detections': 'swarm_msgs/msg/TagDetectionArray'}
+    assert [m.seq for m in decoded['/ucla/states']] == list(range(COUNT))
+    assert decoded['/ucla/states'][-1].x == pytest.approx([0.1 * (COUNT - 1), 1.0])
+    assert [m.detections[0].id for m in decoded['/ucla/detections']] == ids
 
 
 def test_subscription_qos_matches_every_publisher():
