@@ -255,7 +255,8 @@ def load_run(run_dir: pathlib.Path, view: str | None = None,
              period_s: float = 0.1) -> Run:
     """Read every bag and link log of ``run_dir``; raise AnalysisError if there is no bag."""
     bags_dir = run_dir / 'bags'
-    bag_paths = sorted(p for p in bags_dir.iterdir() if is_bag_dir(p)) \
+    # A sqlite3 bag without metadata.yaml is not readable, and reading it says why.
+    bag_paths = sorted(p for p in bags_dir.iterdir() if is_bag_dir(p) or any(p.glob('*.db3'))) \
         if bags_dir.is_dir() else []
     if not bag_paths:
         raise AnalysisError(f'{run_dir}: no rosbag2 bag (bags/<site>/metadata.yaml)')

@@ -22,6 +22,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 import logging
 import pathlib
+import sys
 import time
 from types import TracebackType
 from typing import Any, Callable, Literal
@@ -36,6 +37,11 @@ from rosbags.typesys import get_types_from_msg, get_typestore, Stores, TypesysEr
 from rosbags.typesys.store import Typestore
 from swarm_experiments.errors import BagError
 from swarm_experiments.flush import FlushSchedule
+
+if sys.version_info >= (3, 14):
+    from compression.zstd import ZstdError
+else:
+    from backports.zstd import ZstdError  # what rosbags decompresses with
 
 _log = logging.getLogger(__name__)
 
@@ -315,7 +321,19 @@ def is_bag_dir(path: pathlib.Path) -> bool:
 
 
 def _repair_if_needed(path: pathlib.Path) -> None:
-    """Reindex a bag a crash left unreadable, and say so (stderr by default)."""
+    """Reindex a bag a crash left unreadable, and say so (stderr by default).
+
+    Raises:
+        BagError: A sqlite3 bag without metadata.yaml (only MCAP bags are repaired here).
+
+    """
+    if path.is_dir() and not (path / 'metadata.yaml').is_file():
+        databases = sorted(p.name for p in path.glob('*.db3'))
+        if databases:
+            raise BagError(
+                f'cannot read bag {path}: {databases[0]} has no metadata.yaml beside it (the '
+                'recorder was killed before it closed the bag); only MCAP bags are repaired '
+                f'here: run `ros2 bag reindex {path} -s sqlite3` on a full ROS install')
     from swarm_experiments.reindex import repair_if_needed  # reindex imports this module
     report = repair_if_needed(path)
     if report is not None:
@@ -331,6 +349,9 @@ def topic_counts(path: pathlib.Path) -> dict[str, tuple[str, int]]:
                     for name, info in reader.topics.items()}
     except (ReaderError, FileNotFoundError) as error:
         raise BagError(f'cannot read bag {path}: {error}') from None
+    except ZstdError as error:
+        raise BagError(f'cannot read bag {path}: its zstd compression is corrupt: {error}') \
+            from None
 
 
 def read_messages(path: pathlib.Path, topics: Iterable[str] | None = None,
@@ -362,3 +383,6 @@ def read_messages(path: pathlib.Path, topics: Iterable[str] | None = None,
                 yield BagMessage(connection.topic, connection.msgtype, timestamp, msg)
     except (ReaderError, FileNotFoundError) as error:
         raise BagError(f'cannot read bag {path}: {error}') from None
+    except ZstdError as error:
+        raise BagError(f'cannot read bag {path}: its zstd compression is corrupt: {error}') \
+            from None

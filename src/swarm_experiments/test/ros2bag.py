@@ -12,6 +12,8 @@ not against itself:
   ``cdr`` with ``offered_qos_profiles`` (a YAML string) and ``topic_type_hash`` metadata, a
   ``rosbag2`` metadata record holding the serialized metadata; chunks uncompressed (rosbag2's
   default) or zstd (``--storage-preset-profile zstd_fast``);
+* or file compression (``--compression-mode file --compression-format zstd``): the storage file
+  compressed whole as ``<bag>_0.<ext>.zstd``;
 * sqlite3: schema version 4 (tables ``schema``, ``metadata``, ``topics``,
   ``message_definitions``, ``messages``).
 
@@ -25,6 +27,7 @@ import pathlib
 import sqlite3
 from typing import Any
 
+from backports import zstd
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer as McapFileWriter
 from mcap_ros2.decoder import DecoderFactory
@@ -54,12 +57,13 @@ def write_ros2_bag(path: pathlib.Path, storage: str, typestore: Typestore,
         typestore: Knows every type of ``topics``.
         topics: Absolute topic name to type, in the order the recorder discovered them.
         messages: In receive order.
-        compression: MCAP chunk compression, ``none`` or ``zstd``.
+        compression: ``none``; ``zstd`` (MCAP chunks); ``file`` (the whole file, zstd).
 
     """
     path.mkdir(parents=True)
     suffix = {'mcap': 'mcap', 'sqlite3': 'db3'}[storage]
     file_name = f'{path.name}_0.{suffix}'
+    stored_name = file_name + ('.zstd' if compression == 'file' else '')
     counts = dict.fromkeys(topics, 0)
     for topic, _, _ in messages:
         counts[topic] += 1
@@ -80,9 +84,10 @@ def write_ros2_bag(path: pathlib.Path, storage: str, typestore: Typestore,
         'starting_time': {'nanoseconds_since_epoch': start},
         'message_count': len(messages),
         'topics_with_message_count': topic_metadata,
-        'compression_format': '', 'compression_mode': '',
-        'relative_file_paths': [file_name],
-        'files': [{'path': file_name, 'starting_time': {'nanoseconds_since_epoch': start},
+        'compression_format': 'zstd' if compression == 'file' else '',
+        'compression_mode': 'FILE' if compression == 'file' else '',
+        'relative_file_paths': [stored_name],
+        'files': [{'path': stored_name, 'starting_time': {'nanoseconds_since_epoch': start},
                    'duration': {'nanoseconds': duration}, 'message_count': len(messages)}],
         'custom_data': None, 'ros_distro': 'jazzy'}}
     rows = [(topic, ns, typestore.serialize_cdr(msg, topics[topic]).tobytes())
@@ -90,9 +95,13 @@ def write_ros2_bag(path: pathlib.Path, storage: str, typestore: Typestore,
     text = yaml.safe_dump(metadata, sort_keys=False)
     if storage == 'mcap':
         _write_mcap(path / file_name, typestore, topics, qos, hashes, rows, text,
-                    CompressionType[compression.upper()])
+                    CompressionType.ZSTD if compression == 'zstd' else CompressionType.NONE)
     else:
         _write_db3(path / file_name, typestore, topics, qos, hashes, rows, text)
+    if compression == 'file':
+        uncompressed = path / file_name
+        (path / stored_name).write_bytes(zstd.compress(uncompressed.read_bytes()))
+        uncompressed.unlink()
     (path / 'metadata.yaml').write_text(text)
 
 

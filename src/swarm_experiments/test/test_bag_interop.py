@@ -1,6 +1,6 @@
 """Bags any ROS tool reads: ours decode with mcap_ros2; ``ros2 bag record``'s load in analyze."""
 
-from bagtools import link_stats, path_msg, state_matrix, T, TYPESTORE, TYPES, write_bag
+from bagtools import link_stats, path_msg, state_matrix, T, TYPES, TYPESTORE, write_bag
 import numpy as np
 import pytest
 from ros2bag import check_with_mcap_ros2, write_ros2_bag
@@ -41,13 +41,16 @@ def test_our_bag_decodes_with_mcap_ros2_and_matches_metadata(tmp_path):
 
 
 @pytest.mark.parametrize('storage, compression', [
-    ('mcap', 'none'), ('mcap', 'zstd'), ('sqlite3', 'none')])
+    ('mcap', 'none'), ('mcap', 'zstd'), ('mcap', 'file'), ('sqlite3', 'none'),
+    ('sqlite3', 'file')])
 def test_ros2_bag_record_bags_read_message_for_message(tmp_path, storage, compression):
     bag = tmp_path / 'ucla'
     sent = ucla_messages()
     write_ros2_bag(bag, storage, TYPESTORE, site_topics('ucla'), sent, compression)
     files = sorted(p.name for p in bag.iterdir())
-    assert files == ['metadata.yaml', 'ucla_0.mcap' if storage == 'mcap' else 'ucla_0.db3']
+    stored = f'ucla_0.{"mcap" if storage == "mcap" else "db3"}' + \
+        ('.zstd' if compression == 'file' else '')
+    assert files == ['metadata.yaml', stored]
     counts = topic_counts(bag)
     assert counts['/ucla/states'] == ('swarm_msgs/msg/StateMatrix', 30)
     assert counts['/ucla/leader/path'] == ('nav_msgs/msg/Path', 1)
@@ -55,7 +58,7 @@ def test_ros2_bag_record_bags_read_message_for_message(tmp_path, storage, compre
     assert [(m.topic, m.log_time_ns) for m in received] == [(t, ns) for t, ns, _ in sent]
     assert [m.msg.seq for m in received if m.topic == '/ucla/states'] == list(range(30))
     assert sorted(p.name for p in bag.iterdir()) == files, 'reading changed the bag'
-    if storage == 'mcap':
+    if storage == 'mcap' and compression != 'file':
         check_with_mcap_ros2(bag)  # the helper's bag is what mcap_ros2 expects too
 
 
@@ -106,3 +109,40 @@ def test_a_bag_of_several_sites_under_another_name_is_refused(tmp_path):
     write_ros2_bag(bag, 'sqlite3', TYPESTORE, topics, [])
     with pytest.raises(AnalysisError, match=r'several sites \(uc, ucla\).*name the bag folder'):
         read_site_bag(bag)
+
+
+def _lose_the_file(bag):
+    (bag / 'ucla_0.db3').unlink()
+
+
+def _spoil_the_database(bag):
+    (bag / 'ucla_0.db3').write_bytes(b'not sqlite' * 100)
+
+
+def _spoil_the_compression(bag):
+    (bag / 'ucla_0.db3.zstd').write_bytes(b'not zstd' * 100)
+
+
+def _lose_the_metadata(bag):
+    (bag / 'metadata.yaml').unlink()
+
+
+def _from_the_future(bag):
+    text = (bag / 'metadata.yaml').read_text()
+    (bag / 'metadata.yaml').write_text(text.replace('version: 9', 'version: 99'))
+
+
+@pytest.mark.parametrize('compression, damage, match', [
+    ('none', _lose_the_file, r'database files are missing: .*ucla_0.db3'),
+    ('none', _spoil_the_database, r'ucla_0.db3: file is not a database'),
+    ('file', _spoil_the_compression, r'its zstd compression is corrupt'),
+    ('none', _lose_the_metadata, r'ucla_0.db3 has no metadata.yaml .*ros2 bag reindex'),
+    ('none', _from_the_future, r'version 99 not supported')])
+def test_a_bag_that_cannot_be_read_is_named_with_the_problem(tmp_path, compression, damage,
+                                                             match):
+    run = tmp_path / 'run'
+    write_ros2_bag(run / 'bags' / 'ucla', 'sqlite3', TYPESTORE, site_topics('ucla'),
+                   ucla_messages(3), compression)
+    damage(run / 'bags' / 'ucla')
+    with pytest.raises(AnalysisError, match=rf'cannot read bag .*run/bags/ucla: .*{match}'):
+        load_run(run)
