@@ -7,7 +7,9 @@ have the same attribute names as the ROS messages.
 
 Custom types (``swarm_msgs``) are registered from the ``.msg`` text installed in
 ``share/swarm_msgs/msg``; the standard ROS 2 Jazzy types come with rosbags' Jazzy store. A bag
-written here is readable by ``ros2 bag info`` / ``ros2 bag play`` on a full install.
+written here is readable by ``ros2 bag info`` / ``ros2 bag play`` on a full install and by the
+``mcap`` tools (Foxglove); ``read_messages`` reads what ``ros2 bag record`` writes as well (MCAP
+or sqlite3, compressed or not), with the type definitions the bag holds.
 
 Crash safety: ``BagWriter.flush_if_due`` closes the pending MCAP chunk (or commits the sqlite3
 transaction) once its oldest message is ``flush_period_s`` old (``flush.FlushSchedule``), so a
@@ -27,13 +29,14 @@ import time
 from types import TracebackType
 from typing import Any, Callable, Literal
 
-from rosbags.interfaces import (Connection, Qos, QosDurability, QosHistory, QosLiveliness,
-                                QosReliability, QosTime)
+from rosbags.interfaces import (Connection, MessageDefinitionFormat, Qos, QosDurability,
+                                QosHistory, QosLiveliness, QosReliability, QosTime)
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.rosbag2.errors import ReaderError, WriterError
 from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
-from rosbags.typesys import get_types_from_msg, get_typestore, Stores, TypesysError
+from rosbags.typesys import (get_types_from_idl, get_types_from_msg, get_typestore, Stores,
+                             TypesysError)
 from rosbags.typesys.store import Typestore
 from swarm_experiments.errors import BagError
 from swarm_experiments.flush import FlushSchedule
@@ -304,13 +307,32 @@ class BagMessage:
     msg: Any
 
 
-def _bag_typestore(reader: Reader, base: Typestore | None) -> Typestore:
-    """Types from the bag's own definitions, so any recorded run can be read back."""
+def _bag_typestore(path: pathlib.Path, connections: Iterable[Connection],
+                   base: Typestore | None) -> Typestore:
+    """Types from the bag's own definitions, so any recorded run can be read back.
+
+    Raises:
+        BagError: A type neither known nor defined in the bag, or its definition unreadable.
+
+    """
     typestore = base if base is not None else get_typestore(Stores.ROS2_JAZZY)
     types: dict[str, Any] = {}
-    for connection in reader.connections:
-        if connection.msgtype not in typestore.fielddefs:
-            types.update(get_types_from_msg(connection.msgdef.data, connection.msgtype))
+    for connection in connections:
+        msgtype, definition = connection.msgtype, connection.msgdef
+        if msgtype in typestore.fielddefs or msgtype in types:
+            continue
+        try:
+            if definition.format is MessageDefinitionFormat.IDL:
+                types.update(get_types_from_idl(definition.data))
+            elif definition.format is MessageDefinitionFormat.MSG and definition.data:
+                types.update(get_types_from_msg(definition.data, msgtype))
+            else:
+                raise BagError(
+                    f'{path}: {connection.topic} ({msgtype}): the bag holds no definition of '
+                    'the type (rosbag2 before Iron stored none) and it is not a standard type')
+        except TypesysError as error:
+            raise BagError(f'{path}: the definition of {msgtype} ({connection.topic}) in the '
+                           f'bag cannot be read: {error}') from None
     typestore.register(types)
     return typestore
 
@@ -368,11 +390,11 @@ def read_messages(path: pathlib.Path, topics: Iterable[str] | None = None,
     _repair_if_needed(path)
     try:
         with Reader(path) as reader:
-            store = _bag_typestore(reader, typestore)
             connections = [c for c in reader.connections
                            if wanted is None or c.topic in wanted]
             if not connections:
                 return  # rosbags reads an empty selection as "every topic"
+            store = _bag_typestore(path, connections, typestore)
             for connection, timestamp, raw in reader.messages(connections=connections):
                 try:
                     msg = store.deserialize_cdr(raw, connection.msgtype)

@@ -11,9 +11,10 @@ not against itself:
 * MCAP: profile ``ros2``, schemas ``ros2msg`` (the ``.msg`` text plus its dependencies), channels
   ``cdr`` with ``offered_qos_profiles`` (a YAML string) and ``topic_type_hash`` metadata, a
   ``rosbag2`` metadata record holding the serialized metadata; chunks uncompressed (rosbag2's
-  default) or zstd (``--storage-preset-profile zstd_fast``);
+  default), zstd (``--storage-preset-profile zstd_fast``) or lz4;
 * or file compression (``--compression-mode file --compression-format zstd``): the storage file
-  compressed whole as ``<bag>_0.<ext>.zstd``;
+  compressed whole as ``<bag>_0.<ext>.zstd``; or message compression (``--compression-mode
+  message``, sqlite3): each message's data compressed;
 * sqlite3: schema version 4 (tables ``schema``, ``metadata``, ``topics``,
   ``message_definitions``, ``messages``).
 
@@ -57,7 +58,8 @@ def write_ros2_bag(path: pathlib.Path, storage: str, typestore: Typestore,
         typestore: Knows every type of ``topics``.
         topics: Absolute topic name to type, in the order the recorder discovered them.
         messages: In receive order.
-        compression: ``none``; ``zstd`` (MCAP chunks); ``file`` (the whole file, zstd).
+        compression: ``none``; ``zstd`` or ``lz4`` (MCAP chunks); ``file`` (the whole file,
+            zstd); ``message`` (each message, zstd: sqlite3 only, as in rosbag2).
 
     """
     path.mkdir(parents=True)
@@ -84,18 +86,21 @@ def write_ros2_bag(path: pathlib.Path, storage: str, typestore: Typestore,
         'starting_time': {'nanoseconds_since_epoch': start},
         'message_count': len(messages),
         'topics_with_message_count': topic_metadata,
-        'compression_format': 'zstd' if compression == 'file' else '',
-        'compression_mode': 'FILE' if compression == 'file' else '',
+        'compression_format': 'zstd' if compression in ('file', 'message') else '',
+        'compression_mode': compression.upper() if compression in ('file', 'message') else '',
         'relative_file_paths': [stored_name],
         'files': [{'path': stored_name, 'starting_time': {'nanoseconds_since_epoch': start},
                    'duration': {'nanoseconds': duration}, 'message_count': len(messages)}],
         'custom_data': None, 'ros_distro': 'jazzy'}}
     rows = [(topic, ns, typestore.serialize_cdr(msg, topics[topic]).tobytes())
             for topic, ns, msg in messages]
+    if compression == 'message':
+        rows = [(topic, ns, zstd.compress(data)) for topic, ns, data in rows]
     text = yaml.safe_dump(metadata, sort_keys=False)
     if storage == 'mcap':
         _write_mcap(path / file_name, typestore, topics, qos, hashes, rows, text,
-                    CompressionType.ZSTD if compression == 'zstd' else CompressionType.NONE)
+                    CompressionType[compression.upper()] if compression in ('zstd', 'lz4')
+                    else CompressionType.NONE)
     else:
         _write_db3(path / file_name, typestore, topics, qos, hashes, rows, text)
     if compression == 'file':

@@ -1,5 +1,7 @@
 """Bags any ROS tool reads: ours decode with mcap_ros2; ``ros2 bag record``'s load in analyze."""
 
+import sqlite3
+
 from bagtools import link_stats, path_msg, state_matrix, T, TYPES, TYPESTORE, write_bag
 import numpy as np
 import pytest
@@ -41,8 +43,8 @@ def test_our_bag_decodes_with_mcap_ros2_and_matches_metadata(tmp_path):
 
 
 @pytest.mark.parametrize('storage, compression', [
-    ('mcap', 'none'), ('mcap', 'zstd'), ('mcap', 'file'), ('sqlite3', 'none'),
-    ('sqlite3', 'file')])
+    ('mcap', 'none'), ('mcap', 'zstd'), ('mcap', 'lz4'), ('mcap', 'file'), ('sqlite3', 'none'),
+    ('sqlite3', 'file'), ('sqlite3', 'message')])
 def test_ros2_bag_record_bags_read_message_for_message(tmp_path, storage, compression):
     bag = tmp_path / 'ucla'
     sent = ucla_messages()
@@ -132,17 +134,32 @@ def _from_the_future(bag):
     (bag / 'metadata.yaml').write_text(text.replace('version: 9', 'version: 99'))
 
 
+def _lose_the_definitions(bag):
+    with sqlite3.connect(bag / 'ucla_0.db3') as db:
+        db.execute('DELETE FROM message_definitions')
+
+
+def _spoil_a_definition(bag):
+    with sqlite3.connect(bag / 'ucla_0.db3') as db:
+        db.execute("UPDATE message_definitions SET encoded_message_definition = 'int32 ?!' "
+                   "WHERE topic_type = 'swarm_msgs/msg/StateMatrix'")
+
+
 @pytest.mark.parametrize('compression, damage, match', [
     ('none', _lose_the_file, r'database files are missing: .*ucla_0.db3'),
     ('none', _spoil_the_database, r'ucla_0.db3: file is not a database'),
     ('file', _spoil_the_compression, r'its zstd compression is corrupt'),
     ('none', _lose_the_metadata, r'ucla_0.db3 has no metadata.yaml .*ros2 bag reindex'),
-    ('none', _from_the_future, r'version 99 not supported')])
+    ('none', _from_the_future, r'version 99 not supported'),
+    ('none', _lose_the_definitions, r'/ucla/states \(swarm_msgs/msg/StateMatrix\): the bag '
+                                    'holds no definition'),
+    ('none', _spoil_a_definition, r'the definition of swarm_msgs/msg/StateMatrix '
+                                  r'\(/ucla/states\) in the bag cannot be read')])
 def test_a_bag_that_cannot_be_read_is_named_with_the_problem(tmp_path, compression, damage,
                                                              match):
     run = tmp_path / 'run'
     write_ros2_bag(run / 'bags' / 'ucla', 'sqlite3', TYPESTORE, site_topics('ucla'),
                    ucla_messages(3), compression)
     damage(run / 'bags' / 'ucla')
-    with pytest.raises(AnalysisError, match=rf'cannot read bag .*run/bags/ucla: .*{match}'):
+    with pytest.raises(AnalysisError, match=rf'(cannot read bag )?.*run/bags/ucla: .*{match}'):
         load_run(run)
