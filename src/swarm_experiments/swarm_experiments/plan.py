@@ -259,7 +259,7 @@ class _SiteBuilder:
 
     def node(self, name: str, package: str, executable: str, config: str,
              *params: str, remaps: Sequence[str] = ()) -> None:
-        """Add a ROS node in ``/<site>`` with its config YAML, ``name:=value`` params and remaps."""
+        """Add a ROS node in ``/<site>`` with its config YAML, ``name:=value`` params, remaps."""
         argv = [*self.installation.command(package, executable),
                 '--ros-args', '-r', f'__ns:=/{self.site.name}']
         for remap in remaps:
