@@ -276,6 +276,38 @@ def load_run(run_dir: pathlib.Path, view: str | None = None,
     return Run(run_dir, sites, links, view, swarm_timeline(sites[view], period_s))
 
 
+def body_clearance(record: SiteRecord, radius_m: float) -> dict[str, Any]:
+    """Clearance between the site's robots, each a circle of ``radius_m``, from its states.
+
+    Every recorded matrix of the site's own robots counts (one arena: other sites' robots
+    live in theirs). Returns ``radius_m``; ``min_clearance_m``, the smallest centre distance
+    less both radii over the record (None with fewer than two robots); ``contacts``, how
+    many times a pair went from apart (or first seen) to touching; ``pairs_in_contact``, the
+    distinct pairs that ever touched, as ``"a-b"`` ids.
+    """
+    smallest = np.inf
+    contacts = 0
+    touching: set[tuple[int, int]] = set()
+    ever: set[tuple[int, int]] = set()
+    for _, states in record.states:
+        if states.count < 2:
+            continue
+        first, second = np.triu_indices(states.count, k=1)
+        gaps = (np.hypot(*(states.positions[first] - states.positions[second]).T)
+                - 2.0 * radius_m)
+        smallest = min(smallest, float(gaps.min()))
+        ids = states.ids.tolist()
+        now = {(ids[a], ids[b]) for a, b in zip(first[gaps < 0.0], second[gaps < 0.0])}
+        now = {(min(a, b), max(a, b)) for a, b in now}
+        contacts += len(now - touching)
+        ever |= now
+        touching = now
+    return {'radius_m': radius_m,
+            'min_clearance_m': None if smallest == np.inf else finite_or_none(smallest),
+            'contacts': contacts,
+            'pairs_in_contact': [f'{a}-{b}' for a, b in sorted(ever)]}
+
+
 def summarize(run: Run, settle_s: float = 5.0) -> dict[str, Any]:
     """Return the content of the run's summary.json.
 

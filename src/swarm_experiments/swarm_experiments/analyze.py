@@ -18,11 +18,12 @@ from typing import Any
 
 from swarm_control.figures import site_colors
 
-from swarm_experiments.analysis import load_run, Run, summarize
+from swarm_experiments.analysis import body_clearance, load_run, Run, summarize
 from swarm_experiments.errors import AnalysisError, ExperimentError
 from swarm_experiments.figures import (plot_delay_histograms, plot_delays, plot_snapshots,
                                        plot_speeds)
 from swarm_experiments.frames import trajectories
+from swarm_experiments.plan import BODY_RADIUS_M
 from swarm_experiments.report import build_report, replay_data
 
 
@@ -54,9 +55,26 @@ def analyze(run_dir: pathlib.Path, view: str | None = None) -> dict[str, Any]:
                 summary[key] = json.loads(info.read_text())
             except ValueError as error:
                 raise AnalysisError(f'{info}: not JSON: {error}') from None
+    summary['clearance'] = clearances(run, summary.get('experiment'))
     (run_dir / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     write_report(run, summary, made)
     return summary
+
+
+def clearances(run: Run, experiment: dict[str, Any] | None) -> dict[str, Any]:
+    """Body clearance per site from its states (``body_clearance``), bodies by testbed.
+
+    The testbed of each site comes from run.json (what the runner started); a run folder
+    without it (bags from elsewhere) gets none, rather than bodies guessed.
+    """
+    if not experiment:
+        return {}
+    result = {}
+    for site in experiment.get('sites', []):
+        name, testbed = site.get('name'), site.get('testbed')
+        if name in run.sites and testbed in BODY_RADIUS_M:
+            result[name] = body_clearance(run.sites[name], BODY_RADIUS_M[testbed])
+    return result
 
 
 def write_report(run: Run, summary: dict[str, Any], figures: list[pathlib.Path]) -> pathlib.Path:

@@ -277,6 +277,11 @@ def problems(summary: Mapping[str, Any]) -> list[str]:
             found.append(f'{site}: {contacts["contacts"]} body contacts '
                          f'({contacts.get("pair_contacts", "?")} between robots, '
                          f'{contacts.get("wall_contacts", "?")} with walls)')
+    for site, clearance in (summary.get('clearance') or {}).items():
+        if clearance.get('contacts'):
+            found.append(f'{site}: {clearance["contacts"]} times two robots\' bodies '
+                         f'(circles of {clearance["radius_m"] * 1000:.1f} mm) touched in the '
+                         'tracked states')
     for name, reason in summary.get('figures_not_made', {}).items():
         found.append(f'figure {name} not made: {reason}')
     return found
@@ -306,6 +311,13 @@ def _problems_section(summary: Mapping[str, Any]) -> str:
     else:
         parts.append('<p class="note">Contacts: not recorded (no <code>fleet_sim/contacts'
                      '</code> in the bags).</p>')
+    clearance = summary.get('clearance')
+    if clearance:
+        columns = ('radius_m', 'min_clearance_m', 'contacts')
+        parts.append('<p>Clearance between the bodies, from the recorded states:</p>')
+        parts.append(_table(('site', *columns),
+                            [(_text(site), *(_number(values.get(k)) for k in columns))
+                             for site, values in clearance.items()]))
     for site, rejected in summary.get('rejected_messages', {}).items():
         listed = rejected[:MAX_LISTED_REJECTIONS]
         more = len(rejected) - len(listed)

@@ -5,11 +5,12 @@ import json
 from bagtools import link_stats, path_msg, state_matrix, write_bag
 import numpy as np
 import pytest
-from swarm_experiments.analysis import load_link_log, load_run
+from swarm_experiments.analysis import body_clearance, load_link_log, load_run, SiteRecord
 from swarm_experiments.analyze import analyze, main
 from swarm_experiments.errors import AnalysisError
 from swarm_experiments.frames import merge_frame, swarm_metrics, trajectories
 from swarm_msgs_py.link_log import CSV_COLUMNS, DelayRecord, LinkCsvLog
+from swarm_msgs_py.state_matrix import NO_LEADER, SiteStates
 
 S = 1_000_000_000
 HEADER = ','.join(CSV_COLUMNS) + '\n'
@@ -122,6 +123,35 @@ def test_a_site_whose_link_is_down_leaves_the_frames(run_dir):
     assert counts[2.0] == counts[3.0] == 5  # the last UC matrix arrived at 2.01 s
     assert counts[3.1] == counts[5.0] == 3
     assert {len(f.sites) for f in frames if f.time_s > 3.05} == {3}
+
+
+def test_body_clearance_counts_each_touch_of_a_pair_once():
+    def at(k, x):
+        return (k, SiteStates.from_columns(
+            site='uc', seq=k, stamp_ns=k, frame_id='arena', ids=[1, 2, 3], x=[0.0, x, 2.0],
+            y=[0.0] * 3, vx=[0.0] * 3, vy=[0.0] * 3, theta=[0.0] * 3, leader_id=NO_LEADER))
+    # Robot 2 closes in on robot 1 (50 mm circles touch under 0.1 m), backs off, touches again.
+    record = SiteRecord('uc', states=[at(k, x) for k, x in
+                                      enumerate([0.5, 0.09, 0.08, 0.3, 0.05, 0.2])])
+    result = body_clearance(record, 0.05)
+    assert result['contacts'] == 2
+    assert result['min_clearance_m'] == pytest.approx(-0.05)
+    assert result['pairs_in_contact'] == ['1-2']
+    apart = body_clearance(SiteRecord('uc', states=[at(0, 0.5)]), 0.05)
+    assert apart['contacts'] == 0 and apart['min_clearance_m'] == pytest.approx(0.4)
+    assert body_clearance(SiteRecord('uc'), 0.05)['min_clearance_m'] is None
+
+
+def test_analyze_reports_clearance_per_site_from_the_testbeds_in_run_json(run_dir):
+    (run_dir / 'run.json').write_text(json.dumps({'sites': [
+        {'name': 'ucla', 'testbed': 'virtual'}, {'name': 'uc', 'testbed': 'khepera3'}]}))
+    summary = analyze(run_dir)
+    # UCLA's robots stay 1 m apart or more (ucla_states); UC's two are 0.5 m apart.
+    assert summary['clearance']['ucla']['min_clearance_m'] == pytest.approx(1.0 - 0.1)
+    assert summary['clearance']['uc'] == {
+        'radius_m': 0.065, 'min_clearance_m': pytest.approx(0.5 - 0.13), 'contacts': 0,
+        'pairs_in_contact': []}
+    assert 'Clearance between the bodies' in (run_dir / 'report.html').read_text()
 
 
 def test_malformed_matrix_is_reported_not_dropped_silently(tmp_path):
