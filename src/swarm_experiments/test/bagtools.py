@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 from swarm_experiments.bag import BagWriter, build_typestore, installed_msg_dirs, TopicQos
+from swarm_msgs_py.link_log import DelayRecord, LinkCsvLog
 
 TYPESTORE = build_typestore(installed_msg_dirs())
 T = TYPESTORE.types
@@ -61,3 +62,13 @@ def write_bag(path: pathlib.Path, site: str, messages: list[tuple[str, int, Any]
         for topic, ns, msg in messages:
             bag.write(f'/{site}/{topic}', ns,
                       TYPESTORE.serialize_cdr(msg, TYPES[topic]).tobytes())
+
+
+def write_link(path: pathlib.Path, rows: list[tuple[int, int, float]]) -> None:
+    """Write a delay log as the bridge does: ``(seq, recv_ns, delay_s)`` per matrix."""
+    log = LinkCsvLog(path)
+    for seq, recv, delay in rows:
+        log.write(DelayRecord(seq=seq, send_ns=recv - int(delay * 1e9), recv_ns=recv,
+                              stamp_ns=recv, delay_s=delay, publish_delay_s=0.0001,
+                              rtt_s=0.002, clock_offset_s=0.0, connected_epoch=1))
+    log.close()

@@ -2,28 +2,19 @@
 
 import json
 
-from bagtools import link_stats, path_msg, state_matrix, write_bag
+from bagtools import link_stats, path_msg, state_matrix, write_bag, write_link
 import numpy as np
 import pytest
 from swarm_experiments.analysis import body_clearance, load_link_log, load_run, SiteRecord
 from swarm_experiments.analyze import analyze, main
 from swarm_experiments.errors import AnalysisError
 from swarm_experiments.frames import merge_frame, swarm_metrics, trajectories
-from swarm_msgs_py.link_log import CSV_COLUMNS, DelayRecord, LinkCsvLog
+from swarm_msgs_py.link_log import CSV_COLUMNS
 from swarm_msgs_py.state_matrix import NO_LEADER, SiteStates
 
 S = 1_000_000_000
 HEADER = ','.join(CSV_COLUMNS) + '\n'
 
-
-def write_link(path, rows):
-    """Write a delay log as the bridge does: ``(seq, recv_ns, delay_s)`` per matrix."""
-    log = LinkCsvLog(path)
-    for seq, recv, delay in rows:
-        log.write(DelayRecord(seq=seq, send_ns=recv - int(delay * S), recv_ns=recv,
-                              stamp_ns=recv, delay_s=delay, publish_delay_s=0.0001,
-                              rtt_s=0.002, clock_offset_s=0.0, connected_epoch=1))
-    log.close()
 
 
 def ucla_states(k):

@@ -8,12 +8,12 @@ import re
 import shutil
 import subprocess
 
-from bagtools import header, link_stats, path_msg, state_matrix, T, TYPES, TYPESTORE
+from bagtools import (header, link_stats, path_msg, state_matrix, T, TYPES, TYPESTORE,
+                      write_link)
 import pytest
 from swarm_experiments.analyze import analyze
 from swarm_experiments.bag import BagWriter, TopicQos
 from swarm_experiments.report import build_report, problems
-from swarm_msgs_py.link_log import DelayRecord, LinkCsvLog
 
 S = 1_000_000_000
 SECTIONS = ('summary', 'snapshots', 'replay', 'speeds', 'delays', 'commands', 'problems')
@@ -41,14 +41,6 @@ def write_site(path, site, messages):
             bag.write(f'/{site}/{topic}', ns,
                       TYPESTORE.serialize_cdr(msg, types[topic]).tobytes())
 
-
-def write_link(path, rows):
-    log = LinkCsvLog(path)
-    for seq, recv, delay in rows:
-        log.write(DelayRecord(seq=seq, send_ns=recv - int(delay * S), recv_ns=recv,
-                              stamp_ns=recv, delay_s=delay, publish_delay_s=0.0001,
-                              rtt_s=0.002, clock_offset_s=0.0, connected_epoch=1))
-    log.close()
 
 
 @pytest.fixture(scope='module')
