@@ -16,7 +16,6 @@ S = 1_000_000_000
 HEADER = ','.join(CSV_COLUMNS) + '\n'
 
 
-
 def ucla_states(k):
     """Leader 0 moving along +x at 0.1 m/s; followers 1 and 2 resting beside it."""
     t = k * 0.1

@@ -42,7 +42,6 @@ def write_site(path, site, messages):
                       TYPESTORE.serialize_cdr(msg, types[topic]).tobytes())
 
 
-
 @pytest.fixture(scope='module')
 def analyzed(tmp_path_factory):
     """Two sites over 5 s, analysed once: UCLA's leader moves, UC's robots too, 2 contacts."""
