@@ -94,6 +94,9 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
     is its last command while the limiter remembers it, since that is the point's velocity.
     The measured velocity would be the lagging centre's; a model restarted from it every
     period loses each turn the robot has not completed yet, and the swarm falls behind.
+    The remembered command is this controller's: where a safety filter changes it on the way
+    (a brake, an operator stop), the model overestimates the point's speed until the limiter
+    forgets it (``memory_s``) or the measured positions catch it up.
 
     Args:
         swarm: The merged fresh states.

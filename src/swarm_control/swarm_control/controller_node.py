@@ -90,8 +90,8 @@ PARAMETERS = (
           live=True),
     Param('control_point_m', control.OPTIONAL_SETTINGS['control_point_m'],
           "The local robots' drivers track the point this far ahead of each centre "
-          '(their tracking_point_m), m; 0: they track the centre', low=0.0,
-          high=MAX_CONTROL_POINT_M, live=True),
+          '(their tracking_point_m: change both together), m; 0: they track the centre',
+          low=0.0, high=MAX_CONTROL_POINT_M, live=True),
     Param('site_control_points', Parameter.Type.STRING_ARRAY,
           'site=metres for the sites whose robots track another point than control_point_m',
           live=True),
@@ -270,9 +270,13 @@ class ControllerNode(Node):
         except (ControlError, command_arrays.MalformedCommandArray) as error:
             # The invariant: never silent while the status says fresh. The robots get the
             # defined safe command (stop), the status lists this step's sites as stale.
+            zeros = np.zeros((len(ids), 2))
             self._commands_pub.publish(command_arrays.to_msg(command_arrays.SiteCommands(
                 site=self._site, stamp_ns=now_ns, frame_id=swarm.frame_id, ids=ids,
-                velocities=np.zeros((len(ids), 2)))))
+                velocities=zeros)))
+            # What was sent: a robot tracking its control point is stopping, not moving on
+            # at its last command (the model takes that as its velocity next step).
+            self._limiter.remember(ids, zeros, now_ns * 1e-9)
             ages = self._book.ages(now_ns)
             self._failed_sites = {site: ages[site] for site in dict.fromkeys(swarm.sites)}
             self._skipped_steps += 1

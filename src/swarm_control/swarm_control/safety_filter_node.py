@@ -215,7 +215,11 @@ class SafetyFilterNode(Node):
             self._infeasible_periods += 1
             self.get_logger().error(f'safety filter step failed, every robot stopped: {error}',
                                     throttle_duration_sec=5.0)
-            self._publish_zeros(sorted(self._known), 'stopped')
+            # Counted in infeasible_periods only: 'stopped' counts the operator's stops.
+            self._commanded = len(self._known)
+            if self._known:
+                self._publish(np.asarray(sorted(self._known), dtype=np.int32),
+                              np.zeros((len(self._known), 2)), now_ns)
             return
         self._periods += 1
         self._infeasible_periods += not result.feasible

@@ -233,7 +233,7 @@ def test_ten_thousand_robots_in_a_matrix_are_rejected_before_any_model_work(grap
     controller, feed, executors = graph
     start_ns = feed.last_stamp_ns
     crowd_ids = range(10_000)
-    # Built once and re-stamped: the feed shares the test's thread with the controller.
+    # Built once and re-stamped: the feed's one thread also spins the probe subscriptions.
     crowd = matrix('uc', crowd_ids, [[1.5 + 1e-4 * (k % 100), 1.5 + 1e-4 * (k // 100)]
                                      for k in crowd_ids], 0)
     ticks = iter(range(10**6))

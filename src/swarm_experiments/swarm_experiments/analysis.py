@@ -193,7 +193,8 @@ def read_site_bag(path: pathlib.Path, site: str | None = None) -> SiteRecord:
 
 
 STALE_AFTER_S = 1.0
-"""A site's matrix older than this leaves the frames (the controller's ``stale_timeout_s``)."""
+"""A site's matrix held longer than this (by log time) leaves the frames, s: twice the
+controller's ``stale_timeout_s``, which counts from the matrix's stamp."""
 
 
 def swarm_timeline(view: SiteRecord, period_s: float = 0.1,

@@ -18,6 +18,7 @@ import re
 import shlex
 import socket
 
+from swarm_control.safety import ROBOT_RADII_M
 from swarm_experiments.errors import PlanError
 from swarm_experiments.installation import Installation
 from swarm_experiments.supervisor import ProcessSpec
@@ -61,10 +62,9 @@ TRACKING_POINT_M = {'virtual': 0.0, 'tracked': 0.0, 'microcar': 0.0, 'khepera3':
 SAFETY_BODIES = {'microcar': 'microcar', 'khepera3': 'khepera3'}
 DESIRED_COMMANDS = 'commands:=commands_desired'
 # Each testbed's robots as circles for the run's clearance figures (analyze), m: fleet_sim's
-# ideal robots (50 mm), the tracked testbed's (its robot_radius_m, 80 mm), the circle round a
-# micro-car's 101.6 x 50.8 mm body (half its diagonal) and a Khepera III (130 mm across), as
-# the safety filter's bodies.
-BODY_RADIUS_M = {'virtual': 0.05, 'tracked': 0.08, 'microcar': 0.0568, 'khepera3': 0.065}
+# ideal robots (50 mm) and the tracked testbed's (its robot_radius_m, 80 mm); the micro-car
+# and the Khepera III as the safety filter's bodies (swarm_control.safety.ROBOT_RADII_M).
+BODY_RADIUS_M = {'virtual': 0.05, 'tracked': 0.08, **ROBOT_RADII_M}
 
 _SITE_NAME = re.compile(r'^[a-z][a-z0-9_]*$')
 

@@ -21,7 +21,7 @@ proportional heading gain and drive forward:
 Two laws give the forward speed and the wanted yaw rate. ``HeadingTracking`` turns the
 heading towards the command at a gain: the robot's velocity lags every change of direction
 by about 1/gain. ``PointTracking`` is the near-identity map Robotarium uses from
-single-integrator to unicycle commands: ``u = v . h`` and ``w = (v x h) / l`` (``h`` the
+single-integrator to unicycle commands: ``u = v . h`` and ``w = (h x v) / l`` (``h`` the
 heading, ``l`` the projection distance) make the point ``l`` ahead of the robot's centre
 move at exactly the commanded velocity while no limit binds, so a controller that treats
 that point as the robot (``control_point``) sees its commands realised without lag.

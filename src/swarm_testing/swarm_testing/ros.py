@@ -49,17 +49,32 @@ def spinning(executor: Executor, join_timeout_s: float = 5.0) -> Iterator[Execut
     For a node under test whose timers and subscriptions must keep pace while the test
     thread spins the probe (``spin_until`` with the probe's executor only): one thread
     taking turns at one callback per executor falls behind a busy node on a loaded host.
-    The executor is shut down (its ``spin`` returns) and the thread joined on exit.
+    The executor is shut down (its ``spin`` returns) and the thread joined on exit; an
+    exception a callback raised on that thread is raised there (RuntimeError), unless the
+    body raised first.
     """
-    thread = threading.Thread(target=executor.spin, name='spinning', daemon=True)
+    failures: list[BaseException] = []
+
+    def spin() -> None:
+        try:
+            executor.spin()
+        except BaseException as error:  # a callback's exception: re-raised in the test
+            failures.append(error)
+
+    thread = threading.Thread(target=spin, name='spinning', daemon=True)
     thread.start()
+    clean = False
     try:
         yield executor
+        clean = True
     finally:
         executor.shutdown(timeout_sec=join_timeout_s)
         thread.join(join_timeout_s)
-        if thread.is_alive():
+        # Never hide the body's own exception behind these.
+        if clean and thread.is_alive():
             raise TimeoutError(f'the executor thread did not stop within {join_timeout_s} s')
+        if clean and failures:
+            raise RuntimeError(f'the spinning node raised: {failures[0]!r}') from failures[0]
 
 
 def spin_until(executors: Executor | Sequence[Executor], condition: Callable[[], bool],

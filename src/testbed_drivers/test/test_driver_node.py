@@ -20,9 +20,10 @@ from swarm_msgs_py.node_kit import Values
 from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until
 
 from testbed_drivers.driver_node import driver_config, DriverNode, PARAMETERS
-from testbed_drivers.errors import DriverConfigError
+from testbed_drivers.errors import DriverConfigError, FleetError
 from testbed_drivers.fake_microcar import FakeFirmware, FakeMicrocarServer
 from testbed_drivers.fake_player import FakePlayerServer
+from testbed_drivers.fleet_sim_node import fleet_config, PARAMETERS as FLEET_PARAMETERS
 
 WATCHDOG_S = 0.3
 
@@ -420,3 +421,19 @@ def test_tracking_point_m_chooses_the_near_identity_map_and_keeps_the_reverse_po
     point = driver_config(Values({**defaults, 'tracking_point_m': 0.05,
                                   'allow_reverse': True}))
     assert point.tracking == PointTracking(projection_m=0.05, allow_reverse=True)
+
+
+def test_a_car_refuses_a_control_point():
+    # A car cannot turn on the spot: under the near-identity map a command beside or behind
+    # a stopped car would hold it still for ever.
+    defaults = {p.name: ([] if isinstance(p.default, Parameter.Type) else p.default)
+                for p in PARAMETERS}
+    with pytest.raises(DriverConfigError, match='tracking_point_m must be 0 for driver microcar'):
+        driver_config(Values({**defaults, 'driver': 'microcar', 'tracking_point_m': 0.05}))
+    fleet_defaults = {p.name: ([] if isinstance(p.default, Parameter.Type) else p.default)
+                      for p in FLEET_PARAMETERS}
+    with pytest.raises(FleetError, match='tracking_point_m must be 0 for bicycle robots'):
+        fleet_config(Values({**fleet_defaults, 'robot_profile': 'microcar',
+                             'tracking_point_m': 0.05}))
+    assert isinstance(fleet_config(Values({**fleet_defaults, 'robot_profile': 'khepera3',
+                                           'tracking_point_m': 0.05})).tracking, PointTracking)

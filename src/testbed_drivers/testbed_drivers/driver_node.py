@@ -112,6 +112,11 @@ def driver_config(values: Values) -> DriverConfig:
 
     """
     poses = values.initial_poses
+    if values.tracking_point_m > 0.0 and values.driver == 'microcar':
+        # A car cannot turn on the spot: the near-identity map asks a stopped car to turn
+        # (a command beside or behind it) and it never moves.
+        raise DriverConfigError('tracking_point_m must be 0 for driver microcar: a car-like '
+                                'robot follows the heading law (heading_gain)')
     if len(poses) % 3:
         raise DriverConfigError(f'initial_poses has {len(poses)} values, not 3 per robot')
     try:

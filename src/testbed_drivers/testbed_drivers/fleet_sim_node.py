@@ -124,6 +124,9 @@ def fleet_config(values: Values) -> FleetConfig:
     robot = customised(profile(values.robot_profile), values.kinematics,
                        {name: values[name] for name in _LIMIT_PARAMETERS},
                        values.robot_radius_m)
+    if values.tracking_point_m > 0.0 and robot.kinematics == 'bicycle':
+        raise FleetError('tracking_point_m must be 0 for bicycle robots: a car-like robot '
+                         'cannot turn on the spot, so it follows the heading law')
     try:
         return FleetConfig(
             profile=robot,
