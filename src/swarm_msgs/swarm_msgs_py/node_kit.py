@@ -205,6 +205,23 @@ def _shuts_down_soon(context: Context) -> bool:
     return True
 
 
+def quiet_half_built_tasks(unraisable: Any) -> None:
+    """``sys.unraisablehook`` for ``run``: silence one known rclpy message, pass on the rest.
+
+    A Ctrl-C that lands inside rclpy's ``Task.__init__`` (the executor wrapping a callback)
+    leaves a Task without ``_exception``; when it is collected, ``Future.__del__`` fails with
+    an AttributeError that Python prints as "Exception ignored in" (rclpy 7.1.6). Nothing is
+    lost (the node is stopping, the callback never ran), so that one case is not printed;
+    every other unraisable exception goes to Python's default hook.
+    """
+    function = unraisable.object
+    if (isinstance(unraisable.exc_value, AttributeError)
+            and getattr(function, '__module__', '') == 'rclpy.task'
+            and getattr(function, '__qualname__', '') == 'Future.__del__'):
+        return
+    sys.__unraisablehook__(unraisable)
+
+
 def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> None:
     """Run one node until Ctrl-C or shutdown: the ``main`` of every swarmnet node.
 
@@ -215,6 +232,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> None
     A start-up error is logged on one line and ends the process with status 1.
     """
     program = os.path.basename(sys.argv[0]) or 'node'
+    sys.unraisablehook = quiet_half_built_tasks
     rclpy.init(args=args)
     executor: Executor | None = None
     try:

@@ -107,3 +107,29 @@ def test_run_turns_a_start_up_error_into_one_log_line_and_status_1(ros_domain, t
     assert message in result.stderr
     assert 'cannot start' in result.stderr
     assert 'Traceback' not in result.stderr
+
+
+def test_run_silences_only_rclpys_half_built_task_at_collection():
+    # A Ctrl-C inside rclpy's Task.__init__ leaves a Task without _exception; collecting it
+    # prints "Exception ignored in Future.__del__". run()'s hook drops exactly that case.
+    script = textwrap.dedent("""
+        import gc, sys
+        from rclpy.task import Task
+        from swarm_msgs_py.node_kit import quiet_half_built_tasks
+        sys.unraisablehook = quiet_half_built_tasks
+        half_built = Task.__new__(Task)
+        del half_built
+        gc.collect()
+
+        class Other:
+            def __del__(self):
+                raise ValueError('other')
+        other = Other()
+        del other
+        gc.collect()
+    """)
+    result = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert 'Future.__del__' not in result.stderr and '_exception' not in result.stderr
+    assert 'ValueError: other' in result.stderr  # every other case still printed
