@@ -70,7 +70,10 @@ def control_points(swarm: MergedSwarm, control_point_m: float,
     robot at the same point: a swarm modelled at points by one site and centres by another
     loses its cohesion.
     """
-    offsets = _control_point_offsets(swarm, control_point_m, site_points)
+    return _at_offsets(swarm, _control_point_offsets(swarm, control_point_m, site_points))
+
+
+def _at_offsets(swarm: MergedSwarm, offsets: FloatArray) -> FloatArray:
     positions = swarm.positions.copy()
     positions[:, 0] += offsets * np.cos(swarm.theta)
     positions[:, 1] += offsets * np.sin(swarm.theta)
@@ -129,10 +132,10 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
             raise SettingsError(f'control point of {name} must be in '
                                 f'[0, {MAX_CONTROL_POINT_M}] m, got {value}')
     limiter = limiter or TurnLimiter()
-    arena_positions = control_points(swarm, control_point_m, site_points)
+    offsets = _control_point_offsets(swarm, control_point_m, site_points)
+    arena_positions = _at_offsets(swarm, offsets)
     arena_velocities = swarm.velocities.copy()
-    tracking_points = commanded & (_control_point_offsets(swarm, control_point_m,
-                                                          site_points) > 0.0)
+    tracking_points = commanded & (offsets > 0.0)
     arena_velocities[tracking_points] = limiter.commanded_velocities(
         swarm.ids[tracking_points], swarm.velocities[tracking_points], now_s)
     positions = scale.positions_to_model(arena_positions)

@@ -51,7 +51,8 @@ def link_stats(site: str, peer: str, sent: int, received: int, lost: int = 0) ->
 
 
 TYPES = {'states': 'swarm_msgs/msg/StateMatrix', 'remote/states': 'swarm_msgs/msg/StateMatrix',
-         'leader/path': 'nav_msgs/msg/Path', 'bridge/link_stats': 'swarm_msgs/msg/LinkStats'}
+         'leader/path': 'nav_msgs/msg/Path', 'bridge/link_stats': 'swarm_msgs/msg/LinkStats',
+         'fleet_sim/contacts': 'diagnostic_msgs/msg/DiagnosticArray'}
 
 
 def write_bag(path: pathlib.Path, site: str, messages: list[tuple[str, int, Any]]) -> None:

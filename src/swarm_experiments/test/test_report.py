@@ -8,16 +8,14 @@ import re
 import shutil
 import subprocess
 
-from bagtools import (header, link_stats, path_msg, state_matrix, T, TYPES, TYPESTORE,
+from bagtools import (header, link_stats, path_msg, state_matrix, T, TYPES, write_bag,
                       write_link)
 import pytest
 from swarm_experiments.analyze import analyze
-from swarm_experiments.bag import BagWriter, TopicQos
 from swarm_experiments.report import build_report, problems
 
 S = 1_000_000_000
 SECTIONS = ('summary', 'snapshots', 'replay', 'speeds', 'delays', 'commands', 'problems')
-CONTACTS_TYPE = 'diagnostic_msgs/msg/DiagnosticArray'
 
 
 def contacts_msg(contacts, pairs):
@@ -28,18 +26,7 @@ def contacts_msg(contacts, pairs):
     status = T['diagnostic_msgs/msg/DiagnosticStatus'](
         level=1, name='fleet_sim: body contacts', message='', hardware_id='ucla',
         values=values)
-    return T[CONTACTS_TYPE](header=header(0),
-                            status=[status])
-
-
-def write_site(path, site, messages):
-    types = {**TYPES, 'fleet_sim/contacts': CONTACTS_TYPE}
-    with BagWriter(path, TYPESTORE) as bag:
-        for topic in dict.fromkeys(t for t, _, _ in messages):
-            bag.add_topic(f'/{site}/{topic}', types[topic], [TopicQos()])
-        for topic, ns, msg in messages:
-            bag.write(f'/{site}/{topic}', ns,
-                      TYPESTORE.serialize_cdr(msg, types[topic]).tobytes())
+    return T[TYPES['fleet_sim/contacts']](header=header(0), status=[status])
 
 
 @pytest.fixture(scope='module')
@@ -63,10 +50,10 @@ def analyzed(tmp_path_factory):
     messages += [('leader/path', 1, path_msg([(1.0, 1.0), (2.0, 1.0), (2.0, 2.0)])),
                  ('bridge/link_stats', 5 * S, reconnecting),
                  ('fleet_sim/contacts', 4 * S, contacts_msg(2, 1))]
-    write_site(run / 'bags' / 'ucla', 'ucla', sorted(messages, key=lambda m: m[1]))
-    write_site(run / 'bags' / 'uc', 'uc',
-               [('states', k * S // 10, uc(k)) for k in range(51)]
-               + [('bridge/link_stats', 5 * S, link_stats('uc', 'ucla', sent=50, received=50))])
+    write_bag(run / 'bags' / 'ucla', 'ucla', sorted(messages, key=lambda m: m[1]))
+    write_bag(run / 'bags' / 'uc', 'uc',
+              [('states', k * S // 10, uc(k)) for k in range(51)]
+              + [('bridge/link_stats', 5 * S, link_stats('uc', 'ucla', sent=50, received=50))])
     write_link(run / 'links' / 'link_ucla_from_uc.csv',
                [(s, s * S // 10, 0.010 + 0.001 * (s % 7)) for s in range(50) if s != 4])
     write_link(run / 'links' / 'link_uc_from_ucla.csv',
