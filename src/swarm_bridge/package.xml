@@ -4,8 +4,8 @@
   <name>swarm_bridge</name>
   <version>0.1.0</version>
   <description>
-    The site-to-site bridge: state matrices over TLS/TCP with per-message delay, loss and
-    clock-offset accounting.
+    The site-to-site bridge: state matrices over TLS/TCP or Zenoh (with a router) with
+    per-message delay, loss and clock-offset accounting.
   </description>
   <maintainer email="swarmnet@example.com">swarmnet maintainers</maintainer>
   <license>Apache-2.0</license>
@@ -15,6 +15,8 @@
   <exec_depend>swarm_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-cryptography</exec_depend>
+  <!-- eclipse-zenoh (transport zenoh, the router) has no rosdep key: pip installs it
+       (requirements/python.txt; with a system ROS 2, requirements/system-ros-extras.txt). -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

@@ -20,14 +20,15 @@ setup(
     maintainer='swarmnet maintainers',
     maintainer_email='swarmnet@example.com',
     description=(
-        'The site-to-site bridge: state matrices over TLS/TCP with per-message delay, '
-        'loss and clock-offset accounting.'),
+        'The site-to-site bridge: state matrices over TLS/TCP or Zenoh with per-message '
+        'delay, loss and clock-offset accounting.'),
     license='Apache-2.0',
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
             'bridge = swarm_bridge.bridge_node:main',
             'make_certs = swarm_bridge.certs:main',
+            'router = swarm_bridge.zenoh_link.router:main',
             'state_source = swarm_bridge.state_source:main',
         ],
     },

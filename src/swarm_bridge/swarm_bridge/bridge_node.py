@@ -2,7 +2,9 @@
 
 (Over 400 lines: one node, whose parameter table alone takes 80 of them.)
 
-The network runs on the link engine's threads (swarm_bridge.link). This node converts
+The network runs on the transport's threads, behind ``swarm_bridge.transport.Transport``: the
+TLS/TCP link engine (swarm_bridge.link, ``transport:=tls``, the default) or Zenoh
+(swarm_bridge.zenoh_link, ``transport:=zenoh``). This node converts
 messages, owns parameters, timers and QoS, and never blocks on the network: matrices go into
 bounded drop-oldest queues. No matrix crosses a thread inside the bridge: each hand-off costs
 a wake-up. Local matrices are taken on an intake thread that waits on the subscription alone
@@ -17,7 +19,8 @@ Every matrix the site published counts in the peers' sequence, sent or not: thos
 never got (seq gaps) or refused are counted lost by the receiver.
 
 Start-up order (issue 18): every piece of state first, then the link engine's threads, then
-the intake thread, so that no callback ever sees a half-built node.
+the intake thread, so that no callback ever sees a half-built node. The accounting, CSV log
+and LinkStats are the same whatever the transport.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from swarm_bridge.errors import BridgeError, CertificateError, HostTuningError, 
 from swarm_bridge.host_tuning import CpuLatencyRequest, DEVICE, FifoScheduling
 from swarm_bridge.intake import RawSubscriptionThread
 from swarm_bridge.link import LinkConfig, LinkEngine, parse_peers, Received
+from swarm_bridge.transport import Transport, TRANSPORTS
 from swarm_msgs.msg import LinkStats, StateMatrix
 from swarm_msgs_py import cdr
 from swarm_msgs_py.link_log import DelayRecord, link_log_name, LinkCsvLog
@@ -49,13 +53,25 @@ from swarm_msgs_py.state_matrix import check_site, MalformedStateMatrix
 
 PARAMETERS = (
     Param('site', '', 'this site, e.g. ucla; also the name in its TLS certificate'),
+    Param('transport', TRANSPORTS[0], 'how matrices cross the network: tls (TLS/TCP links, '
+          'peers and role below) or zenoh (Zenoh peers or clients of a router, zenoh.*)',
+          choices=TRANSPORTS),
+    Param('zenoh.mode', 'peer', 'zenoh: peer (listens on zenoh.listen, connects to '
+          'zenoh.connect) or client (of the routers in zenoh.connect)',
+          choices=('peer', 'client')),
+    Param('zenoh.connect', Parameter.Type.STRING_ARRAY,
+          'zenoh: endpoints to connect to, e.g. tls/192.0.2.1:7447 (routers or peers)'),
+    Param('zenoh.listen', Parameter.Type.STRING_ARRAY,
+          'zenoh: endpoints to listen on (peer mode), e.g. tls/0.0.0.0:7447'),
+    Param('zenoh.reliable', True, 'zenoh: publish reliably; false = best effort'),
     Param('role', 'server', 'server (listens for peers) or client (only dials)',
           choices=('server', 'client')),
     Param('listen_host', '0.0.0.0', 'address the server listens on'),
     Param('listen_port', 9540, 'TCP port the server listens on (0 = any free port)',
           low=0, high=65535),
     Param('peers', Parameter.Type.STRING_ARRAY,
-          'peer sites: "name" = may dial us (server), "name@host:port" = we dial it'),
+          'peer sites: "name" = may dial us (server), "name@host:port" = we dial it; '
+          'zenoh: names only'),
     Param('tls.enabled', True, 'TLS with mutual certificate authentication; false = plain '
           'TCP (only for tests on a trusted network)'),
     Param('tls.ca', '', 'PEM file of the CA that signed every site (make_certs)'),
@@ -110,6 +126,7 @@ PARAMETERS = (
           low=0, high=99),
 )
 LINK_LOGGER = 'swarm_bridge.link'
+ZENOH_LOGGER = 'swarm_bridge.zenoh_link'
 # A local seq jumping further ahead than this is a restarted counter, not that many lost
 # (at 50 Hz, over half an hour of matrices).
 MAX_LOCAL_GAP = 100_000
@@ -168,8 +185,11 @@ class BridgeNode(Node):
         if not self.site:
             raise BridgeError('parameter site is empty')
         role = values.role
-        self._engine = LinkEngine(self._link_config(values, role),
-                                  on_receive=self._republish_received)
+        self.transport: str = values.transport
+        self._engine: Transport = (
+            self._zenoh_engine(values) if self.transport == 'zenoh'
+            else LinkEngine(self._link_config(values, role),
+                            on_receive=self._republish_received))
         log_dir = os.path.expanduser(values.log_dir)
         self._logs = _open_logs(log_dir, self.site, self._engine.peer_names)
         # Reader threads publish and log received matrices; the timers flush the logs.
@@ -191,9 +211,10 @@ class BridgeNode(Node):
                                              self._on_local_states, 'bridge-intake')
         self._local_sub = self._intake.subscription
         self._handler = _RosLogHandler(self)
-        link_logger = logging.getLogger(LINK_LOGGER)
-        link_logger.addHandler(self._handler)
-        link_logger.setLevel(logging.INFO)
+        for name in (LINK_LOGGER, ZENOH_LOGGER):
+            link_logger = logging.getLogger(name)
+            link_logger.addHandler(self._handler)
+            link_logger.setLevel(logging.INFO)
         # Before any thread of ours starts: those started later inherit the policy.
         priority, latency_us = values.realtime_priority, values.cpu_wakeup_latency_us
         self._fifo = self._hold(
@@ -218,13 +239,14 @@ class BridgeNode(Node):
         self._intake.start()
         listening = (f' listening on port {self._engine.bound_port}'
                      if self._engine.bound_port is not None else '')
+        how = role if self.transport == 'tls' else f'zenoh {values["zenoh.mode"]}'
         self.get_logger().info(
-            f'bridge of site {self.site} ({role}{listening}) to '
+            f'bridge of site {self.site} ({how}{listening}) to '
             f'{", ".join(self._engine.peer_names)}; CSV logs in {log_dir}')
 
     @property
-    def engine(self) -> LinkEngine:
-        """Link engine of this bridge: tests read its bound port and counters."""
+    def engine(self) -> Transport:
+        """Transport of this bridge: tests read its bound port and counters."""
         return self._engine
 
     @property
@@ -262,6 +284,27 @@ class BridgeNode(Node):
             receive_queue_size=values.receive_queue_size,
             max_frame_bytes=values.max_frame_bytes)
 
+    def _zenoh_engine(self, values: Values) -> Transport:
+        try:
+            from swarm_bridge.zenoh_link import ZenohEngine, ZenohLinkConfig
+        except ImportError as error:  # eclipse-zenoh is a pip dependency (README).
+            raise BridgeError(f'parameter transport zenoh: {error} (pip install '
+                              'eclipse-zenoh, see requirements/python.txt)') from None
+        peers = list(values.peers)
+        for peer in peers:
+            if '@' in peer:
+                raise LinkError(f'parameter peers: {peer!r}: with transport zenoh, peers are '
+                                'site names (the endpoints are zenoh.connect)')
+        config = ZenohLinkConfig(
+            site=self.site, peers=tuple(peers), tls=self._tls_files(values),
+            mode=values['zenoh.mode'], connect=tuple(values['zenoh.connect']),
+            listen=tuple(values['zenoh.listen']), reliable=values['zenoh.reliable'],
+            heartbeat_period_s=values.heartbeat_period_s,
+            dead_timeout_s=values.dead_timeout_s,
+            receive_queue_size=values.receive_queue_size,
+            max_frame_bytes=values.max_frame_bytes)
+        return ZenohEngine(config, on_receive=self._republish_received)
+
     def _hold(self, parameter: str, value: int, setting: Callable[[int], _Held],
               without: str, held: str) -> _Held | None:
         """Make a host setting; if the host refuses, log why and serve on without it."""
@@ -279,7 +322,8 @@ class BridgeNode(Node):
         for setting in (self._cpu_latency, self._fifo):
             if setting is not None:
                 setting.release()
-        logging.getLogger(LINK_LOGGER).removeHandler(self._handler)
+        for name in (LINK_LOGGER, ZENOH_LOGGER):
+            logging.getLogger(name).removeHandler(self._handler)
 
     def _tls_files(self, values: Values) -> TlsFiles | None:
         if not values['tls.enabled']:

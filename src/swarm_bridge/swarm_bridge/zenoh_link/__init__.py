@@ -10,7 +10,7 @@
 
 from swarm_bridge.zenoh_link.config import access_control, ZenohLinkConfig
 from swarm_bridge.zenoh_link.engine import ZenohEngine
-from swarm_bridge.zenoh_link.keys import states_key, Stamps
+from swarm_bridge.zenoh_link.keys import Stamps, states_key
 from swarm_bridge.zenoh_link.router import open_router
 
 __all__ = ['Stamps', 'ZenohEngine', 'ZenohLinkConfig', 'access_control', 'open_router',

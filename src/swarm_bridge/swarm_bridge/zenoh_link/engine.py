@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+import functools
 import json
 import logging
 import math
@@ -120,7 +121,7 @@ class ZenohEngine:
                                                         self._answer_echo))
         for name in self._peers:
             self._declared.append(session.declare_subscriber(
-                states_key(name), lambda sample, peer=name: self._on_sample(peer, sample)))
+                states_key(name), functools.partial(self._on_sample, name)))
         self._housekeeper = threading.Thread(target=self._keep_house, daemon=True,
                                              name='swarm_bridge_zenoh_echoes')
         self._housekeeper.start()

@@ -1,4 +1,4 @@
-"""The ``router`` command: a Zenoh router, from the same library, for the sites' bridges.
+r"""The ``router`` command: a Zenoh router, from the same library, for the sites' bridges.
 
 Pure of rclpy (imports zenoh). Sites connect to it as clients (``zenoh.mode:=client``,
 ``zenoh.connect:=[tls/<router host>:7447]``); routers connect to each other (``--connect``)
