@@ -15,7 +15,7 @@ from swarm_msgs.msg import StateMatrix
 from swarm_msgs_py import cdr
 from swarm_testing.waiting import wait_for
 import zenoh
-from zenoh_helpers import engine, router
+from zenoh_helpers import engine, free_port, router
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -133,3 +133,15 @@ def test_a_peer_silent_past_the_dead_timeout_is_disconnected(zcerts):
             wait_for(lambda: _connected(receiver, 'ucla'), 10.0, 'uc sees ucla')
         wait_for(lambda: not _connected(receiver, 'ucla'), 3.0, 'ucla declared down')
     assert receiver.peer('ucla').connects == 1
+
+
+def test_two_sites_as_peers_without_a_router(zcerts):
+    endpoint = f'tls/127.0.0.1:{free_port()}'
+    with engine('uc', ['ucla'], zcerts['uc'], listen=(endpoint,)) as (receiver, collector), \
+            engine('ucla', ['uc'], zcerts['ucla'], connect=(endpoint,)) as (sender, _):
+        wait_for(lambda: _connected(sender, 'uc') and _connected(receiver, 'ucla'), 10.0,
+                 'the peers see each other')
+        for seq in range(5):
+            sender.submit(make_states('ucla', seq), source_ns=1)
+        wait_for(lambda: len(collector.seqs()) == 5, 5.0, 'every matrix received')
+    assert collector.seqs() == list(range(5))
