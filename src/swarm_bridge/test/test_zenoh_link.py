@@ -5,12 +5,13 @@ from __future__ import annotations
 import json
 import logging
 import math
+import time
 
 import pytest
 from rclpy.serialization import deserialize_message
 from states import make_states
 from swarm_bridge.zenoh_link.config import session_config, ZenohLinkConfig
-from swarm_bridge.zenoh_link.keys import Stamps
+from swarm_bridge.zenoh_link.keys import decode_echo_query, encode_echo_reply, Stamps
 from swarm_msgs.msg import StateMatrix
 from swarm_msgs_py import cdr
 from swarm_testing.waiting import wait_for
@@ -145,3 +146,36 @@ def test_two_sites_as_peers_without_a_router(zcerts):
             sender.submit(make_states('ucla', seq), source_ns=1)
         wait_for(lambda: len(collector.seqs()) == 5, 5.0, 'every matrix received')
     assert collector.seqs() == list(range(5))
+
+
+def test_latest_value_mode_over_quic_never_republishes_an_older_matrix(zcerts):
+    endpoint = f'quic/127.0.0.1:{free_port()}?mixed_rel=1'
+    with engine('uc', ['ucla'], zcerts['uc'], listen=(endpoint,),
+                reliable=False) as (receiver, collector):
+        # ucla by hand: a session with its certificate that answers the clock echoes and
+        # publishes matrices out of order, as a lossy path with late copies would deliver them.
+        config = session_config(ZenohLinkConfig(site='ucla', peers=('uc',), tls=zcerts['ucla'],
+                                                connect=(endpoint,)))
+        ucla = zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
+        try:
+            ucla.declare_queryable('ucla/bridge/clock', lambda query: query.reply(
+                'ucla/bridge/clock', encode_echo_reply(
+                    decode_echo_query(query.payload.to_bytes()), time.time_ns(),
+                    time.time_ns())))
+            wait_for(lambda: _connected(receiver, 'ucla'), 10.0, 'uc measures ucla')
+            links = ucla.info.links()
+            publisher = ucla.declare_publisher('ucla/states',
+                                               reliability=zenoh.Reliability.BEST_EFFORT)
+            for seq in (0, 2, 1, 3):
+                publisher.put(cdr.serialize(make_states('ucla', seq)),
+                              attachment=Stamps(7, seq, time.time_ns(), 1).encode())
+            wait_for(lambda: receiver.peer('ucla').sequence.received == 4, 5.0,
+                     'four matrices in')
+        finally:
+            ucla.close()
+    assert collector.seqs() == [0, 2, 3] and receiver.peer('ucla').stale == 1
+    snap = next(s for s in receiver.snapshot() if s.peer == 'ucla')
+    assert (snap.lost, snap.reordered) == (0, 1)
+    # The path is one QUIC connection: a reliable stream and best-effort datagrams.
+    assert sorted(str(link.reliability) for link in links) == [
+        'Reliability.BEST_EFFORT', 'Reliability.RELIABLE']

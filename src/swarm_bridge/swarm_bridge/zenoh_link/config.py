@@ -27,6 +27,10 @@ _FORWARDED = ('put', 'delete', 'declare_subscriber', 'query', 'reply', 'declare_
               'liveliness_token', 'liveliness_query', 'declare_liveliness_subscriber')
 _READ = ('declare_subscriber', 'query')  # Anyone authenticated: subscribe to, ask anything.
 _OWN = ('put', 'delete', 'declare_queryable', 'reply')  # Only on one's own keys.
+# A QUIC endpoint with mixed_rel=1 is two links of one transport: its reliable stream and its
+# datagrams (best effort, the latest-value mode's). Zenoh admits one link per transport
+# unless told more.
+MAX_LINKS = 2
 
 
 def check_endpoints(what: str, endpoints: Sequence[str], secure: bool) -> None:
@@ -47,8 +51,9 @@ class ZenohLinkConfig:
 
     ``peers`` are site names; ``mode`` ``client`` connects to the routers in ``connect``, ``peer``
     listens on ``listen`` and connects to ``connect`` (other peers, or routers). ``tls`` None is
-    plain TCP (tests on a trusted network). ``reliable`` False publishes best effort. A peer
-    that answered no clock echo for ``dead_timeout_s`` is disconnected.
+    plain TCP (tests on a trusted network). ``reliable`` False is the latest-value mode (best
+    effort; see ``swarm_bridge.zenoh_link.engine``). A peer that answered no clock echo for
+    ``dead_timeout_s`` is disconnected.
     """
 
     site: str
@@ -143,9 +148,10 @@ def session_config(config: ZenohLinkConfig) -> dict[str, Any]:
         'connect': {'endpoints': list(config.connect)},
         'listen': {'endpoints': list(config.listen)},
         'scouting': {'multicast': {'enabled': False}},
+        'transport': {'unicast': {'max_links': MAX_LINKS}},
     }
     if config.tls is not None:
-        zenoh['transport'] = {'link': {'tls': _tls(config.tls, bool(config.listen))}}
+        zenoh['transport']['link'] = {'tls': _tls(config.tls, bool(config.listen))}
         if config.mode == 'peer':
             zenoh['access_control'] = access_control(config.peers)
     return zenoh
@@ -169,10 +175,11 @@ def router_config(listen: Sequence[str], tls: TlsFiles | None, sites: Sequence[s
         'listen': {'endpoints': list(listen)},
         'connect': {'endpoints': list(connect)},
         'scouting': {'multicast': {'enabled': False}},
+        'transport': {'unicast': {'max_links': MAX_LINKS}},
     }
     if tls is not None:
         tls.check()
-        zenoh['transport'] = {'link': {'tls': _tls(tls, listens=True)}}
+        zenoh['transport']['link'] = {'tls': _tls(tls, listens=True)}
         if sites:
             zenoh['access_control'] = access_control(sites)
     return zenoh

@@ -13,6 +13,11 @@ disconnected; it is connected again (``connects`` + 1) at its next answer. A pee
 are republished only once one echo has measured its clock (the delays need its offset):
 those before are counted and logged as ``unsynchronized``. The sequence numbers are one per
 publisher (``link_seq``): gaps are lost, late ones reordered, a new ``session_id`` restarts.
+
+``reliable`` False is the latest-value mode for lossy paths: publications are best effort
+(over a QUIC endpoint with ``mixed_rel=1`` they travel as QUIC datagrams, so a newer matrix
+never waits behind the retransmission of an older lost one), and a matrix older than one
+already republished from the same site is counted ``stale`` and never republished.
 """
 
 from __future__ import annotations
@@ -62,6 +67,8 @@ class ZenohPeer:
     oversize: int = 0
     refused: int = 0
     unsynchronized: int = 0
+    stale: int = 0
+    newest_seq: int = -1  # The newest link_seq republished in the latest-value mode.
     remote_session: int | None = None
 
 
@@ -226,6 +233,13 @@ class ZenohEngine:
             if peer.remote_session != stamps.session_id:
                 peer.sequence.restart()
                 peer.remote_session = stamps.session_id
+                peer.newest_seq = -1
+            if not self.config.reliable:
+                if stamps.link_seq <= peer.newest_seq:  # A newer one went up already.
+                    peer.stale += 1
+                    peer.sequence.add(stamps.link_seq)
+                    return
+                peer.newest_seq = stamps.link_seq
             offset_s, rtt_s = peer.clock.offset_s, peer.clock.rtt_s
             if not peer.clock.ready:
                 peer.unsynchronized += 1
