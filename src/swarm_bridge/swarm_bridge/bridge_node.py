@@ -63,7 +63,9 @@ PARAMETERS = (
           'zenoh: endpoints to connect to, e.g. tls/192.0.2.1:7447 (routers or peers)'),
     Param('zenoh.listen', Parameter.Type.STRING_ARRAY,
           'zenoh: endpoints to listen on (peer mode), e.g. tls/0.0.0.0:7447'),
-    Param('zenoh.reliable', True, 'zenoh: publish reliably; false = best effort'),
+    Param('zenoh.reliable', True, 'zenoh: publish reliably; false = latest-value mode: best '
+          'effort (QUIC datagrams on a quic/...?mixed_rel=1 endpoint), no matrix republished '
+          'after a newer one'),
     Param('role', 'server', 'server (listens for peers) or client (only dials)',
           choices=('server', 'client')),
     Param('listen_host', '0.0.0.0', 'address the server listens on'),

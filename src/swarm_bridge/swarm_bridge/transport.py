@@ -14,7 +14,7 @@ Every transport keeps the per-peer records of ``swarm_bridge.link.peer``: matric
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Protocol, TYPE_CHECKING
 
 from swarm_bridge.accounting import DropOldestQueue
 from swarm_bridge.link.peer import LinkSnapshot, Received
@@ -56,3 +56,10 @@ class Transport(Protocol):
 
     def snapshot(self) -> list[LinkSnapshot]:
         """Return the counters and estimates of every link, in configuration order."""
+
+
+if TYPE_CHECKING:  # mypy checks that each transport is one.
+    from swarm_bridge.link.engine import LinkEngine
+    from swarm_bridge.zenoh_link.engine import ZenohEngine
+
+    _IMPLEMENTATIONS: tuple[type[Transport], ...] = (LinkEngine, ZenohEngine)

@@ -88,3 +88,13 @@ def test_router_config(certs):
     assert 'access_control' not in router_config(['tcp/0.0.0.0:7447'], None, ['ucla'])
     with pytest.raises(LinkError, match='at least one'):
         router_config([], None, [])
+
+
+def test_the_router_command_names_what_is_missing(capsys, certs):
+    from swarm_bridge.zenoh_link import router
+    assert router.main(['--listen', 'tls/127.0.0.1:7447']) == 1
+    assert '--ca, --cert and --key are required' in capsys.readouterr().err
+    files = certs['uc']
+    assert router.main(['--listen', 'tcp/127.0.0.1:7447', '--ca', files.ca, '--cert',
+                        files.cert, '--key', files.key]) == 1
+    assert 'the protocol must be one of tls, quic' in capsys.readouterr().err
