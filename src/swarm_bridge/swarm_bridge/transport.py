@@ -20,6 +20,10 @@ from swarm_bridge.accounting import DropOldestQueue
 from swarm_bridge.link.peer import LinkSnapshot, Received
 from swarm_msgs_py import cdr
 
+if TYPE_CHECKING:
+    from swarm_bridge.link.engine import LinkEngine
+    from swarm_bridge.zenoh_link.engine import ZenohEngine
+
 # The values of the bridge's ``transport`` parameter; the first is the default.
 TRANSPORTS = ('tls', 'zenoh')
 
@@ -59,7 +63,4 @@ class Transport(Protocol):
 
 
 if TYPE_CHECKING:  # mypy checks that each transport is one.
-    from swarm_bridge.link.engine import LinkEngine
-    from swarm_bridge.zenoh_link.engine import ZenohEngine
-
     _IMPLEMENTATIONS: tuple[type[Transport], ...] = (LinkEngine, ZenohEngine)
