@@ -303,6 +303,7 @@ class BridgeNode(Node):
             listen=tuple(values['zenoh.listen']), reliable=values['zenoh.reliable'],
             heartbeat_period_s=values.heartbeat_period_s,
             dead_timeout_s=values.dead_timeout_s,
+            dead_timeout_max_s=values.dead_timeout_max_s,
             receive_queue_size=values.receive_queue_size,
             max_frame_bytes=values.max_frame_bytes)
         return ZenohEngine(config, on_receive=self._republish_received)

@@ -10,6 +10,7 @@ import time
 import pytest
 from rclpy.serialization import deserialize_message
 from states import make_states
+from swarm_bridge.errors import LinkError
 from swarm_bridge.zenoh_link.config import session_config, ZenohLinkConfig
 from swarm_bridge.zenoh_link.keys import decode_echo_query, encode_echo_reply, Stamps
 from swarm_msgs.msg import StateMatrix
@@ -179,3 +180,21 @@ def test_latest_value_mode_over_quic_never_republishes_an_older_matrix(zcerts):
     # The path is one QUIC connection: a reliable stream and best-effort datagrams.
     assert sorted(str(link.reliability) for link in links) == [
         'Reliability.BEST_EFFORT', 'Reliability.RELIABLE']
+
+
+def test_a_certificate_of_another_ca_is_refused_while_the_others_flow(zcerts):
+    with router(zcerts) as endpoint, \
+            engine('ucla', ['uc'], zcerts['ucla'], mode='client',
+                   connect=(endpoint,)) as (sender, _), \
+            engine('uc', ['ucla'], zcerts['uc'], mode='client',
+                   connect=(endpoint,)) as (receiver, collector):
+        wait_for(lambda: _connected(receiver, 'ucla'), 10.0, 'uc sees ucla')
+        # "uc" again, but signed by another CA: the router's TLS refuses it, so Zenoh cannot
+        # open its session (a client opens only once connected to a router).
+        with pytest.raises(LinkError, match='zenoh session of site uc'):
+            with engine('uc', ['ucla'], zcerts['stranger'], mode='client',
+                        connect=(endpoint,)):
+                pass
+        for seq in range(5):
+            sender.submit(make_states('ucla', seq), source_ns=1)
+        wait_for(lambda: len(collector.seqs()) == 5, 5.0, 'ucla still flowing to uc')

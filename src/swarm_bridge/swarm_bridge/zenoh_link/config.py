@@ -17,6 +17,7 @@ from typing import Any
 
 from swarm_bridge.certs import SITE_NAME, TlsFiles
 from swarm_bridge.errors import LinkError
+from swarm_bridge.link.timeouts import LinkTimeouts
 from swarm_bridge.zenoh_link.keys import own_keys
 
 MODES = ('peer', 'client')
@@ -52,8 +53,9 @@ class ZenohLinkConfig:
     ``peers`` are site names; ``mode`` ``client`` connects to the routers in ``connect``, ``peer``
     listens on ``listen`` and connects to ``connect`` (other peers, or routers). ``tls`` None is
     plain TCP (tests on a trusted network). ``reliable`` False is the latest-value mode (best
-    effort; see ``swarm_bridge.zenoh_link.engine``). A peer that answered no clock echo for
-    ``dead_timeout_s`` is disconnected.
+    effort; see ``swarm_bridge.zenoh_link.engine``). A peer that answers no clock echo for
+    its dead timeout is disconnected: one heartbeat plus three round-trip timeouts of its
+    echoes, within ``dead_timeout_s`` and ``dead_timeout_max_s`` (``timeouts``).
     """
 
     site: str
@@ -65,9 +67,17 @@ class ZenohLinkConfig:
     reliable: bool = True
     heartbeat_period_s: float = 0.1
     dead_timeout_s: float = 1.0
+    dead_timeout_max_s: float = 10.0
     receive_queue_size: int = 100
     max_frame_bytes: int = 1 << 20
     delay_window: int = 1000
+
+    @property
+    def timeouts(self) -> LinkTimeouts:
+        """The dead-link timeout's floor and ceiling, as the TLS link's follow the round trip."""
+        return LinkTimeouts(heartbeat_period_s=self.heartbeat_period_s,
+                            dead_floor_s=self.dead_timeout_s,
+                            dead_ceiling_s=self.dead_timeout_max_s)
 
     def check(self) -> None:
         """Raise LinkError naming the first bad setting (CertificateError for TLS files)."""
@@ -87,7 +97,7 @@ class ZenohLinkConfig:
             raise LinkError('zenoh mode peer: give listen or connect endpoints (or both)')
         check_endpoints('connect', self.connect, self.tls is not None)
         check_endpoints('listen', self.listen, self.tls is not None)
-        for name in ('heartbeat_period_s', 'dead_timeout_s'):
+        for name in ('heartbeat_period_s', 'dead_timeout_s', 'dead_timeout_max_s'):
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0:
                 raise LinkError(f'{name} must be > 0, got {value}')

@@ -8,8 +8,10 @@ CDR, the site it names against the key's) before it becomes a ``Received`` on ``
 
 Clock offset and round trip come from echoes, as on the TLS link: every ``heartbeat_period_s``
 a query to each peer's ``<peer>/bridge/clock``, answered with its receive and reply times,
-feeds the peer's ``ClockOffsetEstimator``. A peer whose echoes stop for ``dead_timeout_s`` is
-disconnected; it is connected again (``connects`` + 1) at its next answer. A peer's matrices
+feeds the peer's ``ClockOffsetEstimator`` and its round-trip estimate (``RttEstimator``). A
+peer whose echoes stop for its dead timeout (which follows that round trip as the TLS link's
+does, ``swarm_bridge.link.timeouts``) is disconnected; it is connected again (``connects``
++ 1) at its next answer. A peer's matrices
 are republished only once one echo has measured its clock (the delays need its offset):
 those before are counted and logged as ``unsynchronized``. The sequence numbers are one per
 publisher (``link_seq``): gaps are lost, late ones reordered, a new ``session_id`` restarts.
@@ -37,6 +39,7 @@ from swarm_bridge.accounting import (ClockOffsetEstimator, DelayWindow, DropOlde
 from swarm_bridge.errors import AccountingError, LinkError, ProtocolError
 from swarm_bridge.link.failures import FailureLog
 from swarm_bridge.link.peer import LinkSnapshot, Received
+from swarm_bridge.link.timeouts import RttEstimator
 from swarm_bridge.zenoh_link.config import session_config, ZenohLinkConfig
 from swarm_bridge.zenoh_link.keys import (clock_key, decode_echo_query, decode_echo_reply,
                                           encode_echo_query, encode_echo_reply, Stamps,
@@ -59,6 +62,7 @@ class ZenohPeer:
     lock: threading.Lock = field(default_factory=threading.Lock)
     sequence: SequenceTracker = field(default_factory=SequenceTracker)
     clock: ClockOffsetEstimator = field(default_factory=ClockOffsetEstimator)
+    path: RttEstimator = field(default_factory=RttEstimator)
     connected: bool = False
     last_answer: float = -math.inf  # time.monotonic() of its last clock echo reply.
     connects: int = 0
@@ -80,6 +84,7 @@ class ZenohEngine:
         """Check ``config``; raise LinkError or CertificateError if bad. Starts nothing."""
         config.check()
         self.config = config
+        self.timeouts = config.timeouts
         self.on_receive = on_receive
         self.clock_ns = clock_ns
         self.session_id = random.getrandbits(64)
@@ -198,8 +203,8 @@ class ZenohEngine:
                     dropped_overflow=peer.inbound_dropped, oversize=peer.oversize,
                     connects=peer.connects, refused_claims=peer.refused,
                     delay=peer.delays.summary(), rtt_s=peer.clock.rtt_s,
-                    clock_offset_s=peer.clock.offset_s, smoothed_rtt_s=peer.clock.rtt_s,
-                    dead_timeout_s=self.config.dead_timeout_s))
+                    clock_offset_s=peer.clock.offset_s, smoothed_rtt_s=peer.path.srtt_s,
+                    dead_timeout_s=self.timeouts.dead_s(peer.path)))
         return snapshots
 
     def _refuse(self, peer: ZenohPeer, message: str) -> None:
@@ -282,19 +287,20 @@ class ZenohEngine:
             return
         t1_ns = self.clock_ns()
         session.get(clock_key(peer.name), lambda reply: self._on_echo_reply(peer, t1_ns, reply),
-                    payload=encode_echo_query(t1_ns), timeout=self.config.dead_timeout_s)
+                    payload=encode_echo_query(t1_ns), timeout=self.timeouts.dead_ceiling_s)
 
     def _on_echo_reply(self, peer: ZenohPeer, sent_ns: int, reply: zenoh.Reply) -> None:
         t4_ns = self.clock_ns()
-        sample = reply.ok
-        if sample is None:
+        answer = reply.ok
+        if answer is None:
             return
         try:
-            t1_ns, t2_ns, t3_ns = decode_echo_reply(sample.payload.to_bytes())
+            t1_ns, t2_ns, t3_ns = decode_echo_reply(answer.payload.to_bytes())
             if t1_ns != sent_ns:
                 raise ProtocolError(f'echo came back with t1 {t1_ns}, sent {sent_ns}')
             with peer.lock:
-                peer.clock.add(t1_ns, t2_ns, t3_ns, t4_ns)
+                sample = peer.clock.add(t1_ns, t2_ns, t3_ns, t4_ns)
+                peer.path.add(sample.rtt_s)
                 peer.last_answer = time.monotonic()
                 came_up = not peer.connected
                 if came_up:
@@ -308,20 +314,20 @@ class ZenohEngine:
                         peer.connects, peer.clock.rtt_s * 1e3)
 
     def _keep_house(self) -> None:
-        config = self.config
         for peer in self._peers.values():
             for _ in range(INITIAL_ECHOES):
                 self._ask_echo(peer)
-        while not self._stopping.wait(config.heartbeat_period_s):
+        while not self._stopping.wait(self.config.heartbeat_period_s):
             now = time.monotonic()
             for peer in self._peers.values():
                 with peer.lock:
                     silent_s = now - peer.last_answer
-                    went_down = peer.connected and silent_s > config.dead_timeout_s
+                    dead_timeout_s = self.timeouts.dead_s(peer.path)
+                    went_down = peer.connected and silent_s > dead_timeout_s
                     if went_down:
                         peer.connected = False
                 if went_down:
                     LOGGER.warning('link %s down: no clock echo answered for %.2f s (dead '
-                                   'timeout %.2f s)', peer.name, silent_s,
-                                   config.dead_timeout_s)
+                                   'timeout %.2f s at a smoothed round trip of %.3f s)',
+                                   peer.name, silent_s, dead_timeout_s, peer.path.srtt_s)
                 self._ask_echo(peer)
