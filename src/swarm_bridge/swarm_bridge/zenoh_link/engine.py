@@ -118,6 +118,7 @@ class ZenohEngine:
 
         """
         config = self.config
+        zenoh.try_init_log_from_env()  # Zenoh's own log, if RUST_LOG asks for it.
         try:
             session = zenoh.open(zenoh.Config.from_json5(json.dumps(session_config(config))))
         except zenoh.ZError as error:
@@ -127,13 +128,19 @@ class ZenohEngine:
         self._session = session
         reliability = (zenoh.Reliability.RELIABLE if config.reliable
                        else zenoh.Reliability.BEST_EFFORT)
-        self._publisher = session.declare_publisher(
-            states_key(config.site), reliability=reliability, express=True)
-        self._declared.append(session.declare_queryable(clock_key(config.site),
-                                                        self._answer_echo))
-        for name in self._peers:
-            self._declared.append(session.declare_subscriber(
-                states_key(name), functools.partial(self._on_sample, name)))
+        try:
+            self._publisher = session.declare_publisher(
+                states_key(config.site), reliability=reliability, express=True)
+            self._declared.append(session.declare_queryable(clock_key(config.site),
+                                                            self._answer_echo))
+            for name in self._peers:
+                self._declared.append(session.declare_subscriber(
+                    states_key(name), functools.partial(self._on_sample, name)))
+        except zenoh.ZError as error:
+            self._session = self._publisher = None
+            self._declared.clear()
+            session.close()
+            raise LinkError(f'zenoh session of site {config.site}: {error}') from None
         self._housekeeper = threading.Thread(target=self._keep_house, daemon=True,
                                              name='swarm_bridge_zenoh_echoes')
         self._housekeeper.start()
@@ -286,8 +293,12 @@ class ZenohEngine:
         if session is None:
             return
         t1_ns = self.clock_ns()
-        session.get(clock_key(peer.name), lambda reply: self._on_echo_reply(peer, t1_ns, reply),
-                    payload=encode_echo_query(t1_ns), timeout=self.timeouts.dead_ceiling_s)
+        try:
+            session.get(clock_key(peer.name),
+                        lambda reply: self._on_echo_reply(peer, t1_ns, reply),
+                        payload=encode_echo_query(t1_ns), timeout=self.timeouts.dead_ceiling_s)
+        except zenoh.ZError as error:  # The peer then goes silent: the dead timeout tells.
+            self.failures.report(f'clock echo to {peer.name} not sent', str(error))
 
     def _on_echo_reply(self, peer: ZenohPeer, sent_ns: int, reply: zenoh.Reply) -> None:
         t4_ns = self.clock_ns()
