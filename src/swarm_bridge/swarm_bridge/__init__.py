@@ -1,4 +1,4 @@
-"""swarm_bridge: the one path between sites, state matrices over TLS/TCP with every delay counted.
+"""swarm_bridge: the one path between sites, state matrices over TLS/TCP or Zenoh, delays counted.
 
 Pure modules (no rclpy, no messages; plain pytest and mypy):
 
@@ -10,7 +10,10 @@ Pure modules (no rclpy, no messages; plain pytest and mypy):
 - ``link``: the network side: ``config``, ``framing``, ``handshake``, ``lobby`` (accepted
   connections until authenticated), ``timeouts`` (following the round trip), ``failures``
   (one log line per cause per period), ``connection``, ``peer`` and ``engine``
-  (``LinkEngine``, the node's one seam to the network).
+  (``LinkEngine``, the ``tls`` transport);
+- ``transport``: ``Transport``, the Protocol of the node's one seam to the network;
+- ``zenoh_link``: the ``zenoh`` transport (``keys``, ``config``, ``engine``, ``router``;
+  imports zenoh, so not imported here).
 
 Node-side modules (import rclpy; not imported here):
 
@@ -29,10 +32,11 @@ from swarm_bridge.errors import (AccountingError, BridgeError, CertificateError,
 from swarm_bridge.host_tuning import CpuLatencyRequest, FifoScheduling
 from swarm_bridge.link import (LinkConfig, LinkEngine, LinkSnapshot, parse_peers, PeerSpec,
                                Received)
+from swarm_bridge.transport import Transport, TRANSPORTS
 
 __all__ = [
     'AccountingError', 'BridgeError', 'CertificateError', 'CpuLatencyRequest',
     'FifoScheduling', 'HostTuningError', 'IntakeError', 'LinkClosed', 'LinkConfig',
     'LinkEngine', 'LinkError', 'LinkSnapshot', 'PeerSpec', 'ProtocolError', 'Received',
-    'TlsFiles', 'make_certs', 'parse_peers',
+    'TRANSPORTS', 'TlsFiles', 'Transport', 'make_certs', 'parse_peers',
 ]
