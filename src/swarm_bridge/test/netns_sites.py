@@ -95,7 +95,10 @@ class NetnsSites:
     def records(self, site: str, peer: str) -> list[DelayRecord]:
         """Rows of ``site``'s CSV log of the link from ``peer`` (flushed every 0.1 s)."""
         path = self.log_dirs[site] / link_log_name(site, peer)
-        return read_link_log(path) if path.exists() else []
+        # The bridge creates the file before its first flush writes the header.
+        if not path.exists() or path.stat().st_size == 0:
+            return []
+        return read_link_log(path)
 
     def log_text(self, name: str) -> str:
         """Output of one process so far (``uc_bridge_node``, ``ucla_state_source``...)."""
