@@ -437,3 +437,62 @@ def test_a_car_refuses_a_control_point():
                              'tracking_point_m': 0.05}))
     assert isinstance(fleet_config(Values({**fleet_defaults, 'robot_profile': 'khepera3',
                                            'tracking_point_m': 0.05})).tracking, PointTracking)
+
+
+def _tracked_states(probe, xs):
+    """Publish, every 50 ms, the tracker's states: robots 1-3 at ``xs``, y 0.5, heading 0."""
+    probe.states_timer = probe.node.create_timer(0.05, lambda: probe.states_pub.publish(
+        StateMatrix(site='ucla', ids=[1, 2, 3], x=list(xs), y=[0.5] * 3, vx=[0.0] * 3,
+                    vy=[0.0] * 3, theta=[0.0] * 3, header=_stamped(probe.node))))
+
+
+def test_microcar_reports_go_to_ground_truth_and_the_trackers_states_are_relayed(contexts):
+    # The lab's loop against the fakes: the cars' reports are the synthetic camera's ground
+    # truth; the states (here: the probe, playing the tracker) come back as GPS frames.
+    ros_contexts, executors = contexts
+    firmware = FakeFirmware.create({1: Pose(0.5, 0.5, 0.0), 2: Pose(1.0, 0.5, 0.0),
+                                    3: Pose(1.5, 0.5, 0.0)}, watchdog_timeout_s=30.0)
+    server = FakeMicrocarServer(firmware, transport='pty').start()
+    node, probe = make_graph('/car_ground_truth', [
+        Parameter('driver', value='microcar'), Parameter('robot_ids', value=[1, 2, 3]),
+        Parameter('port', value=server.url), Parameter('feedback_states', value=True),
+        Parameter('feedback_topic', value='ground_truth')], ros_contexts)
+    ground_truth = []
+    probe.node.create_subscription(StateMatrix, 'ground_truth', ground_truth.append,
+                                   qos.STATE_QOS)
+    _tracked_states(probe, [0.51, 1.01, 1.51])
+    try:
+        with serving(executors, node, probe) as spun:
+            spin_until(spun, lambda: any(len(m.ids) == 3 for m in ground_truth)
+                       and all(car.fixes > 0 for car in firmware.cars.values()),
+                       DISCOVERY_TIMEOUT_S + 5, 'ground truth out, GPS fixes in')
+            assert firmware.cars[2].last_fix.x_m == pytest.approx(1.01)
+            assert list(ground_truth[-1].x) == pytest.approx([0.5, 1.0, 1.5], abs=0.05)
+            # Only the probe publishes states: the driver's reports went to ground_truth.
+            assert all(m.x[0] == pytest.approx(0.51) for m in probe.states)
+    finally:
+        server.stop()
+
+
+def test_khepera3_gps_relay_sets_each_odometry_to_its_tracked_pose(contexts):
+    ros_contexts, executors = contexts
+    servers = [FakePlayerServer(Pose(0.5 + 0.5 * k, 0.5, 0.0)).start() for k in range(3)]
+    node, probe = make_graph('/khepera_gps_relay', [
+        Parameter('driver', value='khepera3'), Parameter('robot_ids', value=[1, 2, 3]),
+        Parameter('hosts', value=[f'{s.address[0]}:{s.address[1]}' for s in servers]),
+        Parameter('initial_poses', value=[0.5, 0.5, 0.0, 1.0, 0.5, 0.0, 1.5, 0.5, 0.0]),
+        Parameter('odometry_fix_period_s', value=0.1)], ros_contexts)
+    probe.follower_commands = probe.leader_commands = []  # standing robots: exact poses
+    # The tracker sees each robot 2 cm further along x than its odometry says.
+    _tracked_states(probe, [0.52, 1.02, 1.52])
+    try:
+        with serving(executors, node, probe) as spun:
+            spin_until(spun, lambda: all(s.odometry().x == pytest.approx(x, abs=1e-6)
+                                         for s, x in zip(servers, (0.52, 1.02, 1.52))),
+                       DISCOVERY_TIMEOUT_S + 5, 'odometry set to the tracked poses')
+            assert all(s.odometry_requests >= 2 for s in servers)  # on connect, then fixes
+            spin_until(spun, lambda: node._driver.diagnostics()['odometry_fixes'] >= 3, 5.0,
+                       'acknowledged fixes counted')
+    finally:
+        for server in servers:
+            server.stop()

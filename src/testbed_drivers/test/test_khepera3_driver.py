@@ -12,6 +12,7 @@ from swarm_testing.waiting import wait_for
 
 from testbed_drivers import player_protocol as pp
 from testbed_drivers.fake_player import FakePlayerServer
+from testbed_drivers.khepera3 import corrected_pose
 from testbed_drivers.registry import create_driver, DriverConfig
 
 LIMITS = DifferentialLimits(axle_length_m=0.0888, max_wheel_speed_mps=0.2)
@@ -398,6 +399,61 @@ def test_a_lost_link_is_reported_once_when_it_fails_and_once_when_it_recovers():
         assert attempts >= 3 and back.text.endswith('failed attempts)')
         assert ' subscribed again after ' in back.text
         assert driver.link_events() == []
+    finally:
+        driver.close()
+        server.stop()
+
+
+# The GPS relay: tracked poses correct the odometry (PLAYER_POSITION2D_REQ_SET_ODOM) ------
+
+def test_corrected_pose_moves_a_late_fix_on_by_the_odometry_since():
+    # Odometry went 0.1 m ahead and turned 0.2 rad since the fix was seen; the fix puts the
+    # robot elsewhere, heading +y: the correction is that motion, re-based on the fix.
+    fixed = corrected_pose((2.0, 1.0, math.pi / 2), (0.0, 0.0, 0.0), (0.1, 0.0, 0.2))
+    assert fixed == pytest.approx((2.0, 1.1, math.pi / 2 + 0.2))
+    assert corrected_pose((1.0, 2.0, 0.3), (5.0, 5.0, 1.0), (5.0, 5.0, 1.0)) == \
+        pytest.approx((1.0, 2.0, 0.3))
+
+
+def test_relayed_fix_sets_the_odometry_once_per_period():
+    with lone_robot(differential=LIMITS, initial_poses=((1.0, 0.5, 1.0),),
+                    odometry_fix_period_s=30.0) as (server, driver):
+        wait_for(lambda: 5 in driver.feedback(), 5.0, 'odometry after the set on connect')
+        # The robot stands still: its odometry then and now agree; it becomes the fix.
+        driver.relay_fixes({5: (1.2, 0.4, 0.9, 0.05)})
+        wait_for(lambda: server.odometry_requests == 2, 3.0, 'the SET_ODOM of the fix')
+        assert odometry_of(server) == pytest.approx((1.2, 0.4, 0.9))
+        wait_for(lambda: driver.feedback()[5].x == pytest.approx(1.2), 3.0,
+                 'odometry reports in the corrected frame')
+        driver.relay_fixes({5: (1.3, 0.4, 0.9, 0.0)})  # within the period: not sent
+        driver.relay_fixes({5: (1.3, 0.4, 0.9, 0.0)})
+        assert driver.diagnostics()['odometry_fixes'] == 1
+        assert server.odometry_requests == 2
+        assert driver.diagnostics()['odometry_resets'] == 1  # the set on connect only
+
+
+def test_a_server_refusing_fixes_gets_no_more_and_one_event_says_so():
+    server = NoOdometryRequests(Pose(0.0, 0.0, 0.0), LIMITS).start()
+    driver = create_driver('khepera3', DriverConfig(
+        robot_ids=(5,), hosts=(host_of(server),), reset_odometry_on_connect=False,
+        odometry_fix_period_s=0.05))
+    driver.connect()
+    try:
+        wait_for(lambda: driver.link(5).connected, 5.0, 'the subscription')
+        driver.link_events()
+        driver.relay_fixes({5: (1.0, 1.0, 0.0, 0.0)})
+        wait_for(lambda: server.nacks == 1, 3.0, 'the refusal')
+
+        def refusal_seen():
+            time.sleep(0.06)  # past odometry_fix_period_s: the relay may send again
+            driver.relay_fixes({5: (1.0, 1.0, 0.0, 0.0)})
+            return 'GPS relay off' in driver.link(5).error
+
+        wait_for(refusal_seen, 3.0, 'the relay to notice the refusal')
+        events = driver.link_events()
+        assert len(events) == 1 and events[0].failing and 'RESP_NACK' in events[0].text
+        driver.relay_fixes({5: (1.0, 1.0, 0.0, 0.0)})
+        assert server.nacks == 1 and driver.link(5).connected
     finally:
         driver.close()
         server.stop()

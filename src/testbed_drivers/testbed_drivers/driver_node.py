@@ -4,10 +4,13 @@ Subscribes ``commands`` (CommandArray, COMMAND_QOS) and keeps the latest command
 (the controller and the leader node each send only their robots); applies each command at
 once, re-sends every robot's actuation at ``rate_hz`` and stops a robot whose command is older
 than ``watchdog_timeout_s``. Subscribes ``states`` (STATE_QOS) for the robots' headings and,
-for micro-cars, relays each car's fix as a GPS frame. Publishes ``driver/status``
+with ``gps_relay``, relays each robot's tracked pose to it (micro-cars: a GPS frame;
+Khepera IIIs: their odometry set, SET_ODOM). Publishes ``driver/status``
 (RobotStatusArray, STATUS_QOS) at ``status_rate_hz``. With ``feedback_states`` it publishes
-``states`` itself, from what the robots report (fake firmware telemetry, Player odometry):
-the mixed experiment's site without a tracker. Serves ``driver/reset_odometry``
+what the robots report (fake firmware telemetry, Player odometry) on ``feedback_topic``:
+``states`` on a site without a tracker (then it takes no ``states`` in), or
+``ground_truth`` for the tracker's synthetic camera, whose ``states`` it then takes in as a
+real camera's (the lab's loop against the fakes). Serves ``driver/reset_odometry``
 (std_srvs/Trigger): resets every robot's odometry, for drivers that have it (khepera3). Logs
 each robot link that starts failing, and its recovery, once (drivers with ``link_events``).
 The logic is in ``driver_core``; the driver implementation is chosen by name from
@@ -62,7 +65,15 @@ PARAMETERS = (
           low=0.5, high=200.0),
     Param('leader_id', -1, 'Leader robot id for feedback states (-1: none)',
           low=-1, high=2**31 - 1),
-    Param('gps_relay', True, "Relay each micro-car's fix from states over the radio"),
+    Param('gps_relay', True, "Relay each robot's tracked pose from states: micro-cars a GPS "
+          'frame over the radio, Khepera IIIs a SET_ODOM (odometry_fix_period_s)'),
+    Param('feedback_topic', 'states',
+          "feedback_states: the topic of the robots' reports: states (no tracker), or "
+          "ground_truth (the tracker's synthetic camera renders them; states come from the "
+          'tracker)', choices=('states', 'ground_truth')),
+    Param('odometry_fix_period_s', 0.5,
+          "khepera3: the GPS relay corrects each robot's odometry at most this often, s",
+          low=0.05, high=60.0),
     Param('port', '', 'microcar: radio serial URL (/dev/ttyUSB0, socket://h:p, rfc2217://h:p, '
           'loop://, a pty)'),
     Param('baudrate', 115200, 'microcar: serial baud rate, bit/s', low=1200, high=4000000),
@@ -137,7 +148,8 @@ def driver_config(values: Values) -> DriverConfig:
             connect_timeout_s=values.connect_timeout_s,
             initial_poses=tuple(tuple(poses[k:k + 3]) for k in range(0, len(poses), 3)),
             reset_odometry_on_connect=values.reset_odometry_on_connect,
-            telemetry_timeout_s=values.telemetry_timeout_s)
+            telemetry_timeout_s=values.telemetry_timeout_s,
+            odometry_fix_period_s=values.odometry_fix_period_s)
     except SwarmnetError as error:
         raise DriverConfigError(str(error)) from error
 
@@ -171,15 +183,23 @@ class DriverNode(Node):
         self._link_events = (self._driver.link_events if isinstance(self._driver, LinkEvents)
                              else _no_link_events)
         self._feedback_states = values.feedback_states
+        # Tracked states come in unless the node publishes states itself.
+        takes_states = not (values.feedback_states and values.feedback_topic == 'states')
         self._leader_id = values.leader_id
-        self._gps_relay = values.gps_relay
+        self._gps_relay = values.gps_relay and takes_states
+        if values.gps_relay and not takes_states:
+            self.get_logger().info(
+                'gps_relay: no tracked poses to relay (feedback_states publishes states '
+                "from the robots' own reports; feedback_topic:=ground_truth with a tracker "
+                'relays its states)')
         self._last_counters: dict[str, int] = {}
         self._rejected = 0
         self._seq = 0
         self._reported_unknown: set[int] = set()
         self._status_pub = self.create_publisher(RobotStatusArray, 'driver/status',
                                                  qos.STATUS_QOS)
-        self._states_pub = (self.create_publisher(StateMatrix, 'states', qos.STATE_QOS)
+        self._states_pub = (self.create_publisher(StateMatrix, values.feedback_topic,
+                                                  qos.STATE_QOS)
                             if self._feedback_states else None)
         if (self._feedback_states and isinstance(self._driver, OdometryReset)
                 and config.reset_odometry_on_connect and not config.initial_poses):
@@ -194,7 +214,7 @@ class DriverNode(Node):
         self.create_subscription(CommandArray, 'commands', self._on_commands, qos.COMMAND_QOS)
         if self._feedback_states:
             self.create_timer(1.0 / values.feedback_rate_hz, self._publish_feedback_states)
-        else:
+        if takes_states:
             self.create_subscription(StateMatrix, 'states', self._on_states, qos.STATE_QOS)
         self.create_timer(1.0 / values.rate_hz, self._tick)
         self.create_timer(1.0 / values.status_rate_hz, self._publish_status)
@@ -202,7 +222,8 @@ class DriverNode(Node):
         self.get_logger().info(
             f'driver {values.driver} for site {self._site}: robots {values.robot_ids}, '
             f'watchdog {values.watchdog_timeout_s:g} s, states from '
-            f'{"the robots (feedback_states)" if self._feedback_states else "the tracker"}')
+            f'{"the tracker" if takes_states else "the robots (feedback_states)"}'
+            f'{", GPS relay on" if self._gps_relay else ""}')
         self._driver.connect()  # the driver's threads: last
         # Start-up objects (imports, parameters, the driver) out of the collector's way: no
         # full collection stalls a command in the middle (see freeze_startup_objects).

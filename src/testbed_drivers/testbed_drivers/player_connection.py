@@ -16,7 +16,9 @@ Odometry: on the first subscription (not on reconnections: the robot went on int
 its odometry meanwhile) the connection sets it (PLAYER_POSITION2D_REQ_SET_ODOM) to the
 robot's initial pose, or resets it to (0, 0, 0) (PLAYER_POSITION2D_REQ_RESET_ODOM) without
 one, if asked to. Odometry received before the server's acknowledgement is discarded; what
-arrives right behind a reply, in the same read, is kept.
+arrives right behind a reply, in the same read, is kept. The recent reports are kept
+(``odometry_at``) for the GPS relay, whose corrections (SET_ODOM with ``keep_odometry``) keep
+the last report until the next.
 
 A corrupt message on a TCP stream cannot be resynchronised: the connection is dropped and
 reopened, and the error is reported. The first subscription produces a ``LinkEvent``, a link
@@ -42,6 +44,8 @@ _REPLY_NAMES = {pp.MSGTYPE_RESP_ACK: 'RESP_ACK', pp.MSGTYPE_RESP_NACK: 'RESP_NAC
 _ODOMETRY_REQUESTS = (pp.POSITION2D_REQ_SET_ODOM, pp.POSITION2D_REQ_RESET_ODOM)
 # Link events kept for a reader that never comes (a driver used without its node).
 _MAX_EVENTS = 32
+# Odometry reports kept for looking a fix's time up: 5 s at Player's usual 10 Hz.
+_HISTORY = 50
 
 
 def parse_host(text: str) -> tuple[str, int]:
@@ -56,12 +60,18 @@ def parse_host(text: str) -> tuple[str, int]:
 
 @dataclass
 class PendingReply:
-    """A request sent from the caller's thread, answered through the connection thread."""
+    """A request sent from the caller's thread, answered through the connection thread.
+
+    ``keep_odometry``: an odometry correction (the GPS relay's SET_ODOM): the last report
+    stays until the next one (a small jump, not a new frame; no gap in the feedback).
+    """
 
     subtype: int
     done: threading.Event = field(default_factory=threading.Event)
     msg_type: int = 0
     problem: str = ''
+    keep_odometry: bool = False
+    sent_s: float = 0.0
 
 
 class _Inbox:
@@ -141,6 +151,9 @@ class PlayerConnection:
         self.error = 'not connected yet'
         self.odometry: pp.Position2dState | None = None
         self.odometry_s = -math.inf
+        # Recent reports (arrival monotonic s, report) in the current odometry frame: where
+        # the robot's odometry was when a relayed fix was seen (its age back).
+        self.history: deque[tuple[float, pp.Position2dState]] = deque(maxlen=_HISTORY)
         self.server_version = ''
         self.connects = 0
         self.connect_failures = 0
@@ -312,6 +325,7 @@ class PlayerConnection:
                 self._odometry_initialised = True
                 self.odometry_resets += 1
                 self.odometry = None  # what came before the reply is in the old frame
+                self.history.clear()
             sock.settimeout(None)
         except BaseException:
             sock.close()
@@ -325,14 +339,17 @@ class PlayerConnection:
             if header.subtype == pp.POSITION2D_DATA_STATE:
                 self.odometry = pp.Position2dState.unpack(body)
                 self.odometry_s = time.monotonic()
+                self.history.append((self.odometry_s, self.odometry))
         elif header.msg_type in _REPLY_NAMES:
             with self._pending_lock:
                 pending = self._pending.pop(header.subtype, None)
             if pending is None:
                 return
             if header.msg_type == pp.MSGTYPE_RESP_ACK and header.subtype in _ODOMETRY_REQUESTS:
-                self.odometry = None  # the next report is in the new frame
-                self.odometry_resets += 1
+                self.history.clear()  # the next report is in the new frame
+                if not pending.keep_odometry:
+                    self.odometry = None
+                    self.odometry_resets += 1
             pending.msg_type = header.msg_type
             pending.done.set()
 
@@ -377,8 +394,11 @@ class PlayerConnection:
         except OSError as error:
             self._close(f'command not sent: {error}')
 
-    def send_request(self, subtype: int, body: bytes = b'') -> PendingReply:
+    def send_request(self, subtype: int, body: bytes = b'',
+                     keep_odometry: bool = False) -> PendingReply:
         """Send a position2d request from the caller's thread; ``wait_reply`` gets its answer.
+
+        ``keep_odometry``: a correction of the odometry (see ``PendingReply``).
 
         Raises:
             PlayerRequestError: Not subscribed, the same request still unanswered, or the
@@ -388,7 +408,7 @@ class PlayerConnection:
         link = self._link
         if link is None:
             raise PlayerRequestError(f'robot {self.robot_id} is not connected ({self.error})')
-        pending = PendingReply(subtype)
+        pending = PendingReply(subtype, keep_odometry=keep_odometry, sent_s=time.monotonic())
         with self._pending_lock:
             if subtype in self._pending:
                 raise PlayerRequestError(
@@ -404,6 +424,17 @@ class PlayerConnection:
             raise PlayerRequestError(
                 f'robot {self.robot_id}: request {subtype} not sent: {error}') from error
         return pending
+
+    def odometry_at(self, when_s: float) -> pp.Position2dState | None:
+        """Return the last report that arrived by ``when_s`` (monotonic s), else the oldest.
+
+        None without a report in the current odometry frame.
+        """
+        history = list(self.history)
+        if not history:
+            return None
+        earlier = [report for arrived_s, report in history if arrived_s <= when_s]
+        return earlier[-1] if earlier else history[0][1]
 
     def wait_reply(self, pending: PendingReply, deadline_s: float) -> str:
         """Wait until ``deadline_s`` (monotonic, s); return '' for an ACK, else the problem."""

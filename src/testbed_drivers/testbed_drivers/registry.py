@@ -48,6 +48,8 @@ class DriverConfig:
             its odometry to its ``initial_poses`` entry, or reset it to (0, 0, 0).
         telemetry_timeout_s: microcar: a car is connected only while its last telemetry
             frame is at most this old, s.
+        odometry_fix_period_s: khepera3: the GPS relay corrects each robot's odometry
+            (SET_ODOM) at most this often, s.
 
     """
 
@@ -64,6 +66,7 @@ class DriverConfig:
     initial_poses: tuple[tuple[float, float, float], ...] = ()
     reset_odometry_on_connect: bool = True
     telemetry_timeout_s: float = 1.0
+    odometry_fix_period_s: float = 0.5
 
 
 @dataclass(frozen=True)
