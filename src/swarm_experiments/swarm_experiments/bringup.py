@@ -22,6 +22,7 @@ import time
 from types import FrameType
 from typing import Any
 
+from swarm_experiments import hardware
 from swarm_experiments.errors import ExperimentError, PlanError, SupervisorError
 from swarm_experiments.plan import (DEFAULT_LISTEN, RECORDER_READY, ROLES,
                                     SETTLE_AFTER_SOURCES_S, site_plan, SITE_PRESETS, SiteConfig,
@@ -153,6 +154,11 @@ def serve(plan: SitePlan, say: Callable[[str], None]) -> int:
             return 130
 
 
+def preflight(site: SiteConfig) -> list[str]:
+    """Probe ``site``'s real hardware sources; return one warning per source that is down."""
+    return hardware.preflight(site.radio, site.player_hosts, site.camera_sources)
+
+
 def _site_from_args(args: argparse.Namespace) -> SiteConfig:
     """Return the site the command line asks for: a preset (ucla, uc) with its options."""
     preset = SITE_PRESETS.get(args.site)
@@ -168,6 +174,13 @@ def _site_from_args(args: argparse.Namespace) -> SiteConfig:
         changes['peers'] = tuple(p for p in args.peers.split(',') if p)
     if args.peer_testbeds is not None:
         changes['peer_testbeds'] = tuple(p for p in args.peer_testbeds.split(',') if p)
+    for name in ('radio', 'tracker_arena', 'calibration'):
+        if getattr(args, name) is not None:
+            changes[name] = getattr(args, name)
+    if args.player_hosts is not None:
+        changes['player_hosts'] = tuple(h for h in args.player_hosts.split(',') if h)
+    if args.camera:
+        changes['cameras'] = tuple(args.camera)
     if args.leader is not None:
         if args.leader != 'none' and not args.leader.isdigit():
             raise PlanError(f'--leader must be an id or none (got {args.leader!r})')
@@ -175,8 +188,8 @@ def _site_from_args(args: argparse.Namespace) -> SiteConfig:
     return dataclasses.replace(site, record=not args.no_record, **changes)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command-line entry point of ``site``."""
+def build_parser() -> argparse.ArgumentParser:
+    """Return the command line of ``site`` (``scripts/site.sh``)."""
     parser = argparse.ArgumentParser(
         prog='site', description='Bring up one swarmnet site: one process per node, in the '
         'namespace /SITE, until Ctrl-C.', epilog='Presets: ucla (client, followers 1-10, '
@@ -204,10 +217,43 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--certs', type=pathlib.Path,
                         help='TLS certificates (default RUN_DIR/certs, made if absent)')
     parser.add_argument('--no-record', action='store_true', help='no rosbag2 recorder')
+    hardware_options = parser.add_argument_group(
+        'real hardware (default: the fakes and the synthetic camera; see docs/bringup.md)')
+    hardware_options.add_argument(
+        '--radio', metavar='URL',
+        help='microcar: the radio, a pyserial URL (/dev/ttyUSB0, socket://HOST:PORT, '
+        'rfc2217://HOST:PORT); no fake micro-cars are started')
+    hardware_options.add_argument(
+        '--player-hosts', metavar='HOST[:PORT],...',
+        help="khepera3: each robot's Player server (port 6665 if not given), in robot_ids "
+        'order (the leader first); no fake Player servers are started')
+    hardware_options.add_argument(
+        '--camera', metavar='[NAME=]SOURCE', action='append',
+        help='a tracker camera (repeat for more; unnamed: top, top2, ...): a device index, '
+        '/dev/videoN, a stream URL (rtsp://...), a video file, an image folder, synthetic, or '
+        'none (no tracker). Default: synthetic for tracked and microcar (the GPS relay runs), '
+        'none for khepera3 (states from the odometry)')
+    hardware_options.add_argument(
+        '--tracker-arena', metavar='FILE',
+        help="the arena YAML of the floor's reference tags and the robots' tags (required "
+        'with a real camera)')
+    hardware_options.add_argument(
+        '--calibration', metavar='FILE',
+        help="the tracker's calibration file (from calibrate); default: calibrate from the "
+        'reference tags at start')
+    hardware_options.add_argument(
+        '--check', action='store_true',
+        help='probe the real hardware sources (radio, Player hosts, cameras) and exit: 0 if '
+        'every one answers, 1 otherwise')
     parser.add_argument('--print', action='store_true',
                         help='print the plan instead of running it: one '
                         '"once|node<TAB>name<TAB>command" line per step')
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point of ``site``."""
+    args = build_parser().parse_args(argv)
 
     def say(text: str) -> None:
         print(f'site: {text}', file=sys.stderr, flush=True)
@@ -217,10 +263,19 @@ def main(argv: list[str] | None = None) -> int:
         root = pathlib.Path(os.environ.get('SWARMNET_ROOT', '.'))
         run_dir = (args.run_dir or root / 'runs' / f'site-{site.name}').absolute()
         plan = site_plan(site, run_dir, args.certs.absolute() if args.certs else None)
+        if args.check:
+            warnings = preflight(site)
+            for warning in warnings:
+                say(f'warning: {warning}')
+            say('some hardware sources do not answer' if warnings else
+                'every real hardware source answers (the fakes start with the site)')
+            return 1 if warnings else 0
         plan.prepare()
         if args.print:
             print('\n'.join(step.line() for step in plan.steps))
             return 0
+        for warning in preflight(site):
+            say(f'warning: {warning}; starting anyway (the node retries and says so)')
         return serve(plan, say)
     except ExperimentError as error:
         print(f'site: {error}', file=sys.stderr)

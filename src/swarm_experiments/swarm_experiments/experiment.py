@@ -32,9 +32,10 @@ import time
 from typing import Any, TextIO
 
 from swarm_experiments.analyze import analyze, format_summary
-from swarm_experiments.bringup import run_once_steps, signals_stop, start_nodes, StopSignal
+from swarm_experiments.bringup import (preflight, run_once_steps, signals_stop, start_nodes,
+                                       StopSignal)
 from swarm_experiments.errors import AnalysisError, ExperimentError, SupervisorError
-from swarm_experiments.plan import (experiment_sites, EXPERIMENTS, free_tcp_port,
+from swarm_experiments.plan import (check_site, experiment_sites, EXPERIMENTS, free_tcp_port,
                                     SETTLE_AFTER_SOURCES_S, site_plan, SiteConfig, SitePlan,
                                     Step)
 from swarm_experiments.progress import Progress, received_counts
@@ -94,11 +95,16 @@ def run_sites(sites: list[SiteConfig], run_dir: pathlib.Path, duration_s: float,
     """
     if (run_dir / 'bags').exists():
         raise ExperimentError(f'{run_dir} already holds a run (bags/); choose another --out')
+    for site in sites:
+        check_site(site)  # a bad option leaves no run folder behind
     run_dir.mkdir(parents=True, exist_ok=True)
     run_dir = run_dir.resolve()
     plans = [site_plan(site, run_dir, run_dir / 'certs') for site in sites]
     for plan in plans:
         plan.prepare()
+        for warning in preflight(plan.site):
+            stream.write(f'experiment: site {plan.site.name}: warning: {warning}; starting '
+                         'anyway (the node retries and says so)\n')
     info = {'experiment': experiment, 'duration_s': duration_s,
             'started_utc': datetime.datetime.now(datetime.timezone.utc).isoformat(),
             'sites': [dataclasses.asdict(s) for s in sites],
@@ -225,8 +231,28 @@ def _numbers(text: str) -> list[float]:
             from None
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command-line entry point."""
+def hardware_sources(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """Return each site's real sources from the ``--<site>-...`` options (SiteConfig fields)."""
+    sources: dict[str, dict[str, Any]] = {}
+    for site in ('ucla', 'uc'):
+        fields: dict[str, Any] = {}
+        if getattr(args, f'{site}_camera'):
+            fields['cameras'] = tuple(getattr(args, f'{site}_camera'))
+        for name in ('tracker_arena', 'calibration'):
+            if getattr(args, f'{site}_{name}') is not None:
+                fields[name] = getattr(args, f'{site}_{name}')
+        if fields:
+            sources[site] = fields
+    if args.ucla_radio is not None:
+        sources.setdefault('ucla', {})['radio'] = args.ucla_radio
+    if args.uc_player_hosts is not None:
+        sources.setdefault('uc', {})['player_hosts'] = tuple(
+            h for h in args.uc_player_hosts.split(',') if h)
+    return sources
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the command line of ``experiment`` (``scripts/experiment.sh``)."""
     parser = argparse.ArgumentParser(
         prog='experiment', formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Run one of the paper's experiments on this machine and analyse it.",
@@ -261,17 +287,42 @@ def main(argv: list[str] | None = None) -> int:
                         help='experiments 2 and 3: UC as fleet_sim (default) or the real '
                              'Khepera III driver against fake Player servers')
     parser.add_argument('--no-progress', action='store_true', help='no progress line')
-    args = parser.parse_args(argv)
+    real = parser.add_argument_group(
+        'real hardware, experiments 1-3 (default: the fakes and the synthetic camera; '
+        'docs/bringup.md; the same as site.sh --radio, --player-hosts, --camera, '
+        '--tracker-arena, --calibration)')
+    real.add_argument('--ucla-radio', metavar='URL',
+                      help="UCLA (microcar): the radio's pyserial URL (/dev/ttyUSB0, "
+                           'socket://HOST:PORT, rfc2217://HOST:PORT)')
+    real.add_argument('--uc-player-hosts', metavar='HOST[:PORT],...',
+                      help="UC (khepera3): each robot's Player server, robot_ids order")
+    for site in ('ucla', 'uc'):
+        real.add_argument(f'--{site}-camera', metavar='[NAME=]SOURCE', action='append',
+                          help=f"{site.upper()}: a tracker camera (repeat for more), or none")
+        real.add_argument(f'--{site}-tracker-arena', metavar='FILE',
+                          help=f"{site.upper()}: the arena YAML of the floor's tags")
+        real.add_argument(f'--{site}-calibration', metavar='FILE',
+                          help=f"{site.upper()}: the tracker's calibration file")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point."""
+    args = build_parser().parse_args(argv)
     out = args.out or default_run_dir(args.experiment)
     try:
         if args.experiment in ('1', '2', '3'):
             duration = DEFAULT_DURATION_S if args.duration is None else args.duration
             sites = experiment_sites(args.experiment, args.domain_base, free_tcp_port(),
                                      uc_testbed=args.uc_testbed,
-                                     ucla_testbed=args.ucla_testbed)
+                                     ucla_testbed=args.ucla_testbed,
+                                     hardware_sources=hardware_sources(args))
             run_sites(sites, out, duration, experiment=args.experiment,
                       progress=not args.no_progress)
         else:
+            if hardware_sources(args):
+                raise ExperimentError(f'real hardware options are for experiments 1-3, not '
+                                      f'{args.experiment}')
             from swarm_experiments import netem
             if args.experiment == 'netem':
                 duration = DEFAULT_DURATION_S if args.duration is None else args.duration

@@ -17,8 +17,10 @@ import pathlib
 import re
 import shlex
 import socket
+from typing import Any
 
 from swarm_control.safety import ROBOT_RADII_M
+from swarm_experiments import hardware
 from swarm_experiments.errors import PlanError
 from swarm_experiments.installation import Installation
 from swarm_experiments.supervisor import ProcessSpec
@@ -67,6 +69,8 @@ DESIRED_COMMANDS = 'commands:=commands_desired'
 BODY_RADIUS_M = {'virtual': 0.05, 'tracked': 0.08, **ROBOT_RADII_M}
 
 _SITE_NAME = re.compile(r'^[a-z][a-z0-9_]*$')
+# The SiteConfig fields that name a site's real hardware (the runner's per-site options).
+HARDWARE_FIELDS = ('radio', 'player_hosts', 'cameras', 'tracker_arena', 'calibration')
 
 
 @dataclass(frozen=True)
@@ -90,6 +94,19 @@ class SiteConfig:
         record: Whether the site runs a recorder (a rosbag2 bag of its topics).
         peer_testbeds: ``site=testbed`` of the peers whose robots track another control
             point than this site's (their controllers must model them there too).
+        radio: microcar: the radio's serial URL (``/dev/ttyUSB0``, ``socket://HOST:PORT``,
+            ``rfc2217://HOST:PORT``); '' for fake micro-cars on a pty.
+        player_hosts: khepera3: each robot's Player server ``HOST[:PORT]``, in robot_ids
+            order (the leader first); () for fake Player servers on 127.0.0.1.
+        cameras: The tracker's cameras, ``[NAME=]SOURCE`` (a device index, ``/dev/videoN``,
+            a stream URL, a video file, an image folder, ``synthetic``); () for the
+            testbed's default: ``synthetic`` (tracked, microcar: the synthetic camera renders
+            the fakes' reports) or none (khepera3: states from the odometry). ``none``: no
+            tracker. With a tracker, the drivers relay its poses (GPS relay).
+        tracker_arena: The arena YAML of the floor's reference tags (required with a real
+            camera); '' for the generated one (the synthetic camera's).
+        calibration: The tracker's calibration file (``calibrate``); '' to calibrate from
+            the reference tags at start.
 
     """
 
@@ -105,6 +122,26 @@ class SiteConfig:
     seed: int | None = None
     record: bool = True
     peer_testbeds: tuple[str, ...] = ()
+    radio: str = ''
+    player_hosts: tuple[str, ...] = ()
+    cameras: tuple[str, ...] = ()
+    tracker_arena: str = ''
+    calibration: str = ''
+
+    @property
+    def camera_sources(self) -> list[tuple[str, str]]:
+        """Return the tracker's cameras (name, source), the testbed's default if none given."""
+        if not self.cameras:
+            return ([('top', hardware.SYNTHETIC)] if self.testbed in ('tracked', 'microcar')
+                    else [])
+        if self.cameras == (hardware.NO_CAMERA,):
+            return []
+        return hardware.parse_cameras(self.cameras)
+
+    @property
+    def real_cameras(self) -> bool:
+        """Whether the tracker sees through real cameras (not the synthetic one)."""
+        return any(source != hardware.SYNTHETIC for _, source in self.camera_sources)
 
     @property
     def control_points(self) -> tuple[str, ...]:
@@ -225,6 +262,46 @@ def check_site(site: SiteConfig) -> None:
         if not sep or not _SITE_NAME.match(peer) or testbed not in TESTBEDS:
             raise PlanError(f'{where}: peer testbed {entry!r} must be site=testbed, testbed '
                             f'one of {", ".join(TESTBEDS)}')
+    check_hardware(site)
+
+
+def check_hardware(site: SiteConfig) -> None:
+    """Raise PlanError naming the first hardware source of ``site`` that cannot be right."""
+    where = f'site {site.name}'
+    if site.radio:
+        if site.testbed != 'microcar':
+            raise PlanError(f'{where}: a radio is for the microcar testbed (testbed '
+                            f'{site.testbed})')
+        hardware.check_radio(site.radio)
+    if site.player_hosts:
+        if site.testbed != 'khepera3':
+            raise PlanError(f'{where}: Player hosts are for the khepera3 testbed (testbed '
+                            f'{site.testbed})')
+        fleet = len(robot_ids(site.robots)) + (site.leader is not None)
+        hardware.check_player_hosts(site.player_hosts, fleet)
+    if site.cameras and site.testbed == 'virtual':
+        raise PlanError(f'{where}: the virtual testbed has no tracker (cameras are for '
+                        'tracked, microcar and khepera3)')
+    if hardware.NO_CAMERA in site.cameras and len(site.cameras) > 1:
+        raise PlanError(f'{where}: camera none (no tracker) goes alone')
+    cameras = site.camera_sources
+    if site.testbed == 'tracked' and site.real_cameras:
+        raise PlanError(f'{where}: the tracked testbed shows fleet_sim\'s virtual robots to the '
+                        'synthetic camera; a real camera sees real robots: use testbed '
+                        'microcar or khepera3 with the camera')
+    if site.testbed == 'tracked' and not cameras:
+        raise PlanError(f'{where}: the tracked testbed needs its (synthetic) camera')
+    for name, source in cameras:
+        hardware.check_camera(name, source)
+    if site.real_cameras and not site.tracker_arena:
+        raise PlanError(f'{where}: a real camera needs the arena file of the floor\'s '
+                        'reference tags (tracker arena, see docs/bringup.md)')
+    for what, path in (('tracker arena', site.tracker_arena),):
+        if path and not pathlib.Path(path).is_file():
+            raise PlanError(f'{where}: {what} {path!r}: no such file')
+    if (site.tracker_arena or site.calibration) and not cameras:
+        raise PlanError(f'{where}: a tracker arena or calibration without a camera (no '
+                        'tracker runs)')
 
 
 def site_plan(site: SiteConfig, run_dir: pathlib.Path, certs: pathlib.Path | None = None,
@@ -327,11 +404,37 @@ class _SiteBuilder:
         # The real tracker code path: fleet_sim's true poses rendered by the tracker's
         # synthetic overhead camera (AprilTags on a 3 x 3 m floor), detected, calibrated and
         # filtered into the site's states.
+        self.fleet_sim('publish_topic_mode:=ground_truth', 'robot_radius_m:=0.08',
+                       'min_separation_m:=0.25')
+        self.tracker()
+
+    def tracker(self) -> None:
+        # The site's cameras (the synthetic one renders ground_truth), its arena: the floor's
+        # reference tags and the robots' tags.
+        site = self.site
+        params = [f'site:={site.name}', self.leader_param,
+                  f'arena_file:={site.tracker_arena or self.arena_file()}']
+        if site.calibration:
+            params.append(f'calibration_file:={site.calibration}')
+        cameras = site.camera_sources
+        params.append(f"cameras:=[{', '.join(name for name, _ in cameras)}]")
+        for name, source in cameras:
+            if source == hardware.SYNTHETIC:
+                params += [f'camera.{name}.source:=synthetic', f'camera.{name}.fps:=15.0',
+                           f'camera.{name}.width:=900', f'camera.{name}.height:=900']
+            else:
+                # Quoted: a device index would otherwise be read as an integer.
+                params.append(f"camera.{name}.source:='{source}'")
+        self.node('tracker', 'overhead_tracker', 'tracker', 'tracker', *params)
+
+    def arena_file(self) -> pathlib.Path:
+        """Write (at prepare) the synthetic camera's arena: 3 x 3 m, the fleet's tags."""
         arena_file = self.run_dir / 'logs' / f'{self.site.name}-arena.yaml'
         corners = ('500, x: 0.1, y: 0.1', '501, x: 2.9, y: 0.1', '502, x: 2.9, y: 2.9',
                    '503, x: 0.1, y: 2.9')
         self.files[arena_file] = '\n'.join([
-            '# Written by swarm_experiments (testbed tracked): the 3 x 3 m arena, 0.1 m robot '
+            f'# Written by swarm_experiments (testbed {self.site.testbed}): the 3 x 3 m arena, '
+            '0.1 m robot '
             'tags.',
             'arena: {size_m: [3.0, 3.0], dictionary: apriltag_36h11}',
             'reference_tags:',
@@ -341,41 +444,57 @@ class _SiteBuilder:
             'robots:',
             *(f'  - {{id: {robot}}}' for robot in self.fleet),
             'track_unlisted_tags: false', ''])
-        self.fleet_sim('publish_topic_mode:=ground_truth', 'robot_radius_m:=0.08',
-                       'min_separation_m:=0.25')
-        self.node('tracker', 'overhead_tracker', 'tracker', 'tracker', f'site:={self.site.name}',
-                  self.leader_param, f'arena_file:={arena_file}', 'cameras:=[top]',
-                  'camera.top.source:=synthetic', 'camera.top.fps:=15.0',
-                  'camera.top.width:=900', 'camera.top.height:=900')
+        return arena_file
+
+    def states_source(self) -> tuple[str, ...]:
+        """The driver's states parameters, and the tracker when the site has cameras.
+
+        No camera: the driver publishes the robots' own reports as states (nothing to
+        relay). The synthetic camera: it publishes them as ground_truth, the tracker renders
+        them, and the driver relays the tracker's states (the lab's loop against the fakes).
+        A real camera: the tracker's states, relayed.
+        """
+        cameras = self.site.camera_sources
+        if not cameras:
+            return ('feedback_states:=true', 'gps_relay:=false')
+        self.tracker()
+        if self.site.real_cameras:
+            return ('feedback_states:=false', 'gps_relay:=true')
+        return ('feedback_states:=true', 'feedback_topic:=ground_truth', 'gps_relay:=true')
 
     def microcar(self) -> None:
-        # The real micro-car driver code path: radio frames over a pty to fake micro-cars,
-        # whose telemetry the driver publishes as the site's states (no tracker here).
-        radio = self.run_dir / 'logs' / f'{self.site.name}-radio'
-        poses = start_poses(self.fleet, MICROCAR_GRID_ORIGIN_M)
-        self.plain('node', 'fake_microcar', 'testbed_drivers', 'fake_microcar',
-                   '--robots', ','.join(map(str, self.fleet)), '--link', str(radio),
-                   '--poses', ';'.join(f'{x:.3f},{y:.3f},0' for x, y, _ in poses))
+        # The real micro-car driver code path: radio frames to the cars (fake micro-cars on
+        # a pty unless a real radio is given); states from the tracker (see states_source).
+        radio = self.site.radio
+        if not radio:
+            radio = str(self.run_dir / 'logs' / f'{self.site.name}-radio')
+            poses = start_poses(self.fleet, MICROCAR_GRID_ORIGIN_M)
+            self.plain('node', 'fake_microcar', 'testbed_drivers', 'fake_microcar',
+                       '--robots', ','.join(map(str, self.fleet)), '--link', radio,
+                       '--poses', ';'.join(f'{x:.3f},{y:.3f},0' for x, y, _ in poses))
         self.node('driver', 'testbed_drivers', 'driver', 'driver_microcar',
                   f'site:={self.site.name}', 'driver:=microcar', f'robot_ids:={self.fleet}',
-                  f'port:={radio}', 'feedback_states:=true', 'gps_relay:=false',
-                  self.leader_param)
+                  f'port:={radio}', *self.states_source(), self.leader_param)
 
     def khepera3(self) -> None:
-        # The real Khepera III driver code path: Player (TCP) to one fake Player server per
-        # robot on 127.0.0.1.
+        # The real Khepera III driver code path: Player (TCP) to each robot's Player server
+        # (one fake per robot on 127.0.0.1 unless real hosts are given).
         base_port = PLAYER_BASE_PORT + 32 * self.site.domain
         poses = start_poses(self.fleet, KHEPERA_GRID_ORIGIN_M)
-        hosts = ', '.join(f"'127.0.0.1:{base_port + k}'" for k in range(len(self.fleet)))
+        addresses = self.site.player_hosts or tuple(
+            f'127.0.0.1:{base_port + k}' for k in range(len(self.fleet)))
+        hosts = ', '.join(f"'{host}'" for host in addresses)
         # Each robot's odometry is set on connecting to where it was placed (all floats:
         # rclpy refuses a list mixing 0 and 0.0).
         initial = ', '.join(f'{x:.3f}, {y:.3f}, {theta:.3f}' for x, y, theta in poses)
-        self.plain('node', 'fake_player', 'testbed_drivers', 'fake_player',
-                   '--robots', ','.join(map(str, self.fleet)), '--base-port', str(base_port),
-                   '--poses', ';'.join(f'{x:.3f},{y:.3f},0' for x, y, _ in poses))
+        if not self.site.player_hosts:
+            self.plain('node', 'fake_player', 'testbed_drivers', 'fake_player',
+                       '--robots', ','.join(map(str, self.fleet)), '--base-port',
+                       str(base_port),
+                       '--poses', ';'.join(f'{x:.3f},{y:.3f},0' for x, y, _ in poses))
         self.node('driver', 'testbed_drivers', 'driver', 'driver_khepera3',
                   f'site:={self.site.name}', 'driver:=khepera3', f'robot_ids:={self.fleet}',
-                  f'hosts:=[{hosts}]', f'initial_poses:=[{initial}]', 'feedback_states:=true',
+                  f'hosts:=[{hosts}]', f'initial_poses:=[{initial}]', *self.states_source(),
                   f'tracking_point_m:={TRACKING_POINT_M["khepera3"]}', 'allow_reverse:=true',
                   self.leader_param)
 
@@ -410,14 +529,18 @@ def free_tcp_port(host: str = '127.0.0.1') -> int:
 def experiment_sites(experiment: str, domain_base: int, port: int,
                      server_host: str = '127.0.0.1', netns: Sequence[str] = (),
                      uc_testbed: str = 'virtual',
-                     ucla_testbed: str | None = None) -> list[SiteConfig]:
+                     ucla_testbed: str | None = None,
+                     hardware_sources: Mapping[str, Mapping[str, Any]] | None = None
+                     ) -> list[SiteConfig]:
     """Return the sites of ``experiment`` ('1', '2', '3' or 'netem'), servers first.
 
     The presets' UCLA (client, followers 1-10, leader 0) on ``domain_base + 1`` and UC
     (server, followers 101-110) on ``domain_base + 2``, listening on ``server_host:port``.
     ``netns`` gives the namespaces of UCLA and UC for 'netem'; ``uc_testbed`` UC's testbed
     (``virtual`` or ``khepera3``); ``ucla_testbed`` UCLA's (default ``microcar`` for '3', else
-    ``virtual``; or ``tracked``).
+    ``virtual``; or ``tracked``). ``hardware_sources``: per site name, its real sources
+    (SiteConfig fields ``radio``, ``player_hosts``, ``cameras``, ``tracker_arena``,
+    ``calibration``).
     """
     if uc_testbed not in ('virtual', 'khepera3'):
         raise PlanError(f'UC testbed {uc_testbed!r} is not virtual or khepera3')
@@ -432,14 +555,24 @@ def experiment_sites(experiment: str, domain_base: int, port: int,
     for domain in (domain_base + 1, domain_base + 2):
         if not 0 <= domain <= 232:
             raise PlanError(f'ROS domain {domain} is outside 0..232 (domain base {domain_base})')
+    sources = dict(hardware_sources or {})
+    unknown = set(sources) - ({'ucla'} if experiment == '1' else {'ucla', 'uc'})
+    if unknown:
+        raise PlanError(f'hardware sources for sites {sorted(unknown)}, which experiment '
+                        f'{experiment} does not run')
+    for name, fields in sources.items():
+        bad = set(fields) - set(HARDWARE_FIELDS)
+        if bad:
+            raise PlanError(f'site {name}: {sorted(bad)} are no hardware sources '
+                            f'({", ".join(HARDWARE_FIELDS)})')
     ucla = dataclasses.replace(SITE_PRESETS['ucla'], domain=domain_base + 1,
-                               testbed=ucla_testbed)
+                               testbed=ucla_testbed, **sources.get('ucla', {}))
     if experiment == '1':
         return [dataclasses.replace(ucla, role='none', peers=())]
     address = f'{server_host}:{port}'
     ucla_ns, uc_ns = (netns[0], netns[1]) if experiment == 'netem' else (None, None)
     uc = dataclasses.replace(SITE_PRESETS['uc'], domain=domain_base + 2, testbed=uc_testbed,
-                             netns=uc_ns, listen=address)
+                             netns=uc_ns, listen=address, **sources.get('uc', {}))
     ucla = dataclasses.replace(ucla, netns=ucla_ns, peers=(f'uc@{address}',))
     if TRACKING_POINT_M[ucla.testbed] != TRACKING_POINT_M[uc.testbed]:
         uc = dataclasses.replace(uc, peer_testbeds=(f'ucla={ucla.testbed}',))
