@@ -231,8 +231,9 @@ def build_parser() -> argparse.ArgumentParser:
         '--camera', metavar='[NAME=]SOURCE', action='append',
         help='a tracker camera (repeat for more; unnamed: top, top2, ...): a device index, '
         '/dev/videoN, a stream URL (rtsp://...), a video file, an image folder, synthetic, or '
-        'none (no tracker). Default: synthetic for tracked and microcar (the GPS relay runs), '
-        'none for khepera3 (states from the odometry)')
+        'none (no tracker). Default: synthetic for tracked, none for microcar and khepera3 '
+        "(states from the robots' own reports); with a camera the drivers relay the "
+        "tracker's poses to the robots (GPS relay)")
     hardware_options.add_argument(
         '--tracker-arena', metavar='FILE',
         help="the arena YAML of the floor's reference tags and the robots' tags (required "
@@ -268,7 +269,8 @@ def main(argv: list[str] | None = None) -> int:
             for warning in warnings:
                 say(f'warning: {warning}')
             say('some hardware sources do not answer' if warnings else
-                'every real hardware source answers (the fakes start with the site)')
+                'every real hardware source answers (fakes, where no source is given, start '
+                'with the site)')
             return 1 if warnings else 0
         plan.prepare()
         if args.print:

@@ -298,7 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="UC (khepera3): each robot's Player server, robot_ids order")
     for site in ('ucla', 'uc'):
         real.add_argument(f'--{site}-camera', metavar='[NAME=]SOURCE', action='append',
-                          help=f"{site.upper()}: a tracker camera (repeat for more), or none")
+                          help=f'{site.upper()}: a tracker camera (repeat for more), or none')
         real.add_argument(f'--{site}-tracker-arena', metavar='FILE',
                           help=f"{site.upper()}: the arena YAML of the floor's tags")
         real.add_argument(f'--{site}-calibration', metavar='FILE',

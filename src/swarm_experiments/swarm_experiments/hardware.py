@@ -80,8 +80,10 @@ def parse_cameras(specs: Sequence[str]) -> list[tuple[str, str]]:
     cameras: list[tuple[str, str]] = []
     for k, spec in enumerate(specs):
         match = _CAMERA_NAME.match(spec)
-        name, source = (match[1], match[2]) if match else ('top' if k == 0 else f'top{k + 1}',
-                                                          spec)
+        if match:
+            name, source = match[1], match[2]
+        else:
+            name, source = ('top' if k == 0 else f'top{k + 1}'), spec
         if any(name == seen for seen, _ in cameras):
             raise PlanError(f'camera name {name!r} given twice (NAME=SOURCE names a camera)')
         if "'" in source or '"' in source:
@@ -176,7 +178,7 @@ def preflight(radio: str = '', player_hosts: Sequence[str] = (),
                 _probe_tcp, *_host_port(host, PLAYER_PORT, 'Player host'), PLAYER_BANNER)))
         for name, source in cameras:
             if source != SYNTHETIC:
-                probes.append((f'camera {name} ({source})', pool.submit(camera_problem,
-                                                                         source)))
+                probes.append((f'camera {name} ({source})',
+                               pool.submit(camera_problem, source)))
         return [f'{what}: {problem}' for what, future in probes
                 if (problem := future.result())]

@@ -100,9 +100,10 @@ class SiteConfig:
             order (the leader first); () for fake Player servers on 127.0.0.1.
         cameras: The tracker's cameras, ``[NAME=]SOURCE`` (a device index, ``/dev/videoN``,
             a stream URL, a video file, an image folder, ``synthetic``); () for the
-            testbed's default: ``synthetic`` (tracked, microcar: the synthetic camera renders
-            the fakes' reports) or none (khepera3: states from the odometry). ``none``: no
-            tracker. With a tracker, the drivers relay its poses (GPS relay).
+            testbed's default: ``synthetic`` (tracked) or none (microcar, khepera3: states
+            from the robots' own reports). ``none``: no tracker. With a tracker, the drivers
+            relay its poses (GPS relay); ``synthetic`` at a microcar or khepera3 site renders
+            the robots' reports (the lab's camera loop against the fakes).
         tracker_arena: The arena YAML of the floor's reference tags (required with a real
             camera); '' for the generated one (the synthetic camera's).
         calibration: The tracker's calibration file (``calibrate``); '' to calibrate from
@@ -132,8 +133,7 @@ class SiteConfig:
     def camera_sources(self) -> list[tuple[str, str]]:
         """Return the tracker's cameras (name, source), the testbed's default if none given."""
         if not self.cameras:
-            return ([('top', hardware.SYNTHETIC)] if self.testbed in ('tracked', 'microcar')
-                    else [])
+            return [('top', hardware.SYNTHETIC)] if self.testbed == 'tracked' else []
         if self.cameras == (hardware.NO_CAMERA,):
             return []
         return hardware.parse_cameras(self.cameras)
@@ -286,7 +286,7 @@ def check_hardware(site: SiteConfig) -> None:
         raise PlanError(f'{where}: camera none (no tracker) goes alone')
     cameras = site.camera_sources
     if site.testbed == 'tracked' and site.real_cameras:
-        raise PlanError(f'{where}: the tracked testbed shows fleet_sim\'s virtual robots to the '
+        raise PlanError(f"{where}: the tracked testbed shows fleet_sim's virtual robots to the "
                         'synthetic camera; a real camera sees real robots: use testbed '
                         'microcar or khepera3 with the camera')
     if site.testbed == 'tracked' and not cameras:
@@ -294,7 +294,7 @@ def check_hardware(site: SiteConfig) -> None:
     for name, source in cameras:
         hardware.check_camera(name, source)
     if site.real_cameras and not site.tracker_arena:
-        raise PlanError(f'{where}: a real camera needs the arena file of the floor\'s '
+        raise PlanError(f"{where}: a real camera needs the arena file of the floor's "
                         'reference tags (tracker arena, see docs/bringup.md)')
     for what, path in (('tracker arena', site.tracker_arena),):
         if path and not pathlib.Path(path).is_file():
@@ -447,16 +447,20 @@ class _SiteBuilder:
         return arena_file
 
     def states_source(self) -> tuple[str, ...]:
-        """The driver's states parameters, and the tracker when the site has cameras.
+        """Return the driver's states parameters; add the tracker when the site has cameras.
 
-        No camera: the driver publishes the robots' own reports as states (nothing to
-        relay). The synthetic camera: it publishes them as ground_truth, the tracker renders
-        them, and the driver relays the tracker's states (the lab's loop against the fakes).
-        A real camera: the tracker's states, relayed.
+        No camera: the driver publishes the robots' own reports as states; fake micro-cars
+        report their true poses, which the driver relays back to them as a perfect camera's
+        fixes (the GPS relay of experiment 3). The synthetic camera: the driver publishes
+        the reports as ground_truth, the tracker renders them, and the driver relays the
+        tracker's states (the lab's loop against the fakes). A real camera: the tracker's
+        states, relayed.
         """
         cameras = self.site.camera_sources
         if not cameras:
-            return ('feedback_states:=true', 'gps_relay:=false')
+            fake_cars = self.site.testbed == 'microcar' and not self.site.radio
+            return ('feedback_states:=true', 'gps_relay:=false',
+                    *(('relay_feedback:=true',) if fake_cars else ()))
         self.tracker()
         if self.site.real_cameras:
             return ('feedback_states:=false', 'gps_relay:=true')

@@ -9,10 +9,9 @@ from swarm_experiments.errors import PlanError
 from swarm_experiments.experiment import build_parser, hardware_sources
 from swarm_experiments.plan import experiment_sites, site_plan, SITE_PRESETS
 from swarm_msgs_py.kinematics import Pose
+from test_site_script import plan_of, printed_steps, site_script
 from testbed_drivers.fake_microcar import FakeFirmware, FakeMicrocarServer
 from testbed_drivers.fake_player import FakePlayerServer
-
-from test_site_script import plan_of, printed_steps, site_script
 
 UCLA_CARS = dataclasses.replace(SITE_PRESETS['ucla'], testbed='microcar', role='none',
                                 peers=())
@@ -37,21 +36,33 @@ def arena_file(tmp_path):
     return str(path)
 
 
-def test_by_default_the_microcar_site_runs_fakes_and_relays_the_synthetic_cameras_poses(
-        tmp_path):
+def test_by_default_the_microcar_site_relays_the_fake_cars_reports_back(tmp_path):
     steps = plan_of(tmp_path, experiment_sites('3', 40, 7447)[1])
-    assert 'ucla/fake_microcar' in steps
-    assert params(steps['ucla/tracker'])['camera.top.source'] == 'synthetic'
+    assert 'ucla/fake_microcar' in steps and 'ucla/tracker' not in steps
     driver = params(steps['ucla/driver'])
-    assert (driver['feedback_states'], driver['feedback_topic'], driver['gps_relay']) == \
-        ('true', 'ground_truth', 'true')
+    assert (driver['feedback_states'], driver['gps_relay'], driver['relay_feedback']) == \
+        ('true', 'false', 'true')
+
+
+def test_the_synthetic_camera_renders_the_robots_reports_and_its_states_are_relayed(
+        tmp_path):
+    for site in (dataclasses.replace(UCLA_CARS, cameras=('synthetic',)),
+                 dataclasses.replace(UC_KHEPERAS, cameras=('synthetic',))):
+        steps = plan_of(tmp_path, site)
+        assert params(steps[f'{site.name}/tracker'])['camera.top.source'] == 'synthetic'
+        driver = params(steps[f'{site.name}/driver'])
+        assert (driver['feedback_states'], driver['feedback_topic'], driver['gps_relay']) == \
+            ('true', 'ground_truth', 'true')
+        assert 'relay_feedback' not in driver
 
 
 def test_a_real_radio_replaces_the_fake_cars(tmp_path):
     site = dataclasses.replace(UCLA_CARS, radio='socket://10.0.0.5:4001')
     steps = plan_of(tmp_path, site)
     assert 'ucla/fake_microcar' not in steps
-    assert params(steps['ucla/driver'])['port'] == 'socket://10.0.0.5:4001'
+    driver = params(steps['ucla/driver'])
+    assert driver['port'] == 'socket://10.0.0.5:4001'
+    assert 'relay_feedback' not in driver  # real cars' reports are no camera's fixes
 
 
 def test_real_player_hosts_replace_the_fake_servers(tmp_path):
@@ -80,9 +91,9 @@ def test_a_real_camera_runs_the_tracker_whose_states_the_driver_relays(tmp_path,
 
 
 def test_camera_none_runs_no_tracker(tmp_path):
-    steps = plan_of(tmp_path, dataclasses.replace(UCLA_CARS, cameras=('none',)))
-    assert 'ucla/tracker' not in steps
-    assert params(steps['ucla/driver'])['gps_relay'] == 'false'
+    steps = plan_of(tmp_path, dataclasses.replace(UC_KHEPERAS, cameras=('none',)))
+    assert 'uc/tracker' not in steps
+    assert params(steps['uc/driver'])['gps_relay'] == 'false'
 
 
 @pytest.mark.parametrize('changes, message', [

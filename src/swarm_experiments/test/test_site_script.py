@@ -312,7 +312,6 @@ def test_with_a_ros2_cli_every_step_goes_through_ros2_run(tmp_path):
     steps = printed_steps(result.stdout)
     executables = {'recorder': ('swarm_experiments', 'recorder'),
                    'fake_microcar': ('testbed_drivers', 'fake_microcar'),
-                   'tracker': ('overhead_tracker', 'tracker'),
                    'driver': ('testbed_drivers', 'driver'),
                    'safety_filter': ('swarm_control', 'safety_filter'),
                    'controller': ('swarm_control', 'controller'),

@@ -202,6 +202,9 @@ def test_unknown_driver_or_bad_parameters_fail_with_a_clear_error(contexts):
     with pytest.raises(ParameterError, match='watchdog_timeout_s is out of its range'):
         DriverNode(context=node_context, parameter_overrides=[
             Parameter('watchdog_timeout_s', value=100.0)])
+    with pytest.raises(DriverConfigError, match='relay_feedback .* needs feedback_states'):
+        DriverNode(context=node_context, parameter_overrides=[
+            Parameter('relay_feedback', value=True)])
 
 
 @pytest.fixture
@@ -496,3 +499,26 @@ def test_khepera3_gps_relay_sets_each_odometry_to_its_tracked_pose(contexts):
     finally:
         for server in servers:
             server.stop()
+
+
+def test_microcar_relay_feedback_sends_each_car_its_reported_pose(contexts):
+    # Experiment 3's micro-cars without a camera: the fakes' reports are their true poses,
+    # relayed back over the radio as a perfect camera's fixes.
+    ros_contexts, executors = contexts
+    firmware = FakeFirmware.create({1: Pose(0.5, 0.5, 0.0), 2: Pose(1.0, 0.5, 0.3)},
+                                   watchdog_timeout_s=30.0)
+    server = FakeMicrocarServer(firmware, transport='pty').start()
+    node, probe = make_graph('/car_relay_feedback', [
+        Parameter('driver', value='microcar'), Parameter('robot_ids', value=[1, 2]),
+        Parameter('port', value=server.url), Parameter('feedback_states', value=True),
+        Parameter('relay_feedback', value=True)], ros_contexts)
+    probe.follower_commands = probe.leader_commands = []  # standing cars: exact fixes
+    try:
+        with serving(executors, node, probe) as spun:
+            spin_until(spun, lambda: all(car.fixes > 2 for car in firmware.cars.values()),
+                       DISCOVERY_TIMEOUT_S + 5, 'GPS fixes of their own reports at both cars')
+            fix = firmware.cars[2].last_fix
+            assert (fix.x_m, fix.y_m, fix.theta_rad) == pytest.approx((1.0, 0.5, 0.3), abs=1e-3)
+            assert 0.0 <= fix.age_s < 5.0
+    finally:
+        server.stop()

@@ -10,7 +10,9 @@ Khepera IIIs: their odometry set, SET_ODOM). Publishes ``driver/status``
 what the robots report (fake firmware telemetry, Player odometry) on ``feedback_topic``:
 ``states`` on a site without a tracker (then it takes no ``states`` in), or
 ``ground_truth`` for the tracker's synthetic camera, whose ``states`` it then takes in as a
-real camera's (the lab's loop against the fakes). Serves ``driver/reset_odometry``
+real camera's (the lab's loop against the fakes). With ``relay_feedback`` (feedback states on
+``states``) it relays the robots' own reports back as their fixes: the fakes report their
+true poses, what a perfect camera would see. Serves ``driver/reset_odometry``
 (std_srvs/Trigger): resets every robot's odometry, for drivers that have it (khepera3). Logs
 each robot link that starts failing, and its recovery, once (drivers with ``link_events``).
 The logic is in ``driver_core``; the driver implementation is chosen by name from
@@ -71,6 +73,9 @@ PARAMETERS = (
           "feedback_states: the topic of the robots' reports: states (no tracker), or "
           "ground_truth (the tracker's synthetic camera renders them; states come from the "
           'tracker)', choices=('states', 'ground_truth')),
+    Param('relay_feedback', False,
+          "feedback_states on states: relay the robots' own reports back to them as fixes "
+          '(fakes, whose reports are their true poses)'),
     Param('odometry_fix_period_s', 0.5,
           "khepera3: the GPS relay corrects each robot's odometry at most this often, s",
           low=0.05, high=60.0),
@@ -187,7 +192,12 @@ class DriverNode(Node):
         takes_states = not (values.feedback_states and values.feedback_topic == 'states')
         self._leader_id = values.leader_id
         self._gps_relay = values.gps_relay and takes_states
-        if values.gps_relay and not takes_states:
+        if values.relay_feedback and takes_states:
+            raise DriverConfigError(
+                "relay_feedback relays the robots' own reports, published as states: it "
+                'needs feedback_states:=true and feedback_topic:=states')
+        self._relay_feedback = values.relay_feedback
+        if values.gps_relay and not takes_states and not values.relay_feedback:
             self.get_logger().info(
                 'gps_relay: no tracked poses to relay (feedback_states publishes states '
                 "from the robots' own reports; feedback_topic:=ground_truth with a tracker "
@@ -223,7 +233,8 @@ class DriverNode(Node):
             f'driver {values.driver} for site {self._site}: robots {values.robot_ids}, '
             f'watchdog {values.watchdog_timeout_s:g} s, states from '
             f'{"the tracker" if takes_states else "the robots (feedback_states)"}'
-            f'{", GPS relay on" if self._gps_relay else ""}')
+            f'{", GPS relay on" if self._gps_relay else ""}'
+            f'{", GPS relay of their own reports" if self._relay_feedback else ""}')
         self._driver.connect()  # the driver's threads: last
         # Start-up objects (imports, parameters, the driver) out of the collector's way: no
         # full collection stalls a command in the middle (see freeze_startup_objects).
@@ -351,6 +362,11 @@ class DriverNode(Node):
             leader_id=leader, **columns)
         self._seq += 1
         self._states_pub.publish(state_matrix.to_msg(states))
+        if self._relay_feedback:
+            age_s = now_s - oldest_s
+            self._driver.relay_fixes({
+                int(robot_id): (x, y, theta, age_s) for robot_id, x, y, theta in zip(
+                    columns['ids'], columns['x'], columns['y'], columns['theta'])})
 
     def destroy_node(self) -> None:
         """Stop every robot and close the links before the node goes."""

@@ -340,8 +340,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'fake_player: robot {robot_id} at {server.address[0]}:{server.address[1]}',
               flush=True)
     done.wait()
-    for server in servers:
+    for robot_id, server in zip(ids, servers):
         server.stop()
+        # What the driver asked of the odometry: the set on connecting, then the GPS relay's.
+        print(f'fake_player: robot {robot_id}: {server.commands} velocity commands, '
+              f'{server.odometry_requests} odometry requests', flush=True)
     return 0
 
 

@@ -36,6 +36,7 @@ from testbed_drivers.registry import Actuation, DriverConfig, Feedback, LinkEven
 
 
 Pose = tuple[float, float, float]
+_REFUSALS = (pp.MSGTYPE_RESP_NACK, pp.MSGTYPE_RESP_ERR)
 
 
 def corrected_pose(fix: Pose, then: Pose, now: Pose) -> Pose:
@@ -176,8 +177,7 @@ class Khepera3Driver:
         problem = self.connections[robot_id].wait_reply(pending, now_s)
         if not problem:
             self.fix_counters['odometry_fixes'] += 1
-        elif pending.done.is_set() and pending.msg_type in (pp.MSGTYPE_RESP_NACK,
-                                                             pp.MSGTYPE_RESP_ERR):
+        elif pending.done.is_set() and pending.msg_type in _REFUSALS:
             text = (f'{problem}: robot {robot_id} does not accept odometry fixes '
                     '(PLAYER_POSITION2D_REQ_SET_ODOM); GPS relay off for it, odometry only')
             self._fix_refused[robot_id] = text
