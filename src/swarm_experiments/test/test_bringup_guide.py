@@ -4,8 +4,8 @@ import pathlib
 import re
 import shlex
 
-import pytest
 from overhead_tracker import offline
+import pytest
 from swarm_experiments import bringup, experiment
 from testbed_drivers import fake_microcar, fake_player
 
