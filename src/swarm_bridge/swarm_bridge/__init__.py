@@ -8,9 +8,8 @@ Pure modules (no rclpy, no messages; plain pytest and mypy):
 - ``certs``: a small CA (``make_certs``, also a command) and the TLS contexts built from it;
 - ``host_tuning``: CPU wake-up latency (PM QoS) and SCHED_FIFO, held while the bridge runs;
 - ``link``: the network side: ``config``, ``framing``, ``handshake``, ``lobby`` (accepted
-  connections until authenticated), ``timeouts`` (following the round trip), ``failures``
-  (one log line per cause per period), ``connection``, ``peer`` and ``engine``
-  (``LinkEngine``, the node's one seam to the network).
+  connections until authenticated), ``timeouts`` (following the round trip), ``connection``,
+  ``peer`` and ``engine`` (``LinkEngine``, the node's one seam to the network).
 
 Node-side modules (import rclpy; not imported here):
 

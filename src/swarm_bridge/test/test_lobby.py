@@ -1,12 +1,11 @@
-"""The lobby's admission policy and the failure log, as plain objects."""
+"""The lobby's admission policy and its failure log, as plain objects."""
 
 from __future__ import annotations
 
 import logging
 
 import pytest
-from swarm_bridge.link.failures import FailureLog
-from swarm_bridge.link.lobby import Admission
+from swarm_bridge.link.lobby import Admission, new_failure_log, report_failure
 
 
 def _never_spoke(key: int) -> bool:
@@ -90,44 +89,13 @@ def test_each_connection_has_its_own_handshake_time():
     assert admission.expired(6.1, 0.5) == [(0, False), (1, False)]
 
 
-class _Clock:
-    def __init__(self) -> None:
-        self.now = 100.0
-
-    def __call__(self) -> float:
-        return self.now
-
-
-def test_failures_are_one_line_per_cause_per_period_with_a_count(caplog):
-    caplog.set_level(logging.WARNING)
-    clock = _Clock()
-    failures = FailureLog(logging.getLogger('test_failures'), period_s=10.0, clock=clock)
+def test_failures_are_one_line_per_cause_when_it_starts_with_the_address(caplog):
+    # The rest (reminders, ends, counts, limits) is swarm_msgs_py.fault_log's, tested there.
+    caplog.set_level(logging.WARNING, logger='swarm_bridge.link')
+    failures = new_failure_log()
     for port in range(1000):
-        failures.report('sent nothing', f'10.0.0.1:{port}')
-    failures.report('TLS failed', '10.0.0.2:1')
+        report_failure(failures, 'sent nothing', f'10.0.0.1:{port}')
+    report_failure(failures, 'TLS failed', '10.0.0.2:1')
     assert [r.getMessage() for r in caplog.records] == [
-        'sent nothing [10.0.0.1:0]; repeats are counted, one line per 10 s',
-        'TLS failed [10.0.0.2:1]; repeats are counted, one line per 10 s']
-    clock.now = 110.0
-    failures.tick()
-    assert caplog.records[-1].getMessage() == (
-        'sent nothing: 999 more in the last 10 s (last [10.0.0.1:999])')
-    assert len(caplog.records) == 3  # TLS failed came once: its first line said it all.
-    failures.report('sent nothing', '10.0.0.1:5000')
-    clock.now = 120.0
-    failures.tick()
-    assert caplog.records[-1].getMessage() == (
-        'sent nothing: 1 more in the last 10 s (last [10.0.0.1:5000])')
-    clock.now = 130.0
-    failures.tick()
-    assert caplog.records[-1].getMessage() == (
-        'sent nothing: ended, none in the last 10 s (1001 in all)')
-    assert failures.counts == {'sent nothing': 1001, 'TLS failed': 1}
-    assert len(caplog.records) == 5
-
-
-def test_too_many_distinct_causes_are_counted_together():
-    failures = FailureLog(logging.getLogger('test_failures'), clock=_Clock())
-    for cause in range(100):
-        failures.report(f'garbage {cause}', 'x')
-    assert len(failures.counts) == 33 and failures.counts['other failures'] == 68
+        'connections: sent nothing [10.0.0.1:0]', 'connections: TLS failed [10.0.0.2:1]']
+    assert failures.counts == {'sent nothing': 1000, 'TLS failed': 1}

@@ -13,8 +13,6 @@ Pure modules (numpy, scipy, yaml, matplotlib; no rclpy, no messages):
   the controller's settings (``ControllerConfig``);
 - ``plausibility``: what an incoming state matrix may hold (``Plausibility``: robot count,
   positions near the arena, speeds, stamps not ahead of the clock);
-- ``fault_log``: per-cause fault logging, once at the start and once at the end
-  (``FaultLog``);
 - ``scenario``: offline scenarios (YAML), their start and a run of the model alone;
 - ``closed_loop``: a scenario through per-site controllers, simulated robots, delayed links;
 - ``metrics``, ``figures``: the paper's figures of merit and figures (also for
@@ -34,7 +32,6 @@ from swarm_control.control import (Commands, ControllerConfig, follower_commands
 from swarm_control.errors import (ControlError, FigureError, ImplausibleStates, MetricsError,
                                   ModelError, OutputError, PathError, SafetyError, ScaleError,
                                   ScenarioError, SettingsError)
-from swarm_control.fault_log import FaultEvent, FaultLog
 from swarm_control.limits import limit_commands, Limits, TurnLimiter
 from swarm_control.metrics import metrics_over_time, swarm_metrics, SwarmMetrics
 from swarm_control.model import MorseParams, SwarmState
@@ -47,7 +44,7 @@ from swarm_control.state_book import MergedSwarm, StateBook
 from swarm_control.units import ModelScale
 
 __all__ = [
-    'Commands', 'ControlError', 'ControllerConfig', 'FaultEvent', 'FaultLog', 'FigureError',
+    'Commands', 'ControlError', 'ControllerConfig', 'FigureError',
     'ImplausibleStates', 'Intervention', 'LeaderPath', 'Limits', 'LoopSettings', 'MergedSwarm',
     'MetricsError', 'ModelError', 'ModelScale', 'MorseParams', 'OutputError', 'PathError',
     'Plausibility', 'Run', 'SafetyError', 'SafetyResult', 'SafetySettings', 'ScaleError',

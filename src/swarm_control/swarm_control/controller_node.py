@@ -6,8 +6,8 @@ bridge republishes them), merges them by (site, id), leaves out matrices older t
 site's followers only (never the leader). Publishes ``controller/status`` at 1 Hz and
 ``swarm/markers`` at ``markers_rate_hz``. The math lives in the pure modules ``state_book``
 (merging), ``control`` (the model step), ``limits`` (command limits), ``plausibility`` (what
-an incoming matrix may hold) and ``fault_log`` (one line when a fault starts, one when it ends,
-per cause).
+an incoming matrix may hold) and ``swarm_msgs_py.fault_log`` (one line when a fault starts,
+one when it ends, per cause).
 """
 
 from __future__ import annotations
@@ -21,13 +21,13 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from swarm_control import control, model, plausibility, units
 from swarm_control.errors import ControlError, ImplausibleStates, SettingsError
-from swarm_control.fault_log import END, FaultEvent, FaultLog, START
 from swarm_control.limits import MAX_CONTROL_POINT_M, TurnLimiter
 from swarm_control.state_book import MergedSwarm, StateBook
 from swarm_msgs.msg import CommandArray, ControllerStatus, StateMatrix
 from swarm_msgs_py import commands as command_arrays
 from swarm_msgs_py import qos
 from swarm_msgs_py import state_matrix
+from swarm_msgs_py.fault_log import END, FaultEvent, FaultLog, START
 from swarm_msgs_py.node_kit import current, declare, Param, run
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -205,7 +205,7 @@ class ControllerNode(Node):
             self._reject(source, 'claims this site',
                          f'claims this site {self._site!r} on remote/states', now_ns)
             return None
-        self._log_faults(self._faults.resolved(source, now_ns * 1e-9))
+        self._log_faults(self._faults.resolved(source))
         return states
 
     def _reject(self, source: str, cause: str, detail: str, now_ns: int) -> None:
@@ -289,7 +289,7 @@ class ControllerNode(Node):
             return
         self._commands_pub.publish(message)
         self._failed_sites = {}
-        self._log_faults(self._faults.resolved(_MODEL_STEP, now_ns * 1e-9))
+        self._log_faults(self._faults.resolved(_MODEL_STEP))
         self._steps += 1
 
     def _report_staleness(self, stale: dict[str, float], timeout_s: float) -> None:

@@ -27,6 +27,7 @@ from swarm_msgs.msg import CommandArray, SafetyStatus, StateMatrix
 from swarm_msgs_py import commands as command_arrays
 from swarm_msgs_py import qos, state_matrix
 from swarm_msgs_py.errors import MalformedCommandArray
+from swarm_msgs_py.fault_log import FaultLog, log_events
 from swarm_msgs_py.node_kit import declare, Param, run
 
 PARAMETERS = (
@@ -103,6 +104,8 @@ class SafetyFilterNode(Node):
         self._periods = 0
         self._infeasible_periods = 0
         self._rejected = 0
+        # Rejections, per source and cause: a line when each starts, one when it ends.
+        self._faults = FaultLog()
         self._min_clearance = math.inf
 
         self._commands_pub = self.create_publisher(CommandArray, 'commands', qos.COMMAND_QOS)
@@ -129,8 +132,10 @@ class SafetyFilterNode(Node):
         try:
             states = state_matrix.from_msg(msg, self._site)
         except state_matrix.MalformedStateMatrix as error:
-            self._reject(f'a matrix on states from site {msg.site!r}: {error}')
+            self._reject(f'states from site {msg.site!r}', f'malformed {error.field}',
+                         f'a matrix on states from site {msg.site!r}: {error}')
             return
+        log_events(self.get_logger(), self._faults.resolved(f'states from site {msg.site!r}'))
         if self._states is not None and states.stamp_ns < self._states.stamp_ns:
             return
         self._states = states
@@ -145,15 +150,17 @@ class SafetyFilterNode(Node):
         try:
             commands = command_arrays.read_msg(msg, self._site)
         except MalformedCommandArray as error:
-            self._reject(f'commands on commands_desired: {error}')
+            self._reject('commands_desired', f'malformed {error.field}',
+                         f'commands on commands_desired: {error}')
             return
+        log_events(self.get_logger(), self._faults.resolved('commands_desired'))
         now_ns = self.get_clock().now().nanoseconds
         for robot_id, (vx, vy) in zip(commands.ids, commands.velocities):
             self._desired[robot_id] = (vx, vy, now_ns)
 
-    def _reject(self, what: str) -> None:
+    def _reject(self, source: str, cause: str, what: str) -> None:
         self._rejected += 1
-        self.get_logger().error(f'rejected {what}', throttle_duration_sec=5.0)
+        log_events(self.get_logger(), [self._faults.occurred(source, cause, f'rejected {what}')])
 
     def _on_stop_topic(self, msg: Bool) -> None:
         self._set_stop(bool(msg.data), 'topic safety/stop')
@@ -262,6 +269,7 @@ class SafetyFilterNode(Node):
     # Status -----------------------------------------------------------------------------
 
     def _publish_status(self) -> None:
+        log_events(self.get_logger(), self._faults.expire())
         msg = SafetyStatus()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.header.frame_id = self._frame_id

@@ -7,6 +7,8 @@ Pure modules (numpy at most; no rclpy, no generated messages):
 - ``cdr``: the StateMatrix CDR codec (check, parse, serialize, restamp) without rclpy;
 - ``link_log``: the bridge's per-link delay CSV (writer and reader);
 - ``kinematics``: robot kinematics, limits and command conversions;
+- ``fault_log``: ``FaultLog``, every fault logged once when it starts and once when it ends,
+  per cause (repeats throttled per cause), with counts for status messages;
 - ``angles``: ``wrap_angle``, the one wrapping convention, (-pi, pi];
 - ``errors``: ``SwarmnetError``, the root of every swarmnet error, and this package's errors.
 
@@ -18,11 +20,12 @@ from swarm_msgs_py.angles import wrap_angle
 from swarm_msgs_py.commands import SiteCommands
 from swarm_msgs_py.errors import (KinematicsError, LinkLogError, MalformedCommandArray,
                                   MalformedStateMatrix, ParameterError, SwarmnetError)
+from swarm_msgs_py.fault_log import FaultEvent, FaultLog, log_events
 from swarm_msgs_py.link_log import DelayRecord, LinkCsvLog, read_link_log
 from swarm_msgs_py.state_matrix import NO_LEADER, SiteStates
 
 __all__ = [
-    'DelayRecord', 'KinematicsError', 'LinkCsvLog', 'LinkLogError', 'MalformedCommandArray',
-    'MalformedStateMatrix', 'NO_LEADER', 'ParameterError', 'SiteCommands', 'SiteStates',
-    'SwarmnetError', 'read_link_log', 'wrap_angle',
+    'DelayRecord', 'FaultEvent', 'FaultLog', 'KinematicsError', 'LinkCsvLog', 'LinkLogError',
+    'MalformedCommandArray', 'MalformedStateMatrix', 'NO_LEADER', 'ParameterError', 'SiteCommands', 'SiteStates',
+    'SwarmnetError', 'log_events', 'read_link_log', 'wrap_angle',
 ]

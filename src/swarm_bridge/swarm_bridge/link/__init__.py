@@ -4,8 +4,8 @@
 - ``framing``: ``Channel``, whole frames over one socket, TLS or plain, never blocking a writer;
 - ``handshake``: TLS with mutual authentication, then the two hellos and their checks;
 - ``lobby``: accepted connections until authenticated, bounded in all and per address;
+  its failure log (``report_failure``, a ``swarm_msgs_py.fault_log.FaultLog``) is the engine's;
 - ``timeouts``: connect, handshake and dead-link timeouts that follow the path's round trip;
-- ``failures``: repeated failures as one log line per cause and period, with a count;
 - ``connection``: one established link: reader loop, heartbeats, dead-link check, sending;
 - ``peer``: per-peer state that outlives connections, and the records in and out;
 - ``engine``: ``LinkEngine``, every link of a bridge: listen, dial, submit, snapshot.

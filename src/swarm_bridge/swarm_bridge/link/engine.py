@@ -40,13 +40,13 @@ from swarm_bridge.certs import client_context, server_context
 from swarm_bridge.errors import LinkClosed, LinkError, ProtocolError
 from swarm_bridge.link.config import LinkConfig
 from swarm_bridge.link.connection import Connection
-from swarm_bridge.link.failures import FailureLog
 from swarm_bridge.link.framing import Channel, kernel_rtt_s, tune_socket
 from swarm_bridge.link.handshake import Handshake, handshake
-from swarm_bridge.link.lobby import Lobby
+from swarm_bridge.link.lobby import Lobby, new_failure_log, report_failure
 from swarm_bridge.link.peer import LinkSnapshot, Outgoing, Peer, Received
 from swarm_bridge.link.timeouts import RttEstimator
 from swarm_msgs_py import cdr
+from swarm_msgs_py.fault_log import log_events
 from swarm_msgs_py.state_matrix import SiteStates
 
 LOGGER = logging.getLogger(__name__)
@@ -77,7 +77,7 @@ class LinkEngine:
         self.clock_ns = clock_ns
         self.session_id = random.getrandbits(64)
         self.inbound: DropOldestQueue[Received] = DropOldestQueue(config.receive_queue_size)
-        self.failures = FailureLog(LOGGER)
+        self.failures = new_failure_log()
         self._peers = {
             spec.name: Peer(spec=spec, queue=DropOldestQueue(config.send_queue_size),
                             delays=DelayWindow(config.delay_window))
@@ -194,7 +194,7 @@ class LinkEngine:
 
     def snapshot(self) -> list[LinkSnapshot]:
         """Return the counters and estimates of every link, in configuration order."""
-        self.failures.tick()
+        log_events(LOGGER, self.failures.expire())
         snapshots = []
         for peer in self._peers.values():
             with peer.lock:
@@ -355,8 +355,8 @@ class LinkEngine:
                 connection.close('bridge shutting down')
             LOGGER.warning('link %s down: %s', peer.name, connection.run())
         except ProtocolError as error:
-            self.failures.report(f'link {peer.name} closed: protocol error: {error}'[:300],
-                                 where)
+            report_failure(self.failures,
+                           f'link {peer.name} closed: protocol error: {error}'[:300], where)
             self._say_bye(channel, str(error))
         except OSError as error:
             LOGGER.warning('link %s down: %s', peer.name, error or type(error).__name__)

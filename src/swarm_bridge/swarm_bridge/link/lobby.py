@@ -17,7 +17,8 @@ the engine takes it. Unauthenticated connections must never crowd out a listed p
   (closing it at once would only invite the flood's next connection at once, and a TLS
   handshake each), up to ``PARKED_PER_PLACE`` per place in the lobby.
 - Nothing of a pre-handshake frame is decoded but a hello (``Channel.take_handshake_frame``);
-  every failure goes to a ``FailureLog`` (one line per cause per period).
+  every failure goes to a ``FaultLog`` (``report_failure``: one line when a cause starts, a
+  count every period while it goes on, one when it ends).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import contextlib
 from dataclasses import dataclass
 import heapq
 import itertools
+import logging
 import selectors
 import socket
 import ssl
@@ -37,16 +39,29 @@ import time
 from swarm_bridge import protocol
 from swarm_bridge.errors import LinkClosed, ProtocolError
 from swarm_bridge.link.config import LinkConfig
-from swarm_bridge.link.failures import FailureLog
 from swarm_bridge.link.framing import Channel, kernel_rtt_s
 from swarm_bridge.link.handshake import Handshake
 from swarm_bridge.link.peer import Peer
 from swarm_bridge.link.timeouts import RttEstimator
+from swarm_msgs_py.fault_log import FaultLog, log_events
 
 PARKED_PER_PLACE = 4
 ACCEPT_BURST = 64  # Connections accepted in a row before the others get served again.
 _TICK_S = 1.0  # The failure log's lines are due at least this often.
 _ACCEPT_PAUSE_S = 0.05  # Out of file descriptors: let the system breathe.
+FAILURE_PERIOD_S = 10.0  # A cause that goes on is recalled, and ends, after this long.
+FAILURES = 'connections'  # The source every connection failure is counted under.
+LOGGER = logging.getLogger(__name__)
+
+
+def new_failure_log() -> FaultLog:
+    """Return the log of a bridge's connection failures (``report_failure``)."""
+    return FaultLog(repeat_s=FAILURE_PERIOD_S, quiet_s=FAILURE_PERIOD_S)
+
+
+def report_failure(failures: FaultLog, cause: str, where: str) -> None:
+    """Count one failure of ``cause`` (no address in it) from ``where``; log it per cause."""
+    log_events(LOGGER, [failures.occurred(FAILURES, cause, f'{cause} [{where}]')])
 
 
 @dataclass
@@ -170,7 +185,7 @@ class Lobby:
 
     def __init__(self, listener: socket.socket, config: LinkConfig,
                  make_handshake: Callable[[Channel, str], Handshake], take_link: TakeLink,
-                 failures: FailureLog, clock_ns: Callable[[], int]) -> None:
+                 failures: FaultLog, clock_ns: Callable[[], int]) -> None:
         """Prepare the lobby of ``listener`` (bound and listening)."""
         self.config = config
         self.timeouts = config.timeouts
@@ -209,7 +224,7 @@ class Lobby:
                     elif isinstance(key.data, int):
                         self._serve(key.data, events)
                 self._expire(time.monotonic())
-                self.failures.tick()
+                log_events(LOGGER, self.failures.expire())
         finally:
             for waiting_key in list(self._waiting):
                 self._drop(waiting_key)
@@ -241,8 +256,9 @@ class Lobby:
                 if self._parked:
                     heapq.heappop(self._parked)[2].close()
                     continue
-                self.failures.report(f'cannot accept connections: {error.strerror or error}',
-                                     'listener')
+                report_failure(self.failures,
+                               f'cannot accept connections: {error.strerror or error}',
+                               'listener')
                 self._selector.unregister(self._listener)
                 self._listening_again = time.monotonic() + _ACCEPT_PAUSE_S
                 return
@@ -255,7 +271,7 @@ class Lobby:
             steps.begin()
         except (OSError, LinkClosed) as error:  # Reset before we could even set it up.
             sock.close()
-            self.failures.report(f'connection refused: {error}'[:300], where)
+            report_failure(self.failures, f'connection refused: {error}'[:300], where)
             return
         key = next(self._keys)
         now = time.monotonic()
@@ -288,14 +304,14 @@ class Lobby:
         self._selector.unregister(sock)
         config = self.config
         if spoken:
-            self.failures.report('pushed out mid-handshake by newer connections from its '
-                                 'address (parked: kept open, unread, until its handshake '
-                                 'timeout)', waiting.where)
+            report_failure(self.failures, 'pushed out mid-handshake by newer connections from '
+                           'its address (parked: kept open, unread, until its handshake '
+                           'timeout)', waiting.where)
             until = accepted_at + waiting.handshake_timeout_s
         else:
-            self.failures.report('pushed out unheard by newer connections from its address '
-                                 '(parked: kept open, unread, until its pre-handshake '
-                                 'timeout)', waiting.where)
+            report_failure(self.failures, 'pushed out unheard by newer connections from its '
+                           'address (parked: kept open, unread, until its pre-handshake '
+                           'timeout)', waiting.where)
             until = accepted_at + config.pre_handshake_timeout_s
         if len(self._parked) >= PARKED_PER_PLACE * config.max_pending_connections:
             heapq.heappop(self._parked)[2].close()
@@ -357,7 +373,7 @@ class Lobby:
                 waiting.steps.channel.send(protocol.encode_bye(bye))
         waiting.steps.channel.shutdown()
         waiting.steps.channel.sock.close()
-        self.failures.report(f'connection refused: {cause}'[:300], waiting.where)
+        report_failure(self.failures, f'connection refused: {cause}'[:300], waiting.where)
 
     def _forget(self, key: int) -> None:
         waiting = self._waiting.pop(key)
