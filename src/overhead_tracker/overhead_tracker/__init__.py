@@ -15,7 +15,6 @@ Pure modules (no rclpy, no messages):
 - ``capture``: one capture thread per camera (retries, pacing, drops);
 - ``fusion_window``: when a fusion step runs, and the tracking thread;
 - ``workers``: the threads' common shape (started last) and ``stop_all`` (one deadline);
-- ``problems``: problems logged once when they start and once when they end;
 - ``settings``: the node's parameter values as the core's settings;
 - ``synthetic``: rendered scenes with ground truth;
 - ``offline``: the ``track``, ``calibrate`` and ``calibrate_intrinsics`` commands;

@@ -29,7 +29,6 @@ from overhead_tracker.errors import ArenaError, TrackerError
 from overhead_tracker.filtering import MOTION_MODELS
 from overhead_tracker.fusion_window import FusionWindow, Periodic, StepThread
 from overhead_tracker.pipeline import CameraFrame, CameraResult, StepResult, TrackingPipeline
-from overhead_tracker.problems import ProblemLatch
 from overhead_tracker.settings import (camera_settings, FILTER_PARAMETERS, filter_settings,
                                        MEASUREMENT_PARAMETERS, measurement_settings,
                                        pipeline_settings, relation_problem)
@@ -41,6 +40,7 @@ from std_srvs.srv import Trigger
 from swarm_msgs.msg import StateMatrix, TagDetection, TagDetectionArray
 from swarm_msgs_py import qos, state_matrix
 from swarm_msgs_py.errors import ParameterError
+from swarm_msgs_py.fault_log import FaultLog, START
 from swarm_msgs_py.node_kit import declare, Param, run
 
 NAN9 = [math.nan] * 9
@@ -157,7 +157,8 @@ class TrackerNode(Node):
                                           pipeline_settings(values),
                                           intrinsics=self._calibrations.intrinsics())
         self._pipeline_lock = threading.Lock()
-        self._problems = ProblemLatch()
+        # Camera and pipeline problems, per key: a line when one starts, one when it ends.
+        self._problems = FaultLog()
         self._recalibration = Periodic()
         self._seq = 0
         self._window = FusionWindow(names)
@@ -238,17 +239,20 @@ class TrackerNode(Node):
 
     def report(self, key: str, problem: str | None, recovered: str,
                severity: str = 'error') -> None:
-        """Log a problem once (again when it changes), and its end."""
-        change = self._problems.update(key, problem)
-        if change is None:
+        """Log a problem when it starts (a reminder with its count every 5 s), and its end."""
+        if problem is None:
+            for ended in self._problems.resolved(key):
+                self.get_logger().info(f'{recovered} (after {ended.times})')
             return
-        if change.problem is None:
-            self.get_logger().info(recovered)
+        event = self._problems.occurred(key, key, problem)
+        if event is None:
+            return
+        line = problem if event.kind == START else f'{problem} (goes on: {event.times})'
         # One call site per severity: rclpy refuses a severity change at one site.
-        elif severity == 'warning':
-            self.get_logger().warning(change.problem)
+        if severity == 'warning':
+            self.get_logger().warning(line)
         else:
-            self.get_logger().error(change.problem)
+            self.get_logger().error(line)
 
     def _on_ground_truth(self, msg: StateMatrix) -> None:
         try:

@@ -38,6 +38,8 @@ class StateSource(Node):
         self._seq = 0
         self._pub = self.create_publisher(StateMatrix, 'states', STATE_QOS)
         self.create_timer(1.0 / values.rate_hz, self._publish)
+        self.get_logger().info(f'state source of site {self._site}: {self._count} robots at '
+                               f'{values.rate_hz:g} Hz')
 
     def _publish(self) -> None:
         now_ns = self.get_clock().now().nanoseconds

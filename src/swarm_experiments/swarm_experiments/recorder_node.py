@@ -25,6 +25,7 @@ from rclpy.validate_topic_name import validate_topic_name
 from swarm_experiments.bag import BagWriter, build_typestore, installed_msg_dirs, TopicQos
 from swarm_experiments.errors import BagError
 from swarm_experiments.plan import RECORDER_READY
+from swarm_msgs_py.fault_log import FaultLog, log_events
 from swarm_msgs_py.node_kit import declare, Param, run
 
 # Topics of one site worth keeping (docs/architecture.md), relative to the node's namespace.
@@ -108,6 +109,8 @@ class RecorderNode(Node):
             raise BagError('parameter topics is empty: nothing to record')
         self._recording: dict[str, Any] = {}
         self.failed_writes: dict[str, int] = {}
+        # Write and flush failures, per topic and cause: a line when each starts and ends.
+        self._faults = FaultLog()
         self._refused: set[str] = set()
         self._bag = BagWriter(pathlib.Path(values.bag_path),
                               build_typestore(installed_msg_dirs()),
@@ -164,17 +167,18 @@ class RecorderNode(Node):
             except (BagError, OSError) as error:
                 # A full disk must not kill the recorder of every other topic; say so loudly.
                 self.failed_writes[topic] = self.failed_writes.get(topic, 0) + 1
-                self.get_logger().error(
-                    f'{topic}: message not written ({self.failed_writes[topic]} so far): '
-                    f'{error}', throttle_duration_sec=5.0)
+                log_events(self.get_logger(), [self._faults.occurred(
+                    topic, 'message not written',
+                    f'message not written ({self.failed_writes[topic]} so far): {error}')])
         return write
 
     def _flush(self) -> None:
         try:
             self._bag.flush_if_due()
         except OSError as error:
-            self.get_logger().error(f'bag {self._bag.path}: cannot flush (retried): {error}',
-                                    throttle_duration_sec=5.0)
+            log_events(self.get_logger(), [self._faults.occurred(
+                f'bag {self._bag.path}', 'cannot flush', f'cannot flush (retried): {error}')])
+        log_events(self.get_logger(), self._faults.expire())
 
     def destroy_node(self) -> None:
         """Close the bag (metadata.yaml), then destroy the node."""

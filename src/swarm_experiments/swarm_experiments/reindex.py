@@ -36,6 +36,7 @@ from rosbags.typesys import TypesysError
 from rosbags.typesys.store import Typestore
 from swarm_experiments.bag import BAG_VERSION, is_bag_dir
 from swarm_experiments.errors import BagError
+from swarm_msgs_py.fault_log import FaultLog
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 _CHUNK_OPCODE = 0x06
@@ -181,7 +182,9 @@ class _Scan:
         self.connections: dict[int, Connection] = {}
         self.topics: dict[int, TopicRecovered] = {}
         self.skipped = 0
-        self.problems: list[str] = []
+        # Per channel, why it was not copied and how many of its messages were lost with it.
+        self.faults = FaultLog()
+        self._refused: dict[int, str] = {}
 
     def _hash(self, schema: Schema) -> str:
         text = schema.data.decode()
@@ -197,7 +200,7 @@ class _Scan:
             return  # the summary section repeats the channels
         schema = self.schemas.get(channel.schema_id)
         if schema is None or schema.encoding not in ('ros2msg', 'ros2idl'):
-            self.problems.append(f'channel {channel.topic} has no ROS 2 schema: not copied')
+            self._refuse(channel, f'channel {channel.topic} has no ROS 2 schema: not copied')
             return
         try:
             rihs01 = self._hash(schema)
@@ -206,15 +209,22 @@ class _Scan:
                 serialization_format=channel.message_encoding,
                 offered_qos_profiles=parse_qos(channel.metadata.get('offered_qos_profiles', '')))
         except (TypesysError, WriterError, UnicodeDecodeError, ValueError, KeyError) as error:
-            self.problems.append(f'channel {channel.topic} ({schema.name}) not copied: {error}')
+            self._refuse(channel, f'channel {channel.topic} ({schema.name}) not copied: {error}')
             return
         self.connections[channel.id] = connection
         self.topics[channel.id] = TopicRecovered(channel.topic, schema.name)
+
+    def _refuse(self, channel: Channel, why: str) -> None:
+        self._refused[channel.id] = channel.topic
+        self.faults.occurred(channel.topic, 'not copied', why, 0.0)
 
     def message(self, message: Message) -> None:
         connection = self.connections.get(message.channel_id)
         if connection is None:
             self.skipped += 1
+            topic = self._refused.get(message.channel_id, f'channel id {message.channel_id}')
+            self.faults.occurred(topic, 'messages not copied',
+                                 f'{topic}: messages not copied (no usable channel)', 0.0)
             return
         self.writer.write(connection, message.log_time, message.data)
         topic = self.topics[message.channel_id]
@@ -222,6 +232,12 @@ class _Scan:
             topic.topic, topic.msgtype, topic.count + 1,
             message.log_time if not topic.count else min(topic.first_ns, message.log_time),
             max(topic.last_ns, message.log_time))
+
+
+    def problems(self) -> tuple[str, ...]:
+        """Return one line per refused channel (and per channel id never declared)."""
+        return tuple(event.detail if event.cause == 'not copied'
+                     else f'{event.detail}: {event.count}' for event in self.faults.current())
 
 
 def _copy_records(source: BinaryIO, scan: _Scan) -> int:
@@ -312,7 +328,7 @@ def _reindex(path: pathlib.Path, reason: str | None) -> ReindexReport:
     (new_dir / 'metadata.yaml').replace(path / 'metadata.yaml')  # last: the bag is whole
     shutil.rmtree(work)
     return ReindexReport(path, reason, tuple(scan.topics.values()), size, unreadable, what,
-                         scan.skipped, kept, tuple(scan.problems))
+                         scan.skipped, kept, scan.problems())
 
 
 def repair_if_needed(path: pathlib.Path) -> ReindexReport | None:

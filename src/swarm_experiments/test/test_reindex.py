@@ -4,6 +4,7 @@ import shutil
 
 from bagtools import state_matrix, TYPESTORE
 from mcap.reader import make_reader
+from mcap.writer import Writer
 from mcap_ros2.decoder import DecoderFactory
 import pytest
 from swarm_experiments.analysis import load_run
@@ -164,3 +165,21 @@ def test_command_leaves_an_intact_bag_alone_and_names_what_is_not_a_bag(
     assert f'{tmp_path / "missing"}: no .mcap file' in err
     with pytest.raises(BagError, match='expected one .mcap file, found none'):
         reindex(tmp_path / 'empty')
+
+
+def test_a_channel_without_a_ros_schema_is_reported_once_with_its_lost_messages(tmp_path):
+    bag = tmp_path / 'json'
+    bag.mkdir()
+    with (bag / 'json.mcap').open('wb') as stream:
+        writer = Writer(stream)
+        writer.start()
+        schema = writer.register_schema('point', 'jsonschema', b'{}')
+        channel = writer.register_channel('/points', 'json', schema)
+        for k in range(5):
+            writer.add_message(channel, log_time=k, data=b'{}', publish_time=k)
+        writer.finish()
+    report = reindex(bag, 'forced')
+    assert report.skipped == 5
+    assert report.problems == (
+        '/points: messages not copied (no usable channel): 5',
+        'channel /points has no ROS 2 schema: not copied')

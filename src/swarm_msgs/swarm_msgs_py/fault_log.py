@@ -140,6 +140,13 @@ class FaultLog:
         with self._lock:
             return {key: fault.count for key, fault in sorted(self._faults.items())}
 
+    def current(self) -> list[FaultEvent]:
+        """Return every active fault as an ``ONGOING`` event (count, duration, latest detail)."""
+        with self._lock:
+            return [FaultEvent(ONGOING, key[0], key[1], fault.count,
+                               fault.last_s - fault.first_s, fault.detail)
+                    for key, fault in sorted(self._faults.items())]
+
     def occurred(self, source: str, cause: str, detail: str,
                  now_s: float | None = None) -> FaultEvent | None:
         """Count one occurrence; return the event to log, if any (start, or a reminder)."""

@@ -133,3 +133,12 @@ def test_occurrences_from_many_threads_are_all_counted():
         thread.join(timeout=10.0)
     assert log.counts == {'sent nothing': 4000}
     assert log.active_counts() == {('lobby', 'sent nothing'): 4000}
+
+
+def test_current_lists_every_active_fault_with_its_count_and_latest_detail():
+    log = FaultLog()
+    log.occurred('ch /a', 'no schema', 'first', 0.0)
+    log.occurred('ch /a', 'no schema', 'second', 2.0)
+    [event] = log.current()
+    assert (event.kind, event.source, event.count, event.duration_s, event.detail) == (
+        ONGOING, 'ch /a', 2, 2.0, 'second')

@@ -3,10 +3,11 @@
 import math
 
 import pytest
+from swarm_msgs_py.fault_log import FaultLog
 
 from testbed_drivers.bodies import (Body, Circle, clearance, inside_walls, push_apart, Rectangle,
                                     separation, wall_clearance)
-from testbed_drivers.contacts import ContactEvents, ContactLog, ContactTracker, RELEASE_M
+from testbed_drivers.contacts import ContactEvents, ContactTracker, RELEASE_M, report_contacts
 from testbed_drivers.errors import FleetError
 
 ROUND = Circle(0.05)
@@ -162,15 +163,21 @@ def test_impossible_footprints_are_rejected(make, match):
         make()
 
 
-def test_contact_log_holds_back_repeats_of_a_pair_within_its_period():
-    log, tracker = ContactLog(10.0), ContactTracker(pair_contacts=1, min_clearance_m=-0.002)
+def test_contacts_are_logged_per_pair_when_they_start_and_when_they_end():
+    log = FaultLog(repeat_s=10.0, quiet_s=1.0)
+    tracker = ContactTracker(pair_contacts=1, min_clearance_m=-0.002, touching_pairs={(1, 2)})
     pair = ContactEvents(pairs=((1, 2),))
-    assert log.lines(pair, tracker, 0.0) == [
-        'contact: robots 1 and 2 touch (1 pair, 0 wall contacts so far; smallest clearance '
-        '-0.0020 m)']
-    assert log.lines(pair, tracker, 4.0) == []
-    assert log.lines(ContactEvents(walls=(3,)), tracker, 5.0) == [
-        'contact: robot 3 touches an arena wall (1 pair, 0 wall contacts so far; smallest '
-        'clearance -0.0020 m)']  # another key: not held back
-    assert log.lines(pair, tracker, 9.0) == []
-    assert log.lines(pair, tracker, 10.5)[0].endswith('; 2 more of these not logged)')
+    [start] = report_contacts(log, pair, tracker, 0.0)
+    assert start.describe() == ('contact: robots 1 and 2 touch (1 pair, 0 wall contacts so '
+                                'far; smallest clearance -0.0020 m)')
+    assert report_contacts(log, ContactEvents(), tracker, 4.0) == []  # still touching
+    tracker.touching_walls.add(3)
+    [wall] = report_contacts(log, ContactEvents(walls=(3,)), tracker, 5.0)
+    assert wall.detail.startswith('robot 3 touches an arena wall')  # another key
+    tracker.touching_pairs.clear()
+    assert report_contacts(log, pair, tracker, 5.5) == []  # a second episode, within 10 s
+    tracker.touching_walls.clear()
+    ended = report_contacts(log, ContactEvents(), tracker, 6.6)
+    assert [e.describe() for e in ended] == [
+        'contact: robot 3 touches an arena wall ended after 1 time in 0.0 s',
+        'contact: robots 1 and 2 touch ended after 2 times in 5.5 s']

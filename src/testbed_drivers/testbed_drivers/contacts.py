@@ -4,8 +4,9 @@ Pure module. ``ContactTracker`` counts contact *episodes*: a pair (or a robot an
 counts once when it starts touching (clearance <= ``CONTACT_M``, ``bodies.clearance``) and
 again only after it has been apart by more than ``RELEASE_M`` (the hysteresis stops float
 noise at a resting contact from counting many episodes). It also keeps the smallest
-clearances ever seen. ``ContactLog`` turns episode starts into log lines, at most one per
-pair (or robot at a wall) per period.
+clearances ever seen. ``report_contacts`` puts the episodes in a ``FaultLog`` (a line when a
+pair, or a robot at a wall, starts touching; a reminder with its count every period while its
+episodes go on; one when it has been apart for the log's ``quiet_s``).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 import math
 
+from swarm_msgs_py.fault_log import FaultEvent, FaultLog
 from testbed_drivers.bodies import Body, centre_bound, clearance, wall_clearance
 
 CONTACT_M = 1e-9
@@ -113,32 +115,33 @@ class ContactTracker:
         return False
 
 
-class ContactLog:
-    """Log lines for contact episodes: at most one per pair (or robot at a wall) a period."""
+CONTACTS = 'contact'
+"""The source of every contact in the fault log."""
 
-    def __init__(self, period_s: float) -> None:
-        """Allow one line per key every ``period_s`` seconds (of the caller's clock)."""
-        self.period_s = period_s
-        self._last: dict[object, tuple[float, int]] = {}
 
-    def lines(self, events: ContactEvents, tracker: ContactTracker, now_s: float) -> list[str]:
-        """Return the lines to log for ``events`` at ``now_s``; count the ones held back."""
-        started: list[tuple[object, str]] = [
-            ((a, b), f'robots {a} and {b} touch') for a, b in events.pairs]
-        started += [(robot_id, f'robot {robot_id} touches an arena wall')
-                    for robot_id in events.walls]
-        lines = []
-        for key, text in started:
-            last, held = self._last.get(key, (-math.inf, 0))
-            if now_s - last < self.period_s:
-                self._last[key] = (last, held + 1)
-                continue
-            more = f'; {held} more of these not logged' if held else ''
-            lines.append(f'contact: {text} ({tracker.pair_contacts} pair, '
-                         f'{tracker.wall_contacts} wall contacts so far; smallest clearance '
-                         f'{_metres(tracker.min_clearance_m)} m{more})')
-            self._last[key] = (now_s, 0)
-        return lines
+def _pair_cause(a: int, b: int) -> str:
+    return f'robots {a} and {b} touch'
+
+
+def _wall_cause(robot_id: int) -> str:
+    return f'robot {robot_id} touches an arena wall'
+
+
+def report_contacts(log: FaultLog, events: ContactEvents, tracker: ContactTracker,
+                    now_s: float) -> list[FaultEvent]:
+    """Count the episodes of ``events`` in ``log``; return the lines due at ``now_s``.
+
+    A pair (or a robot at a wall) still in contact never ends; one apart for ``quiet_s``
+    ends with its episode count.
+    """
+    totals = (f'{tracker.pair_contacts} pair, {tracker.wall_contacts} wall contacts so far; '
+              f'smallest clearance {_metres(tracker.min_clearance_m)} m')
+    started = [_pair_cause(a, b) for a, b in events.pairs]
+    started += [_wall_cause(robot_id) for robot_id in events.walls]
+    due = [log.occurred(CONTACTS, cause, f'{cause} ({totals})', now_s) for cause in started]
+    log.holding([(CONTACTS, _pair_cause(a, b)) for a, b in tracker.touching_pairs]
+                + [(CONTACTS, _wall_cause(k)) for k in tracker.touching_walls], now_s)
+    return [event for event in due if event is not None] + log.expire(now_s)
 
 
 def _metres(value: float) -> str:

@@ -26,10 +26,11 @@ from swarm_msgs_py import commands as command_arrays
 from swarm_msgs_py import qos
 from swarm_msgs_py import state_matrix
 from swarm_msgs_py.errors import KinematicsError
+from swarm_msgs_py.fault_log import FaultLog, log_events
 from swarm_msgs_py.kinematics import HeadingTracking, PointTracking, Pose
 from swarm_msgs_py.node_kit import declare, Param, run, Values
 
-from testbed_drivers.contacts import ContactEvents, ContactLog
+from testbed_drivers.contacts import ContactEvents, report_contacts
 from testbed_drivers.errors import FleetError
 from testbed_drivers.fleet import Fleet, FleetConfig, random_poses
 from testbed_drivers.profiles import customised, KINEMATICS, limit_names, profile, PROFILE_NAMES
@@ -195,7 +196,7 @@ class FleetSimNode(Node):
         self._last_ns: int | None = None
         self._seq = 0
         self._reported_unknown: set[int] = set()
-        self._contact_log = ContactLog(_CONTACT_LOG_PERIOD_S)
+        self._contact_log = FaultLog(repeat_s=_CONTACT_LOG_PERIOD_S, quiet_s=1.0)
         topic = 'states' if self._mode == 'states' else 'ground_truth'
         self._pub = self.create_publisher(StateMatrix, topic, qos.STATE_QOS)
         self._contacts_pub = self.create_publisher(DiagnosticArray, 'fleet_sim/contacts', 10)
@@ -268,10 +269,9 @@ class FleetSimNode(Node):
         self._pub.publish(state_matrix.to_msg(states))
 
     def _log_contacts(self, events: ContactEvents) -> None:
-        """Log each contact that starts; a pair (or a robot at a wall) at most every 10 s."""
-        if events.pairs or events.walls:
-            for line in self._contact_log.lines(events, self._fleet.contacts, time.monotonic()):
-                self.get_logger().warning(line)
+        """Log each contact when it starts (repeats every 10 s, per pair) and when it ends."""
+        log_events(self.get_logger(), report_contacts(
+            self._contact_log, events, self._fleet.contacts, time.monotonic()))
 
     def _publish_contacts(self) -> None:
         tracker = self._fleet.contacts
