@@ -1,7 +1,9 @@
 """Hostile clients for the fault-injection tests, run as a process of their own (stdlib only).
 
 ``python attackers.py flood PORT --connections 100``: plain TCP connections that send nothing,
-each reopened as soon as the server closes it. ``python attackers.py frame PORT --frame FILE
+each reopened as soon as the server closes it. ``python attackers.py burst PORT --connections 16
+--every-s 0.05``: that many new silent connections every period, each left open until the
+server closes it. ``python attackers.py frame PORT --frame FILE
 [--ca --cert --key]``: connections that each send FILE's bytes (a frame) first thing, over TLS
 when given a certificate, reopened as soon as closed. Both run until SIGTERM, then print
 ``connections N`` (how many they opened) and exit.
@@ -18,6 +20,7 @@ import socket
 import ssl
 import sys
 import threading
+import time
 
 _stop = threading.Event()
 
@@ -60,6 +63,42 @@ def flood(host: str, port: int, connections: int, source: str) -> int:
     return opened
 
 
+def burst(host: str, port: int, connections: int, every_s: float, source: str) -> int:
+    """Open ``connections`` silent connections every ``every_s``; close those the server closed."""
+    selector = selectors.DefaultSelector()
+    opened = 0
+    next_burst = time.monotonic()
+    while not _stop.is_set():
+        if time.monotonic() >= next_burst:
+            next_burst += every_s
+            for _ in range(connections):
+                sock = socket.socket()
+                sock.setblocking(False)
+                try:
+                    sock.bind((source, 0))
+                    with contextlib.suppress(BlockingIOError):
+                        sock.connect((host, port))
+                except OSError as error:
+                    sock.close()
+                    if error.errno not in (errno.EADDRNOTAVAIL, errno.EMFILE):
+                        raise
+                    break
+                opened += 1
+                selector.register(sock, selectors.EVENT_READ)
+        for key, _ in selector.select(max(0.0, next_burst - time.monotonic())):
+            sock = key.fileobj
+            try:
+                data = sock.recv(4096)  # type: ignore[union-attr]
+            except BlockingIOError:
+                continue
+            except OSError:
+                data = b''
+            if not data:
+                selector.unregister(sock)
+                sock.close()  # type: ignore[union-attr]
+    return opened
+
+
 def send_frames(host: str, port: int, connections: int, frame: bytes,
                 context: ssl.SSLContext | None) -> int:
     """Keep ``connections`` threads each connecting and sending ``frame`` first thing."""
@@ -90,11 +129,12 @@ def send_frames(host: str, port: int, connections: int, frame: bytes,
 def main(argv: list[str] | None = None) -> int:
     """Run one attack until SIGTERM; print how many connections it opened."""
     parser = argparse.ArgumentParser(prog='attackers')
-    parser.add_argument('kind', choices=('flood', 'frame'))
+    parser.add_argument('kind', choices=('flood', 'burst', 'frame'))
     parser.add_argument('port', type=int)
     parser.add_argument('--host', default='127.0.0.1')
     parser.add_argument('--source', default='127.0.0.1')
     parser.add_argument('--connections', type=int, default=100)
+    parser.add_argument('--every-s', type=float, default=0.05)
     parser.add_argument('--frame')
     parser.add_argument('--ca')
     parser.add_argument('--cert')
@@ -104,6 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     print('ready', flush=True)
     if args.kind == 'flood':
         opened = flood(args.host, args.port, args.connections, args.source)
+    elif args.kind == 'burst':
+        opened = burst(args.host, args.port, args.connections, args.every_s, args.source)
     else:
         context = None
         if args.cert:

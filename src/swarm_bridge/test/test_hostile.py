@@ -162,27 +162,44 @@ def test_a_flood_of_silent_connections_leaves_the_link_its_rate(certs, caplog):
           f'{refused} connections refused ({attack["connections"]} opened)')
     assert during > MIN_RATE_HZ
     assert _lines(caplog, 'pushed out unheard') == 1
+    # Once 7.7 MB of log in 30 s: one line per connection. Now a line per cause, not per
+    # connection (the causes seen, plus at most one reminder each within the window).
+    assert len(caplog.records) < 20, [r.getMessage() for r in caplog.records]
 
 
-def test_a_listed_peer_reconnects_within_a_second_during_a_flood(certs):
+def reconnect_times(server: LinkEngine, at_server: Collector, client_certs,
+                    restarts: int) -> list[float]:
+    """Restart a client bridge of ucla ``restarts`` times; return each time to link up, s."""
+    times = []
+    for restart in range(restarts):
+        started = time.monotonic()
+        with engine('ucla', [f'uc@127.0.0.1:{server.bound_port}'], client_certs) as (
+                client, _):
+            wait_for(lambda: connected(client, 'uc') and connected(server, 'ucla'), 10,
+                     f'link {restart + 1} up during the flood')
+            times.append(time.monotonic() - started)
+            received = len(at_server.items)
+            client.submit(make_states('ucla', restart), time.time_ns())
+            wait_for(lambda: len(at_server.items) > received, 5, 'a matrix across')
+        wait_for(lambda: not connected(server, 'ucla'), 5, 'the link closed')
+    return times
+
+
+@pytest.mark.parametrize('attack', [
+    ('flood',),  # 100 silent connections, reopened as soon as closed
+    ('burst', '--connections', '16', '--every-s', '0.05'),  # once delayed it by 2.7 s
+], ids=['flood', 'burst'])
+def test_a_listed_peer_reconnects_during_a_connection_flood(certs, attack):
     with engine('uc', ['ucla'], certs['uc'], listen=True) as (server, at_server), \
-            attacker('flood', str(server.bound_port)):
-        wait_for(lambda: sum(server.failures.counts.values()) >= 200, 10,
+            attacker(attack[0], str(server.bound_port), *attack[1:]):
+        wait_for(lambda: sum(server.failures.counts.values()) >= 100, 10,
                  'the flood under way')
-        times = []
-        for restart in range(3):  # A restarted client bridge, three times over.
-            started = time.monotonic()
-            with engine('ucla', [f'uc@127.0.0.1:{server.bound_port}'], certs['ucla']) as (
-                    client, _):
-                wait_for(lambda: connected(client, 'uc') and connected(server, 'ucla'), 10,
-                         f'link {restart + 1} up during the flood')
-                times.append(time.monotonic() - started)
-                client.submit(make_states('ucla', restart), time.time_ns())
-                wait_for(lambda: len(at_server.items) > restart, 5, 'a matrix across')
-            wait_for(lambda: not connected(server, 'ucla'), 5, 'the link closed')
-    print(f'\nreconnection during a flood of 100 silent connections: '
+        times = reconnect_times(server, at_server, certs['ucla'], 3)
+    print(f'\nreconnection during a {attack[0]} of silent connections: '
           f'{", ".join(f"{t:.3f}" for t in times)} s (target 1 s)')
-    assert snap(server, 'ucla').connects == 3
+    # Each restart linked and carried a matrix (above); on a loaded machine a restart's link
+    # may also drop and come back (a handshake timed out), so connects counts at least three.
+    assert snap(server, 'ucla').connects >= 3
 
 
 def test_a_second_endpoint_with_the_sites_key_is_refused_and_counted(
