@@ -42,6 +42,7 @@ from swarm_bridge.intake import RawSubscriptionThread
 from swarm_bridge.link import LinkConfig, LinkEngine, parse_peers, Received
 from swarm_msgs.msg import LinkStats, StateMatrix
 from swarm_msgs_py import cdr
+from swarm_msgs_py.fault_log import FaultLog, log_events
 from swarm_msgs_py.link_log import DelayRecord, link_log_name, LinkCsvLog
 from swarm_msgs_py.node_kit import declare, Param, run, Values
 from swarm_msgs_py.qos import STATE_QOS, STATUS_QOS
@@ -175,6 +176,8 @@ class BridgeNode(Node):
         # Reader threads publish and log received matrices; the timers flush the logs.
         self._republish_lock = threading.Lock()
         self._rejected_local = 0
+        # Local matrices refused, per cause: a line when each starts and when it ends.
+        self._local_faults = FaultLog()
         self._missed_local = 0
         self._unpublishable = 0
         self._csv_errors = 0
@@ -323,15 +326,16 @@ class BridgeNode(Node):
             check_site(layout.site, self.site)
         except MalformedStateMatrix as error:
             self._rejected_local += 1
-            self.get_logger().error(f'local states not sent: {error} '
-                                    f'({self._rejected_local} rejected so far)',
-                                    throttle_duration_sec=5.0)
+            log_events(self.get_logger(), [self._local_faults.occurred(
+                'local states', f'malformed {error.field}',
+                f'not sent: {error} ({self._rejected_local} rejected so far)')])
             with contextlib.suppress(MalformedStateMatrix):
                 found = cdr.layout(data)
                 if found.site == self.site:  # This site's, refused: the peers count it lost.
                     self._follow_local_seq(found.seq)
                     self._engine.skip(1)
             return
+        log_events(self.get_logger(), self._local_faults.resolved('local states'))
         self._follow_local_seq(layout.seq)
         if self._send_timer is None:
             self._engine.submit_serialized(data, layout, source_ns)
