@@ -14,7 +14,8 @@ measures what the tests only bound generously:
 - ``recorder``: bench_recorder_crash.py: what a recorder killed with SIGKILL loses (target
   <= 1 s);
 - ``stops``: every node of test_every_node_stops.py started as installed, up, sent SIGINT,
-  ``--stops`` times each: how long it takes to exit (target 2 s).
+  ``--stops`` times each: how long it takes to exit (target 2 s), and the CPU time it spent
+  stopping (what a loaded machine does not inflate).
 
 Each part prints its raw figures, then one summary line per figure with PASS or MISS.
 """
@@ -25,10 +26,12 @@ import argparse
 import os
 import pathlib
 import re
+import signal
 import statistics
 import subprocess
 import sys
 import tempfile
+import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 MIN_RATE_HZ = 45.0
@@ -107,12 +110,44 @@ def recorder(kills: int) -> list[str]:
             f'{verdict(worst <= RECORDER_LOSS_S)}']
 
 
+def _cpu_s(pid: int) -> float:
+    """Return the CPU time (user + system) process ``pid`` has used so far, s."""
+    fields = pathlib.Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def interrupt_measured(node, timeout_s: float) -> tuple[float, float]:
+    """SIGINT ``node`` (a test's ``Started``); return (wall s, CPU s) until it exited.
+
+    The CPU time is the one figure a loaded machine does not inflate: the wall time of a stop
+    is that times how many processes share the cores.
+    """
+    pid = node.process.pid
+    before = _cpu_s(pid)
+    sent = time.monotonic()
+    node.process.send_signal(signal.SIGINT)
+    deadline = sent + timeout_s
+    while time.monotonic() < deadline:
+        done, status, usage = os.wait4(pid, os.WNOHANG)
+        if done:
+            took = time.monotonic() - sent
+            node.process.returncode = os.waitstatus_to_exitcode(status)
+            while node.read(time.monotonic()):
+                pass
+            node.process.stdout.close()
+            return took, usage.ru_utime + usage.ru_stime - before
+        node.read(min(deadline, time.monotonic() + 0.01))
+    node.interrupt(0.0)  # Kills it.
+    return float('inf'), float('inf')
+
+
 def stops(count: int, domain: int) -> list[str]:
     """Return the summary lines of every node's stop time on SIGINT."""
     sys.path.insert(0, str(ROOT / 'src' / 'swarm_experiments' / 'test'))
     from test_every_node_stops import installed_executables, NODES, READY_TIMEOUT_S, Started
     executables = installed_executables()
     times: dict[str, list[float]] = {}
+    cpu: dict[str, list[float]] = {}
     with tempfile.TemporaryDirectory(prefix='bench_fault_injection_') as tmp:
         env = {**os.environ, 'ROS_DOMAIN_ID': str(domain), 'ROS_LOG_DIR': tmp,
                'MPLBACKEND': 'Agg'}
@@ -124,14 +159,16 @@ def stops(count: int, domain: int) -> list[str]:
                 try:
                     node.wait_ready(ready, READY_TIMEOUT_S)
                 finally:
-                    took = node.interrupt(10.0)
+                    took, cpu_s = interrupt_measured(node, 10.0)
                 clean = node.process.returncode in (0, -2, 130) and 'Traceback' not in node.output
                 times.setdefault(name, []).append(took if clean else float('inf'))
-            print(f'  {name}: ' + ', '.join(f'{t:.3f}' for t in times[name]) + ' s')
+                cpu.setdefault(name, []).append(cpu_s)
+            print(f'  {name}: ' + ', '.join(f'{t:.3f}' for t in times[name]) + ' s (CPU '
+                  + ', '.join(f'{t:.3f}' for t in cpu[name]) + ' s)', flush=True)
     worst = {name: max(values) for name, values in times.items()}
     lines = [f'stop on SIGINT, {name}: max {worst[name]:.3f} s, median '
-             f'{statistics.median(times[name]):.3f} s (target {STOP_S:g} s) '
-             f'{verdict(worst[name] <= STOP_S)}' for name in sorted(times)]
+             f'{statistics.median(times[name]):.3f} s (CPU max {max(cpu[name]):.3f} s; '
+             f'target {STOP_S:g} s) {verdict(worst[name] <= STOP_S)}' for name in sorted(times)]
     slowest = max(worst, key=worst.get)
     lines.append(f'every node stops within {worst[slowest]:.3f} s of SIGINT (slowest: '
                  f'{slowest}; {count} stops each) {verdict(worst[slowest] <= STOP_S)}')
@@ -160,7 +197,7 @@ def main() -> None:
             summary += recorder(args.kills)
         else:
             summary += stops(args.stops, args.domain)
-    print('== summary')
+    print(f'== summary (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)')
     for line in summary:
         print(line)
 

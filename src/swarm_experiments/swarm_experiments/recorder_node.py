@@ -11,6 +11,7 @@ arrive, so a recorder killed with SIGKILL loses no more than that; ``reindex`` r
 
 from __future__ import annotations
 
+import gc
 import importlib
 import pathlib
 from typing import Any
@@ -123,6 +124,10 @@ class RecorderNode(Node):
         self.get_logger().info(
             f'{RECORDER_READY} {values.bag_path} ({values.storage}), {len(self._topics)} topics')
         self._discover()
+        # The typestore's thousands of classes made the collection at interpreter exit take
+        # 3-5 s after SIGINT (the bag was closed in 0.2 s): out of the collector's reach.
+        gc.collect()
+        gc.freeze()
 
     def _apply(self, parameters: list[Parameter]) -> None:
         for parameter in parameters:
