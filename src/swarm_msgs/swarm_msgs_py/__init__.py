@@ -26,6 +26,6 @@ from swarm_msgs_py.state_matrix import NO_LEADER, SiteStates
 
 __all__ = [
     'DelayRecord', 'FaultEvent', 'FaultLog', 'KinematicsError', 'LinkCsvLog', 'LinkLogError',
-    'MalformedCommandArray', 'MalformedStateMatrix', 'NO_LEADER', 'ParameterError', 'SiteCommands', 'SiteStates',
-    'SwarmnetError', 'log_events', 'read_link_log', 'wrap_angle',
+    'MalformedCommandArray', 'MalformedStateMatrix', 'NO_LEADER', 'ParameterError',
+    'SiteCommands', 'SiteStates', 'SwarmnetError', 'log_events', 'read_link_log', 'wrap_angle',
 ]

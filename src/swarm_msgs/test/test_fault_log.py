@@ -22,7 +22,7 @@ def test_each_cause_starts_on_its_own_even_in_a_flood_of_another():
     assert [(e.kind, e.detail) for e in starts] == [(START, 'fast 0')]
     assert starts[0].describe() == 'uc: fast 0'
     assert log.counts == {'speed': 100, 'position': 1, 'robot count': 1,
-                         'stamp in the future': 1}
+                          'stamp in the future': 1}
 
 
 def test_an_ongoing_fault_is_recalled_every_repeat_period_with_its_count():
