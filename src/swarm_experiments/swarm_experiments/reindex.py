@@ -222,9 +222,9 @@ class _Scan:
         connection = self.connections.get(message.channel_id)
         if connection is None:
             self.skipped += 1
-            topic = self._refused.get(message.channel_id, f'channel id {message.channel_id}')
-            self.faults.occurred(topic, 'messages not copied',
-                                 f'{topic}: messages not copied (no usable channel)', 0.0)
+            lost = self._refused.get(message.channel_id, f'channel id {message.channel_id}')
+            self.faults.occurred(lost, 'messages not copied',
+                                 f'{lost}: messages not copied (no usable channel)', 0.0)
             return
         self.writer.write(connection, message.log_time, message.data)
         topic = self.topics[message.channel_id]
@@ -232,7 +232,6 @@ class _Scan:
             topic.topic, topic.msgtype, topic.count + 1,
             message.log_time if not topic.count else min(topic.first_ns, message.log_time),
             max(topic.last_ns, message.log_time))
-
 
     def problems(self) -> tuple[str, ...]:
         """Return one line per refused channel (and per channel id never declared)."""
