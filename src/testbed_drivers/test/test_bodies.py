@@ -179,5 +179,5 @@ def test_contacts_are_logged_per_pair_when_they_start_and_when_they_end():
     tracker.touching_walls.clear()
     ended = report_contacts(log, ContactEvents(), tracker, 6.6)
     assert [e.describe() for e in ended] == [
-        'contact: robot 3 touches an arena wall ended after 1 time in 0.0 s',
+        'contact: robot 3 touches an arena wall ended after 1 time in 0.5 s',  # held at 5.5
         'contact: robots 1 and 2 touch ended after 2 times in 5.5 s']
