@@ -124,10 +124,6 @@ class RecorderNode(Node):
         self.get_logger().info(
             f'{RECORDER_READY} {values.bag_path} ({values.storage}), {len(self._topics)} topics')
         self._discover()
-        # The typestore's thousands of classes made the collection at interpreter exit take
-        # 3-5 s after SIGINT (the bag was closed in 0.2 s): out of the collector's reach.
-        gc.collect()
-        gc.freeze()
 
     def _apply(self, parameters: list[Parameter]) -> None:
         for parameter in parameters:
@@ -204,6 +200,9 @@ class RecorderNode(Node):
 def main(args: list[str] | None = None) -> None:
     """Run the recorder until SIGINT/SIGTERM; the bag is closed as the node is destroyed."""
     run(RecorderNode, args)
+    # The bag is closed; the collection at interpreter exit would still scan the typestore's
+    # thousands of classes (3-5 s after SIGINT on a loaded machine): out of its reach.
+    gc.freeze()
 
 
 if __name__ == '__main__':
