@@ -37,7 +37,7 @@ import time
 from swarm_bridge.accounting import (ClockOffsetEstimator, DelayWindow, DropOldestQueue,
                                      SequenceTracker)
 from swarm_bridge.errors import AccountingError, LinkError, ProtocolError
-from swarm_bridge.link.failures import FailureLog
+from swarm_bridge.link.lobby import new_failure_log
 from swarm_bridge.link.peer import LinkSnapshot, Received
 from swarm_bridge.link.timeouts import RttEstimator
 from swarm_bridge.zenoh_link.config import session_config, ZenohLinkConfig
@@ -45,6 +45,7 @@ from swarm_bridge.zenoh_link.keys import (clock_key, decode_echo_query, decode_e
                                           encode_echo_query, encode_echo_reply, Stamps,
                                           states_key)
 from swarm_msgs_py import cdr
+from swarm_msgs_py.fault_log import log_events
 from swarm_msgs_py.state_matrix import check_site, MalformedStateMatrix, SiteStates
 import zenoh
 
@@ -89,7 +90,9 @@ class ZenohEngine:
         self.clock_ns = clock_ns
         self.session_id = random.getrandbits(64)
         self.inbound: DropOldestQueue[Received] = DropOldestQueue(config.receive_queue_size)
-        self.failures = FailureLog(LOGGER)
+        # Refused samples and echoes, per peer and cause (a peer that floods one cause never
+        # hides another); recalled, and ended, as the TLS link's connection failures are.
+        self.failures = new_failure_log()
         self.bound_port: int | None = None
         self._peers = {name: ZenohPeer(name, DelayWindow(config.delay_window))
                        for name in config.peers}
@@ -198,7 +201,7 @@ class ZenohEngine:
 
     def snapshot(self) -> list[LinkSnapshot]:
         """Return the counters and estimates of every peer, in configuration order."""
-        self.failures.tick()
+        log_events(LOGGER, self.failures.expire())
         snapshots = []
         for peer in self._peers.values():
             with peer.lock:
@@ -214,10 +217,13 @@ class ZenohEngine:
                     dead_timeout_s=self.timeouts.dead_s(peer.path)))
         return snapshots
 
+    def _report(self, source: str, cause: str, detail: str) -> None:
+        log_events(LOGGER, [self.failures.occurred(source, cause, f'{source}: {detail}')])
+
     def _refuse(self, peer: ZenohPeer, message: str) -> None:
         with peer.lock:
             peer.refused += 1
-        self.failures.report(f'matrix under {states_key(peer.name)} refused', message[:300])
+        self._report(peer.name, f'matrix under {states_key(peer.name)} refused', message[:300])
 
     def _on_sample(self, name: str, sample: zenoh.Sample) -> None:
         """Check one sample of peer ``name`` and deliver it (on a Zenoh thread)."""
@@ -283,7 +289,7 @@ class ZenohEngine:
         try:
             t1_ns = decode_echo_query(None if payload is None else payload.to_bytes())
         except ProtocolError as error:
-            self.failures.report('clock echo query refused', str(error))
+            self._report('clock echo queries', 'clock echo query refused', str(error))
             return
         query.reply(clock_key(self.config.site),
                     encode_echo_reply(t1_ns, t2_ns, self.clock_ns()))
@@ -298,7 +304,7 @@ class ZenohEngine:
                         lambda reply: self._on_echo_reply(peer, t1_ns, reply),
                         payload=encode_echo_query(t1_ns), timeout=self.timeouts.dead_ceiling_s)
         except zenoh.ZError as error:  # The peer then goes silent: the dead timeout tells.
-            self.failures.report(f'clock echo to {peer.name} not sent', str(error))
+            self._report(peer.name, 'clock echo not sent', str(error))
 
     def _on_echo_reply(self, peer: ZenohPeer, sent_ns: int, reply: zenoh.Reply) -> None:
         t4_ns = self.clock_ns()
@@ -318,7 +324,7 @@ class ZenohEngine:
                     peer.connected = True
                     peer.connects += 1
         except (AccountingError, ProtocolError) as error:
-            self.failures.report(f'clock echo of {peer.name} refused', str(error))
+            self._report(peer.name, 'clock echo refused', str(error))
             return
         if came_up:
             LOGGER.info('link %s up (zenoh, connection %d, round trip %.1f ms)', peer.name,
