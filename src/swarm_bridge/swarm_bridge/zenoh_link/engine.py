@@ -218,7 +218,7 @@ class ZenohEngine:
         return snapshots
 
     def _report(self, source: str, cause: str, detail: str) -> None:
-        log_events(LOGGER, [self.failures.occurred(source, cause, f'{source}: {detail}')])
+        log_events(LOGGER, [self.failures.occurred(source, cause, f'{cause}: {detail}')])
 
     def _refuse(self, peer: ZenohPeer, message: str) -> None:
         with peer.lock:
