@@ -7,7 +7,9 @@ of every robot, kept apart from the others and inside the arena and below the sp
 ``safety.filter_velocities``. An operator stop (topic or service ``safety/stop``) halts every
 robot known from the states at once and every period until released; robots whose states
 are older than ``stale_timeout_s`` are stopped too. Interventions are counted on
-``safety/status``. Only this site's robots are avoided: other sites' robots live in their own
+``safety/status``. Micro-cars are certified for the motion they make along their headings
+(``safety.certify_car_speeds``), their followers yielding to the site's leader; robots that
+track a control point are certified at their centres (``point_headings``). Only this site's robots are avoided: other sites' robots live in their own
 arenas.
 """
 
@@ -52,10 +54,13 @@ PARAMETERS = (
           low=0.01, high=60.0),
     Param('rate_hz', 50.0, 'Filtered command messages per second, Hz', low=1.0, high=500.0),
     Param('status_rate_hz', 2.0, 'safety/status messages per second, Hz', low=0.1, high=50.0),
+    Param('allow_reverse', False,
+          "Cars only: their drivers' allow_reverse (a command behind a car backs it up)"),
     Param('control_point_m', 0.0,
           "The robots' drivers steer the point this far ahead of each centre onto its command "
-          "(the controller's control_point_m): bodies are kept apart at those points, their "
-          'radius grown by it, m', low=0.0, high=MAX_CONTROL_POINT_M),
+          "(the controller's control_point_m; > 0: each centre moves at the command's "
+          'component along its heading, and is certified so); must be 0 for cars, m',
+          low=0.0, high=MAX_CONTROL_POINT_M),
 )
 """The safety filter's parameters (all read-only)."""
 
@@ -82,12 +87,19 @@ class SafetyFilterNode(Node):
             margin_m=values.margin_m, gamma=values.gamma, barrier=values.barrier,
             max_speed_mps=values.max_speed_mps,
             arena_min=tuple(values.arena_min), arena_max=tuple(values.arena_max))
-        # Commands move the control points (the near-identity map): a body of radius r
-        # round the centre lies within r + l of its point, so the points are filtered
-        # as bodies of that radius, as Robotarium certifies its projected points.
+        # Commands move the control points (the near-identity map): each centre then moves
+        # at the command's component along its heading, and the filter keeps the bodies
+        # round the centres apart at that velocity (safety.filter_velocities'
+        # point_headings), not bodies grown by the point's distance.
         self._control_point_m: float = values.control_point_m
-        self._radius = (safety.body_radius(values.robot_type, values.virtual_radius_m)
-                        + self._control_point_m)
+        self._radius = safety.body_radius(values.robot_type, values.virtual_radius_m)
+        self._car = safety.CARS.get(values.robot_type)
+        self._reverse: bool = values.allow_reverse
+        if self._car is not None and values.control_point_m > 0.0:
+            # A car's point ahead moves sideways as it turns: only its pose moves along
+            # its heading, which is what the filter certifies (and cars refuse a point).
+            raise SafetyError(f'robot_type {values.robot_type} drives on the heading law: '
+                              f'control_point_m must be 0, got {values.control_point_m}')
         self._stale_timeout_ns = int(values.stale_timeout_s * 1e9)
         self._command_timeout_ns = int(values.command_timeout_s * 1e9)
         self._states: state_matrix.SiteStates | None = None
@@ -203,12 +215,25 @@ class SafetyFilterNode(Node):
             <= self._command_timeout_ns for robot_id in states.ids.tolist()], dtype=bool)
         desired = np.array([self._desired.get(robot_id, (0.0, 0.0, 0))[:2]
                             for robot_id in states.ids.tolist()], dtype=float).reshape(-1, 2)
-        positions = states.positions + self._control_point_m * np.column_stack(
-            (np.cos(states.theta), np.sin(states.theta)))
+        radii = np.full(len(states.ids), self._radius)
+        # The robots have moved on since their states were measured: certify where they are
+        # now (at their measured velocities), not where they were.
+        age_s = max(0.0, (now_ns - states.stamp_ns) * 1e-9)
+        positions = states.positions + age_s * states.velocities
         try:
-            result = safety.filter_velocities(
-                states.ids, positions, np.full(len(states.ids), self._radius), desired,
-                self._settings, controlled=controlled, velocities=states.velocities)
+            if self._car is not None:
+                # Cars drive along their headings: their speeds are certified there too.
+                result = safety.certify_car_speeds(
+                    states.ids, positions, states.theta, radii, desired,
+                    self._settings, controlled=controlled, velocities=states.velocities,
+                    reverse=self._reverse, geometry=self._car,
+                    # The leader's path is the run's reference: the followers yield to it.
+                    right_of_way=states.ids == states.leader_id)
+            else:
+                result = safety.filter_velocities(
+                    states.ids, positions, radii, desired, self._settings,
+                    controlled=controlled, velocities=states.velocities,
+                    point_headings=states.theta if self._control_point_m > 0.0 else None)
         except SafetyError as error:
             # No certified command this period: every robot of the site brakes.
             self._periods += 1

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 from swarm_control.errors import ControlError, SafetyError
-from swarm_control.safety import (body_radius, filter_velocities, ROBOT_RADII_M,
-                                  SafetySettings)
+from swarm_control.safety import (body_radius, CARS, certify_car_speeds,
+                                  filter_velocities, ROBOT_RADII_M, SafetySettings)
 
 DT = 0.02
 SETTINGS = SafetySettings(margin_m=0.02, gamma=5.0, max_speed_mps=0.3,
@@ -206,3 +206,173 @@ def test_bad_inputs_raise_a_control_error_naming_the_problem(arguments, message)
 def test_bad_settings_raise_a_safety_error(settings, message):
     with pytest.raises(SafetyError, match=message):
         SafetySettings(**settings)
+
+
+# Cars and unicycles: the motion the robot makes, not the velocity it is sent -------------
+
+CAR_RADIUS = ROBOT_RADII_M['microcar']
+MIN_TURN_RADIUS_M = 0.075 / math.tan(0.5)
+
+
+def drive_cars(poses, commands_of, filtering, steps=200, dt=DT, reverse=False):
+    """Rear-axle cars on the heading law (speed |v|, yaw rate towards v, turning radius bound)."""
+    poses = np.array(poses, dtype=float)
+    gaps = []
+    for _ in range(steps):
+        x, theta = poses[:, :2], poses[:, 2]
+        sent = filtering(x, theta, commands_of(x))
+        for k, (vx, vy) in enumerate(sent):
+            speed = math.hypot(vx, vy)
+            if speed == 0.0:
+                continue
+            error = math.remainder(math.atan2(vy, vx) - theta[k], 2 * math.pi)
+            forward = speed
+            if reverse and math.cos(error) < 0.0:
+                forward = -speed
+                error = math.remainder(error + math.pi, 2 * math.pi)
+            turn = float(np.clip(3.0 * error, -speed / MIN_TURN_RADIUS_M,
+                                 speed / MIN_TURN_RADIUS_M))
+            poses[k, 0] += forward * math.cos(theta[k]) * dt
+            poses[k, 1] += forward * math.sin(theta[k]) * dt
+            poses[k, 2] += turn * dt
+        first, second = np.triu_indices(len(poses), k=1)
+        gaps.append((np.hypot(*(poses[first, :2] - poses[second, :2]).T)
+                     - 2 * CAR_RADIUS).min())
+    return poses, np.array(gaps)
+
+
+def test_a_car_sent_sideways_drives_ahead_and_only_the_car_filter_stops_it():
+    # Car 0 faces car 1, 0.22 m ahead, and is sent sideways (+y): a velocity that never
+    # closes in, so the point filter passes it; the car drives ahead while it turns.
+    poses = [[1.0, 1.5, 0.0], [1.22, 1.5, 0.0]]
+
+    def commands(x):
+        return np.array([[0.0, 0.3], [0.0, 0.0]])
+
+    def points(x, theta, desired):
+        return filter_velocities([0, 1], x, [CAR_RADIUS] * 2, desired, SETTINGS).velocities
+
+    def cars(x, theta, desired):
+        return certify_car_speeds([0, 1], x, theta, [CAR_RADIUS] * 2, desired,
+                                     SETTINGS).velocities
+
+    _, point_gaps = drive_cars(poses, commands, points)
+    _, car_gaps = drive_cars(poses, commands, cars)
+    assert point_gaps.min() < SETTINGS.margin_m / 2  # through the margin, certified or not
+    assert car_gaps.min() >= SETTINGS.margin_m - 1e-3
+    print(f'smallest gap: point filter {point_gaps.min():+.4f} m, car filter '
+          f'{car_gaps.min():+.4f} m')
+
+
+def test_car_speeds_only_brake_keep_the_direction_and_report_the_partner():
+    # Car 0 heads at car 1 (0.17 m apart, inside the barrier's reach), sent up and right.
+    result = certify_car_speeds([5, 6], [[1.0, 1.5], [1.17, 1.5]], [0.0, math.pi],
+                                [CAR_RADIUS] * 2, [[0.2, 0.1], [0.0, 0.0]], SETTINGS)
+    sent = result.velocities[0]
+    assert 0.0 <= math.hypot(*sent) < math.hypot(0.2, 0.1)
+    assert sent[0] * 0.1 == pytest.approx(sent[1] * 0.2)  # same direction
+    (item,) = result.interventions
+    assert (item.robot_id, item.kinds, item.partners) == (5, {'pair'}, (6,))
+    # Moving away (or not towards the other) is never braked.
+    away = certify_car_speeds([5, 6], [[1.0, 1.5], [1.25, 1.5]], [math.pi, 0.0],
+                              [CAR_RADIUS] * 2, [[-0.2, 0.0], [0.2, 0.0]], SETTINGS)
+    assert away.velocities.tolist() == [[-0.2, 0.0], [0.2, 0.0]] and not away.interventions
+
+
+def test_a_car_moving_away_lets_the_other_come_on():
+    # Car 1 drives away along its heading at 0.2 m/s: car 0 behind it may keep up (a bound
+    # with a negative coefficient binds only if the other car's speed is cut).
+    result = certify_car_speeds([0, 1], [[1.0, 1.5], [1.15, 1.5]], [0.0, 0.0],
+                                [CAR_RADIUS] * 2, [[0.05, 0.0], [0.2, 0.0]], SETTINGS)
+    assert result.velocities[1].tolist() == [0.2, 0.0]
+    assert result.velocities[0, 0] > 0.0
+    # Car 1 not commanded and standing still: car 0 is stopped (inside the bound).
+    held = certify_car_speeds([0, 1], [[1.0, 1.5], [1.12, 1.5]], [0.0, 0.0],
+                              [CAR_RADIUS] * 2, [[0.05, 0.0], [0.0, 0.0]], SETTINGS,
+                              controlled=np.array([True, False]))
+    assert held.velocities[0].tolist() == [0.0, 0.0]
+
+
+def test_a_car_that_may_reverse_backs_away_from_a_car_ahead():
+    # Inside the bound, facing car 1: forward is held, backing up (a command behind) is not.
+    args = ([0, 1], [[1.0, 1.5], [1.12, 1.5]], [0.0, math.pi], [CAR_RADIUS] * 2)
+    forward_only = certify_car_speeds(*args, [[-0.1, 0.0], [0.0, 0.0]], SETTINGS)
+    backing = certify_car_speeds(*args, [[-0.1, 0.0], [0.0, 0.0]], SETTINGS, reverse=True)
+    assert forward_only.velocities[0].tolist() == [0.0, 0.0]
+    assert backing.velocities[0].tolist() == [-0.1, 0.0]
+
+
+def test_cars_in_a_closed_loop_never_touch_and_keep_moving():
+    # Six cars driven at each other's places (a swap), filtered with reverse allowed.
+    rng = np.random.default_rng(3)
+    start = np.array([[0.8 + 0.3 * (k % 3), 1.2 + 0.4 * (k // 3),
+                       rng.uniform(-math.pi, math.pi)] for k in range(6)])
+    goal = start[::-1, :2].copy()
+
+    def commands(x):
+        step = goal - x
+        norm = np.maximum(np.hypot(*step.T), 1e-9)[:, None]
+        return 0.2 * step / np.maximum(norm, 0.2)
+
+    def cars(x, theta, desired):
+        return certify_car_speeds(np.arange(6), x, theta, [CAR_RADIUS] * 6, desired,
+                                     SETTINGS, reverse=True).velocities
+
+    poses, gaps = drive_cars(start, commands, cars, steps=400, reverse=True)
+    assert gaps.min() >= SETTINGS.margin_m - 2e-3
+    assert np.hypot(*(poses[:, :2] - start[:, :2]).T).mean() > 0.1  # not frozen
+    print(f'smallest gap {gaps.min():+.4f} m')
+
+
+def test_unicycle_centres_are_certified_at_their_real_velocity():
+    # Two Kheperas tracking points 5 cm ahead, commanded straight at each other and a bit
+    # sideways: each centre moves at the command's part along its heading.
+    radius, point = ROBOT_RADII_M['khepera3'], 0.05
+    poses = np.array([[1.0, 1.5, 0.3], [1.6, 1.5, math.pi - 0.3]])
+    closest = math.inf
+    for _ in range(300):
+        x, theta = poses[:, :2].copy(), poses[:, 2].copy()
+        desired = np.array([[0.3, 0.05], [-0.3, -0.05]])
+        sent = filter_velocities([0, 1], x, [radius] * 2, desired, SETTINGS,
+                                 point_headings=theta).velocities
+        for k in range(2):
+            h = np.array([math.cos(theta[k]), math.sin(theta[k])])
+            forward = float(sent[k] @ h)
+            turn = float(h[0] * sent[k, 1] - h[1] * sent[k, 0]) / point
+            poses[k, :2] += DT * forward * h
+            poses[k, 2] += DT * turn
+        closest = min(closest, math.hypot(*(poses[0, :2] - poses[1, :2])) - 2 * radius)
+    assert SETTINGS.margin_m - 1e-3 <= closest < SETTINGS.margin_m + 0.02
+    # The rows a heading cannot change are left out: sideways to both, nothing binds.
+    side = filter_velocities([0, 1], [[1.0, 1.5], [1.2, 1.5]], [radius] * 2,
+                             [[0.0, 0.0], [0.0, 0.0]], SETTINGS,
+                             point_headings=[math.pi / 2, math.pi / 2])
+    assert side.feasible
+    print(f'closest centres {closest:+.4f} m')
+
+
+def test_car_inputs_are_checked():
+    with pytest.raises(SafetyError, match='headings must be 2 finite angles'):
+        certify_car_speeds([0, 1], [[0.5, 0.5], [1.0, 1.0]], [0.0], [0.05] * 2,
+                           [[0.0, 0.0]] * 2, SETTINGS)
+    with pytest.raises(SafetyError, match='speed_limits'):
+        certify_car_speeds([0, 1], [[0.5, 0.5], [1.0, 1.0]], [0.0, 0.0], [0.05] * 2,
+                           [[0.0, 0.0]] * 2, SETTINGS, speed_limits=[-1.0, 0.0])
+
+
+def test_the_others_yield_to_a_car_with_right_of_way_and_brake_it_only_if_they_cannot():
+    # The leader (car 1) drives west at car 0, both facing west: car 0 drives away too.
+    geometry = CARS['microcar']
+    args = ([0, 1], [[1.0, 1.5], [1.15, 1.5]], [math.pi, math.pi], [CAR_RADIUS] * 2)
+    options = {'reverse': True, 'geometry': geometry, 'right_of_way': [False, True]}
+    moving = certify_car_speeds(*args, [[-0.2, 0.0], [-0.2, 0.0]], SETTINGS, **options)
+    assert moving.velocities.tolist() == [[-0.2, 0.0], [-0.2, 0.0]]
+    # Car 0 is sent nothing (it cannot yield): the leader is braked after all.
+    held = certify_car_speeds(*args, [[0.0, 0.0], [-0.2, 0.0]], SETTINGS, **options)
+    assert held.velocities[0].tolist() == [0.0, 0.0]
+    assert 0.0 <= -held.velocities[1, 0] < 0.2
+    assert [item.robot_id for item in held.interventions] == [1]
+    # Without right of way the two share the braking (both are filtered at once).
+    shared = certify_car_speeds(*args, [[-0.05, 0.0], [-0.2, 0.0]], SETTINGS,
+                                reverse=True, geometry=geometry)
+    assert -shared.velocities[1, 0] < 0.2
