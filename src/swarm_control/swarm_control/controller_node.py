@@ -95,6 +95,10 @@ PARAMETERS = (
     Param('site_control_points', Parameter.Type.STRING_ARRAY,
           'site=metres for the sites whose robots track another point than control_point_m',
           live=True),
+    Param('filtered_commands', False,
+          'A safety filter sends the robots the commands (its output on topic '
+          'filtered_commands): the control points move at those, not at this '
+          "controller's own commands"),
 )
 """The controller's parameters; the live ones are ``control.SETTING_NAMES``."""
 
@@ -150,6 +154,9 @@ class ControllerNode(Node):
         self.create_subscription(StateMatrix, 'states', self._on_local_states, qos.STATE_QOS)
         self.create_subscription(
             StateMatrix, 'remote/states', self._on_remote_states, qos.STATE_QOS)
+        if values.filtered_commands:
+            self.create_subscription(CommandArray, 'filtered_commands',
+                                     self._on_filtered_commands, qos.COMMAND_QOS)
         self.create_timer(self._period_s, self._step)
         self.create_timer(1.0, self._publish_status)
         self.create_timer(1.0 / values.markers_rate_hz, self._publish_markers)
@@ -236,6 +243,16 @@ class ControllerNode(Node):
         if states is not None:
             self._book.update_remote(states, now_ns=now_ns,
                                      clock_tolerance_ns=self._clock_tolerance_ns())
+
+    def _on_filtered_commands(self, msg: CommandArray) -> None:
+        try:
+            commands = command_arrays.read_msg(msg, self._site)
+        except command_arrays.MalformedCommandArray as error:
+            now_ns = self.get_clock().now().nanoseconds
+            self._reject('commands on filtered_commands', 'malformed', str(error), now_ns)
+            return
+        self._limiter.remember_sent(commands.ids, commands.velocities,
+                                    self.get_clock().now().nanoseconds * 1e-9)
 
     def _clock_tolerance_ns(self) -> int:
         return int(self._config.plausibility.clock_tolerance_s * 1e9)

@@ -133,6 +133,20 @@ class TurnLimiter:
                 if vx != 0.0 or vy != 0.0:
                     self._last[int(robot_id)] = (math.atan2(vy, vx), now_s)
 
+    def remember_sent(self, ids: IntArray, commands: FloatArray, now_s: float) -> None:
+        """Record the velocities the robots were actually sent at ``now_s`` (after a filter).
+
+        A safety filter between the controller and the drivers may brake or deflect a
+        command: the velocity it sent is what the robot's control point does, so it replaces
+        the controller's own command as the point's velocity (``commanded_velocities``). The
+        headings the turn limit counts from stay the controller's (``remember``).
+        """
+        if not math.isfinite(now_s):
+            return
+        for robot_id, (vx, vy) in zip(ids, commands):
+            if math.isfinite(vx) and math.isfinite(vy):
+                self._velocity[int(robot_id)] = (float(vx), float(vy), now_s)
+
     def headings(self) -> dict[int, float]:
         """Return the remembered heading of each robot, rad (for tests and diagnostics)."""
         return {robot_id: heading for robot_id, (heading, _) in self._last.items()}

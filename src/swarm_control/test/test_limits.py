@@ -107,3 +107,22 @@ def test_the_turn_limiter_never_stores_a_non_finite_heading():
     assert limiter.headings() == {1: pytest.approx(math.pi / 2)}
     references = limiter.references(ids, np.array([[0.1, 0.0]] * 3), np.zeros(3), 1.05)
     np.testing.assert_allclose(references, [math.pi / 2, 0.0, 0.0])
+
+
+def test_the_velocities_a_filter_sent_replace_the_commands_but_not_the_headings():
+    limiter = TurnLimiter(memory_s=1.0)
+    ids = np.array([4, 5], dtype=np.int32)
+    measured = np.array([[0.01, 0.0], [0.02, 0.0]])
+    limiter.remember(ids, np.array([[0.2, 0.0], [0.0, 0.2]]), now_s=10.0)
+    # The filter braked robot 4 and stopped robot 5: the points move at that.
+    limiter.remember_sent(ids, np.array([[0.05, 0.0], [0.0, 0.0]]), now_s=10.02)
+    assert limiter.commanded_velocities(ids, measured, now_s=10.05).tolist() == [
+        [0.05, 0.0], [0.0, 0.0]]
+    # The turn limit still counts from the controller's own headings.
+    assert limiter.headings() == {4: 0.0, 5: pytest.approx(math.pi / 2)}
+    limiter.remember_sent(ids, np.array([[math.nan, 0.0], [0.1, 0.0]]), now_s=10.1)
+    assert limiter.commanded_velocities(ids, measured, now_s=10.1).tolist() == [
+        [0.05, 0.0], [0.1, 0.0]]
+    # Forgotten after memory_s, like the controller's own.
+    assert limiter.commanded_velocities(ids, measured, now_s=12.0).tolist() == \
+        measured.tolist()
