@@ -14,6 +14,7 @@ import time
 
 import pytest
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from swarm_msgs.msg import CommandArray, RobotCommand, StateMatrix
 from swarm_msgs_py import qos
 from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until
@@ -160,6 +161,29 @@ def test_mixed_experiment_site_real_driver_path_publishes_states(running, ros_do
         last = states[-1]
         assert last.site == 'ucla' and last.leader_id == 1
         assert last.x[1] == pytest.approx(1.0, abs=0.01)  # car 2 was never commanded
+        probe.destroy_node()
+
+
+@pytest.mark.parametrize('fake', ['fake_microcar', 'fake_player'])
+def test_a_fake_publishes_its_robots_body_contacts_like_fleet_sim(running, ros_domain, fake):
+    # Two robots placed overlapping: one contact, published on fleet_sim/contacts.
+    env = {**os.environ, 'ROS_DOMAIN_ID': str(ros_domain)}
+    running(f'testbed_drivers.{fake}', '--robots', '1,2', '--poses', '1.0,1.0,0;1.05,1.0,0',
+            '--contacts-site', 'lab', *(('--base-port', '0') if fake == 'fake_player' else ()),
+            env=env)
+    with ros_context(ros_domain) as context, executor_for(context) as executor:
+        probe = rclpy.create_node('probe', context=context, namespace='/lab')
+        reports: list[DiagnosticArray] = []
+        probe.create_subscription(DiagnosticArray, 'fleet_sim/contacts', reports.append, 10)
+        executor.add_node(probe)
+        spin_until(executor, lambda: reports, DISCOVERY_TIMEOUT_S + 10,
+                   f'a contact report from {fake}')
+        (status,) = reports[-1].status
+        values = {item.key: item.value for item in status.values}
+        assert status.name == f'{fake}: body contacts' and status.hardware_id == 'lab'
+        assert (values['pair_contacts'], values['pairs_in_contact']) == ('1', '1-2')
+        assert values['robot_profile'] == ('microcar' if fake == 'fake_microcar'
+                                           else 'khepera3')
         probe.destroy_node()
 
 

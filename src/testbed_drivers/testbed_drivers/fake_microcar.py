@@ -12,6 +12,9 @@ cars do, so the real ``microcar`` driver runs against it:
   which cars are alive; a car in ``silent`` (``--silent``) sends none (a dead radio on
   that car: it still obeys commands).
 
+With ``--contacts-site`` the cars' bodies (the ``microcar`` profile's footprint at their
+true poses) are watched for contacts, published like fleet_sim's (``contact_report``).
+
 ``python -m testbed_drivers.fake_microcar`` (the ``fake_microcar`` executable) prints the
 port to give the driver: a pty path (optionally also a stable symlink, ``--link``) or
 ``socket://host:port``.
@@ -35,11 +38,12 @@ from typing import Any
 from swarm_msgs_py.errors import SwarmnetError
 from swarm_msgs_py.kinematics import approach, BicycleLimits, clamp, Pose, step_bicycle
 
+from testbed_drivers.body_watch import BodyWatch, parse_corner
 from testbed_drivers.errors import FakeDeviceError, RadioFrameError
 from testbed_drivers.microcar_protocol import (BROADCAST, Drive, encode_frame,
                                                FLAG_WATCHDOG_STOPPED, FrameParser, Gps, Stop,
                                                Telemetry)
-from testbed_drivers.profiles import MICROCAR_LIMITS
+from testbed_drivers.profiles import MICROCAR_LIMITS, profile
 
 
 @dataclass
@@ -235,6 +239,11 @@ class FakeMicrocarServer:
         if self._link and os.path.islink(self._link):
             os.unlink(self._link)
 
+    def poses(self) -> dict[int, Pose]:
+        """Return every car's true pose now (rear axle), by address."""
+        with self._lock:
+            return {address: replace(car.pose) for address, car in self.firmware.cars.items()}
+
     def inject(self, data: bytes) -> None:
         """Write raw bytes to the driver's side of the link."""
         with self._lock:
@@ -353,6 +362,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--telemetry-hz', type=float, default=10.0)
     parser.add_argument('--silent', default='',
                         help='cars that send no telemetry, e.g. 3 or 3,4 (a dead car radio)')
+    parser.add_argument('--contacts-site', default='',
+                        help="publish the cars' body contacts on /<site>/fleet_sim/contacts "
+                             '(ROS from the environment); default: no ROS')
+    parser.add_argument('--arena-min', default='0,0', help="the arena's lower-left x,y, m")
+    parser.add_argument('--arena-max', default='3,3', help="the arena's upper-right x,y, m")
     args = parser.parse_args(argv)
     try:
         ids = parse_ids(args.robots)
@@ -364,6 +378,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 parse_ids(args.silent, '--silent')),
             transport=args.transport, listen=parse_address(args.listen, '--listen'),
             link=args.link, telemetry_hz=args.telemetry_hz)
+        watch = BodyWatch(profile('microcar').footprint,
+                          parse_corner(args.arena_min, '--arena-min'),
+                          parse_corner(args.arena_max, '--arena-max'))
     except SwarmnetError as error:
         print(f'fake_microcar: {error}', file=sys.stderr)
         return 1
@@ -374,7 +391,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     silent = sorted(server.firmware.silent)
     print(f'fake_microcar: cars {ids} on port {server.url}'
           + (f' (silent, no telemetry: {silent})' if silent else ''), flush=True)
-    done.wait()
+    if args.contacts_site:
+        # ROS only when asked: the fake itself stays a plain program.
+        from testbed_drivers.contact_report import report_until
+        report_until(done, 'fake_microcar', args.contacts_site, watch, server.poses,
+                     {'robot_profile': 'microcar',
+                      'footprint': watch.footprint.describe()})
+    else:
+        done.wait()
     server.stop()
     return 0
 

@@ -11,7 +11,9 @@ accordingly (other position2d requests get RESP_NACK), and pushes
 PLAYER_POSITION2D_DATA_STATE (odometry, started at the given arena pose) at ``data_hz``.
 
 ``python -m testbed_drivers.fake_player`` (the ``fake_player`` executable) starts one server
-per robot on consecutive ports and prints each robot's ``host:port``.
+per robot on consecutive ports and prints each robot's ``host:port``. With
+``--contacts-site`` the robots' bodies (the ``khepera3`` profile's footprint at their true
+poses) are watched for contacts, published like fleet_sim's (``contact_report``).
 """
 
 from __future__ import annotations
@@ -33,9 +35,10 @@ from swarm_msgs_py.kinematics import (approach, body_to_differential, clamp_whee
                                       step_unicycle)
 
 from testbed_drivers import player_protocol as pp
+from testbed_drivers.body_watch import BodyWatch, parse_corner
 from testbed_drivers.errors import FakeDeviceError, PlayerProtocolError
 from testbed_drivers.fake_microcar import parse_ids, parse_poses
-from testbed_drivers.profiles import KHEPERA3_LIMITS
+from testbed_drivers.profiles import KHEPERA3_LIMITS, profile
 
 
 class _Client:
@@ -145,6 +148,11 @@ class FakePlayerServer:
         """Clients subscribed to the position2d device."""
         with self._lock:
             return sum(client.subscribed for client in self._clients)
+
+    def true_pose(self) -> Pose:
+        """Return the robot's true pose now (arena frame)."""
+        with self._lock:
+            return replace(self.pose)
 
     def odometry(self) -> Pose:
         """Return the pose the odometry reports: the true pose in the odometry frame."""
@@ -316,6 +324,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--axle-length', type=float, default=KHEPERA3_LIMITS.axle_length_m,
                         help='m')
     parser.add_argument('--data-hz', type=float, default=10.0)
+    parser.add_argument('--contacts-site', default='',
+                        help="publish the robots' body contacts on /<site>/fleet_sim/contacts "
+                             '(ROS from the environment); default: no ROS')
+    parser.add_argument('--arena-min', default='0,0', help="the arena's lower-left x,y, m")
+    parser.add_argument('--arena-max', default='3,3', help="the arena's upper-right x,y, m")
     args = parser.parse_args(argv)
     servers = []
     try:
@@ -323,6 +336,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         poses = parse_poses(args.poses, len(ids))
         limits = replace(KHEPERA3_LIMITS, axle_length_m=args.axle_length,
                          max_wheel_speed_mps=args.max_wheel_speed)
+        watch = BodyWatch(profile('khepera3').footprint,
+                          parse_corner(args.arena_min, '--arena-min'),
+                          parse_corner(args.arena_max, '--arena-max'))
         for k, pose in enumerate(poses):
             port = args.base_port + k if args.base_port else 0
             servers.append(FakePlayerServer(pose, limits, (args.host, port),
@@ -339,7 +355,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         server.start()
         print(f'fake_player: robot {robot_id} at {server.address[0]}:{server.address[1]}',
               flush=True)
-    done.wait()
+    if args.contacts_site:
+        # ROS only when asked: the fake itself stays a plain program.
+        from testbed_drivers.contact_report import report_until
+        report_until(done, 'fake_player', args.contacts_site, watch,
+                     lambda: {robot_id: server.true_pose()
+                              for robot_id, server in zip(ids, servers)},
+                     {'robot_profile': 'khepera3', 'footprint': watch.footprint.describe()})
+    else:
+        done.wait()
     for server in servers:
         server.stop()
     return 0

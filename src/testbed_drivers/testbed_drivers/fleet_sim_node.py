@@ -16,7 +16,7 @@ import dataclasses
 import time
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -29,6 +29,7 @@ from swarm_msgs_py.errors import KinematicsError
 from swarm_msgs_py.kinematics import HeadingTracking, PointTracking, Pose
 from swarm_msgs_py.node_kit import declare, Param, run, Values
 
+from testbed_drivers.contact_report import CONTACTS_TOPIC, contacts_message
 from testbed_drivers.contacts import ContactEvents, ContactLog
 from testbed_drivers.errors import FleetError
 from testbed_drivers.fleet import Fleet, FleetConfig, random_poses
@@ -198,7 +199,7 @@ class FleetSimNode(Node):
         self._contact_log = ContactLog(_CONTACT_LOG_PERIOD_S)
         topic = 'states' if self._mode == 'states' else 'ground_truth'
         self._pub = self.create_publisher(StateMatrix, topic, qos.STATE_QOS)
-        self._contacts_pub = self.create_publisher(DiagnosticArray, 'fleet_sim/contacts', 10)
+        self._contacts_pub = self.create_publisher(DiagnosticArray, CONTACTS_TOPIC, 10)
         robot = config.profile
         ignored = ignored_limits(values, config)
         if ignored:
@@ -274,22 +275,12 @@ class FleetSimNode(Node):
                 self.get_logger().warning(line)
 
     def _publish_contacts(self) -> None:
-        tracker = self._fleet.contacts
-        summary = tracker.summary()
         robot = self._fleet.config.profile
-        summary.update(robot_profile=robot.name, footprint=robot.footprint.describe(),
-                       separate_bodies=str(self._fleet.config.separate_bodies).lower())
-        touching = len(tracker.touching_pairs), len(tracker.touching_walls)
-        status = DiagnosticStatus(
-            level=DiagnosticStatus.WARN if any(touching) else DiagnosticStatus.OK,
-            name='fleet_sim: body contacts', hardware_id=self._site,
-            message=(f'{touching[0]} pairs in contact, {touching[1]} robots at a wall'
-                     if any(touching) else 'no contact'),
-            values=[KeyValue(key=key, value=value) for key, value in summary.items()])
-        message = DiagnosticArray(status=[status])
-        message.header.stamp = self.get_clock().now().to_msg()
-        self._contacts_pub.publish(message)
-
+        self._contacts_pub.publish(contacts_message(
+            self._fleet.contacts, 'fleet_sim', self._site,
+            {'robot_profile': robot.name, 'footprint': robot.footprint.describe(),
+             'separate_bodies': str(self._fleet.config.separate_bodies).lower()},
+            self.get_clock().now().to_msg()))
 
 def main(args: list[str] | None = None) -> None:
     """Run the fleet simulator node until shutdown (start-up errors: one log line, exit 1)."""
