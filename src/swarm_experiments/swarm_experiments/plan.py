@@ -60,7 +60,18 @@ TRACKING_POINT_M = {'virtual': 0.0, 'tracked': 0.0, 'microcar': 0.0, 'khepera3':
 # it: they reproduce the paper's idealised swarm, which the filter would hold back
 # (bench/RESULTS.md).
 SAFETY_BODIES = {'microcar': 'microcar', 'khepera3': 'khepera3'}
+# Whether each testbed's drivers back a robot up to a command behind it. Micro-cars do: a car
+# that may only brake and drive forward deadlocks against a neighbour ahead of it (the
+# safety filter holds it, and a car turns only while moving); backing up frees it.
+ALLOW_REVERSE = {'microcar': True, 'khepera3': True}
+# The safety filter's margin (m) and barrier gain (1/s) per testbed: room for the states'
+# age and the command path's delay on a loaded machine (the filter's defaults are 0.02 m, 5).
+SAFETY_TUNING = {'microcar': ('margin_m:=0.04', 'gamma:=3.0'),
+                 'khepera3': ('margin_m:=0.04', 'gamma:=3.0')}
 DESIRED_COMMANDS = 'commands:=commands_desired'
+# The controller behind a filter remembers what the filter sent (its control points move at
+# that), not its own desired commands.
+FILTERED_COMMANDS = 'filtered_commands:=commands'
 # Each testbed's robots as circles for the run's clearance figures (analyze), m: fleet_sim's
 # ideal robots (50 mm) and the tracked testbed's (its robot_radius_m, 80 mm); the micro-car
 # and the Khepera III as the safety filter's bodies (swarm_control.safety.ROBOT_RADII_M).
@@ -278,10 +289,16 @@ class _SiteBuilder:
                'ROS_LOG_DIR': str(self.run_dir / 'logs' / 'ros')}
         self.steps.append(Step('node', f'{self.site.name}/{name}', tuple(argv), env))
 
-    def plain(self, kind: str, name: str, package: str, executable: str, *args: str) -> None:
-        """Add a program that is not a ROS node (fake hardware, certificates)."""
+    def plain(self, kind: str, name: str, package: str, executable: str, *args: str,
+              ros: bool = False) -> None:
+        """Add a program that is not a ROS node (fake hardware, certificates).
+
+        ``ros``: it publishes on the site's ROS domain (the fakes' contact reports).
+        """
         argv = (*self.installation.command(package, executable), *args)
-        self.steps.append(Step(kind, f'{self.site.name}/{name}', argv))
+        env = ({'ROS_DOMAIN_ID': str(self.site.domain),
+                'ROS_LOG_DIR': str(self.run_dir / 'logs' / 'ros')} if ros else {})
+        self.steps.append(Step(kind, f'{self.site.name}/{name}', argv, env))
 
     def build(self) -> SitePlan:
         site = self.site
@@ -293,19 +310,25 @@ class _SiteBuilder:
          'khepera3': self.khepera3}[site.testbed]()
         control_point = TRACKING_POINT_M[site.testbed]
         remaps: tuple[str, ...] = ()
+        controller_remaps: tuple[str, ...] = ()
+        filtered: tuple[str, ...] = ()
         if site.testbed in SAFETY_BODIES:
             # Robot bodies: every command passes the safety filter. The controller and the
             # leader publish what they want on commands_desired, the filter the commands
             # the robots get.
             remaps = (DESIRED_COMMANDS,)
+            controller_remaps = (DESIRED_COMMANDS, FILTERED_COMMANDS)
+            filtered = ('filtered_commands:=true',)
             self.node('safety_filter', 'swarm_control', 'safety_filter', 'safety_filter',
                       f'site:={site.name}', f'robot_type:={SAFETY_BODIES[site.testbed]}',
-                      f'control_point_m:={control_point}', *ARENA_PARAMS)
+                      f'control_point_m:={control_point}',
+                      f'allow_reverse:={str(ALLOW_REVERSE[site.testbed]).lower()}',
+                      *SAFETY_TUNING[site.testbed], *ARENA_PARAMS)
         points = (f"site_control_points:=[{', '.join(site.control_points)}]",
                   ) if site.control_points else ()
         self.node('controller', 'swarm_control', 'controller', 'controller',
                   f'site:={site.name}', *ARENA_PARAMS, f'control_point_m:={control_point}',
-                  *points, remaps=remaps)
+                  *points, *filtered, remaps=controller_remaps)
         if site.leader is not None:
             self.node('leader', 'swarm_control', 'leader', 'leader', f'site:={site.name}',
                       f'leader_id:={site.leader}', remaps=remaps)
@@ -348,6 +371,15 @@ class _SiteBuilder:
                   'camera.top.source:=synthetic', 'camera.top.fps:=15.0',
                   'camera.top.width:=900', 'camera.top.height:=900')
 
+    @property
+    def contact_args(self) -> tuple[str, ...]:
+        """The fakes' options to watch their robots' bodies and publish their contacts.
+
+        The fakes' arena for wall contacts is their default, ARENA_PARAMS' 3 x 3 m (give
+        them ``--arena-min`` / ``--arena-max`` where a site's arena differs).
+        """
+        return ('--contacts-site', self.site.name)
+
     def microcar(self) -> None:
         # The real micro-car driver code path: radio frames over a pty to fake micro-cars,
         # whose telemetry the driver publishes as the site's states (no tracker here).
@@ -355,10 +387,12 @@ class _SiteBuilder:
         poses = start_poses(self.fleet, MICROCAR_GRID_ORIGIN_M)
         self.plain('node', 'fake_microcar', 'testbed_drivers', 'fake_microcar',
                    '--robots', ','.join(map(str, self.fleet)), '--link', str(radio),
-                   '--poses', ';'.join(f'{x:.3f},{y:.3f},0' for x, y, _ in poses))
+                   '--poses', ';'.join(f'{x:.3f},{y:.3f},0' for x, y, _ in poses),
+                   *self.contact_args, ros=True)
         self.node('driver', 'testbed_drivers', 'driver', 'driver_microcar',
                   f'site:={self.site.name}', 'driver:=microcar', f'robot_ids:={self.fleet}',
                   f'port:={radio}', 'feedback_states:=true', 'gps_relay:=false',
+                  f'allow_reverse:={str(ALLOW_REVERSE["microcar"]).lower()}',
                   self.leader_param)
 
     def khepera3(self) -> None:
@@ -372,11 +406,13 @@ class _SiteBuilder:
         initial = ', '.join(f'{x:.3f}, {y:.3f}, {theta:.3f}' for x, y, theta in poses)
         self.plain('node', 'fake_player', 'testbed_drivers', 'fake_player',
                    '--robots', ','.join(map(str, self.fleet)), '--base-port', str(base_port),
-                   '--poses', ';'.join(f'{x:.3f},{y:.3f},0' for x, y, _ in poses))
+                   '--poses', ';'.join(f'{x:.3f},{y:.3f},0' for x, y, _ in poses),
+                   *self.contact_args, ros=True)
         self.node('driver', 'testbed_drivers', 'driver', 'driver_khepera3',
                   f'site:={self.site.name}', 'driver:=khepera3', f'robot_ids:={self.fleet}',
                   f'hosts:=[{hosts}]', f'initial_poses:=[{initial}]', 'feedback_states:=true',
-                  f'tracking_point_m:={TRACKING_POINT_M["khepera3"]}', 'allow_reverse:=true',
+                  f'tracking_point_m:={TRACKING_POINT_M["khepera3"]}',
+                  f'allow_reverse:={str(ALLOW_REVERSE["khepera3"]).lower()}',
                   self.leader_param)
 
     def bridge(self) -> None:

@@ -149,6 +149,19 @@ def test_robot_testbeds_pass_the_safety_filter_and_kheperas_track_their_points(t
             assert argv[argv.index('commands:=commands_desired') - 1] == '-r'
         assert 'commands:=commands_desired' not in steps[f'{name}/driver'].argv
     assert 'control_point_m:=0.05' in uc_steps['uc/safety_filter'].argv
+    # The controllers remember what the filters sent; micro-cars may back up (as Kheperas).
+    for name, steps in (('uc', uc_steps), ('ucla', ucla_steps)):
+        controller = steps[f'{name}/controller'].argv
+        assert 'filtered_commands:=true' in controller
+        assert controller[controller.index('filtered_commands:=commands') - 1] == '-r'
+        assert 'allow_reverse:=true' in steps[f'{name}/safety_filter'].argv
+        assert 'allow_reverse:=true' in steps[f'{name}/driver'].argv
+    # The fakes watch their robots' bodies and publish the contacts in the site's domain.
+    for name, steps, fake in (('uc', uc_steps, 'fake_player'),
+                              ('ucla', ucla_steps, 'fake_microcar')):
+        step = steps[f'{name}/{fake}']
+        assert step.argv[step.argv.index('--contacts-site') + 1] == name
+        assert step.env['ROS_DOMAIN_ID'] == str(steps[f'{name}/driver'].env['ROS_DOMAIN_ID'])
     # Alike sites need no per-site entry.
     uc2, _ = experiment_sites('2', 40, 7447)
     controller = plan_of(tmp_path, uc2)['uc/controller'].argv
