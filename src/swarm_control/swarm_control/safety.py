@@ -479,8 +479,8 @@ def _car_constraints(x: FloatArray, r: FloatArray, direction: FloatArray, limit:
             rows[line, second[keep]] += cj[keep] / norm
             row_blocks.append(rows)
             bound_blocks.append(bound[keep] / norm)
-            labels += [('pair', a, b) for a, b in zip(first[keep].tolist(),
-                                                       second[keep].tolist())]
+            labels += [('pair', a, b)
+                       for a, b in zip(first[keep].tolist(), second[keep].tolist())]
     low = np.asarray(settings.arena_min, dtype=float)
     high = np.asarray(settings.arena_max, dtype=float)
     inset = r + settings.margin_m
@@ -499,6 +499,7 @@ def _car_constraints(x: FloatArray, r: FloatArray, direction: FloatArray, limit:
     if not row_blocks:
         return np.zeros((0, count)), np.zeros(0), []
     return np.vstack(row_blocks), np.concatenate(bound_blocks), labels
+
 
 def _report(robot_ids: IntArray, wanted: FloatArray, result: FloatArray,
             mask: npt.NDArray[np.bool_], active: list[tuple[str, int, int]],

@@ -9,8 +9,8 @@ robot known from the states at once and every period until released; robots whos
 are older than ``stale_timeout_s`` are stopped too. Interventions are counted on
 ``safety/status``. Micro-cars are certified for the motion they make along their headings
 (``safety.certify_car_speeds``), their followers yielding to the site's leader; robots that
-track a control point are certified at their centres (``point_headings``). Only this site's robots are avoided: other sites' robots live in their own
-arenas.
+track a control point are certified at their centres (``point_headings``). Only this site's
+robots are avoided: other sites' robots live in their own arenas.
 """
 
 from __future__ import annotations

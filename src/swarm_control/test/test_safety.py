@@ -254,7 +254,7 @@ def test_a_car_sent_sideways_drives_ahead_and_only_the_car_filter_stops_it():
 
     def cars(x, theta, desired):
         return certify_car_speeds([0, 1], x, theta, [CAR_RADIUS] * 2, desired,
-                                     SETTINGS).velocities
+                                  SETTINGS).velocities
 
     _, point_gaps = drive_cars(poses, commands, points)
     _, car_gaps = drive_cars(poses, commands, cars)
@@ -316,7 +316,7 @@ def test_cars_in_a_closed_loop_never_touch_and_keep_moving():
 
     def cars(x, theta, desired):
         return certify_car_speeds(np.arange(6), x, theta, [CAR_RADIUS] * 6, desired,
-                                     SETTINGS, reverse=True).velocities
+                                  SETTINGS, reverse=True).velocities
 
     poses, gaps = drive_cars(start, commands, cars, steps=400, reverse=True)
     assert gaps.min() >= SETTINGS.margin_m - 2e-3

@@ -12,9 +12,9 @@ import subprocess
 import sys
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 import pytest
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
 from swarm_msgs.msg import CommandArray, RobotCommand, StateMatrix
 from swarm_msgs_py import qos
 from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until

@@ -29,7 +29,7 @@ from swarm_msgs_py.errors import KinematicsError
 from swarm_msgs_py.kinematics import HeadingTracking, PointTracking, Pose
 from swarm_msgs_py.node_kit import declare, Param, run, Values
 
-from testbed_drivers.contact_report import CONTACTS_TOPIC, contacts_message
+from testbed_drivers.contact_report import contacts_message, CONTACTS_TOPIC
 from testbed_drivers.contacts import ContactEvents, ContactLog
 from testbed_drivers.errors import FleetError
 from testbed_drivers.fleet import Fleet, FleetConfig, random_poses
@@ -281,6 +281,7 @@ class FleetSimNode(Node):
             {'robot_profile': robot.name, 'footprint': robot.footprint.describe(),
              'separate_bodies': str(self._fleet.config.separate_bodies).lower()},
             self.get_clock().now().to_msg()))
+
 
 def main(args: list[str] | None = None) -> None:
     """Run the fleet simulator node until shutdown (start-up errors: one log line, exit 1)."""
