@@ -102,7 +102,9 @@ def test_microcar_testbed_runs_the_driver_against_fake_cars(tmp_path):
     steps = plan_of(tmp_path, ucla)
     assert 'ucla/fleet_sim' not in steps
     cars = steps['ucla/fake_microcar']
-    assert cars.kind == 'node' and cars.env == {}
+    # In the site's ROS domain: the fake publishes its cars' body contacts there.
+    assert cars.kind == 'node' and cars.env['ROS_DOMAIN_ID'] == steps['ucla/driver'].env[
+        'ROS_DOMAIN_ID']
     assert cars.argv[cars.argv.index('--robots') + 1] == '0,1,2,3,4,5,6,7,8,9,10'
     poses = cars.argv[cars.argv.index('--poses') + 1].split(';')
     assert poses[:2] == ['0.900,0.900,0', '1.250,0.900,0'] and poses[4] == '0.900,1.250,0'
