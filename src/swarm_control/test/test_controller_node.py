@@ -177,7 +177,8 @@ def test_bad_parameters_at_start_are_errors_naming_them(ros_domain, override, er
 
 def test_the_live_parameters_are_the_controller_settings():
     assert {p.name for p in PARAMETERS if p.live} == set(control.SETTING_NAMES)
-    assert {p.name for p in PARAMETERS if not p.live} == {'site', 'rate_hz', 'markers_rate_hz'}
+    assert {p.name for p in PARAMETERS if not p.live} == {'site', 'rate_hz', 'markers_rate_hz',
+                                                          'filtered_commands'}
 
 
 def test_states_already_flowing_fast_when_the_controller_starts(ros_domain):
