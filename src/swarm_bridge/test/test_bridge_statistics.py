@@ -20,16 +20,17 @@ from swarm_msgs_py.state_matrix import to_msg
 from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until
 
 # Ten delays, s, whose mean, median, 95th percentile (numpy's linear interpolation) and
-# maximum all differ, and differ from the 90th percentile: sorted 0.01 .. 0.09, 0.5.
-DELAYS_S = (0.04, 0.01, 0.09, 0.5, 0.02, 0.07, 0.05, 0.08, 0.06, 0.03)
-MEAN_S = (0.45 + 0.5) / 10  # 0.095; the median is 0.055.
-P50_S = (0.05 + 0.06) / 2
-P95_S = 0.09 + 0.55 * (0.5 - 0.09)  # Rank 0.95 x 9 = 8.55: 0.3155 (p90: rank 8.1, 0.131).
+# maximum all differ, and differ from the 90th percentile: sorted 0.1 .. 0.9, 5.0. They are
+# stamps set back, not waits, so they are large: the estimators lie 0.4 s or more apart.
+DELAYS_S = (0.4, 0.1, 0.9, 5.0, 0.2, 0.7, 0.5, 0.8, 0.6, 0.3)
+MEAN_S = (4.5 + 5.0) / 10  # 0.95; the median is 0.55.
+P50_S = (0.5 + 0.6) / 2
+P95_S = 0.9 + 0.55 * (5.0 - 0.9)  # Rank 0.95 x 9 = 8.55: 3.155 (p90: rank 8.1, 1.31).
 OFFSET_NS = 5_000_000_000
-# Loopback transit plus the offset estimate's error, which a loaded machine stretches to a few
-# ms; well under half the 40 ms between the estimators the test separates (mean 0.095 and
-# median 0.055; p95 0.3155 and p90 0.131).
-TOLERANCE_S = 0.012
+# Loopback transit plus the offset estimate's error, which a loaded machine stretches to tens
+# of ms (70 ms seen with six test runs on two cores); well under half the 0.4 s between the
+# estimators the test separates (mean 0.95 and median 0.55; p95 3.155 and p90 1.31).
+TOLERANCE_S = 0.15
 
 
 def test_matrices_the_bridge_never_got_are_lost_at_the_receiver(certs, tmp_path, ros_domains):
@@ -108,7 +109,7 @@ def test_link_stats_summarise_known_delays_and_take_the_best_echos_offset(fake_s
         assert message.delay_mean == pytest.approx(MEAN_S, abs=TOLERANCE_S)
         assert message.delay_p50 == pytest.approx(P50_S, abs=TOLERANCE_S)
         assert message.delay_p95 == pytest.approx(P95_S, abs=TOLERANCE_S)
-        assert message.delay_max == pytest.approx(0.5, abs=TOLERANCE_S)
+        assert message.delay_max == pytest.approx(5.0, abs=TOLERANCE_S)
         assert message.rtt > 0  # The last echo's: prompt or held, whichever came last.
         assert (message.lost, message.connected) == (0, True)
 
