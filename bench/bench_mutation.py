@@ -18,8 +18,10 @@ detection refinement, safety filter); the rest are the other pure cores.
 from __future__ import annotations
 
 import argparse
+import ast
 from collections import Counter
 import configparser
+import difflib
 from dataclasses import dataclass
 import fnmatch
 import json
@@ -158,14 +160,38 @@ def outcomes(target: Target, scratch: Path) -> dict[str, str]:
     return selected
 
 
-def write_survivors(scratch: Path, survivors: list[str]) -> Path:
-    """Write each surviving mutant's diff (``mutmut show``) to survivors.txt; return its path."""
+def _functions(source: str) -> dict[str, list[str]]:
+    """Return every function's source lines by name (mutmut's copies are named apart)."""
+    found = {}
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            found[node.name] = (ast.get_source_segment(source, node) or '').splitlines()
+    return found
+
+
+def write_survivors(target: Target, scratch: Path, survivors: list[str]) -> Path:
+    """Write each surviving mutant's diff to survivors.txt; return its path.
+
+    Read from mutmut's mutated copy (each mutant is a function ``<name>__mutmut_<k>`` beside
+    ``<name>__mutmut_orig``), which is much faster than ``mutmut show`` per mutant.
+    """
+    functions = _functions((scratch / 'mutants' / target.module).read_text())
     path = scratch / 'survivors.txt'
     with path.open('w') as out:
-        for name in survivors:
-            shown = subprocess.run([sys.executable, '-m', 'mutmut', 'show', name], cwd=scratch,
-                                   env=mutmut_env(), capture_output=True, text=True, check=False)
-            out.write(shown.stdout + shown.stderr + '\n')
+        for key in survivors:
+            name = key.rsplit('.', 1)[1]
+            mutant = functions.get(name)
+            original_name = name.rsplit('__mutmut_', 1)[0] + '__mutmut_orig'
+            original = functions.get(original_name)
+            out.write(f'## {key}\n')
+            if not mutant or not original:
+                out.write('   (source not found: mutmut show names it)\n')
+                continue
+            # The def lines differ by the name only, unless a default value was mutated.
+            mutant = [mutant[0].replace(name, original_name, 1), *mutant[1:]]
+            for line in difflib.unified_diff(original, mutant, lineterm='', n=0):
+                if line.startswith(('+', '-')) and not line.startswith(('+++', '---')):
+                    out.write(f'   {line.strip()}\n')
     return path
 
 
@@ -223,7 +249,7 @@ def main() -> None:
         print(f'{target.name:13s} {target.package}/{target.module}: {percent:5.1f} % '
               f'({killed}/{checked}; {detail}) in {wall_s:.0f} s', flush=True)
         if survivors and not arguments.report_only:
-            print(f'  survivors: {write_survivors(scratch, survivors)}', flush=True)
+            print(f'  survivors: {write_survivors(target, scratch, survivors)}', flush=True)
     print('per package:')
     for package, counts in by_package.items():
         killed, checked, percent = score(counts)

@@ -20,17 +20,17 @@ from swarm_msgs_py.state_matrix import to_msg
 from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until
 
 # Ten delays, s, whose mean, median, 95th percentile (numpy's linear interpolation) and
-# maximum all differ, and differ from the 90th percentile: sorted 0.1 .. 0.9, 5.0. They are
-# stamps set back, not waits, so they are large: the estimators lie 0.4 s or more apart.
-DELAYS_S = (0.4, 0.1, 0.9, 5.0, 0.2, 0.7, 0.5, 0.8, 0.6, 0.3)
-MEAN_S = (4.5 + 5.0) / 10  # 0.95; the median is 0.55.
-P50_S = (0.5 + 0.6) / 2
-P95_S = 0.9 + 0.55 * (5.0 - 0.9)  # Rank 0.95 x 9 = 8.55: 3.155 (p90: rank 8.1, 1.31).
+# maximum all differ, and differ from the 90th percentile: sorted 1 .. 9, 50. They are stamps
+# set back, not waits, so they can be large: the estimators lie 4 s or more apart.
+DELAYS_S = (4.0, 1.0, 9.0, 50.0, 2.0, 7.0, 5.0, 8.0, 6.0, 3.0)
+MEAN_S = (45.0 + 50.0) / 10  # 9.5; the median is 5.5.
+P50_S = (5.0 + 6.0) / 2
+P95_S = 9.0 + 0.55 * (50.0 - 9.0)  # Rank 0.95 x 9 = 8.55: 31.55 (p90: rank 8.1, 13.1).
 OFFSET_NS = 5_000_000_000
-# Loopback transit plus the offset estimate's error, which a loaded machine stretches to tens
-# of ms (70 ms seen with six test runs on two cores); well under half the 0.4 s between the
-# estimators the test separates (mean 0.95 and median 0.55; p95 3.155 and p90 1.31).
-TOLERANCE_S = 0.15
+# Loopback transit plus the offset estimate's error, which a loaded machine stretches to a
+# tenth of a second or more (0.12 s seen with six test runs on two cores); well under half the
+# 4 s between the estimators the test separates (mean 9.5 and median 5.5; p95 31.55, p90 13.1).
+TOLERANCE_S = 1.0
 
 
 def test_matrices_the_bridge_never_got_are_lost_at_the_receiver(certs, tmp_path, ros_domains):
@@ -86,30 +86,32 @@ def fake_server(certs, tmp_path, ros_domain):
 
 
 def test_link_stats_summarise_known_delays_and_take_the_best_echos_offset(fake_server):
-    # Issue 20 item 2, end to end: a peer 5 s ahead whose echo replies are held 30 ms three
-    # times in four (its offset then looks 15 ms less): the offset must be the prompt echo's,
+    # Issue 20 item 2, end to end: a peer 5 s ahead whose echo replies are held 0.2 s three
+    # times in four (its offset then looks 0.1 s less): the offset must be the prompt echo's,
     # in the middle of the window, not the last one's. Then ten matrices of known delays.
     node, executor, stats, _ = fake_server
     peer = FakePeer(node.engine.bound_port, offset_ns=OFFSET_NS,
-                    slow_pattern=(False, True, True, True))
+                    slow_pattern=(False, True, True, True), slow_echo_s=0.2)
     try:
-        spin_until(executor, lambda: peer.ready.is_set() and peer.echoes >= 12, 10,
+        # Echoes every 0.1 s: generous deadlines, for a loaded machine.
+        spin_until(executor, lambda: peer.ready.is_set() and peer.echoes >= 12, 30,
                    'READY and a dozen echoes')
         payload = cdr.serialize(make_states('ucla'))
         for seq, delay_s in enumerate(DELAYS_S):
             peer.send_state(seq, payload, delay_s)
-        spin_until(executor, lambda: len([s for s in stats if s.received == 10]) >= 5, 10,
+        spin_until(executor, lambda: len([s for s in stats if s.received == 10]) >= 5, 30,
                    'five LinkStats of the ten matrices')
     finally:
         peer.close()
     for message in [s for s in stats if s.received == 10][-5:]:
-        # The held echoes' offsets are 15 ms off: 6 ms tells them apart with margin.
-        assert message.clock_offset == pytest.approx(OFFSET_NS * 1e-9, abs=0.006)
+        # The held echoes' offsets are 0.1 s off: 40 ms tells them apart with margin, and
+        # leaves the prompt echo's room for a loaded machine's scheduling.
+        assert message.clock_offset == pytest.approx(OFFSET_NS * 1e-9, abs=0.04)
         assert message.delay_last == pytest.approx(DELAYS_S[-1], abs=TOLERANCE_S)
         assert message.delay_mean == pytest.approx(MEAN_S, abs=TOLERANCE_S)
         assert message.delay_p50 == pytest.approx(P50_S, abs=TOLERANCE_S)
         assert message.delay_p95 == pytest.approx(P95_S, abs=TOLERANCE_S)
-        assert message.delay_max == pytest.approx(5.0, abs=TOLERANCE_S)
+        assert message.delay_max == pytest.approx(50.0, abs=TOLERANCE_S)
         assert message.rtt > 0  # The last echo's: prompt or held, whichever came last.
         assert (message.lost, message.connected) == (0, True)
 
