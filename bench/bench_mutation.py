@@ -21,8 +21,8 @@ import argparse
 import ast
 from collections import Counter
 import configparser
-import difflib
 from dataclasses import dataclass
+import difflib
 import fnmatch
 import json
 import os
@@ -162,11 +162,10 @@ def outcomes(target: Target, scratch: Path) -> dict[str, str]:
 
 def _functions(source: str) -> dict[str, list[str]]:
     """Return every function's source lines by name (mutmut's copies are named apart)."""
-    found = {}
-    for node in ast.walk(ast.parse(source)):
-        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
-            found[node.name] = (ast.get_source_segment(source, node) or '').splitlines()
-    return found
+    lines = source.splitlines()
+    return {node.name: lines[node.lineno - 1:node.end_lineno]
+            for node in ast.walk(ast.parse(source))
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))}
 
 
 def write_survivors(target: Target, scratch: Path, survivors: list[str]) -> Path:

@@ -108,14 +108,29 @@ def test_simulate_of_zero_steps_is_the_start():
 
 
 def test_a_step_and_a_divergence_raise_no_numpy_warning():
-    # The leader's row is masked and overwritten: no 0/0 or overflow may leak out as a warning.
+    # The leader's row is masked and overwritten: no 0/0 may leak out as a warning; and a
+    # divergence is a ModelError, not numpy's overflow (1e150 squared) nor its inf - inf.
     with warnings.catch_warnings():
         warnings.simplefilter('error')
         for method in model.INTEGRATORS:
             model.step(START, 0.1, STRONG, leader=circle, leader_index=LEADER, method=method)
-        exploding = SwarmState(0.0, START.positions, 1e80 * np.ones((4, 2)))
-        with pytest.raises(ModelError, match='diverged at step 2'):
-            model.simulate(exploding, 0.1, 3, STRONG, method='semi_implicit')
+        exploding = SwarmState(0.0, START.positions, 1e150 * np.array(
+            [[1.0, 0.5], [-1.0, 0.3], [0.2, -1.0], [0.7, 0.9]]))
+        with pytest.raises(ModelError, match='diverged at step 1'):
+            model.simulate(exploding, 0.1, 3, STRONG, method='rk4')
+
+
+def test_a_non_finite_velocity_alone_is_a_divergence():
+    # The leader's path gives a nan velocity from t = 0.39 on: after the first step only the
+    # velocities are non-finite (semi-implicit Euler reads the path at 0.3, then puts the
+    # leader on it at 0.4); that is a divergence too.
+    def broken(t):
+        position, velocity = circle(t)
+        return position, velocity if t < 0.39 else np.full(2, np.nan)
+
+    with pytest.raises(ModelError, match='diverged at step 1'):
+        model.simulate(START, 0.1, 2, STRONG, leader=broken, leader_index=LEADER,
+                       method='semi_implicit')
 
 
 def test_leader_index_bounds_and_its_trajectory():
