@@ -7,6 +7,7 @@ Pure modules (numpy at most; no rclpy, no generated messages):
 - ``cdr``: the StateMatrix CDR codec (check, parse, serialize, restamp) without rclpy;
 - ``link_log``: the bridge's per-link delay CSV (writer and reader);
 - ``kinematics``: robot kinematics, limits and command conversions;
+- ``frame_map``: ``FrameMap``, a site's arena frame to the shared swarm frame and back;
 - ``angles``: ``wrap_angle``, the one wrapping convention, (-pi, pi];
 - ``errors``: ``SwarmnetError``, the root of every swarmnet error, and this package's errors.
 
@@ -18,11 +19,13 @@ from swarm_msgs_py.angles import wrap_angle
 from swarm_msgs_py.commands import SiteCommands
 from swarm_msgs_py.errors import (KinematicsError, LinkLogError, MalformedCommandArray,
                                   MalformedStateMatrix, ParameterError, SwarmnetError)
+from swarm_msgs_py.frame_map import FrameMap, FrameMapError
 from swarm_msgs_py.link_log import DelayRecord, LinkCsvLog, read_link_log
 from swarm_msgs_py.state_matrix import NO_LEADER, SiteStates
 
 __all__ = [
-    'DelayRecord', 'KinematicsError', 'LinkCsvLog', 'LinkLogError', 'MalformedCommandArray',
-    'MalformedStateMatrix', 'NO_LEADER', 'ParameterError', 'SiteCommands', 'SiteStates',
-    'SwarmnetError', 'read_link_log', 'wrap_angle',
+    'DelayRecord', 'FrameMap', 'FrameMapError', 'KinematicsError', 'LinkCsvLog',
+    'LinkLogError', 'MalformedCommandArray', 'MalformedStateMatrix', 'NO_LEADER',
+    'ParameterError', 'SiteCommands', 'SiteStates', 'SwarmnetError', 'read_link_log',
+    'wrap_angle',
 ]
