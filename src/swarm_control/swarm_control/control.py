@@ -6,6 +6,12 @@ from the measured states; ``limits.limit_commands`` clamps the result), and
 ``leader_velocity`` for the leader robot. ``ControllerConfig`` validates the controller's live
 settings together. Arena units (m, m/s, s, rad) unless stated; the model runs in model units
 through ``units.ModelScale``.
+
+Frames: states arrive in their own site's arena frame (the wire carries them unchanged);
+each site's ``swarm_msgs_py.frame_map.FrameMap`` (``site_frame_maps``) takes them into the one
+swarm frame the model runs in, and the new velocities go back into the local arena frame
+before the limits (speed, turn, walls: the site's own metres) apply. Identity maps for every
+site are the single shared arena of before.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from swarm_control.limits import (limit_commands, Limits, MAX_CONTROL_POINT_M,
                                   TurnLimiter)
 from swarm_control.plausibility import Plausibility
 from swarm_control.state_book import MergedSwarm
+from swarm_msgs_py.frame_map import FrameMap, FrameMapError, site_maps
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int32]
@@ -80,11 +87,57 @@ def _at_offsets(swarm: MergedSwarm, offsets: FloatArray) -> FloatArray:
     return positions
 
 
+_IDENTITY = FrameMap()
+
+
+@dataclass(frozen=True)
+class SwarmView:
+    """Every robot of a merged swarm in the swarm frame.
+
+    Attributes:
+        positions: (N, 2), swarm m.
+        velocities: (N, 2), swarm m/s.
+
+    """
+
+    positions: FloatArray
+    velocities: FloatArray
+
+
+def to_swarm_frame(swarm: MergedSwarm, positions: FloatArray, velocities: FloatArray,
+                   frame_maps: Mapping[str, FrameMap] | None) -> SwarmView:
+    """Map rows of ``swarm`` (each in its site's arena frame) into the swarm frame.
+
+    Each row goes through ``frame_maps[its site]``; a site not listed is taken as identity.
+    """
+    maps = frame_maps or {}
+    out_positions = positions.copy()
+    out_velocities = velocities.copy()
+    sites = np.asarray(swarm.sites, dtype=object)
+    for site, frame_map in maps.items():
+        rows = sites == site
+        if frame_map.is_identity or not rows.any():
+            continue
+        out_positions[rows] = frame_map.positions(positions[rows])
+        out_velocities[rows] = frame_map.velocities(velocities[rows])
+    return SwarmView(out_positions, out_velocities)
+
+
+def local_frame_map(swarm: MergedSwarm,
+                    frame_maps: Mapping[str, FrameMap] | None) -> FrameMap:
+    """Return the map of the local site's arena (identity without local rows or entry)."""
+    local = np.flatnonzero(swarm.local)
+    if not frame_maps or local.size == 0:
+        return _IDENTITY
+    return frame_maps.get(swarm.sites[int(local[0])], _IDENTITY)
+
+
 def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: units.ModelScale,
                       period_s: float, limits: Limits, *, method: str = 'rk4',
                       cutoff: float | None = None, limiter: TurnLimiter | None = None,
                       now_s: float = 0.0, control_point_m: float = 0.0,
-                      site_points: Mapping[str, float] | None = None) -> Commands:
+                      site_points: Mapping[str, float] | None = None,
+                      frame_maps: Mapping[str, FrameMap] | None = None) -> Commands:
     """Step the model one control period from the measured states; command local followers.
 
     The leader (if known) is extrapolated at its measured velocity over the period; the model
@@ -101,6 +154,11 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
     (a brake, an operator stop), the model overestimates the point's speed until the limiter
     forgets it (``memory_s``) or the measured positions catch it up.
 
+    The model runs in the swarm frame: every robot's control point and velocity, taken in its
+    own site's arena frame, go through that site's ``frame_maps`` entry (``to_swarm_frame``;
+    ``scale`` is then model units per swarm metre), and the new velocities come back through
+    the inverse of the local site's map before ``limit_commands`` applies the local limits.
+
     Args:
         swarm: The merged fresh states.
         params: Model gains (model units).
@@ -115,9 +173,11 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
         control_point_m: Distance of the robots' control points ahead of their centres,
             m; 0: the robots track their centres' velocity.
         site_points: Control point distances of the sites whose robots differ, m.
+        frame_maps: Each site's arena-to-swarm map; a site not listed (or None): identity.
 
     Returns:
-        The commands of the local robots other than the leader.
+        The commands of the local robots other than the leader (``model_velocities`` in
+        the local arena frame too).
 
     Raises:
         ModelError: The step gave a non-finite command (``limiter`` is then left as it was).
@@ -138,8 +198,9 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
     tracking_points = commanded & (offsets > 0.0)
     arena_velocities[tracking_points] = limiter.commanded_velocities(
         swarm.ids[tracking_points], swarm.velocities[tracking_points], now_s)
-    positions = scale.positions_to_model(arena_positions)
-    velocities = scale.velocities_to_model(arena_velocities)
+    view = to_swarm_frame(swarm, arena_positions, arena_velocities, frame_maps)
+    positions = scale.positions_to_model(view.positions)
+    velocities = scale.velocities_to_model(view.velocities)
     motion: model.LeaderMotion | None = None
     if swarm.leader_index is not None:
         leader_position = positions[swarm.leader_index].copy()
@@ -151,7 +212,8 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
     new = model.step(model.SwarmState(0.0, positions, velocities),
                      scale.time_to_model(period_s), params, leader=motion,
                      leader_index=swarm.leader_index, method=method, cutoff=cutoff)
-    desired = scale.velocities_to_arena(new.velocities[commanded])
+    desired = local_frame_map(swarm, frame_maps).inverse().velocities(
+        scale.velocities_to_arena(new.velocities[commanded]))
     references = limiter.references(ids, arena_velocities[commanded], swarm.theta[commanded],
                                     now_s)
     limited = limit_commands(arena_positions[commanded], references, desired, limits, period_s)
@@ -197,7 +259,7 @@ SETTING_NAMES: tuple[str, ...] = (
     *GAIN_NAMES, 'length_scale_m', 'time_scale_s', 'max_speed_mps', 'max_turn_rate_rps',
     'arena_min', 'arena_max', 'arena_margin_m', 'integrator', 'cutoff', 'stale_timeout_s',
     'extrapolate_states', 'max_robots', 'input_margin_m', 'max_input_speed_mps',
-    'clock_tolerance_s', 'control_point_m', 'site_control_points')
+    'clock_tolerance_s', 'control_point_m', 'site_control_points', 'site_frame_maps')
 """The controller's live settings: the keys of ``ControllerConfig.from_values``."""
 
 _DEFAULT_PLAUSIBILITY = Plausibility()
@@ -208,7 +270,8 @@ OPTIONAL_SETTINGS: dict[str, Any] = {
     'max_input_speed_mps': _DEFAULT_PLAUSIBILITY.max_speed_mps,
     'clock_tolerance_s': _DEFAULT_PLAUSIBILITY.clock_tolerance_s,
     'control_point_m': 0.0,
-    'site_control_points': ()}
+    'site_control_points': (),
+    'site_frame_maps': ()}
 """The settings ``ControllerConfig.from_values`` may be given without, and their defaults."""
 
 
@@ -229,6 +292,7 @@ class ControllerConfig:
         control_point_m: The robots' control point ahead of their centres, m
             (``follower_commands``); 0: their centres.
         site_points: Control point distances of the sites whose robots differ, m.
+        frame_maps: Each site's arena-to-swarm map (a site not listed: identity).
 
     """
 
@@ -242,6 +306,7 @@ class ControllerConfig:
     plausibility: Plausibility = _DEFAULT_PLAUSIBILITY
     control_point_m: float = 0.0
     site_points: Mapping[str, float] = field(default_factory=dict)
+    frame_maps: Mapping[str, FrameMap] = field(default_factory=dict)
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> ControllerConfig:
@@ -297,11 +362,16 @@ class ControllerConfig:
         if not (math.isfinite(control_point) and 0.0 <= control_point <= MAX_CONTROL_POINT_M):
             raise SettingsError(f'control_point_m must be in [0, {MAX_CONTROL_POINT_M}] m, '
                                 f'got {control_point}')
+        try:
+            frame_maps = site_maps(values['site_frame_maps'])
+        except FrameMapError as error:
+            raise SettingsError(f'site_frame_maps: {error}') from None
         return cls(params=params, scale=scale, limits=limits, integrator=integrator,
                    cutoff=cutoff if cutoff > 0.0 else None, stale_timeout_s=timeout,
                    extrapolate=extrapolate, plausibility=plausibility,
                    control_point_m=control_point,
-                   site_points=parse_site_points(values['site_control_points']))
+                   site_points=parse_site_points(values['site_control_points']),
+                   frame_maps=frame_maps)
 
 
 def parse_site_points(entries: Sequence[str]) -> dict[str, float]:

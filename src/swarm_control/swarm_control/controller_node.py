@@ -50,7 +50,7 @@ PARAMETERS = (
     *(Param(name, getattr(_GAINS, name), f'Model gain {name}: {_GAIN_HELP[name]}',
             low=1e-6 if name in ('lr', 'la') else 0.0, high=1e4, live=True)
       for name in control.GAIN_NAMES),
-    Param('length_scale_m', units.DEFAULT_LENGTH_SCALE_M, 'Arena metres per model length unit',
+    Param('length_scale_m', units.DEFAULT_LENGTH_SCALE_M, 'Swarm-frame metres per model length unit (arena metres with identity frame maps)',
           low=1e-4, high=100.0, live=True),
     Param('time_scale_s', units.DEFAULT_TIME_SCALE_S, 'Seconds per model time unit',
           low=1e-3, high=100.0, live=True),
@@ -95,6 +95,10 @@ PARAMETERS = (
     Param('site_control_points', Parameter.Type.STRING_ARRAY,
           'site=metres for the sites whose robots track another point than control_point_m',
           live=True),
+    Param('site_frame_maps', Parameter.Type.STRING_ARRAY,
+          "site=scale,rotation_rad,offset_x,offset_y: each site's map from its arena frame "
+          'to the swarm frame the model runs in (swarm_msgs_py.frame_map); a site not '
+          'listed: identity. Give every site the same list', live=True),
 )
 """The controller's parameters; the live ones are ``control.SETTING_NAMES``."""
 
@@ -263,7 +267,7 @@ class ControllerNode(Node):
                 swarm, config.params, config.scale, self._period_s, config.limits,
                 method=config.integrator, cutoff=config.cutoff, limiter=self._limiter,
                 now_s=now_ns * 1e-9, control_point_m=config.control_point_m,
-                site_points=config.site_points)
+                site_points=config.site_points, frame_maps=config.frame_maps)
             message = command_arrays.to_msg(command_arrays.SiteCommands(
                 site=self._site, stamp_ns=now_ns, frame_id=swarm.frame_id, ids=result.ids,
                 velocities=result.velocities))
@@ -337,9 +341,15 @@ class ControllerNode(Node):
         stamp = self.get_clock().now().to_msg()
         markers = [Marker(action=Marker.DELETEALL)]
         palette = _site_palette(swarm.sites)
+        # Every robot where it plays in this site's arena: its site's map into the swarm
+        # frame, then this site's map back.
+        maps = self._config.frame_maps
+        view = control.to_swarm_frame(swarm, swarm.positions, swarm.velocities, maps)
+        back = control.local_frame_map(swarm, maps).inverse()
+        positions, velocities = back.positions(view.positions), back.velocities(view.velocities)
         for index, (site, robot_id) in enumerate(zip(swarm.sites, swarm.ids)):
-            x, y = (float(v) for v in swarm.positions[index])
-            vx, vy = (float(v) for v in swarm.velocities[index])
+            x, y = (float(v) for v in positions[index])
+            vx, vy = (float(v) for v in velocities[index])
             rgb = (0.0, 0.0, 0.0) if index == swarm.leader_index else palette[site]
             frame_id = swarm.frame_id
             if index == swarm.leader_index:

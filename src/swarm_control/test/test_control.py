@@ -9,6 +9,7 @@ from swarm_control import control, model, paths, units
 from swarm_control.errors import ModelError, ScaleError, SettingsError
 from swarm_control.limits import Limits, TurnLimiter
 from swarm_control.state_book import StateBook
+from swarm_msgs_py.frame_map import FrameMap
 from swarm_msgs_py.state_matrix import NO_LEADER
 
 SETTINGS = {'C0': 0.01, 'Cl': 0.005, 'Cr': 9.0, 'Ca': 5.0, 'lr': 2.0, 'la': 12.0,
@@ -17,7 +18,8 @@ SETTINGS = {'C0': 0.01, 'Cl': 0.005, 'Cr': 9.0, 'Ca': 5.0, 'lr': 2.0, 'la': 12.0
             'arena_max': [3.0, 3.0], 'arena_margin_m': 0.1, 'integrator': 'rk4',
             'cutoff': 0.0, 'stale_timeout_s': 0.5, 'extrapolate_states': True,
             'max_robots': 100, 'input_margin_m': 1.0, 'max_input_speed_mps': 2.0,
-            'clock_tolerance_s': 0.5, 'control_point_m': 0.0, 'site_control_points': []}
+            'clock_tolerance_s': 0.5, 'control_point_m': 0.0, 'site_control_points': [],
+            'site_frame_maps': []}
 
 
 def test_controller_config_from_values():
@@ -39,6 +41,8 @@ def test_controller_config_from_values():
     ({'site_control_points': ['uc']}, SettingsError, "entry 'uc' must be site=metres"),
     ({'site_control_points': ['uc=0.1', 'uc=0.2']}, SettingsError, 'each site once'),
     ({'site_control_points': ['uc=x']}, SettingsError, "entry 'uc=x'"),
+    ({'site_frame_maps': ['uc=0,0,0,0']}, SettingsError, 'site_frame_maps: .*scale'),
+    ({'site_frame_maps': ['uc=1,0,0']}, SettingsError, "site_frame_maps: .*'uc=1,0,0'"),
 ])
 def test_controller_config_rejects_bad_values(changes, error, match):
     with pytest.raises(error, match=match):
@@ -48,7 +52,7 @@ def test_controller_config_rejects_bad_values(changes, error, match):
 def test_controller_config_names_missing_settings_and_defaults_extrapolation():
     partial = {name: value for name, value in SETTINGS.items()
                if name not in ('cutoff', 'extrapolate_states', 'control_point_m',
-                               'site_control_points')}
+                               'site_control_points', 'site_frame_maps')}
     with pytest.raises(SettingsError, match=r"missing settings \['cutoff'\]"):
         control.ControllerConfig.from_values(partial)
     assert control.ControllerConfig.from_values({**partial, 'cutoff': 0.0}).extrapolate
@@ -115,6 +119,47 @@ def test_robots_tracking_control_points_are_modelled_at_them_moving_at_their_com
     with pytest.raises(SettingsError, match='control point of uc must be in'):
         control.follower_commands(swarm, model.MorseParams(), scale, 0.05, wide,
                                   site_points={'uc': -0.1})
+
+
+def test_the_model_runs_in_the_swarm_frame_and_commands_come_back_to_the_arena():
+    # UCLA's 1.5 x 2.0 m floor and UC's 2 x 2 m floor (turned a quarter) playing one
+    # swarm area: stepping the raw states through the maps is stepping the swarm-frame
+    # states with identity maps, and the commands come back in UCLA's own frame.
+    ucla_map = FrameMap(1.0, 0.0, (0.0, -0.25))
+    uc_map = FrameMap(0.75, math.pi / 2, (1.5, 0.25))
+    ucla_pos = np.array([[0.75, 1.0], [1.0, 1.1], [0.6, 1.3]])
+    ucla_vel = np.array([[0.1, 0.0], [0.0, 0.02], [0.01, 0.0]])
+    uc_pos = np.array([[1.0, 1.1], [0.8, 0.7]])
+    uc_vel = np.array([[0.0, 0.05], [0.03, 0.0]])
+    limits = Limits(max_speed_mps=10.0, max_turn_rate_rps=1000.0, arena_max=(1.5, 2.0))
+
+    def swarm_of(ucla_p, ucla_v, uc_p, uc_v):
+        book = StateBook('ucla')
+        book.update_local(states('ucla', [0, 1, 2], ucla_p, ucla_v, leader_id=0))
+        book.update_remote(states('uc', [101, 102], uc_p, uc_v))
+        return book.merge(int(10.0 * SECOND), 0.5)
+
+    raw = swarm_of(ucla_pos, ucla_vel, uc_pos, uc_vel)
+    mapped = control.follower_commands(
+        raw, model.MorseParams(), units.ModelScale(), 0.05, limits,
+        frame_maps={'ucla': ucla_map, 'uc': uc_map})
+    in_swarm = swarm_of(ucla_map.positions(ucla_pos), ucla_map.velocities(ucla_vel),
+                        uc_map.positions(uc_pos), uc_map.velocities(uc_vel))
+    wide = Limits(max_speed_mps=10.0, max_turn_rate_rps=1000.0, arena_min=(-9.0, -9.0),
+                  arena_max=(9.0, 9.0))
+    reference = control.follower_commands(in_swarm, model.MorseParams(), units.ModelScale(),
+                                          0.05, wide)
+    back = ucla_map.inverse()
+    np.testing.assert_allclose(mapped.model_velocities,
+                               back.velocities(reference.model_velocities))
+    np.testing.assert_allclose(mapped.velocities, mapped.model_velocities)
+    view = control.to_swarm_frame(raw, raw.positions, raw.velocities,
+                                  {'ucla': ucla_map, 'uc': uc_map})
+    np.testing.assert_allclose(view.positions, in_swarm.positions)
+    assert control.local_frame_map(raw, {'uc': uc_map}) == FrameMap()
+    config = control.ControllerConfig.from_values(
+        {**SETTINGS, 'site_frame_maps': ['ucla=1,0,0,-0.25', f'uc={uc_map.text()}']})
+    assert config.frame_maps == {'ucla': ucla_map, 'uc': uc_map}
 
 
 def test_follower_commands_without_a_leader_flock():

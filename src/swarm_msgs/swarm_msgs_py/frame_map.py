@@ -92,7 +92,7 @@ class FrameMap:
 
     def text(self) -> str:
         """Return the map as ``scale,rotation_rad,offset_x,offset_y`` (``parse`` reads it)."""
-        return ','.join(f'{v:.12g}' for v in (self.scale, self.rotation_rad, *self.offset))
+        return ','.join(repr(float(v)) for v in (self.scale, self.rotation_rad, *self.offset))
 
     def as_list(self) -> list[float]:
         """Return ``[scale, rotation_rad, offset_x, offset_y]`` (a double-array parameter)."""
