@@ -49,7 +49,8 @@ def plot_snapshots(times: FloatArray, positions: FloatArray, sites: Sequence[str
                    leader_index: int | None, path_outline: FloatArray | None,
                    snapshot_times: Sequence[float], out_path: str | pathlib.Path, *,
                    colors: Mapping[str, str] | None = None, units: str = 'm',
-                   title: str = 'Swarm following the leader') -> pathlib.Path:
+                   title: str = 'Swarm following the leader',
+                   arenas: Mapping[str, FloatArray] | None = None) -> pathlib.Path:
     """Draw the swarm at several instants, one subplot each, and save a PNG.
 
     Args:
@@ -63,6 +64,8 @@ def plot_snapshots(times: FloatArray, positions: FloatArray, sites: Sequence[str
         colors: Site colours overriding SITE_COLORS.
         units: Axis unit label.
         title: Figure title.
+        arenas: Each site's arena outline (corners, (4, 2)) in the drawn frame, drawn
+            dashed in the site's colour; None: no outlines.
 
     Returns:
         The path of the PNG written.
@@ -79,12 +82,20 @@ def plot_snapshots(times: FloatArray, positions: FloatArray, sites: Sequence[str
     everything = positions.reshape(-1, 2)
     if path_outline is not None and len(path_outline):
         everything = np.vstack((everything, path_outline))
+    outlines = {site: np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+                for site, corners in (arenas or {}).items()}
+    if outlines:
+        everything = np.vstack((everything, *outlines.values()))
     low, high = everything.min(axis=0), everything.max(axis=0)
     margin = 0.05 * float(max(high - low)) + 1e-9
     for axis, wanted in zip(axes.flat, snapshot_times):
         k = int(np.argmin(np.abs(times - wanted)))
         if path_outline is not None:
             axis.plot(path_outline[:, 0], path_outline[:, 1], color='grey', lw=1.0)
+        for site, corners in outlines.items():
+            closed = np.vstack((corners, corners[:1]))
+            axis.plot(closed[:, 0], closed[:, 1], linestyle='--', lw=0.8,
+                      color=palette.get(site, 'grey'))
         for site, color in palette.items():
             rows_of_site = [i for i, s in enumerate(sites) if s == site and i != leader_index]
             axis.scatter(positions[k, rows_of_site, 0], positions[k, rows_of_site, 1], s=18,

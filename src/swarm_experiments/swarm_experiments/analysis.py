@@ -9,11 +9,14 @@ real robots recorded with ``ros2 bag record``):
 
 The swarm is seen from one site (the leader's by default): its own ``states`` plus the
 ``remote/states`` its bridge delivered, on that site's clock (receive time of the bag). That is
-the swarm its controller steps, and it needs no clock shared between hosts.
+the swarm its controller steps, and it needs no clock shared between hosts. With the sites'
+frame maps (run.json's ``arenas``) every site's states are taken into the swarm frame, as the
+controllers model them; a site without one is taken as it is (identity).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 import pathlib
 from typing import Any
@@ -25,6 +28,7 @@ from swarm_experiments.errors import AnalysisError, BagError
 from swarm_experiments.frames import (finite_or_none, FloatArray, merge_frame, swarm_metrics,
                                       SwarmFrame)
 from swarm_msgs_py.errors import LinkLogError
+from swarm_msgs_py.frame_map import FrameMap
 from swarm_msgs_py.link_log import parse_link_log_name, read_link_log
 from swarm_msgs_py.state_matrix import from_msg, MalformedStateMatrix, NO_LEADER, SiteStates
 
@@ -197,18 +201,35 @@ STALE_AFTER_S = 1.0
 controller's ``stale_timeout_s``, which counts from the matrix's stamp."""
 
 
+def in_swarm_frame(states: SiteStates, frame_map: FrameMap | None) -> SiteStates:
+    """Return ``states`` (its site's arena frame) in the swarm frame through ``frame_map``."""
+    if frame_map is None or frame_map.is_identity:
+        return states
+    return dataclasses.replace(
+        states, positions=frame_map.positions(states.positions),
+        velocities=frame_map.velocities(states.velocities),
+        theta=frame_map.headings(states.theta))
+
+
 def swarm_timeline(view: SiteRecord, period_s: float = 0.1,
-                   stale_after_s: float = STALE_AFTER_S) -> list[SwarmFrame]:
+                   stale_after_s: float = STALE_AFTER_S,
+                   frame_maps: dict[str, FrameMap] | None = None) -> list[SwarmFrame]:
     """Frames every ``period_s`` of the swarm as ``view``'s site saw it.
 
     At each instant each site contributes its latest matrix (own ``states`` or the newest
     ``remote/states`` from that peer) unless that matrix is older than ``stale_after_s``: a
     peer whose link is down leaves the frames instead of standing frozen in them, as it
     leaves the controller's model. A frame starts once the viewing site has published.
+    ``frame_maps`` takes each site's states into the swarm frame (a site not listed: as it
+    is).
     """
-    streams: dict[str, list[tuple[int, SiteStates]]] = {view.site: view.states}
+    maps = frame_maps or {}
+    streams: dict[str, list[tuple[int, SiteStates]]] = {
+        view.site: [(log_ns, in_swarm_frame(states, maps.get(view.site)))
+                    for log_ns, states in view.states]}
     for log_ns, states in view.remote:
-        streams.setdefault(states.site, []).append((log_ns, states))
+        streams.setdefault(states.site, []).append(
+            (log_ns, in_swarm_frame(states, maps.get(states.site))))
     if not view.states:
         return []
     start_ns = view.states[0][0]
@@ -241,7 +262,8 @@ class Run:
         sites: One record per bag by site, in the order of ``bags/`` (sorted names).
         links: One delay log per direction.
         view: The site whose view of the swarm the figures show.
-        frames: The swarm over time (see ``swarm_timeline``).
+        frames: The swarm over time (see ``swarm_timeline``), in the swarm frame.
+        frame_maps: The sites' arena-to-swarm maps the frames were made with.
 
     """
 
@@ -250,11 +272,23 @@ class Run:
     links: list[LinkLog]
     view: str
     frames: list[SwarmFrame]
+    frame_maps: dict[str, FrameMap] = field(default_factory=dict)
+
+    def leader_path_in_swarm(self) -> FloatArray | None:
+        """The viewing site's recorded leader path, in the swarm frame (None if none)."""
+        path = self.sites[self.view].leader_path
+        frame_map = self.frame_maps.get(self.view)
+        if path is None or frame_map is None:
+            return path
+        return frame_map.positions(path)
 
 
-def load_run(run_dir: pathlib.Path, view: str | None = None,
-             period_s: float = 0.1) -> Run:
-    """Read every bag and link log of ``run_dir``; raise AnalysisError if there is no bag."""
+def load_run(run_dir: pathlib.Path, view: str | None = None, period_s: float = 0.1,
+             frame_maps: dict[str, FrameMap] | None = None) -> Run:
+    """Read every bag and link log of ``run_dir``; raise AnalysisError if there is no bag.
+
+    ``frame_maps``: each site's arena-to-swarm map (``swarm_timeline``).
+    """
     bags_dir = run_dir / 'bags'
     # A sqlite3 bag without metadata.yaml is not readable, and reading it says why.
     bag_paths = sorted(p for p in bags_dir.iterdir() if is_bag_dir(p) or any(p.glob('*.db3'))) \
@@ -274,7 +308,9 @@ def load_run(run_dir: pathlib.Path, view: str | None = None,
         view = leaders[0] if leaders else next(iter(sites))
     if view not in sites:
         raise AnalysisError(f'{run_dir}: no bag of site {view!r} (have {sorted(sites)})')
-    return Run(run_dir, sites, links, view, swarm_timeline(sites[view], period_s))
+    maps = dict(frame_maps or {})
+    return Run(run_dir, sites, links, view,
+               swarm_timeline(sites[view], period_s, frame_maps=maps), maps)
 
 
 def body_clearance(record: SiteRecord, radius_m: float) -> dict[str, Any]:
@@ -309,13 +345,41 @@ def body_clearance(record: SiteRecord, radius_m: float) -> dict[str, Any]:
             'pairs_in_contact': [f'{a}-{b}' for a, b in sorted(ever)]}
 
 
+def arena_clearance(record: SiteRecord, arena_m: tuple[float, float],
+                    radius_m: float) -> dict[str, Any]:
+    """How the site's robots, circles of ``radius_m``, kept inside its arena [0, 0]-arena_m.
+
+    Every recorded matrix of the site's own states counts. Returns ``arena_m``;
+    ``min_wall_clearance_m``, the smallest distance from a body's edge to a wall (negative:
+    the body crossed it; None without states); ``samples_outside``, robot samples whose body
+    crossed a wall; ``robots_outside``, the ids that ever did; ``inside_all_the_time``.
+    """
+    high = np.asarray(arena_m, dtype=np.float64)
+    smallest = np.inf
+    outside = 0
+    robots: set[int] = set()
+    for _, states in record.states:
+        if states.count == 0:
+            continue
+        gaps = np.minimum(states.positions, high - states.positions).min(axis=1) - radius_m
+        smallest = min(smallest, float(gaps.min()))
+        crossed = gaps < 0.0
+        outside += int(crossed.sum())
+        robots |= {int(i) for i in states.ids[crossed]}
+    return {'arena_m': [float(v) for v in arena_m], 'radius_m': radius_m,
+            'min_wall_clearance_m': None if smallest == np.inf else finite_or_none(smallest),
+            'samples_outside': outside, 'robots_outside': sorted(robots),
+            'inside_all_the_time': outside == 0 and smallest != np.inf}
+
+
 def summarize(run: Run, settle_s: float = 5.0) -> dict[str, Any]:
     """Return the content of the run's summary.json.
 
     ``delay``: per direction ``peer->site`` the delay mean/p50/p95/max (s), matrices received,
     lost (sequence gaps) and duplicated, and ``sent`` as the peer's bridge last reported it
     (None when the peer's bag holds no link statistics). ``final``: the swarm metrics of the
-    last frame; ``settled``: their mean over the last ``settle_s`` seconds.
+    last frame; ``settled``: their mean over the last ``settle_s`` seconds (both in the swarm
+    frame: swarm metres); ``frame_maps``: the maps used, ``site: text``.
     """
     delay: dict[str, Any] = {}
     for link in run.links:
@@ -353,4 +417,5 @@ def summarize(run: Run, settle_s: float = 5.0) -> dict[str, Any]:
         'delay': delay,
         'final': final,
         'settled': settled,
+        'frame_maps': {site: frame_map.text() for site, frame_map in run.frame_maps.items()},
     }

@@ -18,24 +18,35 @@ from typing import Any
 
 from swarm_control.figures import site_colors
 
-from swarm_experiments.analysis import body_clearance, load_run, Run, summarize
+from swarm_experiments.analysis import (arena_clearance, body_clearance, load_run, Run,
+                                        summarize)
 from swarm_experiments.errors import AnalysisError, ExperimentError
 from swarm_experiments.figures import (plot_delay_histograms, plot_delays, plot_snapshots,
                                        plot_speeds)
 from swarm_experiments.frames import trajectories
 from swarm_experiments.plan import BODY_RADIUS_M
 from swarm_experiments.report import build_report, replay_data
+from swarm_msgs_py.frame_map import area_in_swarm, FrameMap
 
 
 def analyze(run_dir: pathlib.Path, view: str | None = None) -> dict[str, Any]:
     """Write the figures, summary.json and report.html of ``run_dir``; return the summary."""
-    run = load_run(run_dir, view=view)
+    experiment = _read_json(run_dir / 'run.json')
+    arenas = site_arenas(experiment)
+    run = load_run(run_dir, view=view,
+                   frame_maps={site: frame_map for site, (_, frame_map) in arenas.items()})
     summary = summarize(run)
     figures = run_dir / 'figures'
     figures.mkdir(exist_ok=True)
     made = []
     missing = {}
-    for name, plot, wanted in (('snapshots', plot_snapshots, True),
+    outlines = {site: area_in_swarm(frame_map, (0.0, 0.0), arena)
+                for site, (arena, frame_map) in arenas.items()}
+
+    def snapshots(run: Run, path: pathlib.Path) -> pathlib.Path:
+        return plot_snapshots(run, path, arenas=outlines)
+
+    for name, plot, wanted in (('snapshots', snapshots, True),
                                ('speeds', plot_speeds, True),
                                ('delay', plot_delays, bool(run.links)),
                                ('delay_histogram', plot_delay_histograms, bool(run.links))):
@@ -48,17 +59,52 @@ def analyze(run_dir: pathlib.Path, view: str | None = None) -> dict[str, Any]:
             missing[name] = str(error)
     summary['figures'] = [str(p.relative_to(run_dir)) for p in made]
     summary['figures_not_made'] = missing
-    for key, name in (('experiment', 'run.json'), ('relay', 'relay.json')):
-        info = run_dir / name
-        if info.exists():
-            try:
-                summary[key] = json.loads(info.read_text())
-            except ValueError as error:
-                raise AnalysisError(f'{info}: not JSON: {error}') from None
-    summary['clearance'] = clearances(run, summary.get('experiment'))
+    for key, content in (('experiment', experiment), ('relay', _read_json(run_dir / 'relay.json'))):
+        if content is not None:
+            summary[key] = content
+    summary['clearance'] = clearances(run, experiment)
+    summary['arena'] = inside_arena(run, experiment, arenas)
     (run_dir / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     write_report(run, summary, made)
     return summary
+
+
+def _read_json(path: pathlib.Path) -> Any:
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except ValueError as error:
+        raise AnalysisError(f'{path}: not JSON: {error}') from None
+
+
+def site_arenas(experiment: dict[str, Any] | None) -> dict[str, tuple[tuple[float, float],
+                                                                       FrameMap]]:
+    """Each site's arena (width, height, m) and arena-to-swarm map, from run.json.
+
+    run.json's ``arenas`` (``site: {arena_m, frame_map}``) as the runner wrote them; a run
+    folder without them (bags from elsewhere, older runs) gets none: its states are drawn
+    and measured as recorded.
+    """
+    result = {}
+    for site, entry in ((experiment or {}).get('arenas') or {}).items():
+        try:
+            width, height = (float(v) for v in entry['arena_m'])
+            frame_map = FrameMap.from_values(entry['frame_map'])
+        except (KeyError, TypeError, ValueError) as error:
+            raise AnalysisError(f'run.json: arenas.{site}: {error}') from None
+        result[site] = ((width, height), frame_map)
+    return result
+
+
+def inside_arena(run: Run, experiment: dict[str, Any] | None,
+                 arenas: dict[str, tuple[tuple[float, float], FrameMap]]) -> dict[str, Any]:
+    """Per site, whether its robots' bodies stayed inside its arena (``arena_clearance``)."""
+    testbeds = {site.get('name'): site.get('testbed')
+                for site in (experiment or {}).get('sites', [])}
+    return {site: arena_clearance(run.sites[site], arena, BODY_RADIUS_M[testbeds[site]])
+            for site, (arena, _) in arenas.items()
+            if site in run.sites and testbeds.get(site) in BODY_RADIUS_M}
 
 
 def clearances(run: Run, experiment: dict[str, Any] | None) -> dict[str, Any]:
@@ -81,7 +127,7 @@ def write_report(run: Run, summary: dict[str, Any], figures: list[pathlib.Path])
     """Write ``report.html`` of ``run`` from its summary and figure files; return its path."""
     rows = trajectories(run.frames)
     replay = None if rows is None else replay_data(
-        rows, run.sites[run.view].leader_path, site_colors(rows.sites))
+        rows, run.leader_path_in_swarm(), site_colors(rows.sites))
     page = build_report(summary, {p.stem: p.read_bytes() for p in figures}, replay)
     path = run.path / 'report.html'
     path.write_text(page, encoding='utf-8')

@@ -33,7 +33,7 @@ from typing import Any, TextIO
 
 from swarm_experiments.analyze import analyze, format_summary
 from swarm_experiments.bringup import run_once_steps, signals_stop, start_nodes, StopSignal
-from swarm_experiments.errors import AnalysisError, ExperimentError, SupervisorError
+from swarm_experiments.errors import AnalysisError, ExperimentError, PlanError, SupervisorError
 from swarm_experiments.plan import (experiment_sites, EXPERIMENTS, free_tcp_port,
                                     SETTLE_AFTER_SOURCES_S, site_plan, SiteConfig, SitePlan,
                                     Step)
@@ -102,6 +102,8 @@ def run_sites(sites: list[SiteConfig], run_dir: pathlib.Path, duration_s: float,
     info = {'experiment': experiment, 'duration_s': duration_s,
             'started_utc': datetime.datetime.now(datetime.timezone.utc).isoformat(),
             'sites': [dataclasses.asdict(s) for s in sites],
+            'arenas': {s.name: {'arena_m': list(s.arena), 'frame_map': s.frame_map.as_list(),
+                                'swarm_area': dataclasses.asdict(s.area)} for s in sites},
             'processes': {plan.site.name: [command_line(step, plan.site.netns)
                                            for step in plan.steps]
                           for plan in plans}}
@@ -216,6 +218,20 @@ def _links_up(sites: list[SiteConfig], links_dir: pathlib.Path) -> dict[str, boo
             for site in sites if site.role != 'none'}
 
 
+def with_gains(sites: list[SiteConfig], entries: list[str]) -> list[SiteConfig]:
+    """Return ``sites`` with ``SITE:NAME=VALUE`` gains added; raise PlanError naming a bad one."""
+    gains: dict[str, list[str]] = {}
+    names = {site.name for site in sites}
+    for entry in entries:
+        site, sep, gain = entry.partition(':')
+        if not sep or site not in names:
+            raise PlanError(f'--gains {entry!r}: must be SITE:NAME=VALUE, SITE one of '
+                            f'{", ".join(sorted(names))}')
+        gains.setdefault(site, []).append(gain)
+    return [dataclasses.replace(site, gains=(*site.gains, *gains.get(site.name, ())))
+            for site in sites]
+
+
 def _numbers(text: str) -> list[float]:
     """Parse ``0,100,250`` (argparse type: a bad list is a usage error)."""
     try:
@@ -260,6 +276,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--uc-testbed', choices=('virtual', 'khepera3'), default='virtual',
                         help='experiments 2 and 3: UC as fleet_sim (default) or the real '
                              'Khepera III driver against fake Player servers')
+    parser.add_argument('--gains', action='append', default=[], metavar='SITE:NAME=VALUE',
+                        help='experiments 1-3: a model gain of one site\'s controller (per-site '
+                             'gains), e.g. ucla:Cl=0.01; repeat for more')
     parser.add_argument('--no-progress', action='store_true', help='no progress line')
     args = parser.parse_args(argv)
     out = args.out or default_run_dir(args.experiment)
@@ -269,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
             sites = experiment_sites(args.experiment, args.domain_base, free_tcp_port(),
                                      uc_testbed=args.uc_testbed,
                                      ucla_testbed=args.ucla_testbed)
+            sites = with_gains(sites, args.gains)
             run_sites(sites, out, duration, experiment=args.experiment,
                       progress=not args.no_progress)
         else:

@@ -31,16 +31,22 @@ METRIC_LABELS = {'leader_distance_mean': 'mean distance to the leader (m)',
                  'closest_pair': 'closest pair (m)', 'speed_std': 'speed spread (m/s)'}
 
 
-def plot_snapshots(run: Run, path: pathlib.Path, count: int = 6) -> pathlib.Path:
-    """Swarm snapshots at ``count`` instants spread over the run; return the PNG path."""
+def plot_snapshots(run: Run, path: pathlib.Path, count: int = 6,
+                   arenas: Mapping[str, Any] | None = None) -> pathlib.Path:
+    """Swarm snapshots at ``count`` instants spread over the run; return the PNG path.
+
+    In the swarm frame; ``arenas``: each site's arena outline there (corners), drawn dashed.
+    """
     rows = trajectories(run.frames)
     if rows is None:
         raise AnalysisError(f'{run.path}: no frame holds the whole swarm')
     instants = np.linspace(rows.times[0], rows.times[-1], count).tolist()
     return control_figures.plot_snapshots(
         rows.times, rows.positions, rows.sites, rows.leader_index,
-        run.sites[run.view].leader_path, instants, path,
-        title=f'Swarm following the leader, as {run.view.upper()} sees it')
+        run.leader_path_in_swarm(), instants, path,
+        title=f'Swarm following the leader, as {run.view.upper()} sees it (swarm frame)'
+        if run.frame_maps else f'Swarm following the leader, as {run.view.upper()} sees it',
+        arenas=arenas)
 
 
 def plot_speeds(run: Run, path: pathlib.Path) -> pathlib.Path:

@@ -13,15 +13,18 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 import dataclasses
 from dataclasses import dataclass, field
+import math
 import pathlib
 import re
 import shlex
 import socket
 
+from swarm_control.control import GAIN_NAMES
 from swarm_control.safety import ROBOT_RADII_M
 from swarm_experiments.errors import PlanError
 from swarm_experiments.installation import Installation
 from swarm_experiments.supervisor import ProcessSpec
+from swarm_msgs_py.frame_map import FrameMap
 
 EXPERIMENTS = ('1', '2', '3', 'netem', 'sweep')
 ROLES = ('server', 'client', 'none')
@@ -38,13 +41,49 @@ RECORDER_READY = 'bag open:'
 # Longer than the bridge's stats_period_s (1 s): its last link_stats come after the last matrix.
 SETTLE_AFTER_SOURCES_S = 1.5
 
-# The arena every node of a site agrees on (the leader's circle: centre 1.5, 1.5, radius 1).
-ARENA_PARAMS = ('arena_min:=[0.0, 0.0]', 'arena_max:=[3.0, 3.0]')
-# Start grids of real-driver testbeds: 0.35 m apart along +x, four to a row, from a corner at
-# (origin, origin) m; micro-cars and Kheperas offset by half a step, so two sites never overlap.
-GRID_STEP_M = 0.35
-MICROCAR_GRID_ORIGIN_M = 0.9
-KHEPERA_GRID_ORIGIN_M = 1.075
+# Each testbed's floor, arena [0, 0] to [width, height], m: UCLA's micro-car testbed and UC's
+# Khepera III testbed as built; the tracked testbed's synthetic camera floor. Virtual sites
+# (fleet_sim) have no floor of their own: they play the swarm area at scale 1 (its size).
+ARENA_M = {'tracked': (3.0, 3.0), 'microcar': (1.5, 2.0), 'khepera3': (2.0, 2.0)}
+REAL_TESTBEDS = ('microcar', 'khepera3')
+
+
+@dataclass(frozen=True)
+class SwarmArea:
+    """The area of the swarm frame, [0, 0] to ``size_m``, that every site plays.
+
+    Each site's arena maps onto it (``FrameMap.fit``: as large as fits, centred), so every
+    site plays the whole area at its own scale. The leader circles its centre; the model's
+    ``length_scale_m`` (swarm metres per model unit) is chosen with the path so the swarm
+    fits the area with room between bodies.
+    """
+
+    size_m: tuple[float, float]
+    leader_radius_m: float
+    leader_speed_mps: float
+    length_scale_m: float
+
+    @property
+    def center(self) -> tuple[float, float]:
+        """The area's centre (the leader circle's), swarm m."""
+        return self.size_m[0] / 2.0, self.size_m[1] / 2.0
+
+
+# 'paper': the paper's 3 x 3 m area and 1 m circle at 0.2 m/s, the model's own 0.05 m per
+# unit (experiments with virtual and tracked sites only: their results stay the paper's).
+# 'testbeds': the largest square every real testbed holds (UCLA's 1.5 m width); the leader's
+# circle, speed and the model scale chosen by closed-loop runs and live runs of experiment 3
+# (/work/notes/arena12-results.md): 10 + 10 robots and the leader stay inside with room
+# between the bodies.
+SWARM_AREAS = {
+    'paper': SwarmArea((3.0, 3.0), 1.0, 0.2, 0.05),
+    'testbeds': SwarmArea((1.5, 1.5), 0.35, 0.1, 0.05),
+}
+# Start grids of real-driver testbeds in the swarm frame: 0.3 m apart, four to a row, centred
+# on the area; micro-cars and Kheperas offset by half a step, so two sites never overlap in
+# the model.
+GRID_STEP_M = 0.3
+GRID_SHIFT_STEPS = {'microcar': -0.25, 'khepera3': 0.25}
 # Fake Player servers listen from this port up, 32 ports per ROS domain, so sites never share.
 PLAYER_BASE_PORT = 20000
 # How far ahead of its centre each testbed's robots steer their control point onto the
@@ -89,7 +128,12 @@ class SiteConfig:
         seed: Fleet simulator seed (start poses), or None for its config's.
         record: Whether the site runs a recorder (a rosbag2 bag of its topics).
         peer_testbeds: ``site=testbed`` of the peers whose robots track another control
-            point than this site's (their controllers must model them there too).
+            point than this site's, or play another arena (their controllers must model
+            them there too).
+        swarm_area: Name of the swarm area played (``SWARM_AREAS``); empty: ``testbeds``
+            when this site or a peer is on a real testbed, else ``paper``.
+        gains: ``NAME=VALUE`` model gains of this site's controller (``GAIN_NAMES``), in
+            place of its config's: per-site gains.
 
     """
 
@@ -105,6 +149,40 @@ class SiteConfig:
     seed: int | None = None
     record: bool = True
     peer_testbeds: tuple[str, ...] = ()
+    swarm_area: str = ''
+    gains: tuple[str, ...] = ()
+
+    @property
+    def peers_by_testbed(self) -> dict[str, str]:
+        """Peer site -> testbed, from ``peer_testbeds``."""
+        return dict(entry.partition('=')[::2] for entry in self.peer_testbeds)
+
+    @property
+    def area(self) -> SwarmArea:
+        """The swarm area this site plays."""
+        name = self.swarm_area or ('testbeds' if {self.testbed, *self.peers_by_testbed.values()}
+                                   & set(REAL_TESTBEDS) else 'paper')
+        return SWARM_AREAS[name]
+
+    @property
+    def arena(self) -> tuple[float, float]:
+        """This site's floor, [0, 0] to (width, height), m."""
+        return arena_of(self.testbed, self.area)
+
+    @property
+    def frame_map(self) -> FrameMap:
+        """The map from this site's arena to the swarm frame."""
+        return area_map(self.testbed, self.area)
+
+    @property
+    def frame_maps(self) -> tuple[str, ...]:
+        """``site=map`` of this site and its peers (the controller's ``site_frame_maps``)."""
+        maps = {self.name: self.frame_map, **{
+            peer: area_map(testbed, self.area)
+            for peer, testbed in self.peers_by_testbed.items()}}
+        if all(m.is_identity for m in maps.values()):
+            return ()
+        return tuple(f'{site}={m.text()}' for site, m in maps.items())
 
     @property
     def control_points(self) -> tuple[str, ...]:
@@ -194,10 +272,31 @@ def robot_ids(spec: str) -> list[int]:
     return ids
 
 
-def start_poses(ids: Sequence[int], origin_m: float) -> list[tuple[float, float, float]]:
-    """Start poses of a real-driver testbed: a grid from (origin, origin), heading +x."""
-    return [(origin_m + GRID_STEP_M * (k % 4), origin_m + GRID_STEP_M * (k // 4), 0.0)
-            for k in range(len(ids))]
+def arena_of(testbed: str, area: SwarmArea) -> tuple[float, float]:
+    """Return the floor of ``testbed`` playing ``area``: its own, or the area's (virtual)."""
+    return ARENA_M.get(testbed, area.size_m)
+
+
+def area_map(testbed: str, area: SwarmArea) -> FrameMap:
+    """Return the map of ``testbed``'s arena onto ``area`` (as large as fits, centred)."""
+    return FrameMap.fit((0.0, 0.0), arena_of(testbed, area), (0.0, 0.0), area.size_m)
+
+
+def start_poses(ids: Sequence[int], testbed: str,
+                area: SwarmArea) -> list[tuple[float, float, float]]:
+    """Start poses of a real-driver testbed in its arena, heading +x.
+
+    A grid four to a row, ``GRID_STEP_M`` apart in the swarm frame, centred on the area and
+    shifted by ``GRID_SHIFT_STEPS`` of a step, mapped into the arena.
+    """
+    rows = (len(ids) + 3) // 4
+    columns = min(len(ids), 4)
+    shift = GRID_SHIFT_STEPS.get(testbed, 0.0) * GRID_STEP_M
+    x0 = area.center[0] - GRID_STEP_M * (columns - 1) / 2.0 + shift
+    y0 = area.center[1] - GRID_STEP_M * (rows - 1) / 2.0 + shift
+    swarm = [(x0 + GRID_STEP_M * (k % 4), y0 + GRID_STEP_M * (k // 4)) for k in range(len(ids))]
+    back = area_map(testbed, area).inverse()
+    return [(float(x), float(y), 0.0) for x, y in back.positions(swarm).reshape(-1, 2)]
 
 
 def check_site(site: SiteConfig) -> None:
@@ -225,6 +324,18 @@ def check_site(site: SiteConfig) -> None:
         if not sep or not _SITE_NAME.match(peer) or testbed not in TESTBEDS:
             raise PlanError(f'{where}: peer testbed {entry!r} must be site=testbed, testbed '
                             f'one of {", ".join(TESTBEDS)}')
+    if site.swarm_area and site.swarm_area not in SWARM_AREAS:
+        raise PlanError(f'{where}: swarm area must be one of {", ".join(SWARM_AREAS)} '
+                        f'(got {site.swarm_area!r})')
+    for entry in site.gains:
+        name, sep, value = entry.partition('=')
+        try:
+            number = float(value)
+        except ValueError:
+            number = math.nan
+        if not sep or name not in GAIN_NAMES or not math.isfinite(number):
+            raise PlanError(f'{where}: gain {entry!r} must be NAME=NUMBER, NAME one of '
+                            f'{", ".join(GAIN_NAMES)}')
 
 
 def site_plan(site: SiteConfig, run_dir: pathlib.Path, certs: pathlib.Path | None = None,
@@ -261,6 +372,8 @@ class _SiteBuilder:
         self.followers = robot_ids(site.robots)
         self.fleet = self.followers if site.leader is None else [site.leader, *self.followers]
         self.leader_param = f'leader_id:={-1 if site.leader is None else site.leader}'
+        width, height = site.arena
+        self.arena_params = ('arena_min:=[0.0, 0.0]', f'arena_max:=[{width!r}, {height!r}]')
 
     def node(self, name: str, package: str, executable: str, config: str,
              *params: str, remaps: Sequence[str] = ()) -> None:
@@ -300,24 +413,43 @@ class _SiteBuilder:
             remaps = (DESIRED_COMMANDS,)
             self.node('safety_filter', 'swarm_control', 'safety_filter', 'safety_filter',
                       f'site:={site.name}', f'robot_type:={SAFETY_BODIES[site.testbed]}',
-                      f'control_point_m:={control_point}', *ARENA_PARAMS)
+                      f'control_point_m:={control_point}', *self.arena_params)
         points = (f"site_control_points:=[{', '.join(site.control_points)}]",
                   ) if site.control_points else ()
+        # Quoted: rcl's YAML reader takes a bare 'uc=1.0,0.0,...' for four values.
+        maps = (f"site_frame_maps:=[{', '.join(repr(m) for m in site.frame_maps)}]",
+                ) if site.frame_maps else ()
+        area = site.area
+        scale = () if area == SWARM_AREAS['paper'] else (
+            f'length_scale_m:={area.length_scale_m!r}',)
+        gains = tuple(f'{name}:={float(value)!r}' for name, _, value in
+                      (entry.partition('=') for entry in site.gains))
         self.node('controller', 'swarm_control', 'controller', 'controller',
-                  f'site:={site.name}', *ARENA_PARAMS, f'control_point_m:={control_point}',
-                  *points, remaps=remaps)
+                  f'site:={site.name}', *self.arena_params, f'control_point_m:={control_point}',
+                  *points, *maps, *scale, *gains, remaps=remaps)
         if site.leader is not None:
             self.node('leader', 'swarm_control', 'leader', 'leader', f'site:={site.name}',
-                      f'leader_id:={site.leader}', remaps=remaps)
+                      f'leader_id:={site.leader}', *self.leader_path(), remaps=remaps)
         if site.role != 'none':
             self.bridge()
         return SitePlan(site, self.run_dir, tuple(self.steps), dict(self.files))
+
+    def leader_path(self) -> tuple[str, ...]:
+        """The leader's circle round the swarm area's centre, in this site's arena."""
+        area = self.site.area
+        if area == SWARM_AREAS['paper']:
+            return ()  # leader.yaml's circle is the paper's
+        back = self.site.frame_map.inverse()
+        cx, cy = (float(v) for v in back.positions(area.center))
+        return ('path:=circle', f'center:=[{cx!r}, {cy!r}]',
+                f'radius_m:={area.leader_radius_m * back.scale!r}',
+                f'speed_mps:={area.leader_speed_mps * back.scale!r}')
 
     def fleet_sim(self, *params: str) -> None:
         seed = () if self.site.seed is None else (f'seed:={self.site.seed}',)
         self.node('fleet_sim', 'testbed_drivers', 'fleet_sim', 'fleet_sim',
                   f'site:={self.site.name}', f'robot_ids:={self.fleet}', self.leader_param,
-                  *ARENA_PARAMS, *seed,
+                  *self.arena_params, *seed,
                   f'tracking_point_m:={TRACKING_POINT_M[self.site.testbed]}', *params)
 
     def virtual(self) -> None:
@@ -352,7 +484,7 @@ class _SiteBuilder:
         # The real micro-car driver code path: radio frames over a pty to fake micro-cars,
         # whose telemetry the driver publishes as the site's states (no tracker here).
         radio = self.run_dir / 'logs' / f'{self.site.name}-radio'
-        poses = start_poses(self.fleet, MICROCAR_GRID_ORIGIN_M)
+        poses = start_poses(self.fleet, 'microcar', self.site.area)
         self.plain('node', 'fake_microcar', 'testbed_drivers', 'fake_microcar',
                    '--robots', ','.join(map(str, self.fleet)), '--link', str(radio),
                    '--poses', ';'.join(f'{x:.3f},{y:.3f},0' for x, y, _ in poses))
@@ -365,7 +497,7 @@ class _SiteBuilder:
         # The real Khepera III driver code path: Player (TCP) to one fake Player server per
         # robot on 127.0.0.1.
         base_port = PLAYER_BASE_PORT + 32 * self.site.domain
-        poses = start_poses(self.fleet, KHEPERA_GRID_ORIGIN_M)
+        poses = start_poses(self.fleet, 'khepera3', self.site.area)
         hosts = ', '.join(f"'127.0.0.1:{base_port + k}'" for k in range(len(self.fleet)))
         # Each robot's odometry is set on connecting to where it was placed (all floats:
         # rclpy refuses a list mixing 0 and 0.0).
@@ -441,7 +573,12 @@ def experiment_sites(experiment: str, domain_base: int, port: int,
     uc = dataclasses.replace(SITE_PRESETS['uc'], domain=domain_base + 2, testbed=uc_testbed,
                              netns=uc_ns, listen=address)
     ucla = dataclasses.replace(ucla, netns=ucla_ns, peers=(f'uc@{address}',))
-    if TRACKING_POINT_M[ucla.testbed] != TRACKING_POINT_M[uc.testbed]:
+    real = {ucla.testbed, uc.testbed} & set(REAL_TESTBEDS)
+    area = 'testbeds' if real else 'paper'
+    uc = dataclasses.replace(uc, swarm_area=area)
+    ucla = dataclasses.replace(ucla, swarm_area=area)
+    if TRACKING_POINT_M[ucla.testbed] != TRACKING_POINT_M[uc.testbed] or \
+            ucla.frame_map != uc.frame_map:
         uc = dataclasses.replace(uc, peer_testbeds=(f'ucla={ucla.testbed}',))
         ucla = dataclasses.replace(ucla, peer_testbeds=(f'uc={uc.testbed}',))
     # The server first, so the client's first dial finds it listening.

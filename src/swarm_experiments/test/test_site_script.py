@@ -105,7 +105,8 @@ def test_microcar_testbed_runs_the_driver_against_fake_cars(tmp_path):
     assert cars.kind == 'node' and cars.env == {}
     assert cars.argv[cars.argv.index('--robots') + 1] == '0,1,2,3,4,5,6,7,8,9,10'
     poses = cars.argv[cars.argv.index('--poses') + 1].split(';')
-    assert poses[:2] == ['0.900,0.900,0', '1.250,0.900,0'] and poses[4] == '0.900,1.250,0'
+    # 0.3 m apart in the swarm frame, centred on UCLA's floor (1.5 x 2.0 m, scale 1).
+    assert poses[:2] == ['0.225,0.625,0', '0.525,0.625,0'] and poses[4] == '0.225,0.925,0'
     assert len(poses) == 11
     driver = steps['ucla/driver'].argv
     assert {'driver:=microcar', 'feedback_states:=true',
@@ -123,11 +124,49 @@ def test_khepera3_testbed_runs_the_driver_against_fake_player_servers(tmp_path):
     assert hosts.count('127.0.0.1:') == 10 and f"'127.0.0.1:{base + 9}'" in hosts
     assert 'driver:=khepera3' in driver
     initial = next(a for a in driver if a.startswith('initial_poses:='))
-    assert initial.startswith('initial_poses:=[1.075, 1.075, 0.000, 1.425, 1.075, 0.000,')
+    # UC's 2 x 2 m floor plays the swarm area at 0.75: 0.4 m apart there.
+    assert initial.startswith('initial_poses:=[0.500, 0.700, 0.000, 0.900, 0.700, 0.000,')
     # Its start grid is offset from the micro-cars' so the two sites never coincide.
     ucla = plan_of(tmp_path, experiment_sites('3', 40, 7447)[1])['ucla/fake_microcar'].argv
     assert player[player.index('--poses') + 1].split(';')[0] != \
         ucla[ucla.index('--poses') + 1].split(';')[0]
+
+
+def test_each_site_plays_the_swarm_area_on_its_own_arena(tmp_path):
+    uc, ucla = experiment_sites('3', 40, 7447, uc_testbed='khepera3')
+    assert (ucla.arena, uc.arena) == ((1.5, 2.0), (2.0, 2.0))
+    maps = "site_frame_maps:=['ucla=1.0,0.0,0.0,-0.25', 'uc=0.75,0.0,0.0,0.0']"
+    steps = plan_of(tmp_path, ucla)
+    controller = steps['ucla/controller'].argv
+    assert {maps, 'arena_max:=[1.5, 2.0]', 'length_scale_m:=0.05'} <= set(controller)
+    assert 'arena_max:=[1.5, 2.0]' in steps['ucla/safety_filter'].argv
+    # The leader circles the swarm area's centre, in UCLA's own frame.
+    assert {'path:=circle', 'center:=[0.75, 1.0]', 'radius_m:=0.35', 'speed_mps:=0.1'} <= set(
+        steps['ucla/leader'].argv)
+    uc_steps = plan_of(tmp_path, uc)
+    assert 'arena_max:=[2.0, 2.0]' in uc_steps['uc/controller'].argv
+    assert 'arena_max:=[2.0, 2.0]' in uc_steps['uc/safety_filter'].argv
+    # A virtual site plays the area at scale 1; the paper's experiment keeps its 3 x 3 m.
+    virtual_uc, virtual_ucla = experiment_sites('2', 40, 7447)
+    assert virtual_ucla.arena == (3.0, 3.0) and virtual_ucla.frame_maps == ()
+    paper = plan_of(tmp_path, virtual_ucla)
+    assert 'arena_max:=[3.0, 3.0]' in paper['ucla/fleet_sim'].argv
+    assert not any(a.startswith(('path:=', 'center:=')) for a in paper['ucla/leader'].argv)
+    mixed_uc, mixed_ucla = experiment_sites('2', 40, 7447, uc_testbed='khepera3')
+    assert mixed_ucla.arena == (1.5, 1.5) and mixed_ucla.frame_map.is_identity
+    assert mixed_uc.frame_map.scale == 0.75
+
+
+def test_per_site_gains_reach_that_sites_controller_only(tmp_path):
+    uc, ucla = experiment_sites('3', 40, 7447, uc_testbed='khepera3')
+    ucla = dataclasses.replace(ucla, gains=('Cl=0.01', 'C0=0.02'))
+    assert {'Cl:=0.01', 'C0:=0.02'} <= set(plan_of(tmp_path, ucla)['ucla/controller'].argv)
+    assert not any(a.startswith('Cl:=') for a in plan_of(tmp_path, uc)['uc/controller'].argv)
+    for bad in (('Cx=1',), ('Cl=x',), ('Cl',)):
+        with pytest.raises(PlanError, match='must be NAME=NUMBER'):
+            plan_of(tmp_path, dataclasses.replace(ucla, gains=bad))
+    with pytest.raises(PlanError, match='swarm area must be one of'):
+        plan_of(tmp_path, dataclasses.replace(ucla, swarm_area='moon'))
 
 
 def test_robot_testbeds_pass_the_safety_filter_and_kheperas_track_their_points(tmp_path):
