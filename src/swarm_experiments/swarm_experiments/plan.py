@@ -46,6 +46,10 @@ SETTLE_AFTER_SOURCES_S = 1.5
 # (fleet_sim) have no floor of their own: they play the swarm area at scale 1 (its size).
 ARENA_M = {'tracked': (3.0, 3.0), 'microcar': (1.5, 2.0), 'khepera3': (2.0, 2.0)}
 REAL_TESTBEDS = ('microcar', 'khepera3')
+# A robot testbed plays the swarm area inside its walls less this, m: the robots at the
+# area's edge keep a body and the controller's wall margin off the walls (measured: with the
+# area on the whole floor, micro-cars at its edge drove 0.14 m past UCLA's x walls).
+ARENA_INSET_M = 0.1
 
 
 @dataclass(frozen=True)
@@ -71,7 +75,7 @@ class SwarmArea:
 
 # 'paper': the paper's 3 x 3 m area and 1 m circle at 0.2 m/s, the model's own 0.05 m per
 # unit (experiments with virtual and tracked sites only: their results stay the paper's).
-# 'testbeds': the largest square every real testbed holds (UCLA's 1.5 m width); the leader's
+# 'testbeds': the square UCLA's 1.5 m width holds (at scale 1 but for ARENA_INSET_M); the leader's
 # circle, speed and the model scale chosen by closed-loop runs and live runs of experiment 3
 # (/work/notes/arena12-results.md): 10 + 10 robots and the leader stay inside with room
 # between the bodies.
@@ -278,8 +282,14 @@ def arena_of(testbed: str, area: SwarmArea) -> tuple[float, float]:
 
 
 def area_map(testbed: str, area: SwarmArea) -> FrameMap:
-    """Return the map of ``testbed``'s arena onto ``area`` (as large as fits, centred)."""
-    return FrameMap.fit((0.0, 0.0), arena_of(testbed, area), (0.0, 0.0), area.size_m)
+    """Return the map of ``testbed``'s arena onto ``area`` (as large as fits, centred).
+
+    A robot testbed's arena less ``ARENA_INSET_M`` on every side holds the whole area.
+    """
+    width, height = arena_of(testbed, area)
+    inset = ARENA_INSET_M if testbed in REAL_TESTBEDS else 0.0
+    return FrameMap.fit((inset, inset), (width - inset, height - inset), (0.0, 0.0),
+                        area.size_m)
 
 
 def start_poses(ids: Sequence[int], testbed: str,
@@ -441,9 +451,9 @@ class _SiteBuilder:
             return ()  # leader.yaml's circle is the paper's
         back = self.site.frame_map.inverse()
         cx, cy = (float(v) for v in back.positions(area.center))
-        return ('path:=circle', f'center:=[{cx!r}, {cy!r}]',
-                f'radius_m:={area.leader_radius_m * back.scale!r}',
-                f'speed_mps:={area.leader_speed_mps * back.scale!r}')
+        return ('path:=circle', f'center:=[{_decimal(cx)}, {_decimal(cy)}]',
+                f'radius_m:={_decimal(area.leader_radius_m * back.scale)}',
+                f'speed_mps:={_decimal(area.leader_speed_mps * back.scale)}')
 
     def fleet_sim(self, *params: str) -> None:
         seed = () if self.site.seed is None else (f'seed:={self.site.seed}',)
@@ -530,6 +540,11 @@ class _SiteBuilder:
         # The role's defaults (heartbeats, queues, backoff) from bridge_<role>.yaml; the
         # site's own values given here override them.
         self.node('bridge', 'swarm_bridge', 'bridge', f'bridge_{site.role}', *params)
+
+
+def _decimal(value: float) -> str:
+    """Return ``value`` to the micrometre as a ROS double (always with a point)."""
+    return repr(round(float(value), 6))
 
 
 def free_tcp_port(host: str = '127.0.0.1') -> int:

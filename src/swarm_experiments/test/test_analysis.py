@@ -5,7 +5,8 @@ import json
 from bagtools import link_stats, path_msg, state_matrix, write_bag, write_link
 import numpy as np
 import pytest
-from swarm_experiments.analysis import body_clearance, load_link_log, load_run, SiteRecord
+from swarm_experiments.analysis import (arena_clearance, body_clearance, load_link_log,
+                                        load_run, SiteRecord)
 from swarm_experiments.analyze import analyze, main
 from swarm_experiments.errors import AnalysisError
 from swarm_experiments.frames import merge_frame, swarm_metrics, trajectories
@@ -142,6 +143,44 @@ def test_analyze_reports_clearance_per_site_from_the_testbeds_in_run_json(run_di
         'radius_m': 0.065, 'min_clearance_m': pytest.approx(0.5 - 0.13), 'contacts': 0,
         'pairs_in_contact': []}
     assert 'Clearance between the bodies' in (run_dir / 'report.html').read_text()
+
+
+def test_arena_clearance_says_whether_every_body_stayed_inside():
+    def at(k, x):
+        return (k, SiteStates.from_columns(
+            site='ucla', seq=k, stamp_ns=k, frame_id='arena', ids=[1, 2], x=[0.5, x],
+            y=[1.0, 1.0], vx=[0.0] * 2, vy=[0.0] * 2, theta=[0.0] * 2, leader_id=NO_LEADER))
+    inside = arena_clearance(SiteRecord('ucla', states=[at(0, 1.3), at(1, 1.4)]), (1.5, 2.0),
+                             0.05)
+    assert inside['inside_all_the_time'] and inside['samples_outside'] == 0
+    assert inside['min_wall_clearance_m'] == pytest.approx(0.05)
+    crossed = arena_clearance(SiteRecord('ucla', states=[at(0, 1.3), at(1, 1.48), at(2, 1.6)]),
+                              (1.5, 2.0), 0.05)
+    assert not crossed['inside_all_the_time']
+    assert crossed['samples_outside'] == 2 and crossed['robots_outside'] == [2]
+    assert crossed['min_wall_clearance_m'] == pytest.approx(-0.15)
+    assert arena_clearance(SiteRecord('ucla'), (1.5, 2.0), 0.05)['min_wall_clearance_m'] is None
+
+
+def test_analyze_measures_the_swarm_in_the_swarm_frame_and_each_site_in_its_arena(run_dir):
+    # UC plays the swarm area at twice its floor's metres, shifted: its robots 0.2 and 0.4 m/s
+    # in its arena move at 0.4 and 0.8 m/s in the swarm frame.
+    (run_dir / 'run.json').write_text(json.dumps({
+        'sites': [{'name': 'ucla', 'testbed': 'virtual'}, {'name': 'uc', 'testbed': 'khepera3'}],
+        'arenas': {'ucla': {'arena_m': [3.0, 3.0], 'frame_map': [1.0, 0.0, 0.0, 0.0]},
+                   'uc': {'arena_m': [1.5, 1.6], 'frame_map': [2.0, 0.0, -1.0, 0.0]}}}))
+    summary = analyze(run_dir)
+    assert summary['frame_maps'] == {'ucla': '1.0,0.0,0.0,0.0', 'uc': '2.0,0.0,-1.0,0.0'}
+    # Followers: 0, 0 (UCLA) and 0.4, 0.8 (UC, swarm frame).
+    assert summary['final']['speed_mean'] == pytest.approx(0.3)
+    assert summary['arena']['uc']['inside_all_the_time']
+    assert summary['arena']['uc']['min_wall_clearance_m'] == pytest.approx(0.1 - 0.065)
+    # UCLA's robots stand on its x = 0 wall: half of each 50 mm body is outside.
+    assert summary['arena']['ucla']['min_wall_clearance_m'] == pytest.approx(-0.05)
+    assert not summary['arena']['ucla']['inside_all_the_time']
+    (run_dir / 'run.json').write_text(json.dumps({'arenas': {'uc': {'arena_m': [1.5]}}}))
+    with pytest.raises(AnalysisError, match='run.json: arenas.uc'):
+        analyze(run_dir)
 
 
 def test_malformed_matrix_is_reported_not_dropped_silently(tmp_path):

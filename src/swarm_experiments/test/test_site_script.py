@@ -7,8 +7,10 @@ import shlex
 import signal
 import subprocess
 
+import numpy as np
 import pytest
 from swarm_experiments.errors import PlanError
+from swarm_experiments.experiment import with_gains
 from swarm_experiments.installation import Installation
 from swarm_experiments.plan import experiment_sites, robot_ids, site_plan, SITE_PRESETS
 from swarm_testing.waiting import wait_for
@@ -105,8 +107,9 @@ def test_microcar_testbed_runs_the_driver_against_fake_cars(tmp_path):
     assert cars.kind == 'node' and cars.env == {}
     assert cars.argv[cars.argv.index('--robots') + 1] == '0,1,2,3,4,5,6,7,8,9,10'
     poses = cars.argv[cars.argv.index('--poses') + 1].split(';')
-    # 0.3 m apart in the swarm frame, centred on UCLA's floor (1.5 x 2.0 m, scale 1).
-    assert poses[:2] == ['0.225,0.625,0', '0.525,0.625,0'] and poses[4] == '0.225,0.925,0'
+    # 0.3 m apart in the swarm frame, centred on UCLA's floor (1.5 x 2.0 m less 0.1 m a side
+    # holds the 1.5 m area: 0.26 m apart there).
+    assert poses[:2] == ['0.295,0.675,0', '0.555,0.675,0'] and poses[4] == '0.295,0.935,0'
     assert len(poses) == 11
     driver = steps['ucla/driver'].argv
     assert {'driver:=microcar', 'feedback_states:=true',
@@ -124,8 +127,8 @@ def test_khepera3_testbed_runs_the_driver_against_fake_player_servers(tmp_path):
     assert hosts.count('127.0.0.1:') == 10 and f"'127.0.0.1:{base + 9}'" in hosts
     assert 'driver:=khepera3' in driver
     initial = next(a for a in driver if a.startswith('initial_poses:='))
-    # UC's 2 x 2 m floor plays the swarm area at 0.75: 0.4 m apart there.
-    assert initial.startswith('initial_poses:=[0.500, 0.700, 0.000, 0.900, 0.700, 0.000,')
+    # UC's 2 x 2 m floor (less 0.1 m a side) plays the 1.5 m swarm area: 0.36 m apart there.
+    assert initial.startswith('initial_poses:=[0.550, 0.730, 0.000, 0.910, 0.730, 0.000,')
     # Its start grid is offset from the micro-cars' so the two sites never coincide.
     ucla = plan_of(tmp_path, experiment_sites('3', 40, 7447)[1])['ucla/fake_microcar'].argv
     assert player[player.index('--poses') + 1].split(';')[0] != \
@@ -135,14 +138,21 @@ def test_khepera3_testbed_runs_the_driver_against_fake_player_servers(tmp_path):
 def test_each_site_plays_the_swarm_area_on_its_own_arena(tmp_path):
     uc, ucla = experiment_sites('3', 40, 7447, uc_testbed='khepera3')
     assert (ucla.arena, uc.arena) == ((1.5, 2.0), (2.0, 2.0))
-    maps = "site_frame_maps:=['ucla=1.0,0.0,0.0,-0.25', 'uc=0.75,0.0,0.0,0.0']"
+    # Each floor less 0.1 m a side holds the 1.5 x 1.5 m swarm area, centred.
+    np.testing.assert_allclose(ucla.frame_map.positions([[0.1, 0.35], [1.4, 1.65]]),
+                               [[0.0, 0.0], [1.5, 1.5]], atol=1e-12)
+    np.testing.assert_allclose(uc.frame_map.positions([[0.1, 0.1], [1.9, 1.9]]),
+                               [[0.0, 0.0], [1.5, 1.5]], atol=1e-12)
+    maps = (f"site_frame_maps:=['ucla={ucla.frame_map.text()}', "
+            f"'uc={uc.frame_map.text()}']")
     steps = plan_of(tmp_path, ucla)
     controller = steps['ucla/controller'].argv
     assert {maps, 'arena_max:=[1.5, 2.0]', 'length_scale_m:=0.05'} <= set(controller)
     assert 'arena_max:=[1.5, 2.0]' in steps['ucla/safety_filter'].argv
-    # The leader circles the swarm area's centre, in UCLA's own frame.
-    assert {'path:=circle', 'center:=[0.75, 1.0]', 'radius_m:=0.35', 'speed_mps:=0.1'} <= set(
-        steps['ucla/leader'].argv)
+    # The leader circles the swarm area's centre, in UCLA's own frame (0.35 m at 0.1 m/s in
+    # the swarm frame).
+    assert {'path:=circle', 'center:=[0.75, 1.0]', 'radius_m:=0.303333',
+            'speed_mps:=0.086667'} <= set(steps['ucla/leader'].argv)
     uc_steps = plan_of(tmp_path, uc)
     assert 'arena_max:=[2.0, 2.0]' in uc_steps['uc/controller'].argv
     assert 'arena_max:=[2.0, 2.0]' in uc_steps['uc/safety_filter'].argv
@@ -154,7 +164,7 @@ def test_each_site_plays_the_swarm_area_on_its_own_arena(tmp_path):
     assert not any(a.startswith(('path:=', 'center:=')) for a in paper['ucla/leader'].argv)
     mixed_uc, mixed_ucla = experiment_sites('2', 40, 7447, uc_testbed='khepera3')
     assert mixed_ucla.arena == (1.5, 1.5) and mixed_ucla.frame_map.is_identity
-    assert mixed_uc.frame_map.scale == 0.75
+    assert mixed_uc.frame_map.scale == pytest.approx(1.5 / 1.8)
 
 
 def test_per_site_gains_reach_that_sites_controller_only(tmp_path):
@@ -167,6 +177,14 @@ def test_per_site_gains_reach_that_sites_controller_only(tmp_path):
             plan_of(tmp_path, dataclasses.replace(ucla, gains=bad))
     with pytest.raises(PlanError, match='swarm area must be one of'):
         plan_of(tmp_path, dataclasses.replace(ucla, swarm_area='moon'))
+
+
+def test_the_runner_gives_each_site_its_gains():
+    sites = with_gains(experiment_sites('3', 40, 7447), ['ucla:Cl=0.02', 'ucla:C0=0.05'])
+    assert [site.gains for site in sites] == [(), ('Cl=0.02', 'C0=0.05')]
+    for bad in ('Cl=0.02', 'mars:Cl=0.02'):
+        with pytest.raises(PlanError, match='must be SITE:NAME=VALUE'):
+            with_gains(sites, [bad])
 
 
 def test_robot_testbeds_pass_the_safety_filter_and_kheperas_track_their_points(tmp_path):
