@@ -275,7 +275,7 @@ class Run:
     frame_maps: dict[str, FrameMap] = field(default_factory=dict)
 
     def leader_path_in_swarm(self) -> FloatArray | None:
-        """The viewing site's recorded leader path, in the swarm frame (None if none)."""
+        """Return the viewing site's recorded leader path in the swarm frame (None if none)."""
         path = self.sites[self.view].leader_path
         frame_map = self.frame_maps.get(self.view)
         if path is None or frame_map is None:

@@ -16,6 +16,7 @@ import pathlib
 import sys
 from typing import Any
 
+import numpy as np
 from swarm_control.figures import site_colors
 
 from swarm_experiments.analysis import (arena_clearance, body_clearance, load_run, Run,
@@ -59,13 +60,14 @@ def analyze(run_dir: pathlib.Path, view: str | None = None) -> dict[str, Any]:
             missing[name] = str(error)
     summary['figures'] = [str(p.relative_to(run_dir)) for p in made]
     summary['figures_not_made'] = missing
-    for key, content in (('experiment', experiment), ('relay', _read_json(run_dir / 'relay.json'))):
+    relay = _read_json(run_dir / 'relay.json')
+    for key, content in (('experiment', experiment), ('relay', relay)):
         if content is not None:
             summary[key] = content
     summary['clearance'] = clearances(run, experiment)
     summary['arena'] = inside_arena(run, experiment, arenas)
     (run_dir / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
-    write_report(run, summary, made)
+    write_report(run, summary, made, outlines)
     return summary
 
 
@@ -78,15 +80,17 @@ def _read_json(path: pathlib.Path) -> Any:
         raise AnalysisError(f'{path}: not JSON: {error}') from None
 
 
-def site_arenas(experiment: dict[str, Any] | None) -> dict[str, tuple[tuple[float, float],
-                                                                       FrameMap]]:
-    """Each site's arena (width, height, m) and arena-to-swarm map, from run.json.
+SiteArenas = dict[str, tuple[tuple[float, float], FrameMap]]
+
+
+def site_arenas(experiment: dict[str, Any] | None) -> SiteArenas:
+    """Return each site's arena (width, height, m) and arena-to-swarm map, from run.json.
 
     run.json's ``arenas`` (``site: {arena_m, frame_map}``) as the runner wrote them; a run
     folder without them (bags from elsewhere, older runs) gets none: its states are drawn
     and measured as recorded.
     """
-    result = {}
+    result: SiteArenas = {}
     for site, entry in ((experiment or {}).get('arenas') or {}).items():
         try:
             width, height = (float(v) for v in entry['arena_m'])
@@ -98,7 +102,7 @@ def site_arenas(experiment: dict[str, Any] | None) -> dict[str, tuple[tuple[floa
 
 
 def inside_arena(run: Run, experiment: dict[str, Any] | None,
-                 arenas: dict[str, tuple[tuple[float, float], FrameMap]]) -> dict[str, Any]:
+                 arenas: SiteArenas) -> dict[str, Any]:
     """Per site, whether its robots' bodies stayed inside its arena (``arena_clearance``)."""
     testbeds = {site.get('name'): site.get('testbed')
                 for site in (experiment or {}).get('sites', [])}
@@ -123,11 +127,19 @@ def clearances(run: Run, experiment: dict[str, Any] | None) -> dict[str, Any]:
     return result
 
 
-def write_report(run: Run, summary: dict[str, Any], figures: list[pathlib.Path]) -> pathlib.Path:
-    """Write ``report.html`` of ``run`` from its summary and figure files; return its path."""
+def write_report(run: Run, summary: dict[str, Any], figures: list[pathlib.Path],
+                 arenas: dict[str, Any] | None = None) -> pathlib.Path:
+    """Write ``report.html`` of ``run`` from its summary and figure files; return its path.
+
+    ``arenas``: the sites' arena outlines in the swarm frame; the replay draws the box round
+    them (default: the paper's 3 x 3 m).
+    """
     rows = trajectories(run.frames)
+    corners = np.concatenate(list(arenas.values())) if arenas else None
+    box = (0.0, 0.0, 3.0, 3.0) if corners is None else (
+        *(float(v) for v in corners.min(axis=0)), *(float(v) for v in corners.max(axis=0)))
     replay = None if rows is None else replay_data(
-        rows, run.leader_path_in_swarm(), site_colors(rows.sites))
+        rows, run.leader_path_in_swarm(), site_colors(rows.sites), arena=box)
     page = build_report(summary, {p.stem: p.read_bytes() for p in figures}, replay)
     path = run.path / 'report.html'
     path.write_text(page, encoding='utf-8')

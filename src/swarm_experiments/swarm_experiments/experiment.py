@@ -277,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
                         help='experiments 2 and 3: UC as fleet_sim (default) or the real '
                              'Khepera III driver against fake Player servers')
     parser.add_argument('--gains', action='append', default=[], metavar='SITE:NAME=VALUE',
-                        help='experiments 1-3: a model gain of one site\'s controller (per-site '
+                        help="experiments 1-3: a model gain of one site's controller (per-site "
                              'gains), e.g. ucla:Cl=0.01; repeat for more')
     parser.add_argument('--no-progress', action='store_true', help='no progress line')
     args = parser.parse_args(argv)

@@ -445,7 +445,7 @@ class _SiteBuilder:
         return SitePlan(site, self.run_dir, tuple(self.steps), dict(self.files))
 
     def leader_path(self) -> tuple[str, ...]:
-        """The leader's circle round the swarm area's centre, in this site's arena."""
+        """Return the leader's circle round the swarm area's centre, in this site's arena."""
         area = self.site.area
         if area == SWARM_AREAS['paper']:
             return ()  # leader.yaml's circle is the paper's
