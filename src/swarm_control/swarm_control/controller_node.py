@@ -50,7 +50,8 @@ PARAMETERS = (
     *(Param(name, getattr(_GAINS, name), f'Model gain {name}: {_GAIN_HELP[name]}',
             low=1e-6 if name in ('lr', 'la') else 0.0, high=1e4, live=True)
       for name in control.GAIN_NAMES),
-    Param('length_scale_m', units.DEFAULT_LENGTH_SCALE_M, 'Swarm-frame metres per model length unit (arena metres with identity frame maps)',
+    Param('length_scale_m', units.DEFAULT_LENGTH_SCALE_M,
+          'Swarm-frame metres per model length unit (arena metres with identity frame maps)',
           low=1e-4, high=100.0, live=True),
     Param('time_scale_s', units.DEFAULT_TIME_SCALE_S, 'Seconds per model time unit',
           low=1e-3, high=100.0, live=True),
