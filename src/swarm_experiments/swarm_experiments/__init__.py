@@ -38,7 +38,8 @@ from swarm_experiments.errors import (AnalysisError, BagError, ExperimentError, 
 # Public name -> the module that defines it.
 _LAZY = {
     'SITE_PRESETS': 'plan', 'SiteConfig': 'plan', 'SitePlan': 'plan', 'Step': 'plan',
-    'experiment_sites': 'plan', 'site_plan': 'plan',
+    'experiment_sites': 'plan', 'site_plan': 'plan', 'ARENA_M': 'plan', 'SWARM_AREAS': 'plan',
+    'SwarmArea': 'plan',
     'ProcessSpec': 'supervisor', 'Supervisor': 'supervisor',
     'run_sites': 'experiment',
     'BagWriter': 'bag', 'read_messages': 'bag',
