@@ -13,17 +13,20 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 import dataclasses
 from dataclasses import dataclass, field
+import math
 import pathlib
 import re
 import shlex
 import socket
 from typing import Any
 
+from swarm_control.control import GAIN_NAMES
 from swarm_control.safety import ROBOT_RADII_M
 from swarm_experiments import hardware
 from swarm_experiments.errors import PlanError
 from swarm_experiments.installation import Installation
 from swarm_experiments.supervisor import ProcessSpec
+from swarm_msgs_py.frame_map import FrameMap
 
 EXPERIMENTS = ('1', '2', '3', 'netem', 'sweep')
 ROLES = ('server', 'client', 'none')
@@ -40,13 +43,53 @@ RECORDER_READY = 'bag open:'
 # Longer than the bridge's stats_period_s (1 s): its last link_stats come after the last matrix.
 SETTLE_AFTER_SOURCES_S = 1.5
 
-# The arena every node of a site agrees on (the leader's circle: centre 1.5, 1.5, radius 1).
-ARENA_PARAMS = ('arena_min:=[0.0, 0.0]', 'arena_max:=[3.0, 3.0]')
-# Start grids of real-driver testbeds: 0.35 m apart along +x, four to a row, from a corner at
-# (origin, origin) m; micro-cars and Kheperas offset by half a step, so two sites never overlap.
-GRID_STEP_M = 0.35
-MICROCAR_GRID_ORIGIN_M = 0.9
-KHEPERA_GRID_ORIGIN_M = 1.075
+# Each testbed's floor, arena [0, 0] to [width, height], m: UCLA's micro-car testbed and UC's
+# Khepera III testbed as built; the tracked testbed's synthetic camera floor. Virtual sites
+# (fleet_sim) have no floor of their own: they play the swarm area at scale 1 (its size).
+ARENA_M = {'tracked': (3.0, 3.0), 'microcar': (1.5, 2.0), 'khepera3': (2.0, 2.0)}
+REAL_TESTBEDS = ('microcar', 'khepera3')
+# A robot testbed plays the swarm area inside its walls less this, m: the robots at the
+# area's edge keep a body and the controller's wall margin off the walls (measured: with the
+# area on the whole floor, micro-cars at its edge drove 0.14 m past UCLA's x walls).
+ARENA_INSET_M = 0.1
+
+
+@dataclass(frozen=True)
+class SwarmArea:
+    """The area of the swarm frame, [0, 0] to ``size_m``, that every site plays.
+
+    Each site's arena maps onto it (``FrameMap.fit``: as large as fits, centred), so every
+    site plays the whole area at its own scale. The leader circles its centre; the model's
+    ``length_scale_m`` (swarm metres per model unit) is chosen with the path so the swarm
+    fits the area with room between bodies.
+    """
+
+    size_m: tuple[float, float]
+    leader_radius_m: float
+    leader_speed_mps: float
+    length_scale_m: float
+
+    @property
+    def center(self) -> tuple[float, float]:
+        """The area's centre (the leader circle's), swarm m."""
+        return self.size_m[0] / 2.0, self.size_m[1] / 2.0
+
+
+# 'paper': the paper's 3 x 3 m area and 1 m circle at 0.2 m/s, the model's own 0.05 m per
+# unit (experiments with virtual and tracked sites only: their results stay the paper's).
+# 'testbeds': the square UCLA's 1.5 m width holds (at scale 1 but for ARENA_INSET_M); the leader's
+# circle, speed and the model scale chosen by closed-loop runs and live runs of experiment 3
+# (/work/notes/arena12-results.md): 10 + 10 robots and the leader stay inside with room
+# between the bodies.
+SWARM_AREAS = {
+    'paper': SwarmArea((3.0, 3.0), 1.0, 0.2, 0.05),
+    'testbeds': SwarmArea((1.5, 1.5), 0.35, 0.1, 0.05),
+}
+# Start grids of real-driver testbeds in the swarm frame: 0.3 m apart, four to a row, centred
+# on the area; micro-cars and Kheperas offset by half a step, so two sites never overlap in
+# the model.
+GRID_STEP_M = 0.3
+GRID_SHIFT_STEPS = {'microcar': -0.25, 'khepera3': 0.25}
 # Fake Player servers listen from this port up, 32 ports per ROS domain, so sites never share.
 PLAYER_BASE_PORT = 20000
 # How far ahead of its centre each testbed's robots steer their control point onto the
@@ -104,7 +147,12 @@ class SiteConfig:
         seed: Fleet simulator seed (start poses), or None for its config's.
         record: Whether the site runs a recorder (a rosbag2 bag of its topics).
         peer_testbeds: ``site=testbed`` of the peers whose robots track another control
-            point than this site's (their controllers must model them there too).
+            point than this site's, or play another arena (their controllers must model
+            them there too).
+        swarm_area: Name of the swarm area played (``SWARM_AREAS``); empty: ``testbeds``
+            when this site or a peer is on a real testbed, else ``paper``.
+        gains: ``NAME=VALUE`` model gains of this site's controller (``GAIN_NAMES``), in
+            place of its config's: per-site gains.
         radio: microcar: the radio's serial URL (``/dev/ttyUSB0``, ``socket://HOST:PORT``,
             ``rfc2217://HOST:PORT``); '' for fake micro-cars on a pty.
         player_hosts: khepera3: each robot's Player server ``HOST[:PORT]``, in robot_ids
@@ -139,6 +187,8 @@ class SiteConfig:
     cameras: tuple[str, ...] = ()
     tracker_arena: str = ''
     calibration: str = ''
+    swarm_area: str = ''
+    gains: tuple[str, ...] = ()
 
     @property
     def camera_sources(self) -> list[tuple[str, str]]:
@@ -153,6 +203,38 @@ class SiteConfig:
     def real_cameras(self) -> bool:
         """Whether the tracker sees through real cameras (not the synthetic one)."""
         return any(source != hardware.SYNTHETIC for _, source in self.camera_sources)
+
+    @property
+    def peers_by_testbed(self) -> dict[str, str]:
+        """Peer site -> testbed, from ``peer_testbeds``."""
+        return dict(entry.partition('=')[::2] for entry in self.peer_testbeds)
+
+    @property
+    def area(self) -> SwarmArea:
+        """The swarm area this site plays."""
+        name = self.swarm_area or ('testbeds' if {self.testbed, *self.peers_by_testbed.values()}
+                                   & set(REAL_TESTBEDS) else 'paper')
+        return SWARM_AREAS[name]
+
+    @property
+    def arena(self) -> tuple[float, float]:
+        """This site's floor, [0, 0] to (width, height), m."""
+        return arena_of(self.testbed, self.area)
+
+    @property
+    def frame_map(self) -> FrameMap:
+        """The map from this site's arena to the swarm frame."""
+        return area_map(self.testbed, self.area)
+
+    @property
+    def frame_maps(self) -> tuple[str, ...]:
+        """``site=map`` of this site and its peers (the controller's ``site_frame_maps``)."""
+        maps = {self.name: self.frame_map, **{
+            peer: area_map(testbed, self.area)
+            for peer, testbed in self.peers_by_testbed.items()}}
+        if all(m.is_identity for m in maps.values()):
+            return ()
+        return tuple(f'{site}={m.text()}' for site, m in maps.items())
 
     @property
     def control_points(self) -> tuple[str, ...]:
@@ -242,10 +324,37 @@ def robot_ids(spec: str) -> list[int]:
     return ids
 
 
-def start_poses(ids: Sequence[int], origin_m: float) -> list[tuple[float, float, float]]:
-    """Start poses of a real-driver testbed: a grid from (origin, origin), heading +x."""
-    return [(origin_m + GRID_STEP_M * (k % 4), origin_m + GRID_STEP_M * (k // 4), 0.0)
-            for k in range(len(ids))]
+def arena_of(testbed: str, area: SwarmArea) -> tuple[float, float]:
+    """Return the floor of ``testbed`` playing ``area``: its own, or the area's (virtual)."""
+    return ARENA_M.get(testbed, area.size_m)
+
+
+def area_map(testbed: str, area: SwarmArea) -> FrameMap:
+    """Return the map of ``testbed``'s arena onto ``area`` (as large as fits, centred).
+
+    A robot testbed's arena less ``ARENA_INSET_M`` on every side holds the whole area.
+    """
+    width, height = arena_of(testbed, area)
+    inset = ARENA_INSET_M if testbed in REAL_TESTBEDS else 0.0
+    return FrameMap.fit((inset, inset), (width - inset, height - inset), (0.0, 0.0),
+                        area.size_m)
+
+
+def start_poses(ids: Sequence[int], testbed: str,
+                area: SwarmArea) -> list[tuple[float, float, float]]:
+    """Start poses of a real-driver testbed in its arena, heading +x.
+
+    A grid four to a row, ``GRID_STEP_M`` apart in the swarm frame, centred on the area and
+    shifted by ``GRID_SHIFT_STEPS`` of a step, mapped into the arena.
+    """
+    rows = (len(ids) + 3) // 4
+    columns = min(len(ids), 4)
+    shift = GRID_SHIFT_STEPS.get(testbed, 0.0) * GRID_STEP_M
+    x0 = area.center[0] - GRID_STEP_M * (columns - 1) / 2.0 + shift
+    y0 = area.center[1] - GRID_STEP_M * (rows - 1) / 2.0 + shift
+    swarm = [(x0 + GRID_STEP_M * (k % 4), y0 + GRID_STEP_M * (k // 4)) for k in range(len(ids))]
+    back = area_map(testbed, area).inverse()
+    return [(float(x), float(y), 0.0) for x, y in back.positions(swarm).reshape(-1, 2)]
 
 
 def check_site(site: SiteConfig) -> None:
@@ -273,6 +382,18 @@ def check_site(site: SiteConfig) -> None:
         if not sep or not _SITE_NAME.match(peer) or testbed not in TESTBEDS:
             raise PlanError(f'{where}: peer testbed {entry!r} must be site=testbed, testbed '
                             f'one of {", ".join(TESTBEDS)}')
+    if site.swarm_area and site.swarm_area not in SWARM_AREAS:
+        raise PlanError(f'{where}: swarm area must be one of {", ".join(SWARM_AREAS)} '
+                        f'(got {site.swarm_area!r})')
+    for entry in site.gains:
+        name, sep, value = entry.partition('=')
+        try:
+            number = float(value)
+        except ValueError:
+            number = math.nan
+        if not sep or name not in GAIN_NAMES or not math.isfinite(number):
+            raise PlanError(f'{where}: gain {entry!r} must be NAME=NUMBER, NAME one of '
+                            f'{", ".join(GAIN_NAMES)}')
     check_hardware(site)
 
 
@@ -349,6 +470,8 @@ class _SiteBuilder:
         self.followers = robot_ids(site.robots)
         self.fleet = self.followers if site.leader is None else [site.leader, *self.followers]
         self.leader_param = f'leader_id:={-1 if site.leader is None else site.leader}'
+        width, height = site.arena
+        self.arena_params = ('arena_min:=[0.0, 0.0]', f'arena_max:=[{width!r}, {height!r}]')
 
     def node(self, name: str, package: str, executable: str, config: str,
              *params: str, remaps: Sequence[str] = ()) -> None:
@@ -400,24 +523,43 @@ class _SiteBuilder:
                       f'site:={site.name}', f'robot_type:={SAFETY_BODIES[site.testbed]}',
                       f'control_point_m:={control_point}',
                       f'allow_reverse:={str(ALLOW_REVERSE[site.testbed]).lower()}',
-                      *SAFETY_TUNING[site.testbed], *ARENA_PARAMS)
+                      *SAFETY_TUNING[site.testbed], *self.arena_params)
         points = (f"site_control_points:=[{', '.join(site.control_points)}]",
                   ) if site.control_points else ()
+        # Quoted: rcl's YAML reader takes a bare 'uc=1.0,0.0,...' for four values.
+        maps = (f"site_frame_maps:=[{', '.join(repr(m) for m in site.frame_maps)}]",
+                ) if site.frame_maps else ()
+        area = site.area
+        scale = () if area == SWARM_AREAS['paper'] else (
+            f'length_scale_m:={area.length_scale_m!r}',)
+        gains = tuple(f'{name}:={float(value)!r}' for name, _, value in
+                      (entry.partition('=') for entry in site.gains))
         self.node('controller', 'swarm_control', 'controller', 'controller',
-                  f'site:={site.name}', *ARENA_PARAMS, f'control_point_m:={control_point}',
-                  *points, *filtered, remaps=controller_remaps)
+                  f'site:={site.name}', *self.arena_params, f'control_point_m:={control_point}',
+                  *points, *maps, *scale, *gains, *filtered, remaps=controller_remaps)
         if site.leader is not None:
             self.node('leader', 'swarm_control', 'leader', 'leader', f'site:={site.name}',
-                      f'leader_id:={site.leader}', remaps=remaps)
+                      f'leader_id:={site.leader}', *self.leader_path(), remaps=remaps)
         if site.role != 'none':
             self.bridge()
         return SitePlan(site, self.run_dir, tuple(self.steps), dict(self.files))
+
+    def leader_path(self) -> tuple[str, ...]:
+        """Return the leader's circle round the swarm area's centre, in this site's arena."""
+        area = self.site.area
+        if area == SWARM_AREAS['paper']:
+            return ()  # leader.yaml's circle is the paper's
+        back = self.site.frame_map.inverse()
+        cx, cy = (float(v) for v in back.positions(area.center))
+        return ('path:=circle', f'center:=[{_decimal(cx)}, {_decimal(cy)}]',
+                f'radius_m:={_decimal(area.leader_radius_m * back.scale)}',
+                f'speed_mps:={_decimal(area.leader_speed_mps * back.scale)}')
 
     def fleet_sim(self, *params: str) -> None:
         seed = () if self.site.seed is None else (f'seed:={self.site.seed}',)
         self.node('fleet_sim', 'testbed_drivers', 'fleet_sim', 'fleet_sim',
                   f'site:={self.site.name}', f'robot_ids:={self.fleet}', self.leader_param,
-                  *ARENA_PARAMS, *seed,
+                  *self.arena_params, *seed,
                   f'tracking_point_m:={TRACKING_POINT_M[self.site.testbed]}', *params)
 
     def virtual(self) -> None:
@@ -493,10 +635,11 @@ class _SiteBuilder:
     def contact_args(self) -> tuple[str, ...]:
         """The fakes' options to watch their robots' bodies and publish their contacts.
 
-        The fakes' arena for wall contacts is their default, ARENA_PARAMS' 3 x 3 m (give
-        them ``--arena-min`` / ``--arena-max`` where a site's arena differs).
+        Walls: the site's own arena.
         """
-        return ('--contacts-site', self.site.name)
+        width, height = self.site.arena
+        return ('--contacts-site', self.site.name, '--arena-min', '0,0',
+                '--arena-max', f'{width!r},{height!r}')
 
     def microcar(self) -> None:
         # The real micro-car driver code path: radio frames to the cars (fake micro-cars on
@@ -504,7 +647,7 @@ class _SiteBuilder:
         radio = self.site.radio
         if not radio:
             radio = str(self.run_dir / 'logs' / f'{self.site.name}-radio')
-            poses = start_poses(self.fleet, MICROCAR_GRID_ORIGIN_M)
+            poses = start_poses(self.fleet, 'microcar', self.site.area)
             self.plain('node', 'fake_microcar', 'testbed_drivers', 'fake_microcar',
                        '--robots', ','.join(map(str, self.fleet)), '--link', radio,
                        '--poses', ';'.join(f'{x:.3f},{y:.3f},0' for x, y, _ in poses),
@@ -519,7 +662,7 @@ class _SiteBuilder:
         # The real Khepera III driver code path: Player (TCP) to each robot's Player server
         # (one fake per robot on 127.0.0.1 unless real hosts are given).
         base_port = PLAYER_BASE_PORT + 32 * self.site.domain
-        poses = start_poses(self.fleet, KHEPERA_GRID_ORIGIN_M)
+        poses = start_poses(self.fleet, 'khepera3', self.site.area)
         addresses = self.site.player_hosts or tuple(
             f'127.0.0.1:{base_port + k}' for k in range(len(self.fleet)))
         hosts = ', '.join(f"'{host}'" for host in addresses)
@@ -558,6 +701,11 @@ class _SiteBuilder:
         # The role's defaults (heartbeats, queues, backoff) from bridge_<role>.yaml; the
         # site's own values given here override them.
         self.node('bridge', 'swarm_bridge', 'bridge', f'bridge_{site.role}', *params)
+
+
+def _decimal(value: float) -> str:
+    """Return ``value`` to the micrometre as a ROS double (always with a point)."""
+    return repr(round(float(value), 6))
 
 
 def free_tcp_port(host: str = '127.0.0.1') -> int:
@@ -615,7 +763,12 @@ def experiment_sites(experiment: str, domain_base: int, port: int,
     uc = dataclasses.replace(SITE_PRESETS['uc'], domain=domain_base + 2, testbed=uc_testbed,
                              netns=uc_ns, listen=address, **sources.get('uc', {}))
     ucla = dataclasses.replace(ucla, netns=ucla_ns, peers=(f'uc@{address}',))
-    if TRACKING_POINT_M[ucla.testbed] != TRACKING_POINT_M[uc.testbed]:
+    real = {ucla.testbed, uc.testbed} & set(REAL_TESTBEDS)
+    area = 'testbeds' if real else 'paper'
+    uc = dataclasses.replace(uc, swarm_area=area)
+    ucla = dataclasses.replace(ucla, swarm_area=area)
+    if TRACKING_POINT_M[ucla.testbed] != TRACKING_POINT_M[uc.testbed] or \
+            ucla.frame_map != uc.frame_map:
         uc = dataclasses.replace(uc, peer_testbeds=(f'ucla={ucla.testbed}',))
         ucla = dataclasses.replace(ucla, peer_testbeds=(f'uc={uc.testbed}',))
     # The server first, so the client's first dial finds it listening.

@@ -9,6 +9,7 @@ Pure modules (numpy at most; no rclpy, no generated messages):
 - ``kinematics``: robot kinematics, limits and command conversions;
 - ``fault_log``: ``FaultLog``, every fault logged once when it starts and once when it ends,
   per cause (repeats throttled per cause), with counts for status messages;
+- ``frame_map``: ``FrameMap``, a site's arena frame to the shared swarm frame and back;
 - ``angles``: ``wrap_angle``, the one wrapping convention, (-pi, pi];
 - ``errors``: ``SwarmnetError``, the root of every swarmnet error, and this package's errors.
 
@@ -21,11 +22,13 @@ from swarm_msgs_py.commands import SiteCommands
 from swarm_msgs_py.errors import (KinematicsError, LinkLogError, MalformedCommandArray,
                                   MalformedStateMatrix, ParameterError, SwarmnetError)
 from swarm_msgs_py.fault_log import FaultEvent, FaultLog, log_events
+from swarm_msgs_py.frame_map import FrameMap, FrameMapError
 from swarm_msgs_py.link_log import DelayRecord, LinkCsvLog, read_link_log
 from swarm_msgs_py.state_matrix import NO_LEADER, SiteStates
 
 __all__ = [
-    'DelayRecord', 'FaultEvent', 'FaultLog', 'KinematicsError', 'LinkCsvLog', 'LinkLogError',
-    'MalformedCommandArray', 'MalformedStateMatrix', 'NO_LEADER', 'ParameterError',
-    'SiteCommands', 'SiteStates', 'SwarmnetError', 'log_events', 'read_link_log', 'wrap_angle',
+    'DelayRecord', 'FaultEvent', 'FaultLog', 'FrameMap', 'FrameMapError', 'KinematicsError',
+    'LinkCsvLog', 'LinkLogError', 'MalformedCommandArray', 'MalformedStateMatrix', 'NO_LEADER',
+    'ParameterError', 'SiteCommands', 'SiteStates', 'SwarmnetError', 'log_events',
+    'read_link_log', 'wrap_angle',
 ]
