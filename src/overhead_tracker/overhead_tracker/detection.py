@@ -31,6 +31,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from overhead_tracker.blur_fit import BlurredTagFitter, FittedTag
 from overhead_tracker.errors import DetectionError, TrackerError
 
 FloatArray = npt.NDArray[np.float64]
@@ -165,7 +166,10 @@ class EdgeRefiner:
         weight = np.maximum(rising.sum(axis=-1), 1e-9)
         position = (rising * (np.arange(self._steps - 1) + 0.5)).sum(axis=-1) / weight
         crossing = (position / (self._steps - 1) * 2.0 - 1.0) * half[..., 0, None]
-        contrast = (profiles[..., -2:].mean(axis=-1) - profiles[..., :2].mean(axis=-1))
+        # The step from the darkest pair of samples to the outer end: the inner end itself can
+        # lie beyond the one-cell border, on white data cells, when the start is off the edge.
+        pairs = 0.5 * (profiles[..., 1:] + profiles[..., :-1])
+        contrast = profiles[..., -2:].mean(axis=-1) - pairs.min(axis=-1)
         contrast = np.median(contrast, axis=-1)[..., None, None]
         edge_points = base + crossing[..., None] * outward[:, :, None, :]
         good = (contrast[..., 0, 0] > self._min_contrast)
@@ -286,6 +290,12 @@ def _soft_decoder(dictionary: str, motion_cells: tuple[float, ...]) -> SoftDecod
     return SoftDecoder(dictionary_by_name(dictionary), motion_cells=motion_cells)
 
 
+@functools.lru_cache(maxsize=None)
+def _blur_fitter(dictionary: str) -> BlurredTagFitter:
+    """One blurred-tag fitter per dictionary for the process."""
+    return BlurredTagFitter(dictionary_by_name(dictionary))
+
+
 def _normal_cdf(value: float) -> float:
     return 0.5 * (1.0 + math.erf(value / math.sqrt(2.0)))
 
@@ -384,6 +394,7 @@ class TagDetector:
         self._edges = EdgeRefiner(cells=self._dictionary.markerSize + 2)
         self._soft = _soft_decoder(dictionary.lower(), (1.0, 2.0, 3.0))
         self._faint_edges = EdgeRefiner(cells=self._dictionary.markerSize + 2, min_contrast=8.0)
+        self._blur_fit = _blur_fitter(dictionary.lower())
 
     def _detector_for(self, longest_side: int) -> cv2.aruco.ArucoDetector:
         detector = self._detectors.get(longest_side)
@@ -499,14 +510,18 @@ class TagDetector:
         return self._soft.decode(levels, min_contrast)
 
     def detect_guided(self, frame: Any, predicted: Mapping[int, FloatArray],
-                      found: Detections) -> Detections:
+                      found: Detections,
+                      motion: Mapping[int, FloatArray] | None = None) -> Detections:
         """Look for tags where they are expected and the full-frame detection missed them.
 
         ``predicted`` maps tag ids to their expected image corners (4, 2), detector order
         (from the tracks). Each expected tag not in ``found`` is edge-fitted from its predicted
         corners (accepting half the contrast the full-frame search needs: a faint tag) and
-        read as in ``_read``; it is accepted only with the expected id, and not where a
-        found tag already is. Returns the tags added (their corners in detector order).
+        read as in ``_read``; failing that (a motion-blurred tag: no edges left), a model of
+        the smeared tag is fitted to the pixels (``BlurredTagFitter``), its smear started
+        along ``motion`` (the tag's image velocity, px/s, by id; none: along the tag's x
+        axis). A tag is accepted only with the expected id, and not where a found tag
+        already is. Returns the tags added (their corners in detector order).
         """
         gray = as_gray(frame)
         height, width = gray.shape
@@ -525,10 +540,18 @@ class TagDetector:
                 continue
             refined = self._faint_edges.refine(gray, quad[None])[0]
             decoded = self._read(gray, refined, 10.0)
-            if decoded is None or decoded[0] != tag_id:
+            if decoded is not None and decoded[0] == tag_id:
+                ids.append(tag_id)
+                quads.append(np.roll(refined, decoded[1], axis=0))
                 continue
-            ids.append(tag_id)
-            quads.append(np.roll(refined, decoded[1], axis=0))
+            velocity = None if motion is None else motion.get(tag_id)
+            direction = quad[1] - quad[0] if velocity is None else np.asarray(velocity)
+            norm = float(np.linalg.norm(direction))
+            smear = 0.3 * side * direction / norm if norm > 1e-9 else np.zeros(2)
+            fitted = self._blur_fit.fit(gray, quad, tag_id, smear)
+            if fitted is not None:
+                ids.append(tag_id)
+                quads.append(fitted.corners)
         if not ids:
             return Detections.empty()
         return Detections(ids=np.asarray(ids, dtype=np.int64), corners=np.stack(quads))
@@ -573,14 +596,48 @@ class TagDetector:
                 box = box[::-1].copy()
             refined = self._faint_edges.refine(gray, box[None])[0]
             decoded = self._read(gray, refined, 20.0)
-            if decoded is None or decoded[0] not in wanted or decoded[0] in ids:
+            if decoded is not None:
+                tag_id, quad = decoded[0], np.roll(refined, decoded[1], axis=0)
+            else:
+                fitted = self._fit_smeared_blob(gray, box, side_px)
+                if fitted is None:
+                    continue
+                tag_id, quad = fitted.tag_id, fitted.corners
+            if tag_id not in wanted or tag_id in ids:
                 continue
-            ids.append(decoded[0])
-            quads.append(np.roll(refined, decoded[1], axis=0))
+            ids.append(tag_id)
+            quads.append(quad)
             centres = np.vstack((centres.reshape(-1, 2), centre))
         if not ids:
             return Detections.empty()
         return Detections(ids=np.asarray(ids, dtype=np.int64), corners=np.stack(quads))
+
+    def _fit_smeared_blob(self, gray: npt.NDArray[np.uint8], box: FloatArray,
+                          side_px: float) -> FittedTag | None:
+        """Find a smeared tag in a blob longer than a tag (its rotated box).
+
+        The tag is taken as a square of the tags' side at the blob's centre, smeared along the
+        box's long axis by what the box is longer than the tag.
+        """
+        sides = np.roll(box, -1, axis=0) - box
+        lengths = np.linalg.norm(sides, axis=1)
+        longest = int(np.argmax(lengths))
+        along = sides[longest] / max(float(lengths[longest]), 1e-9)
+        across = np.array([-along[1], along[0]])
+        centre = box.mean(axis=0)
+        half = 0.5 * side_px
+        square = np.array([centre + sign_a * half * along + sign_b * half * across
+                           for sign_a, sign_b in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
+        shifted = np.roll(square, -1, axis=0)
+        if (square[:, 0] * shifted[:, 1] - shifted[:, 0] * square[:, 1]).sum() < 0:
+            square = square[::-1].copy()
+        smear = max(float(lengths[longest]) - side_px, 0.2 * side_px) * along
+        # The id from the cell levels of that square (the soft decoder models smears of up to
+        # three cells along a tag axis), then the model fit for the pose.
+        decoded = self._read(gray, square, 20.0)
+        if decoded is None:
+            return None
+        return self._blur_fit.fit(gray, np.roll(square, decoded[1], axis=0), decoded[0], smear)
 
 
 _UNIT_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], dtype=np.float32)

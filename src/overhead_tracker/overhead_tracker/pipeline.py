@@ -29,6 +29,8 @@ from overhead_tracker.measurement import (measure_tags, MeasurementSettings,
                                           RobotMeasurement, TagPose)
 
 FloatArray = npt.NDArray[np.float64]
+# Time step of the tracks' prediction that gives a missing tag's image velocity, s.
+_MOTION_DT_S = 0.01
 
 
 @dataclass(frozen=True)
@@ -279,10 +281,17 @@ class TrackingPipeline:
         First where their tracks expect them, then (robots not tracked yet) as dark blobs the
         size of the robot tags found.
         """
-        predicted = self._predicted_corners(calibration, frame.stamp_ns * 1e-9)
+        t = frame.stamp_ns * 1e-9
+        predicted = self._predicted_corners(calibration, t)
         if predicted:
+            # The missing tags' image velocities (px/s) start the smear of the blurred-tag fit.
+            motion: dict[int, FloatArray] = {}
+            if set(predicted) - set(detections.ids.tolist()):
+                later = self._predicted_corners(calibration, t + _MOTION_DT_S)
+                motion = {i: (later[i] - corners).mean(axis=0) / _MOTION_DT_S
+                          for i, corners in predicted.items() if i in later}
             detections = _joined(detections, self.detector.detect_guided(
-                frame.image, predicted, detections))
+                frame.image, predicted, detections, motion))
         wanted = set(self.arena.robots) - set(detections.ids.tolist())
         robots = np.isin(detections.ids, list(self.arena.robots))
         if wanted and robots.any():

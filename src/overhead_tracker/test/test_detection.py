@@ -6,7 +6,7 @@ import math
 
 import cv2
 import numpy as np
-from overhead_tracker.detection import as_gray, TagDetector
+from overhead_tracker.detection import as_gray, EdgeRefiner, TagDetector
 from overhead_tracker.errors import DetectionError, TrackerError
 from overhead_tracker.synthetic import Effects, Occluder, overhead_view, SceneRenderer, TagPose
 import pytest
@@ -58,6 +58,24 @@ def test_all_tags_found_with_subpixel_corners_better_than_cornersubpix(effect, t
     assert rms_edge < 0.4
     assert np.median(edge) < 0.25
     assert rms_edge < 0.7 * rms_subpix
+
+
+def test_edge_fit_recovers_corners_started_well_inside_the_tag():
+    # Where a contour of a blurred tag lies (OpenCV 4.11's aruco then leaves such tags to the
+    # re-reading of its rejected candidates): the profiles reach past the border onto data.
+    view = overhead_view(1280, 720, (2.0, 1.5), tilt_deg=12.0)
+    renderer = SceneRenderer(view)
+    tags = scene()
+    image = renderer.render(tags, EFFECTS['blur'], np.random.default_rng(1))
+    truth = renderer.true_corners(tags)
+    centres = truth.mean(axis=1, keepdims=True)
+    inside = truth - 1.5 * (truth - centres) / np.linalg.norm(truth - centres, axis=2,
+                                                              keepdims=True)
+    refined = EdgeRefiner(cells=8).refine(as_gray(image), inside)
+    errors = np.linalg.norm(refined - truth, axis=2)
+    print(f'edge fit from 1.5 px inside: median {np.median(errors):.3f} px, '
+          f'max {errors.max():.3f} px')
+    assert np.median(errors) < 0.3 and errors.max() < 0.75   # 1.5 px before
 
 
 def test_partly_occluded_tag_is_missed_or_right_never_wrong():

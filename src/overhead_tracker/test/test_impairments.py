@@ -175,6 +175,29 @@ def test_guided_search_finds_a_faint_tag_the_full_frame_detection_misses():
     assert error < 0.6
 
 
+def test_a_motion_blurred_tag_is_fitted_where_its_track_expects_it():
+    # 0.3 m/s over 45 ms and JPEG 70: about 8 px of smear, no edge left to fit.
+    tags = scene(count=6, seed=8, speed=0.3)
+    effects = dataclasses.replace(BASE, exposure_s=0.045, jpeg_quality=70)
+    image, truth = detect_frame(effects, tags)
+    detector = TagDetector()
+    found = detector.detect(image)
+    assert found.count <= 2
+    wanted = [i for i in range(6) if i not in found.ids.tolist()]
+    # The tracks' predictions: a pixel off; their motion along each tag's path.
+    predicted = {i: truth[i] + np.array([0.7, -0.7]) for i in wanted}
+    motion = {i: np.array([math.cos(tags[i].theta), -math.sin(tags[i].theta)]) for i in wanted}
+    guided = detector.detect_guided(image, predicted, found, motion)
+    assert sorted(guided.ids.tolist()) == wanted
+    errors = [np.linalg.norm(c - truth[i], axis=1).max()
+              for i, c in zip(guided.ids, guided.corners)]
+    print(f'motion blur, guided fit: corner errors {np.round(errors, 2)} px')
+    assert max(errors) < 0.3
+    # Where a track expects another id than the tag there: nothing.
+    wrong = {9: truth[wanted[0]]}
+    assert detector.detect_guided(image, wrong, found, {9: motion[wanted[0]]}).count == 0
+
+
 def test_guided_search_finds_nothing_on_empty_floor():
     renderer = SceneRenderer(VIEW)
     frame = renderer.render([], BASE, np.random.default_rng(1))
