@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from overhead_tracker.blur_fit import BlurredTagFitter, FittedTag
+from overhead_tracker.blur_fit import BlurredTagFitter
 from overhead_tracker.errors import DetectionError, TrackerError
 
 FloatArray = npt.NDArray[np.float64]
@@ -596,48 +596,14 @@ class TagDetector:
                 box = box[::-1].copy()
             refined = self._faint_edges.refine(gray, box[None])[0]
             decoded = self._read(gray, refined, 20.0)
-            if decoded is not None:
-                tag_id, quad = decoded[0], np.roll(refined, decoded[1], axis=0)
-            else:
-                fitted = self._fit_smeared_blob(gray, box, side_px)
-                if fitted is None:
-                    continue
-                tag_id, quad = fitted.tag_id, fitted.corners
-            if tag_id not in wanted or tag_id in ids:
+            if decoded is None or decoded[0] not in wanted or decoded[0] in ids:
                 continue
-            ids.append(tag_id)
-            quads.append(quad)
+            ids.append(decoded[0])
+            quads.append(np.roll(refined, decoded[1], axis=0))
             centres = np.vstack((centres.reshape(-1, 2), centre))
         if not ids:
             return Detections.empty()
         return Detections(ids=np.asarray(ids, dtype=np.int64), corners=np.stack(quads))
-
-    def _fit_smeared_blob(self, gray: npt.NDArray[np.uint8], box: FloatArray,
-                          side_px: float) -> FittedTag | None:
-        """Find a smeared tag in a blob longer than a tag (its rotated box).
-
-        The tag is taken as a square of the tags' side at the blob's centre, smeared along the
-        box's long axis by what the box is longer than the tag.
-        """
-        sides = np.roll(box, -1, axis=0) - box
-        lengths = np.linalg.norm(sides, axis=1)
-        longest = int(np.argmax(lengths))
-        along = sides[longest] / max(float(lengths[longest]), 1e-9)
-        across = np.array([-along[1], along[0]])
-        centre = box.mean(axis=0)
-        half = 0.5 * side_px
-        square = np.array([centre + sign_a * half * along + sign_b * half * across
-                           for sign_a, sign_b in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
-        shifted = np.roll(square, -1, axis=0)
-        if (square[:, 0] * shifted[:, 1] - shifted[:, 0] * square[:, 1]).sum() < 0:
-            square = square[::-1].copy()
-        smear = max(float(lengths[longest]) - side_px, 0.2 * side_px) * along
-        # The id from the cell levels of that square (the soft decoder models smears of up to
-        # three cells along a tag axis), then the model fit for the pose.
-        decoded = self._read(gray, square, 20.0)
-        if decoded is None:
-            return None
-        return self._blur_fit.fit(gray, np.roll(square, decoded[1], axis=0), decoded[0], smear)
 
 
 _UNIT_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], dtype=np.float32)
