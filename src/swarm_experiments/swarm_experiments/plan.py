@@ -614,18 +614,18 @@ class _SiteBuilder:
     def states_source(self) -> tuple[str, ...]:
         """Return the driver's states parameters; add the tracker when the site has cameras.
 
-        No camera: the driver publishes the robots' own reports as states; fake micro-cars
-        report their true poses, which the driver relays back to them as a perfect camera's
-        fixes (the GPS relay of experiment 3). The synthetic camera: the driver publishes
+        No camera: the driver publishes the robots' own reports as states, and relays no
+        fixes: relaying fake micro-cars' own reports back to them (``relay_feedback``) left
+        experiment 3's leader at 0.025 m/s of its 0.1 in two runs (0.100 without; the fakes
+        only count fixes, so the radio's share is the suspect). The synthetic camera: the
+        driver publishes
         the reports as ground_truth, the tracker renders them, and the driver relays the
         tracker's states (the lab's loop against the fakes). A real camera: the tracker's
         states, relayed.
         """
         cameras = self.site.camera_sources
         if not cameras:
-            fake_cars = self.site.testbed == 'microcar' and not self.site.radio
-            return ('feedback_states:=true', 'gps_relay:=false',
-                    *(('relay_feedback:=true',) if fake_cars else ()))
+            return ('feedback_states:=true', 'gps_relay:=false')
         self.tracker()
         if self.site.real_cameras:
             return ('feedback_states:=false', 'gps_relay:=true')

@@ -36,12 +36,12 @@ def arena_file(tmp_path):
     return str(path)
 
 
-def test_by_default_the_microcar_site_relays_the_fake_cars_reports_back(tmp_path):
+def test_by_default_the_microcar_site_takes_the_fake_cars_reports_and_relays_nothing(tmp_path):
     steps = plan_of(tmp_path, experiment_sites('3', 40, 7447)[1])
     assert 'ucla/fake_microcar' in steps and 'ucla/tracker' not in steps
     driver = params(steps['ucla/driver'])
-    assert (driver['feedback_states'], driver['gps_relay'], driver['relay_feedback']) == \
-        ('true', 'false', 'true')
+    assert (driver['feedback_states'], driver['gps_relay']) == ('true', 'false')
+    assert 'relay_feedback' not in driver
 
 
 def test_the_synthetic_camera_renders_the_robots_reports_and_its_states_are_relayed(
