@@ -8,6 +8,7 @@ The list of executables is read from the install, so a new one fails here until 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pathlib
 import re
@@ -93,7 +94,8 @@ class Started:
         deadline = sent + timeout_s
         while self.process.poll() is None and time.monotonic() < deadline:
             if not self.read(min(deadline, time.monotonic() + 0.05)):
-                self.process.wait(max(0.0, deadline - time.monotonic()))
+                with contextlib.suppress(subprocess.TimeoutExpired):  # Killed below.
+                    self.process.wait(max(0.0, deadline - time.monotonic()))
         took = time.monotonic() - sent if self.process.poll() is not None else float('inf')
         if self.process.poll() is None:
             self.process.kill()
