@@ -96,8 +96,10 @@ def test_experiment_3_drives_fake_robots_through_the_real_drivers(tmp_path, ros_
             (run_dir / 'logs' / f'{site}_driver.log').read_text()
     processes = json.loads((run_dir / 'run.json').read_text())['processes']
     assert not [p for p in processes['ucla'] + processes['uc'] if 'fleet_sim' in p]
-    # The micro-cars' GPS relay: the fakes' reports (their true poses) back as GPS frames.
-    assert 'GPS relay of their own reports' in (run_dir / 'logs' / 'ucla_driver.log').read_text()
+    # No fixes relayed to the fake cars (plan.states_source says why).
+    assert 'GPS relay' not in (run_dir / 'logs' / 'ucla_driver.log').read_text()
+    # The fakes simulate the robots' bodies: their contact reports are in both bags.
+    assert sorted(summary['contacts']) == ['uc', 'ucla']
 
 
 def test_ctrl_c_stops_every_node_and_keeps_the_recording(tmp_path, ros_domains):
