@@ -43,18 +43,7 @@ def flood(host: str, port: int, connections: int, source: str) -> int:
     for _ in range(connections):
         open_one()
     while not _stop.is_set():
-        for key, _ in selector.select(0.1):
-            sock = key.fileobj
-            try:
-                data = sock.recv(4096)  # type: ignore[union-attr]
-            except BlockingIOError:
-                continue
-            except OSError:
-                data = b''
-            if data:
-                continue  # A bye: the close follows.
-            selector.unregister(sock)
-            sock.close()  # type: ignore[union-attr]
+        for _ in range(_close_the_closed(selector, 0.1)):
             try:
                 open_one()
             except OSError as error:
@@ -85,18 +74,27 @@ def burst(host: str, port: int, connections: int, every_s: float, source: str) -
                     break
                 opened += 1
                 selector.register(sock, selectors.EVENT_READ)
-        for key, _ in selector.select(max(0.0, next_burst - time.monotonic())):
-            sock = key.fileobj
-            try:
-                data = sock.recv(4096)  # type: ignore[union-attr]
-            except BlockingIOError:
-                continue
-            except OSError:
-                data = b''
-            if not data:
-                selector.unregister(sock)
-                sock.close()  # type: ignore[union-attr]
+        _close_the_closed(selector, max(0.0, next_burst - time.monotonic()))
     return opened
+
+
+def _close_the_closed(selector: selectors.BaseSelector, timeout_s: float) -> int:
+    """Wait up to ``timeout_s``; close the connections the server closed; return how many."""
+    closed = 0
+    for key, _ in selector.select(timeout_s):
+        sock = key.fileobj
+        try:
+            data = sock.recv(4096)  # type: ignore[union-attr]
+        except BlockingIOError:
+            continue
+        except OSError:
+            data = b''
+        if data:
+            continue  # A bye: the close follows.
+        selector.unregister(sock)
+        sock.close()  # type: ignore[union-attr]
+        closed += 1
+    return closed
 
 
 def send_frames(host: str, port: int, connections: int, frame: bytes,

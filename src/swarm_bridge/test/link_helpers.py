@@ -8,6 +8,7 @@ import threading
 import time
 
 from swarm_bridge.link import LinkConfig, LinkEngine, LinkSnapshot, PeerSpec, Received
+from swarm_bridge.transport import Transport
 
 FAST = {'heartbeat_period_s': 0.05, 'dead_timeout_s': 0.5, 'connect_timeout_s': 0.5,
         'handshake_timeout_s': 0.5, 'pre_handshake_timeout_s': 0.25, 'backoff_initial_s': 0.02,
@@ -15,10 +16,10 @@ FAST = {'heartbeat_period_s': 0.05, 'dead_timeout_s': 0.5, 'connect_timeout_s': 
 
 
 class Collector:
-    """on_receive target: gathers what an engine received."""
+    """on_receive target: gathers what an engine (of either transport) received."""
 
     def __init__(self) -> None:
-        self.engine: LinkEngine | None = None
+        self.engine: Transport | None = None
         self.items: list[Received] = []
         self._lock = threading.Lock()
 
@@ -26,6 +27,11 @@ class Collector:
         assert self.engine is not None
         with self._lock:
             self.items.extend(self.engine.inbound.drain())
+
+    def seqs(self) -> list[int]:
+        """Return the link_seq of every matrix received so far."""
+        with self._lock:
+            return [item.link_seq for item in self.items]
 
 
 @contextlib.contextmanager

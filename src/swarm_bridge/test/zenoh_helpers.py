@@ -5,9 +5,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 import contextlib
 import socket
-import threading
 
-from swarm_bridge.link import Received
+from link_helpers import Collector
 from swarm_bridge.zenoh_link import open_router, ZenohEngine, ZenohLinkConfig
 
 FAST = {'heartbeat_period_s': 0.05, 'dead_timeout_s': 0.5}
@@ -18,25 +17,6 @@ def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(('127.0.0.1', 0))
         return sock.getsockname()[1]
-
-
-class Collector:
-    """on_receive target: gathers what an engine received."""
-
-    def __init__(self) -> None:
-        self.engine: ZenohEngine | None = None
-        self.items: list[Received] = []
-        self._lock = threading.Lock()
-
-    def __call__(self) -> None:
-        assert self.engine is not None
-        with self._lock:
-            self.items.extend(self.engine.inbound.drain())
-
-    def seqs(self) -> list[int]:
-        """Return the link_seq of every matrix received so far."""
-        with self._lock:
-            return [item.link_seq for item in self.items]
 
 
 @contextlib.contextmanager
