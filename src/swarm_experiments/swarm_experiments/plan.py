@@ -428,9 +428,8 @@ def check_hardware(site: SiteConfig) -> None:
     if site.real_cameras and not site.tracker_arena:
         raise PlanError(f"{where}: a real camera needs the arena file of the floor's "
                         'reference tags (tracker arena, see docs/bringup.md)')
-    for what, path in (('tracker arena', site.tracker_arena),):
-        if path and not pathlib.Path(path).is_file():
-            raise PlanError(f'{where}: {what} {path!r}: no such file')
+    if site.tracker_arena and not pathlib.Path(site.tracker_arena).is_file():
+        raise PlanError(f'{where}: tracker arena {site.tracker_arena!r}: no such file')
     if (site.tracker_arena or site.calibration) and not cameras:
         raise PlanError(f'{where}: a tracker arena or calibration without a camera (no '
                         'tracker runs)')
