@@ -245,8 +245,11 @@ def test_an_image_folder_is_played_in_real_time_on_the_node_clock(arena_file, tm
                    'states from the folder')
         stamps = [state_matrix.from_msg(m).stamp_ns for m in probe.states]
         steps = np.diff(stamps) / 1e9
-        # Media time on the node clock: 1/5 s apart, whatever the processing time.
-        np.testing.assert_allclose(steps, 0.2, atol=1e-6)
+        # Media time on the node clock: on the 1/5 s grid whatever the processing time (a
+        # loaded machine drops frames, which skips grid points but never shifts them).
+        periods = steps / 0.2
+        np.testing.assert_allclose(periods, np.round(periods), atol=5e-6)
+        assert periods.min() > 0.5, steps
         assert list(probe.states[-1].ids) == [0, 1, 2]
 
 

@@ -287,21 +287,26 @@ def random_starts(rng: np.random.Generator, count: int,
         The points, shape (count, 2).
 
     """
-    placed = [] if avoid is None else [np.asarray(p, dtype=np.float64) for p in avoid]
-    fixed = len(placed)
+    fixed = 0 if avoid is None else len(avoid)
+    placed = np.empty((fixed + count, 2), dtype=np.float64)
+    if fixed:
+        placed[:fixed] = np.asarray(avoid, dtype=np.float64).reshape(fixed, 2)
+    filled = fixed
     low, high = np.array(region[:2]), np.array(region[2:])
     for _ in range(max_tries):
-        if len(placed) - fixed == count:
+        if filled - fixed == count:
             break
         candidate = rng.uniform(low, high)
-        if all(float(np.hypot(*(candidate - p))) >= min_separation for p in placed):
-            placed.append(candidate)
+        gaps = np.hypot(*(placed[:filled] - candidate).T)
+        if filled == 0 or float(gaps.min()) >= min_separation:
+            placed[filled] = candidate
+            filled += 1
     else:
-        if len(placed) - fixed < count:
+        if filled - fixed < count:
             raise ScenarioError(
                 f'could not place {count} robots {min_separation} apart in {region}: '
                 'enlarge the region or lower the separation')
-    return np.array(placed[fixed:], dtype=np.float64).reshape(count, 2)
+    return placed[fixed:].copy()
 
 
 @dataclass(frozen=True)
