@@ -93,7 +93,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f'router {session.zid()} listening on {", ".join(args.listen)} '
           f'({"mutual TLS" if tls else "PLAIN TCP"}, {access})', flush=True)
     stop.wait()
-    session.close()
+    try:
+        session.close()
+    except zenoh.ZError as error:  # e.g. a close that times out on a starved machine
+        print(f'router: closing the session: {error}', file=sys.stderr)
+        return 1
     return 0
 
 
