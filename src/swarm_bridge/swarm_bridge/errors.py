@@ -39,3 +39,15 @@ class LinkClosed(BridgeError):
 
 class ProtocolError(BridgeError):
     """A frame that breaks the protocol: the connection that sent it must be closed."""
+
+
+class DatagramRefused(BridgeError):
+    """A datagram that is not delivered; ``cause`` names the kind of refusal (a FaultLog cause).
+
+    The message adds what was wrong with this one.
+    """
+
+    def __init__(self, cause: str, detail: str) -> None:
+        """Refuse a datagram for ``cause``: ``detail``."""
+        super().__init__(f'{cause}: {detail}')
+        self.cause = cause

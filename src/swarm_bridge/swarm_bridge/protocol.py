@@ -37,6 +37,7 @@ class Capability(enum.IntFlag):
     STATE_MATRIX = 1
     ECHO = 2
     READY = 4
+    DATAGRAMS = 8  # Optional: matrices as sealed UDP datagrams (DATAGRAM_KEY), if both have it.
 
 
 REQUIRED_CAPABILITIES = Capability.STATE_MATRIX | Capability.ECHO | Capability.READY
@@ -51,6 +52,7 @@ class FrameKind(enum.IntEnum):
     ECHO_REQUEST = 4
     ECHO_REPLY = 5
     BYE = 6
+    DATAGRAM_KEY = 7
 
 
 @dataclass(frozen=True)
@@ -119,13 +121,29 @@ class Bye:
     reason: str
 
 
-Frame = Hello | Ready | StateFrame | EchoRequest | EchoReply | Bye
+@dataclass(frozen=True)
+class DatagramKeyFrame:
+    """The key the sender seals its datagrams with on this connection, and its UDP port.
+
+    ``udp_port`` is where the sender takes datagrams (an acceptor ignores the dialler's: it
+    learns the dialler's address, NAT and all, from its authenticated datagrams);
+    ``max_datagram_bytes`` the longest it takes.
+    """
+
+    connection_id: int
+    udp_port: int
+    max_datagram_bytes: int
+    key: bytes
+
+
+Frame = Hello | Ready | StateFrame | EchoRequest | EchoReply | Bye | DatagramKeyFrame
 
 _HELLO = struct.Struct('!4sQII')
 _STATE = struct.Struct('!Qqq')
 _ECHO_REQUEST = struct.Struct('!Iq')
 _ECHO_REPLY = struct.Struct('!Iqqq')
 _NAME_LEN = struct.Struct('!H')
+_DATAGRAM_KEY = struct.Struct('!QHH32s')
 
 
 def _frame(kind: FrameKind, body: bytes) -> bytes:
@@ -166,6 +184,14 @@ def encode_echo_reply(reply: EchoReply) -> bytes:
     """Encode an echo reply."""
     return _frame(FrameKind.ECHO_REPLY, _ECHO_REPLY.pack(
         reply.echo_id, reply.t1_ns, reply.t2_ns, reply.t3_ns))
+
+
+def encode_datagram_key(frame: DatagramKeyFrame) -> bytes:
+    """Encode a datagram key frame (the key must be 32 bytes)."""
+    if len(frame.key) != 32:
+        raise ProtocolError(f'a datagram key has 32 bytes, got {len(frame.key)}')
+    return _frame(FrameKind.DATAGRAM_KEY, _DATAGRAM_KEY.pack(
+        frame.connection_id, frame.udp_port, frame.max_datagram_bytes, frame.key))
 
 
 def encode_bye(reason: str) -> bytes:
@@ -255,6 +281,9 @@ def decode(payload: bytes) -> Frame:
     if kind is FrameKind.ECHO_REPLY:
         _exact(kind, body, _ECHO_REPLY.size)
         return EchoReply(*_ECHO_REPLY.unpack(body))
+    if kind is FrameKind.DATAGRAM_KEY:
+        _exact(kind, body, _DATAGRAM_KEY.size)
+        return DatagramKeyFrame(*_DATAGRAM_KEY.unpack(body))
     if len(body) < _NAME_LEN.size:
         raise ProtocolError('BYE body has no reason length')
     (size,) = _NAME_LEN.unpack_from(body)

@@ -12,6 +12,7 @@ import re
 from swarm_bridge import protocol
 from swarm_bridge.certs import SITE_NAME, TlsFiles
 from swarm_bridge.errors import LinkError
+from swarm_bridge.link.sealing import MAX_UDP_PAYLOAD, SAFE_DATAGRAM_BYTES, STATE_OVERHEAD
 from swarm_bridge.link.timeouts import LinkTimeouts
 
 _PEER_SPEC = re.compile(rf'^(?P<name>{SITE_NAME.pattern.strip("^$")})'
@@ -63,7 +64,8 @@ class LinkConfig:
     ``*_max_s`` ceilings and ``connect_timeout_initial_s`` the first contact's value of the
     timeouts that follow the path's round trip (``timeouts``, ``swarm_bridge.link.timeouts``);
     a floor above its ceiling wins, so a configuration of the former fixed timeouts keeps them
-    as its minimum.
+    as its minimum. ``datagrams``: matrices as sealed UDP datagrams on every link whose peer
+    has them too (``swarm_bridge.link.datagrams``), each at most ``max_datagram_bytes``.
     """
 
     site: str
@@ -88,6 +90,8 @@ class LinkConfig:
     receive_queue_size: int = 100
     max_frame_bytes: int = protocol.DEFAULT_MAX_FRAME_BYTES
     delay_window: int = 1000
+    datagrams: bool = False
+    max_datagram_bytes: int = SAFE_DATAGRAM_BYTES
 
     @property
     def timeouts(self) -> LinkTimeouts:
@@ -130,3 +134,8 @@ class LinkConfig:
                             f'1..max_pending_connections ({self.max_pending_connections})')
         if self.max_frame_bytes < 1024:
             raise LinkError(f'max_frame_bytes {self.max_frame_bytes} is below 1024')
+        if self.datagrams and self.tls is None:
+            raise LinkError('datagrams need TLS: their keys travel over the TLS link')
+        if not STATE_OVERHEAD + 64 <= self.max_datagram_bytes <= MAX_UDP_PAYLOAD:
+            raise LinkError(f'max_datagram_bytes {self.max_datagram_bytes} is outside '
+                            f'{STATE_OVERHEAD + 64}..{MAX_UDP_PAYLOAD}')

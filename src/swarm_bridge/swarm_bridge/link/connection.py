@@ -5,6 +5,11 @@ handles frames until the link ends; a housekeeping thread of its own sends heart
 double as clock echoes), writes what the socket could not take at once and declares the link
 dead when the peer goes silent for ``dead_timeout_s``: a timeout that follows the path's
 round trip (``swarm_bridge.link.timeouts``), measured by the same echoes.
+
+With a ``DatagramPath`` (``datagrams: true`` on both sides) the connection first gives the peer
+its datagram key, and matrices go as sealed UDP datagrams instead (those too large for one
+still go on the TLS stream); received ones, by either way, pass the peer's latest-value rule
+(``swarm_bridge.link.sealing.LatestValue``): none is delivered after a newer one.
 """
 
 from __future__ import annotations
@@ -18,11 +23,16 @@ from typing import NoReturn
 
 from swarm_bridge import protocol
 from swarm_bridge.accounting import ClockOffsetEstimator
-from swarm_bridge.errors import AccountingError, LinkClosed, ProtocolError
+from swarm_bridge.errors import AccountingError, DatagramRefused, LinkClosed, ProtocolError
 from swarm_bridge.link.config import LinkConfig
+from swarm_bridge.link.datagrams import Address, DatagramPath
 from swarm_bridge.link.framing import Channel, set_user_timeout
 from swarm_bridge.link.peer import Peer, Received
+from swarm_bridge.link.sealing import (BAD_MATRIX, BEFORE_READY, DatagramKind,
+                                       UNKNOWN_CONNECTION)
 from swarm_bridge.link.timeouts import RttEstimator
+from swarm_msgs_py import cdr
+from swarm_msgs_py.state_matrix import MalformedStateMatrix
 
 LOGGER = logging.getLogger(__name__)
 _OUTSTANDING_ECHOES = 64
@@ -44,13 +54,18 @@ class Connection:
     connection's own offset estimate (the peer's ``clock`` while it is the peer's connection):
     a connection being replaced never sees the newer one's, still empty. ``path`` is its
     round-trip estimate (the peer's ``path`` likewise), begun from the connection's first
-    measurement and fed by every echo; ``dead_timeout_s`` follows it.
+    measurement and fed by every echo; ``dead_timeout_s`` follows it. ``datagrams``: this
+    connection's datagram path, None if either side lacks them.
     """
 
     def __init__(self, config: LinkConfig, peer: Peer, channel: Channel, epoch: int,
                  peer_max_frame_bytes: int, clock_ns: Callable[[], int],
-                 deliver: Callable[[Received], None], path: RttEstimator) -> None:
+                 deliver: Callable[[Received], None], path: RttEstimator,
+                 datagrams: DatagramPath | None = None) -> None:
         """Prepare the connection; ``run`` starts serving it."""
+        self.datagrams = datagrams
+        # Delivering (latest-value check and hand-off) from the TLS and datagram readers.
+        self._deliver_lock = threading.Lock()
         self.config = config
         self.timeouts = config.timeouts
         self.path = path
@@ -78,6 +93,8 @@ class Connection:
 
     def run(self) -> str:
         """Serve the link until it ends; return why it ended (raise on a protocol error)."""
+        if self.datagrams is not None:  # Before anything else: the peer may use it at once.
+            self.channel.send(self.datagrams.key_frame())
         housekeeper = threading.Thread(target=self._housekeep, daemon=True,
                                        name=f'swarm_bridge_link_{self.peer.name}')
         housekeeper.start()
@@ -92,6 +109,8 @@ class Connection:
         finally:
             self._closed.set()
             self._wake.set()
+            if self.datagrams is not None:
+                self.datagrams.close()
             housekeeper.join(timeout=5.0)  # It wakes on _closed within one period.
 
     def close(self, reason: str, linger_s: float = 0.2) -> None:
@@ -108,13 +127,17 @@ class Connection:
 
     def flush_states(self) -> None:
         """Write every queued matrix now if the peer is ready and the socket is free."""
-        peer, channel = self.peer, self.channel
+        peer, channel, datagrams = self.peer, self.channel, self.datagrams
         if not self.peer_ready or self._closed.is_set():
             return
         with channel.lock:
-            if channel.pending:
+            if channel.pending and datagrams is None:
                 return  # The housekeeper writes the backlog first, then the queue.
             for item in peer.queue.drain():
+                if datagrams is not None and datagrams.send_state(
+                        item.link_seq, self.clock_ns(), item.source_ns, item.payload):
+                    peer.sent += 1
+                    continue  # Else too large for a datagram: on the stream, behind the rest.
                 # One write per frame: with TCP_NODELAY it leaves at once, in one segment.
                 frame = protocol.encode_state(item.link_seq, self.clock_ns(),
                                               item.source_ns, item.payload)
@@ -150,6 +173,10 @@ class Connection:
                 self.flush_states()
             elif isinstance(frame, protocol.Bye):
                 raise LinkClosed(f'peer said bye: {frame.reason}')
+            elif isinstance(frame, protocol.DatagramKeyFrame):
+                if self.datagrams is None:
+                    raise ProtocolError('DATAGRAM_KEY, but this side announced no datagrams')
+                self.datagrams.take_key(frame, self.on_datagram)
             else:
                 raise ProtocolError('HELLO after the handshake')
             if channel.pending:
@@ -163,18 +190,55 @@ class Connection:
             raise ProtocolError(
                 f'STATE of site {frame.layout.site!r} on the link of {peer.name!r}: a bridge '
                 'sends only its own site')
+        self._take_state(frame.link_seq, frame.send_ns, frame.source_ns, frame.payload,
+                         frame.layout, recv_ns)
+
+    def on_datagram(self, datagram: bytes, address: Address, recv_ns: int) -> None:
+        """Take one of the peer's datagrams (the datagram thread); raise DatagramRefused."""
+        datagrams = self.datagrams
+        if datagrams is None:  # Routed here only by its path: cannot happen.
+            raise DatagramRefused(UNKNOWN_CONNECTION, 'this connection has no datagrams')
+        opened = datagrams.open(datagram, address)
+        if opened.kind is DatagramKind.PROBE:
+            return
+        if not self.ready_sent:
+            raise DatagramRefused(BEFORE_READY, f'link_seq {opened.counter}')
+        try:
+            layout = cdr.check(opened.payload)
+        except MalformedStateMatrix as error:
+            raise DatagramRefused(BAD_MATRIX, str(error)) from None
+        if layout.site != self.peer.name:
+            raise DatagramRefused(BAD_MATRIX, f'site {layout.site!r} on the link of '
+                                  f'{self.peer.name!r}')
+        self._take_state(opened.counter, opened.send_ns, opened.source_ns, opened.payload,
+                         layout, recv_ns)
+
+    def _take_state(self, link_seq: int, send_ns: int, source_ns: int, payload: bytes,
+                    layout: cdr.Layout, recv_ns: int) -> None:
+        peer = self.peer
         # Finite: READY (hence any STATE) follows the first echoes of this very connection.
         offset_s = self.clock.offset_s
-        delay_s = (recv_ns - frame.send_ns) * 1e-9 + offset_s
+        delay_s = (recv_ns - send_ns) * 1e-9 + offset_s
         received = Received(
-            peer=peer.name, payload=frame.payload, layout=frame.layout, link_seq=frame.link_seq,
-            send_ns=frame.send_ns, recv_ns=recv_ns, source_ns=frame.source_ns,
+            peer=peer.name, payload=payload, layout=layout, link_seq=link_seq,
+            send_ns=send_ns, recv_ns=recv_ns, source_ns=source_ns,
             delay_s=delay_s, rtt_s=self.clock.rtt_s, clock_offset_s=offset_s,
             connected_epoch=self.epoch)
-        self.deliver(received)
+        if self.datagrams is None:
+            self.deliver(received)
+        else:  # Two readers (stream, datagrams): check and hand over as one.
+            with self._deliver_lock:
+                with peer.lock:
+                    fresh = peer.latest.admit(link_seq)
+                if fresh:
+                    self.deliver(received)
+            if not fresh:  # A newer one went up already: counted (reordered), not delivered.
+                with peer.lock:
+                    peer.sequence.add(link_seq)
+                return
         # The statistics after the republication, which they would only delay.
         with peer.lock:
-            peer.sequence.add(frame.link_seq)
+            peer.sequence.add(link_seq)
             peer.delays.add(delay_s)
 
     def _on_echo_reply(self, frame: protocol.EchoReply, recv_ns: int) -> None:
@@ -206,6 +270,8 @@ class Connection:
                 del self.outstanding[next(iter(self.outstanding))]
             self.channel.send(protocol.encode_echo_request(
                 protocol.EchoRequest(self.echo_id, t1_ns)))
+            if self.datagrams is not None and self.peer_ready:
+                self.datagrams.send_probe()  # The peer has our key by its READY.
 
     def _housekeep(self) -> None:
         try:

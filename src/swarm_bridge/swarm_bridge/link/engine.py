@@ -40,6 +40,7 @@ from swarm_bridge.certs import client_context, server_context
 from swarm_bridge.errors import LinkClosed, LinkError, ProtocolError
 from swarm_bridge.link.config import LinkConfig
 from swarm_bridge.link.connection import Connection
+from swarm_bridge.link.datagrams import DatagramPath, DatagramPort
 from swarm_bridge.link.framing import Channel, kernel_rtt_s, tune_socket
 from swarm_bridge.link.handshake import Handshake, handshake
 from swarm_bridge.link.lobby import Lobby, new_failure_log, report_failure
@@ -84,9 +85,13 @@ class LinkEngine:
             for spec in config.peers}
         self._server_tls = server_context(config.tls) if config.tls else None
         self._client_tls = client_context(config.tls) if config.tls else None
+        capabilities = protocol.REQUIRED_CAPABILITIES
+        if config.datagrams:
+            capabilities |= protocol.Capability.DATAGRAMS
         self._own_hello = protocol.Hello(site=config.site, session_id=self.session_id,
-                                         capabilities=int(protocol.REQUIRED_CAPABILITIES),
+                                         capabilities=int(capabilities),
                                          max_frame_bytes=config.max_frame_bytes)
+        self._datagram_port: DatagramPort | None = None
         self._stopping = threading.Event()
         self._threads: list[threading.Thread] = []
         self._channels: set[Channel] = set()  # Dialled handshakes and established links.
@@ -100,6 +105,11 @@ class LinkEngine:
     def peer_names(self) -> list[str]:
         """Configured peers, in configuration order."""
         return list(self._peers)
+
+    @property
+    def datagram_port(self) -> DatagramPort | None:
+        """The UDP port of the datagrams (``datagrams``), None without them or before start."""
+        return self._datagram_port
 
     def peer(self, name: str) -> Peer:
         """Return the bookkeeping of peer ``name``."""
@@ -118,15 +128,31 @@ class LinkEngine:
                                 f'{config.listen_port}: {error}') from None
             self._listener = listener
             self.bound_port = listener.getsockname()[1]
+            if config.datagrams:  # The same port number, UDP.
+                try:
+                    self._open_datagram_port(config.listen_host, self.bound_port)
+                except LinkError:
+                    listener.close()
+                    raise
             self._lobby = Lobby(listener, config, self._accepted_handshake, self._take_accepted,
                                 self.failures, self.clock_ns)
             LOGGER.info('site %s listening on %s:%d (%s)', config.site, config.listen_host,
                         self.bound_port,
                         'TLS, mutual authentication' if self._server_tls else 'PLAIN TCP')
             self._spawn('swarm_bridge_accept', self._lobby.run)
+        elif config.datagrams:  # A dialler only: any port, of the family of its peers.
+            ipv6 = any(':' in (peer.spec.host or '') for peer in self._peers.values())
+            self._open_datagram_port('::' if ipv6 else '0.0.0.0', 0)
         for peer in self._peers.values():
             if peer.spec.dials:
                 self._spawn(f'swarm_bridge_dial_{peer.name}', self._dial_loop, peer)
+
+    def _open_datagram_port(self, host: str, port: int) -> None:
+        datagrams = DatagramPort(host, port, self.config.max_datagram_bytes, self.failures,
+                                 self.clock_ns)
+        self._datagram_port = datagrams
+        self._spawn('swarm_bridge_datagrams', datagrams.run)
+        LOGGER.info('site %s: datagrams on UDP port %d', self.config.site, datagrams.port)
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """Close every connection and end every thread (bounded by ``timeout_s``)."""
@@ -142,11 +168,15 @@ class LinkEngine:
             channels = list(self._channels)
         for channel in channels:  # Dialled handshakes end now too.
             channel.shutdown()
+        if self._datagram_port is not None:
+            self._datagram_port.close()
         deadline = time.monotonic() + timeout_s
         for thread in threads:
             thread.join(max(0.0, deadline - time.monotonic()))
         if self._listener is not None:
             self._listener.close()
+        if self._datagram_port is not None:
+            self._datagram_port.release()
         alive = [thread.name for thread in threads if thread.is_alive()]
         if alive:
             LOGGER.error('link threads still running after %.1f s: %s', timeout_s, alive)
@@ -270,7 +300,8 @@ class LinkEngine:
             tune_socket(sock, self.timeouts.dead_s(path))
             hello, peer = handshake(channel, self._own_hello, self._client_tls, dialled,
                                     self._peers, self.timeouts.handshake_s(path), where)
-            connection = self._claim(channel, hello, peer, where, path)
+            connection = self._claim(channel, hello, peer, where, path,
+                                     sock.getpeername()[0])
         except ProtocolError as error:
             self._report_failure(dialled, f'protocol error from {where}: {error}')
             self._say_bye(channel, str(error))
@@ -292,7 +323,7 @@ class LinkEngine:
                        where: str) -> None:
         """Take the lobby's hand-off: claim the peer's link (or raise), answer, serve it."""
         connection = self._claim(steps.channel, hello, peer, where,
-                                 RttEstimator(kernel_rtt_s(steps.channel.sock)))
+                                 RttEstimator(kernel_rtt_s(steps.channel.sock)), None)
         try:
             steps.reply()
         except OSError:
@@ -307,8 +338,11 @@ class LinkEngine:
             self._run(connection, where)
 
     def _claim(self, channel: Channel, hello: protocol.Hello, peer: Peer, where: str,
-               path: RttEstimator) -> Connection:
+               path: RttEstimator, dialled_host: str | None) -> Connection:
         """Make a new connection (round trip ``path``) the peer's, unless its current is healthy.
+
+        ``dialled_host``: the server's address if this side dialled (its datagrams come from
+        there), None if it accepted.
 
         Two live connections claiming one site (a stolen or copied key, or two bridges
         configured as one site): the older one stays while it has been heard from within its
@@ -333,18 +367,24 @@ class LinkEngine:
             if peer.remote_session != hello.session_id:
                 with peer.lock:
                     peer.sequence.restart()
+                    peer.latest.restart()
                 peer.remote_session = hello.session_id
             with peer.lock:
                 peer.connects += 1
+            datagrams = None
+            if (self._datagram_port is not None
+                    and hello.capabilities & protocol.Capability.DATAGRAMS):
+                datagrams = DatagramPath(self._datagram_port, dialled_host, peer.name)
             connection = Connection(config, peer, channel, peer.connects, hello.max_frame_bytes,
-                                    self.clock_ns, self._deliver, path)
+                                    self.clock_ns, self._deliver, path, datagrams)
             with peer.lock:
                 peer.clock = connection.clock
                 peer.path = path
             peer.connection = connection
             peer.last_failure = ''
         LOGGER.info('link %s up (%s, connection %d, %s)', peer.name, where, peer.connects,
-                    'TLS' if config.tls else 'plain TCP')
+                    ('TLS' if config.tls else 'plain TCP')
+                    + (', matrices as datagrams' if datagrams is not None else ''))
         return connection
 
     def _run(self, connection: Connection, where: str) -> None:

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 from swarm_bridge.accounting import (ClockOffsetEstimator, DelaySummary, DelayWindow,
                                      DropOldestQueue, SequenceTracker)
 from swarm_bridge.link.config import PeerSpec
+from swarm_bridge.link.sealing import LatestValue
 from swarm_bridge.link.timeouts import RttEstimator
 from swarm_msgs_py import cdr
 from swarm_msgs_py.state_matrix import SiteStates
@@ -107,6 +108,8 @@ class Peer:
     refused_claims: int = 0
     inbound_dropped: int = 0
     oversize: int = 0
+    # The latest-value rule of this site's matrices (connections with datagrams only).
+    latest: LatestValue = field(default_factory=LatestValue)
     remote_session: int | None = None
     connection: Connection | None = None
     last_failure: str = ''
