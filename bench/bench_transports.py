@@ -3,7 +3,8 @@
 Run from the repository root with the environment sourced, as root (namespaces, TUN):
 
     python bench/bench_transports.py [--seconds 40] [--delay-ms 120] [--jitter-ms 10]
-                                     [--loss-percent 1] [--transports tls,zenoh,zenoh-latest]
+                                     [--loss-percent 1]
+                                     [--transports tls,zenoh,zenoh-latest,tls-datagrams]
 
 Two network namespaces joined by ``swarm_testing.impair.TunRelay`` (the same delay, jitter and
 loss both ways; FIFO jitter, so the path itself never reorders). For each transport, the
@@ -11,6 +12,9 @@ receiving site ``uc`` runs in one namespace and the sending site ``ucla`` in the
 its own process (Zenoh's runtime threads belong to one namespace per process):
 
 - ``tls``: ``LinkEngine``, uc listening, ucla dialling (TLS/TCP, the default transport);
+- ``tls-datagrams``: the same with ``datagrams`` (the TLS link's latest-value mode): matrices
+  as UDP datagrams sealed with keys given over the TLS link (ChaCha20-Poly1305), none
+  delivered after a newer one;
 - ``zenoh``: ``ZenohEngine`` peers, reliable, over ``tls/`` (TCP);
 - ``zenoh-latest``: ``ZenohEngine`` peers, latest-value mode (``reliable`` False), over
   ``quic/...?mixed_rel=1``: matrices as QUIC datagrams, none republished after a newer one;
@@ -45,8 +49,8 @@ sys.path[:0] = [str(PACKAGE), str(PACKAGE / 'test')]
 from states import make_states  # noqa: E402
 from swarm_bridge.certs import make_certs, TlsFiles  # noqa: E402
 
-TRANSPORTS = ('tls', 'zenoh', 'zenoh-latest', 'zenoh-udp-plain')
-DEFAULT_TRANSPORTS = ('tls', 'zenoh', 'zenoh-latest')
+TRANSPORTS = ('tls', 'zenoh', 'zenoh-latest', 'tls-datagrams', 'zenoh-udp-plain')
+DEFAULT_TRANSPORTS = ('tls', 'zenoh', 'zenoh-latest', 'tls-datagrams')
 PERIOD_S = 0.02
 PORT = 7447
 LINK_LIMIT_S = 20.0
@@ -61,11 +65,12 @@ def _make_engine(args: argparse.Namespace, on_receive):
     receiving = args.child == 'receiver'
     site, peer = ('uc', 'ucla') if receiving else ('ucla', 'uc')
     tls = _files(args.certs, site)
-    if args.transport == 'tls':
+    if args.transport in ('tls', 'tls-datagrams'):
         from swarm_bridge.link import LinkConfig, LinkEngine, PeerSpec
         spec = PeerSpec(peer) if receiving else PeerSpec(peer, args.address, PORT)
         config = LinkConfig(site=site, peers=(spec,), tls=tls, listen_host=args.address,
-                            listen_port=PORT if receiving else None)
+                            listen_port=PORT if receiving else None,
+                            datagrams=args.transport == 'tls-datagrams')
         return LinkEngine(config, on_receive=on_receive)
     from swarm_bridge.zenoh_link import ZenohEngine, ZenohLinkConfig
     latest = args.transport != 'zenoh'

@@ -29,6 +29,9 @@
     send_queue_size: 100
     receive_queue_size: 100
     max_frame_bytes: 1048576
+    # true: matrices as sealed UDP datagrams (the latest-value mode), if the peer has them too.
+    datagrams: false
+    max_datagram_bytes: 1200
     log_dir: ~/.ros/swarm_bridge
     stats_period_s: 1.0
     # -1 leaves the host's CPU idle states alone; 0 holds a PM QoS request that keeps idle

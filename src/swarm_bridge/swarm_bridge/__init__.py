@@ -9,7 +9,8 @@ Pure modules (no rclpy, no messages; plain pytest and mypy):
 - ``host_tuning``: CPU wake-up latency (PM QoS) and SCHED_FIFO, held while the bridge runs;
 - ``link``: the network side: ``config``, ``framing``, ``handshake``, ``lobby`` (accepted
   connections until authenticated), ``timeouts`` (following the round trip), ``connection``,
-  ``peer`` and ``engine`` (``LinkEngine``, the ``tls`` transport);
+  ``peer``, ``sealing`` and ``datagrams`` (matrices as sealed UDP datagrams, the latest-value
+  mode) and ``engine`` (``LinkEngine``, the ``tls`` transport);
 - ``transport``: ``Transport``, the Protocol of the node's one seam to the network;
 - ``zenoh_link``: the ``zenoh`` transport (``keys``, ``config``, ``engine``, ``router``;
   imports zenoh, so not imported here).

@@ -75,6 +75,12 @@ PARAMETERS = (
     Param('peers', Parameter.Type.STRING_ARRAY,
           'peer sites: "name" = may dial us (server), "name@host:port" = we dial it; '
           'zenoh: names only'),
+    Param('datagrams', False, 'tls: matrices as UDP datagrams sealed with per-connection keys '
+          'given over the TLS link (the latest-value mode: none waits for a lost one, none is '
+          'republished after a newer one), on links whose peer has them too; UDP on '
+          "listen_port's number; false = every matrix on the TLS stream"),
+    Param('max_datagram_bytes', 1200, 'tls, datagrams: the longest datagram sent or taken; a '
+          'larger matrix goes on the TLS stream, bytes', low=256, high=65507),
     Param('tls.enabled', True, 'TLS with mutual certificate authentication; false = plain '
           'TCP (only for tests on a trusted network)'),
     Param('tls.ca', '', 'PEM file of the CA that signed every site (make_certs)'),
@@ -287,7 +293,8 @@ class BridgeNode(Node):
             backoff_initial_s=values.backoff_initial_s, backoff_max_s=values.backoff_max_s,
             send_queue_size=values.send_queue_size,
             receive_queue_size=values.receive_queue_size,
-            max_frame_bytes=values.max_frame_bytes)
+            max_frame_bytes=values.max_frame_bytes, datagrams=values.datagrams,
+            max_datagram_bytes=values.max_datagram_bytes)
 
     def _zenoh_engine(self, values: Values) -> Transport:
         try:

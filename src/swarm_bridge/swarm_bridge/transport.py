@@ -3,7 +3,8 @@
 Pure module (no rclpy, no messages). The node (``swarm_bridge.bridge_node``), its accounting,
 CSV log and LinkStats are one; how bytes cross the internet is a choice behind this Protocol:
 
-- ``tls``: ``swarm_bridge.link.LinkEngine``, a full mesh of TLS/TCP links (the default);
+- ``tls``: ``swarm_bridge.link.LinkEngine``, a full mesh of TLS/TCP links (the default), with
+  ``datagrams`` the matrices as UDP datagrams sealed with keys given over them (latest value);
 - ``zenoh``: ``swarm_bridge.zenoh_link.ZenohEngine``, sites as Zenoh peers or clients of a
   router (``router``), key expressions as zenoh-bridge-ros2dds maps ROS topics.
 

@@ -163,6 +163,18 @@ def test_plain_tcp_only_on_request_and_warned(tmp_path, certs, ros_domain):
         assert node.engine.config.tls is None
 
 
+def test_datagrams_on_request_take_udp_on_the_listen_port_and_need_tls(tmp_path, certs,
+                                                                       ros_domain):
+    with lone_server(ros_domain, certs, tmp_path, Parameter('datagrams', value=True)) as node:
+        assert node.engine.config.datagrams
+        assert node.engine.datagram_port.port == node.engine.bound_port
+    with ros_context(ros_domain) as context:
+        parameters = bridge_parameters('uc', 'server', ['ucla'], certs['uc'], tmp_path)
+        parameters += [Parameter('datagrams', value=True), Parameter('tls.enabled', value=False)]
+        with pytest.raises(BridgeError, match='datagrams need TLS'):
+            BridgeNode(context=context, parameter_overrides=parameters)
+
+
 @pytest.mark.root('the PM QoS device /dev/cpu_dma_latency')
 def test_cpu_wakeup_latency_is_held_while_the_bridge_runs(tmp_path, certs, ros_domain):
     before = host_tuning.current_latency_us()

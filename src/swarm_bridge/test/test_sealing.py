@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from states import make_states
 from swarm_bridge import protocol
-from swarm_bridge.errors import DatagramRefused
+from swarm_bridge.errors import DatagramRefused, ProtocolError
 from swarm_bridge.link.sealing import (AUTHENTICATION, DatagramKey, DatagramKind, HEADER,
                                        LatestValue, MALFORMED, Opener, REPLAYED, ReplayWindow,
                                        Sealer, STATE_OVERHEAD, TOO_LARGE, UNKNOWN_CONNECTION)
@@ -21,7 +21,7 @@ def _pair() -> tuple[Sealer, Opener]:
 
 def _refused(opener: Opener, datagram: bytes) -> str:
     with pytest.raises(DatagramRefused) as caught:
-        opener.open(datagram)
+        opener.unseal(datagram)
     return caught.value.cause
 
 
@@ -30,11 +30,11 @@ def test_a_sealed_matrix_opens_to_what_was_sealed():
     datagram = sealer.seal_state(41, 1_000, 2_000, PAYLOAD)
     assert len(datagram) == len(PAYLOAD) + STATE_OVERHEAD
     assert PAYLOAD[8:40] not in datagram  # Encrypted, not only signed.
-    opened = opener.open(datagram)
+    opened = opener.unseal(datagram)
     assert (opened.kind, opened.counter, opened.send_ns, opened.source_ns) == (
         DatagramKind.STATE, 41, 1_000, 2_000)
     assert opened.payload == PAYLOAD
-    probe = opener.open(sealer.seal_probe())
+    probe = opener.unseal(sealer.seal_probe())
     assert (probe.kind, probe.counter, probe.payload) == (DatagramKind.PROBE, 1, b'')
 
 
@@ -49,19 +49,19 @@ def test_tampered_datagrams_fail_authentication_anywhere():
     kind_flipped = bytearray(datagram)
     kind_flipped[1] = DatagramKind.PROBE  # A matrix relabelled as a probe.
     assert _refused(opener, bytes(kind_flipped)) == AUTHENTICATION
-    assert opener.open(datagram).counter == 3  # The forgeries did not move its window.
+    assert opener.unseal(datagram).counter == 3  # The forgeries did not move its window.
 
 
 def test_replayed_and_too_old_datagrams_are_refused_reordered_ones_taken():
     sealer, opener = _pair()
     sent = {seq: sealer.seal_state(seq, seq, seq, PAYLOAD) for seq in range(2000)}
-    assert opener.open(sent[10]).counter == 10
+    assert opener.unseal(sent[10]).counter == 10
     assert _refused(opener, sent[10]) == REPLAYED
-    assert opener.open(sent[8]).counter == 8  # Reordered, inside the window: authentic.
+    assert opener.unseal(sent[8]).counter == 8  # Reordered, inside the window: authentic.
     assert _refused(opener, sent[8]) == REPLAYED
-    assert opener.open(sent[1500]).counter == 1500
+    assert opener.unseal(sent[1500]).counter == 1500
     assert _refused(opener, sent[9]) == REPLAYED  # 1491 behind: outside the 1024 window.
-    assert opener.open(sent[1499]).counter == 1499
+    assert opener.unseal(sent[1499]).counter == 1499
 
 
 def test_a_wrong_key_or_another_connection_is_refused():
@@ -85,7 +85,7 @@ def test_short_long_and_foreign_datagrams_are_malformed_or_too_large():
     assert _refused(opener, bytes(foreign)) == MALFORMED
     big = sealer.seal_state(1, 1, 2, bytes(1300))
     assert _refused(opener, big) == TOO_LARGE
-    assert Opener(sealer.key, max_bytes=2000).open(big).payload == bytes(1300)
+    assert Opener(sealer.key, max_bytes=2000).unseal(big).payload == bytes(1300)
 
 
 def test_replay_window_by_hand():
@@ -119,7 +119,7 @@ def test_latest_value_never_admits_an_older_matrix():
 def test_the_key_frame_round_trips_and_checks_its_key():
     frame = protocol.DatagramKeyFrame(2**64 - 1, 9540, 1200, bytes(range(32)))
     assert protocol.decode(protocol.encode_datagram_key(frame)[protocol.PREFIX.size:]) == frame
-    with pytest.raises(protocol.ProtocolError):
+    with pytest.raises(ProtocolError):
         protocol.encode_datagram_key(protocol.DatagramKeyFrame(1, 1, 1200, bytes(31)))
     with pytest.raises(DatagramRefused):
         DatagramKey(1, bytes(16))

@@ -6,6 +6,8 @@
 - ``lobby``: accepted connections until authenticated, bounded in all and per address;
   its failure log (``report_failure``, a ``swarm_msgs_py.fault_log.FaultLog``) is the engine's;
 - ``timeouts``: connect, handshake and dead-link timeouts that follow the path's round trip;
+- ``sealing``: the datagrams' format, sealing (ChaCha20-Poly1305), replay window, latest value;
+- ``datagrams``: ``datagrams: true``, matrices as sealed UDP datagrams beside the TLS link;
 - ``connection``: one established link: reader loop, heartbeats, dead-link check, sending;
 - ``peer``: per-peer state that outlives connections, and the records in and out;
 - ``engine``: ``LinkEngine``, every link of a bridge: listen, dial, submit, snapshot.

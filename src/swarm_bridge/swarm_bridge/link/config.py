@@ -12,7 +12,7 @@ import re
 from swarm_bridge import protocol
 from swarm_bridge.certs import SITE_NAME, TlsFiles
 from swarm_bridge.errors import LinkError
-from swarm_bridge.link.sealing import MAX_UDP_PAYLOAD, SAFE_DATAGRAM_BYTES, STATE_OVERHEAD
+from swarm_bridge.link.sealing import MAX_UDP_PAYLOAD, MIN_DATAGRAM_BYTES, SAFE_DATAGRAM_BYTES
 from swarm_bridge.link.timeouts import LinkTimeouts
 
 _PEER_SPEC = re.compile(rf'^(?P<name>{SITE_NAME.pattern.strip("^$")})'
@@ -136,6 +136,6 @@ class LinkConfig:
             raise LinkError(f'max_frame_bytes {self.max_frame_bytes} is below 1024')
         if self.datagrams and self.tls is None:
             raise LinkError('datagrams need TLS: their keys travel over the TLS link')
-        if not STATE_OVERHEAD + 64 <= self.max_datagram_bytes <= MAX_UDP_PAYLOAD:
+        if not MIN_DATAGRAM_BYTES <= self.max_datagram_bytes <= MAX_UDP_PAYLOAD:
             raise LinkError(f'max_datagram_bytes {self.max_datagram_bytes} is outside '
-                            f'{STATE_OVERHEAD + 64}..{MAX_UDP_PAYLOAD}')
+                            f'{MIN_DATAGRAM_BYTES}..{MAX_UDP_PAYLOAD}')

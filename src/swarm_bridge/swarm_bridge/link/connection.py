@@ -198,7 +198,7 @@ class Connection:
         datagrams = self.datagrams
         if datagrams is None:  # Routed here only by its path: cannot happen.
             raise DatagramRefused(UNKNOWN_CONNECTION, 'this connection has no datagrams')
-        opened = datagrams.open(datagram, address)
+        opened = datagrams.unseal(datagram, address)
         if opened.kind is DatagramKind.PROBE:
             return
         if not self.ready_sent:

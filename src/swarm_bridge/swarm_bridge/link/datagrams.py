@@ -162,7 +162,7 @@ class DatagramPath:
         self.opener = Opener(key, self.port.max_bytes)
         self.port.register(key.connection_id, receiver)
 
-    def open(self, datagram: bytes, address: Address) -> Opened:
+    def unseal(self, datagram: bytes, address: Address) -> Opened:
         """Authenticate the peer's datagram from ``address``; raise DatagramRefused if not.
 
         A dialler takes datagrams from the server's address only; an acceptor sends to the
@@ -173,7 +173,7 @@ class DatagramPath:
             raise DatagramRefused(UNKNOWN_CONNECTION, 'no key yet')
         if self.dialled and address != self.address:
             raise DatagramRefused(UNKNOWN_ADDRESS, f'expected {self.address}')
-        opened = opener.open(datagram)
+        opened = opener.unseal(datagram)
         if not self.dialled and address != self.address:
             LOGGER.info('link %s: datagrams go to %s:%d (%s)', self.peer_name, address[0],
                         address[1], 'learned' if self.address is None else 'moved')

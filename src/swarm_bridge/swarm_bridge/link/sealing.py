@@ -43,6 +43,7 @@ STATE_OVERHEAD = HEADER.size + _TIMES.size + TAG_BYTES
 # IP and UDP headers and a tunnel's; QUIC's minimum for the same reason.
 SAFE_DATAGRAM_BYTES = 1200
 MAX_UDP_PAYLOAD = 65507
+MIN_DATAGRAM_BYTES = 256  # A ``max_datagram_bytes`` below this would carry no matrix worth it.
 
 # Causes of a refused datagram (FaultLog causes, counted by the link engine).
 MALFORMED = 'datagram malformed'
@@ -147,7 +148,7 @@ class ReplayWindow:
         self._mask = (1 << size) - 1
 
     def check(self, counter: int) -> None:
-        """Raise DatagramRefused (REPLAYED) if ``counter`` was taken or is older than the window."""
+        """Raise DatagramRefused (REPLAYED) if ``counter`` was taken or is behind the window."""
         if counter > self.highest:
             return
         behind = self.highest - counter
@@ -178,7 +179,7 @@ class Opener:
         self._aead = ChaCha20Poly1305(key.key)
         self._windows = {kind: ReplayWindow(window) for kind in DatagramKind}
 
-    def open(self, datagram: bytes) -> Opened:
+    def unseal(self, datagram: bytes) -> Opened:
         """Check, authenticate and decrypt ``datagram``; raise DatagramRefused naming why not."""
         if len(datagram) > self.max_bytes:
             raise DatagramRefused(TOO_LARGE, f'{len(datagram)} bytes, over {self.max_bytes}')
