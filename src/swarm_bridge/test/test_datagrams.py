@@ -23,7 +23,7 @@ def _capture(port: DatagramPort) -> list[tuple[bytes, tuple[str, int]]]:
         sent.append((datagram, address))
         send(datagram, address)
 
-    port.send = copying  # type: ignore[method-assign]
+    port.send = copying
     return sent
 
 
@@ -136,7 +136,7 @@ def test_a_matrix_overtaken_on_the_path_is_never_delivered(certs):
             else:
                 send(datagram, address)
 
-        port.send = holding_back_matrix_1  # type: ignore[method-assign]
+        port.send = holding_back_matrix_1
         for seq in range(3):
             client.submit(make_states('ucla', seq), time.time_ns())
         wait_for(lambda: len(at_server.items) == 2, 5, 'matrices 0 and 2')
