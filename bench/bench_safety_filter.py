@@ -26,8 +26,8 @@ import math
 import time
 
 import numpy as np
-from swarm_control.safety import (body_radius, CARS, certify_car_speeds, filter_velocities,
-                                  SafetySettings)
+from swarm_control.safety import body_radius, filter_velocities, SafetySettings
+from swarm_control.safety_cars import CARS, certify_car_speeds
 
 RATE_HZ = 50.0
 SETTINGS = SafetySettings(margin_m=0.02, gamma=5.0, max_speed_mps=0.3)

@@ -9,6 +9,8 @@ Pure modules (numpy, scipy, yaml, matplotlib; no rclpy, no messages):
 - ``limits``: command limits: turn rate, speed, arena walls (``Limits``, ``TurnLimiter``);
 - ``safety``: the safety filter's core: barrier certificates between bodies and walls, the
   speed limit (``filter_velocities``, ``SafetySettings``, ``body_radius``);
+- ``safety_cars``: the same barriers for cars, certified on their speeds along their headings
+  (``certify_car_speeds``, ``CARS``, ``CarGeometry``);
 - ``control``: one model step per control period for the followers, the leader's steering,
   the controller's settings (``ControllerConfig``);
 - ``plausibility``: what an incoming state matrix may hold (``Plausibility``: robot count,
@@ -39,17 +41,18 @@ from swarm_control.paths import LeaderPath, make_path
 from swarm_control.plausibility import Plausibility
 from swarm_control.safety import (body_radius, filter_velocities, Intervention,
                                   SafetyResult, SafetySettings)
+from swarm_control.safety_cars import CarGeometry, CARS, certify_car_speeds
 from swarm_control.scenario import load_scenario, LoopSettings, Run, Scenario
 from swarm_control.state_book import MergedSwarm, StateBook
 from swarm_control.units import ModelScale
 
 __all__ = [
-    'Commands', 'ControlError', 'ControllerConfig', 'FigureError',
+    'CarGeometry', 'CARS', 'Commands', 'ControlError', 'ControllerConfig', 'FigureError',
     'ImplausibleStates', 'Intervention', 'LeaderPath', 'Limits', 'LoopSettings', 'MergedSwarm',
     'MetricsError', 'ModelError', 'ModelScale', 'MorseParams', 'OutputError', 'PathError',
     'Plausibility', 'Run', 'SafetyError', 'SafetyResult', 'SafetySettings', 'ScaleError',
     'Scenario', 'ScenarioError', 'SettingsError', 'StateBook', 'SwarmMetrics', 'SwarmState',
-    'TurnLimiter', 'body_radius', 'filter_velocities', 'follower_commands', 'followers',
-    'leader_velocity', 'limit_commands', 'load_scenario', 'make_path', 'metrics_over_time',
-    'run_closed_loop', 'swarm_metrics',
+    'TurnLimiter', 'body_radius', 'certify_car_speeds', 'filter_velocities', 'follower_commands',
+    'followers', 'leader_velocity', 'limit_commands', 'load_scenario', 'make_path',
+    'metrics_over_time', 'run_closed_loop', 'swarm_metrics',
 ]

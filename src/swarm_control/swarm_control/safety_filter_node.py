@@ -8,7 +8,7 @@ of every robot, kept apart from the others and inside the arena and below the sp
 robot known from the states at once and every period until released; robots whose states
 are older than ``stale_timeout_s`` are stopped too. Interventions are counted on
 ``safety/status``. Micro-cars are certified for the motion they make along their headings
-(``safety.certify_car_speeds``), their followers yielding to the site's leader; robots that
+(``safety_cars.certify_car_speeds``), their followers yielding to the site's leader; robots that
 track a control point are certified at their centres (``point_headings``). Only this site's
 robots are avoided: other sites' robots live in their own arenas.
 """
@@ -22,7 +22,7 @@ import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
-from swarm_control import safety
+from swarm_control import safety, safety_cars
 from swarm_control.errors import SafetyError
 from swarm_control.limits import MAX_CONTROL_POINT_M
 from swarm_msgs.msg import CommandArray, SafetyStatus, StateMatrix
@@ -94,7 +94,7 @@ class SafetyFilterNode(Node):
         # point_headings), not bodies grown by the point's distance.
         self._control_point_m: float = values.control_point_m
         self._radius = safety.body_radius(values.robot_type, values.virtual_radius_m)
-        self._car = safety.CARS.get(values.robot_type)
+        self._car = safety_cars.CARS.get(values.robot_type)
         self._reverse: bool = values.allow_reverse
         if self._car is not None and values.control_point_m > 0.0:
             # A car's point ahead moves sideways as it turns: only its pose moves along
@@ -230,7 +230,7 @@ class SafetyFilterNode(Node):
         try:
             if self._car is not None:
                 # Cars drive along their headings: their speeds are certified there too.
-                result = safety.certify_car_speeds(
+                result = safety_cars.certify_car_speeds(
                     states.ids, positions, states.theta, radii, desired,
                     self._settings, controlled=controlled, velocities=states.velocities,
                     reverse=self._reverse, geometry=self._car,

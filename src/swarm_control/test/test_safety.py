@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 from swarm_control.errors import ControlError, SafetyError
-from swarm_control.safety import (body_radius, CARS, certify_car_speeds,
-                                  filter_velocities, ROBOT_RADII_M, SafetySettings)
+from swarm_control.safety import body_radius, filter_velocities, ROBOT_RADII_M, SafetySettings
+from swarm_control.safety_cars import CARS, certify_car_speeds
 
 DT = 0.02
 SETTINGS = SafetySettings(margin_m=0.02, gamma=5.0, max_speed_mps=0.3,

@@ -1,0 +1,251 @@
+"""The safety filter's core for cars: speeds certified along the cars' headings.
+
+Pure module (numpy; no rclpy, no messages). A car (a micro-car on the heading law) moves
+along its heading at the speed it is sent, not at the velocity it is sent: ``certify_car_speeds``
+keeps the barriers of ``safety.filter_velocities`` (pairs apart, walls kept) for that motion by
+slowing the cars, never by turning them. ``CARS`` gives each car type's geometry
+(``CarGeometry``: where its body circle sits ahead of the rear axle, how far it swings out).
+Arena units (m, m/s).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+import numpy.typing as npt
+from swarm_control.errors import SafetyError
+from swarm_control.safety import (_checked, _FEASIBLE_TOLERANCE, _headings, _least_distance,
+                                  _min_clearance, _pairs, _POLYGON_TOLERANCE, _report,
+                                  FloatArray, IntArray, SafetyResult, SafetySettings, WALLS)
+
+# The micro-car's pose is its rear axle (the bicycle model's point, the fake firmware's and
+# the telemetry's); its 101.6 x 50.8 mm body's centre lies half the 75 mm wheelbase ahead of
+# it (testbed_drivers.profiles). The filter keeps the body's circumscribed circle there.
+_MICROCAR_WHEELBASE_M = 0.075
+_MICROCAR_MAX_STEERING_RAD = 0.5
+
+
+@dataclass(frozen=True)
+class CarGeometry:
+    """Where a car's body circle sits and how its centre may move (``certify_car_speeds``).
+
+    Attributes:
+        offset_m: The body circle's centre lies this far ahead of the pose (the rear
+            axle), m.
+        lateral_ratio: The circle's centre moves at most this much sideways per metre
+            driven: ``offset_m tan(max steering) / wheelbase`` (a point ahead of the rear
+            axle swings out as the car turns).
+
+    """
+
+    offset_m: float = 0.0
+    lateral_ratio: float = 0.0
+
+
+CARS = {'microcar': CarGeometry(
+    offset_m=0.5 * _MICROCAR_WHEELBASE_M,
+    lateral_ratio=0.5 * math.tan(_MICROCAR_MAX_STEERING_RAD))}
+"""Robot types that move only along their headings at the speed they are sent (car-like,
+heading law; the filter certifies their speeds along their headings), with their geometry."""
+
+
+def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: npt.ArrayLike,
+                       radii: npt.ArrayLike, commands: npt.ArrayLike, settings: SafetySettings,
+                       *, controlled: npt.ArrayLike | None = None,
+                       velocities: npt.ArrayLike | None = None,
+                       speed_limits: npt.ArrayLike | None = None,
+                       reverse: bool = False,
+                       geometry: CarGeometry = CarGeometry(),
+                       right_of_way: npt.ArrayLike | None = None) -> SafetyResult:
+    """Return the commands slowed so that cars, which move along their headings, stay safe.
+
+    A car on the heading law (``swarm_msgs_py.kinematics.HeadingTracking``) sent velocity
+    ``v`` drives at ``|v|`` along its heading ``h`` and steers towards ``v``: its rear
+    axle (its pose) moves at ``|v| h``, not at ``v``, until it has turned. A filter that
+    certifies ``v`` as the car's velocity certifies a motion the car does not make. Here
+    each car's speed ``s_i`` along its heading is the variable: the speeds closest to
+    ``speed_limits`` (default ``|commands|``), within ``[0, speed_limit]``, such that
+    every pair and every wall meets the barrier conditions of ``filter_velocities`` for
+    the motion ``s_i h_i`` (inside a bound, h < 0, a pair or wall may only not close in),
+    so that stopping always satisfies them. The command sent keeps its direction (where
+    the car steers) and gets that speed. Only braking: a car is never sped up. With
+    ``reverse`` (the drivers' ``allow_reverse``) a car sent a command behind it backs up
+    (``HeadingTracking``): its motion is then ``-s_i h_i``. A body circle whose centre lies
+    ``geometry.offset_m`` ahead of the rear axle moves at ``s_i (h_i + k n_i)`` (``n_i``
+    the heading's normal) with ``|k| <= geometry.lateral_ratio`` as the car steers: each
+    barrier holds for the worst such ``k`` (the steering the car will have is not known).
+
+    ``right_of_way`` (a car's leader): those cars keep their commands and the others yield,
+    certified against their motion as obstacles; only where the others cannot (no speeds
+    meet every barrier) are all the cars filtered together.
+
+    Args:
+        ids: Robot ids, (N,), unique.
+        positions: Poses' points (a car's rear axle), (N, 2), arena frame, m.
+        headings: Headings, (N,), rad.
+        radii: Body radius round each point, (N,), m.
+        commands: The commands to certify, (N, 2), m/s (e.g. ``filter_velocities``' output:
+            their directions are kept).
+        settings: Margin, barrier, speed limit, arena.
+        controlled: Which robots are commanded, (N,) bool; default all. The others move at
+            ``velocities``.
+        velocities: Measured velocities, (N, 2), m/s; used for robots not controlled.
+        speed_limits: The speed each car may keep at most, (N,), m/s; default ``|commands|``
+            (a speed above ``settings.max_speed_mps`` is cut to it).
+        reverse: Whether the cars reverse to commands behind them.
+        geometry: Where the body circles sit ahead of the poses, and how they swing out.
+        right_of_way: Which controlled cars the others yield to, (N,) bool; default none.
+
+    Raises:
+        SafetyError: An input of the wrong shape, not finite, a repeated id, a radius <= 0.
+
+    """
+    robot_ids, x, r, wanted, mask, moving = _checked(ids, positions, radii, commands,
+                                                     controlled, velocities)
+    count = len(robot_ids)
+    theta = _headings(headings, count)
+    if right_of_way is not None:
+        first = np.asarray(right_of_way, dtype=bool) & mask
+        if first.shape != (count,):
+            raise SafetyError(f'right_of_way must be a boolean array of shape ({count},)')
+        if first.any():
+            yielded = _yield_to(first, robot_ids, x, theta, r, wanted, mask, moving, settings,
+                                speed_limits, reverse, geometry)
+            if yielded is not None:
+                return yielded
+    wanted_speed = np.hypot(wanted[:, 0], wanted[:, 1])
+    limit = wanted_speed if speed_limits is None else np.array(speed_limits, dtype=np.float64)
+    if limit.shape != (count,) or not np.isfinite(limit).all() or (limit < 0.0).any():
+        raise SafetyError(f'speed_limits must be {count} finite speeds >= 0')
+    limit = np.where(mask, np.minimum(limit, settings.max_speed_mps), 0.0)
+    direction = np.column_stack((np.cos(theta), np.sin(theta)))
+    if reverse:
+        direction[np.einsum('ij,ij->i', direction, wanted) < 0.0] *= -1.0
+    centres = _ahead(x, theta, geometry.offset_m)
+    rows, bounds, labels = _car_constraints(centres, r, direction, limit, mask, moving,
+                                            settings, geometry.lateral_ratio)
+    clearance = _min_clearance(centres, r)
+    speed = limit.copy()
+    active: list[tuple[str, int, int]] = []
+    halted: list[int] = []
+    if len(bounds) and (rows @ limit > bounds + _FEASIBLE_TOLERANCE).any():
+        cars = np.flatnonzero(mask)
+        # Boxes 0 <= s <= limit as rows; the step x = s - limit: A x <= b - A limit.
+        box = np.vstack([-np.eye(count)[cars], np.eye(count)[cars]])
+        a = np.vstack([rows, box])[:, cars]
+        b = np.concatenate([bounds - rows @ limit, limit[cars], np.zeros(len(cars))])
+        step, weights = _least_distance(a, b)
+        if step is None:
+            # Not even stopping helps (a robot that is not commanded drives into a car):
+            # the cars involved stop.
+            halted = sorted({k for _, i, j in labels for k in (i, j) if k >= 0 and mask[k]})
+            speed[halted] = 0.0
+        else:
+            speed[cars] = np.clip(limit[cars] + step, 0.0, limit[cars])
+            # NNLS rounding (about 1e-9 of the largest row): a car held still gets zero.
+            speed[speed < _POLYGON_TOLERANCE * settings.max_speed_mps] = 0.0
+            active = [labels[k] for k in np.flatnonzero(weights[:len(labels)] > 0.0)]
+    scale = np.divide(speed, wanted_speed, out=np.zeros(count), where=wanted_speed > 0.0)
+    result = np.where(mask[:, None], wanted * scale[:, None], moving)
+    stopped = tuple(int(robot_ids[i]) for i in halted)
+    return _report(robot_ids, wanted, result, mask, active,
+                   mask & (wanted_speed > settings.max_speed_mps), stopped, clearance)
+
+
+def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
+              theta: FloatArray, r: FloatArray, wanted: FloatArray,
+              mask: npt.NDArray[np.bool_], moving: FloatArray, settings: SafetySettings,
+              speed_limits: npt.ArrayLike | None, reverse: bool,
+              geometry: CarGeometry) -> SafetyResult | None:
+    """Certify the other cars against ``first`` moving as commanded; None if they cannot."""
+    speed = np.minimum(np.hypot(wanted[:, 0], wanted[:, 1]), settings.max_speed_mps)
+    heading = np.column_stack((np.cos(theta), np.sin(theta)))
+    backing = reverse & (np.einsum('ij,ij->i', heading, wanted) < 0.0)
+    motion = moving.copy()
+    # The motion a car sent its command makes now: along its heading (or back), at |v|.
+    motion[first] = (np.where(backing, -speed, speed)[:, None] * heading)[first]
+    result = certify_car_speeds(robot_ids, x, theta, r, wanted, settings,
+                                controlled=mask & ~first, velocities=motion,
+                                speed_limits=speed_limits, reverse=reverse, geometry=geometry)
+    if not result.feasible:
+        return None
+    velocities = result.velocities.copy()
+    scale = np.divide(speed, np.hypot(wanted[:, 0], wanted[:, 1]), out=np.zeros(len(speed)),
+                      where=speed > 0.0)
+    velocities[first] = (wanted * scale[:, None])[first]
+    return SafetyResult(velocities=velocities, interventions=result.interventions,
+                        min_clearance_m=result.min_clearance_m)
+
+
+def _ahead(x: FloatArray, theta: FloatArray, offset_m: float) -> FloatArray:
+    """Return the points ``offset_m`` ahead of poses ``x``, ``theta``."""
+    if not offset_m:
+        return x
+    if x.shape != (len(theta), 2):
+        raise SafetyError(f'positions must have shape ({len(theta)}, 2), got {x.shape}')
+    return x + offset_m * np.column_stack((np.cos(theta), np.sin(theta)))
+
+
+def _car_constraints(x: FloatArray, r: FloatArray, direction: FloatArray, limit: FloatArray,
+                     mask: npt.NDArray[np.bool_], moving: FloatArray,
+                     settings: SafetySettings, lateral: float = 0.0
+                     ) -> tuple[FloatArray, FloatArray, list[tuple[str, int, int]]]:
+    """Build A s <= b over the cars' speeds for the pair and wall barriers; label the rows.
+
+    A car's circle moves at ``s (direction + k normal)``, ``|k| <= lateral``: each row
+    takes the worst ``k``. Rows that cannot bind at any speeds within [0, limit] are left
+    out; rows have unit norm.
+    """
+    normal = np.column_stack((-direction[:, 1], direction[:, 0]))
+    count = len(r)
+    row_blocks: list[FloatArray] = []
+    bound_blocks: list[FloatArray] = []
+    labels: list[tuple[str, int, int]] = []
+    if count >= 2:
+        first, second = _pairs(count)
+        d = x[first] - x[second]
+        distance_sq = np.einsum('ij,ij->i', d, d)
+        safe = r[first] + r[second] + settings.margin_m
+        # -2 d.(v_i - v_j) <= alpha(h); inside the bound, at least not closing in. A robot
+        # that is not commanded moves at its measured velocity: a known term, to the right.
+        bound = np.maximum(settings.alpha(distance_sq - safe ** 2), 0.0)
+        ci = 2.0 * (-np.einsum('ij,ij->i', d, direction[first])
+                    + lateral * np.abs(np.einsum('ij,ij->i', d, normal[first])))
+        cj = 2.0 * (np.einsum('ij,ij->i', d, direction[second])
+                    + lateral * np.abs(np.einsum('ij,ij->i', d, normal[second])))
+        bound = (bound + np.where(mask[first], 0.0, 2.0 * np.einsum('ij,ij->i', d, moving[first]))
+                 - np.where(mask[second], 0.0, 2.0 * np.einsum('ij,ij->i', d, moving[second])))
+        ci = np.where(mask[first], ci, 0.0)
+        cj = np.where(mask[second], cj, 0.0)
+        reach = np.maximum(ci, 0.0) * limit[first] + np.maximum(cj, 0.0) * limit[second]
+        keep = np.flatnonzero((mask[first] | mask[second]) & (reach > bound))
+        if keep.size:
+            norm = np.maximum(np.hypot(ci[keep], cj[keep]), 1e-12)
+            rows = np.zeros((keep.size, count))
+            line = np.arange(keep.size)
+            rows[line, first[keep]] = ci[keep] / norm
+            rows[line, second[keep]] += cj[keep] / norm
+            row_blocks.append(rows)
+            bound_blocks.append(bound[keep] / norm)
+            labels += [('pair', a, b)
+                       for a, b in zip(first[keep].tolist(), second[keep].tolist())]
+    low = np.asarray(settings.arena_min, dtype=float)
+    high = np.asarray(settings.arena_max, dtype=float)
+    inset = r + settings.margin_m
+    for axis in (0, 1):
+        for name, h, sign in ((WALLS[2 * axis], x[:, axis] - low[axis] - inset, -1.0),
+                              (WALLS[2 * axis + 1], high[axis] - inset - x[:, axis], 1.0)):
+            bound = np.maximum(settings.alpha(h), 0.0)
+            coefficient = sign * direction[:, axis] + lateral * np.abs(normal[:, axis])
+            robots = np.flatnonzero(mask & (coefficient * limit > bound))
+            if robots.size:
+                rows = np.zeros((robots.size, count))
+                rows[np.arange(robots.size), robots] = 1.0
+                row_blocks.append(rows)
+                bound_blocks.append(bound[robots] / coefficient[robots])
+                labels += [(name, a, -1) for a in robots.tolist()]
+    if not row_blocks:
+        return np.zeros((0, count)), np.zeros(0), []
+    return np.vstack(row_blocks), np.concatenate(bound_blocks), labels
