@@ -3,8 +3,12 @@
 Pure modules (no rclpy; mypy-checked):
 
 - ``errors``: ``ExperimentError``, the package's base, and its errors;
-- ``plan``: the experiments' sites (``SITE_PRESETS``, ``experiment_sites``) and the processes
-  of a site (``site_plan``): the one description both the runner and ``site`` start;
+- ``testbeds``: each testbed's floor and robots, the swarm areas (``SWARM_AREAS``) and the
+  maps of the arenas onto them;
+- ``sites``: a site's settings (``SiteConfig``), the experiments' sites (``SITE_PRESETS``,
+  ``experiment_sites``) and their checks;
+- ``plan``: the processes of a site (``site_plan``): the one description both the runner and
+  ``site`` start;
 - ``installation``: where the packages are, ``ros2 run`` or the installed executables;
 - ``supervisor``: child processes in their own groups, ordered stop, death reports;
 - ``bringup``: starting a plan (recorders first), and the ``site`` command;
@@ -37,9 +41,9 @@ from swarm_experiments.errors import (AnalysisError, BagError, ExperimentError, 
 
 # Public name -> the module that defines it.
 _LAZY = {
-    'SITE_PRESETS': 'plan', 'SiteConfig': 'plan', 'SitePlan': 'plan', 'Step': 'plan',
-    'experiment_sites': 'plan', 'site_plan': 'plan', 'ARENA_M': 'plan', 'SWARM_AREAS': 'plan',
-    'SwarmArea': 'plan',
+    'SITE_PRESETS': 'sites', 'SiteConfig': 'sites', 'experiment_sites': 'sites',
+    'SitePlan': 'plan', 'Step': 'plan', 'site_plan': 'plan',
+    'ARENA_M': 'testbeds', 'SWARM_AREAS': 'testbeds', 'SwarmArea': 'testbeds',
     'ProcessSpec': 'supervisor', 'Supervisor': 'supervisor',
     'run_sites': 'experiment',
     'BagWriter': 'bag', 'read_messages': 'bag',

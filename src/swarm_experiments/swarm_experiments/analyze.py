@@ -25,8 +25,8 @@ from swarm_experiments.errors import AnalysisError, ExperimentError
 from swarm_experiments.figures import (plot_delay_histograms, plot_delays, plot_snapshots,
                                        plot_speeds)
 from swarm_experiments.frames import trajectories
-from swarm_experiments.plan import BODY_RADIUS_M
 from swarm_experiments.report import build_report, replay_data
+from swarm_experiments.testbeds import BODY_RADIUS_M
 from swarm_msgs_py.frame_map import area_in_swarm, FrameMap
 
 

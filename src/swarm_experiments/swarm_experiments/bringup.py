@@ -24,10 +24,11 @@ from typing import Any
 
 from swarm_experiments import hardware
 from swarm_experiments.errors import ExperimentError, PlanError, SupervisorError
-from swarm_experiments.plan import (DEFAULT_LISTEN, RECORDER_READY, ROLES,
-                                    SETTLE_AFTER_SOURCES_S, site_plan, SITE_PRESETS, SiteConfig,
-                                    SitePlan, Step, TESTBEDS)
+from swarm_experiments.plan import (RECORDER_READY, SETTLE_AFTER_SOURCES_S, site_plan, SitePlan,
+                                    Step)
+from swarm_experiments.sites import DEFAULT_LISTEN, ROLES, SITE_PRESETS, SiteConfig
 from swarm_experiments.supervisor import Child, describe_exit, Supervisor
+from swarm_experiments.testbeds import TESTBEDS
 
 # A one-shot step (make_certs) gets this long to finish.
 ONCE_TIMEOUT_S = 60.0

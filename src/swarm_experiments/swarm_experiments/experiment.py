@@ -35,11 +35,11 @@ from swarm_experiments.analyze import analyze, format_summary
 from swarm_experiments.bringup import (preflight, run_once_steps, signals_stop, start_nodes,
                                        StopSignal)
 from swarm_experiments.errors import AnalysisError, ExperimentError, PlanError, SupervisorError
-from swarm_experiments.plan import (check_site, experiment_sites, EXPERIMENTS, free_tcp_port,
-                                    SETTLE_AFTER_SOURCES_S, site_plan, SiteConfig, SitePlan,
-                                    Step)
+from swarm_experiments.plan import SETTLE_AFTER_SOURCES_S, site_plan, SitePlan, Step
 from swarm_experiments.progress import Progress, received_counts
 from swarm_experiments.report import build_report, FIGURE_CAPTIONS
+from swarm_experiments.sites import (check_site, experiment_sites, EXPERIMENTS, free_tcp_port,
+                                     SiteConfig)
 from swarm_experiments.supervisor import Supervisor
 from swarm_experiments.sweep import DEFAULT_DELAYS_MS, DEFAULT_LOSSES_PERCENT
 

@@ -20,8 +20,8 @@ from swarm_experiments.analyze import write_report
 from swarm_experiments.errors import ExperimentError
 from swarm_experiments.experiment import run_sites
 from swarm_experiments.figures import plot_sweep
-from swarm_experiments.plan import experiment_sites
 from swarm_experiments.progress import run_progress
+from swarm_experiments.sites import experiment_sites
 from swarm_experiments.sweep import point_name, sweep_document, sweep_point
 from swarm_testing.impair import ImpairError, Impairment, NetnsPair, TunRelay
 

@@ -19,7 +19,7 @@ from typing import Any, TextIO
 
 from swarm_experiments.errors import AnalysisError
 from swarm_experiments.frames import merge_frame, swarm_metrics
-from swarm_experiments.plan import SiteConfig
+from swarm_experiments.sites import SiteConfig
 from swarm_msgs_py.errors import LinkLogError
 from swarm_msgs_py.link_log import parse_link_log_name, read_link_log
 from swarm_msgs_py.state_matrix import SiteStates

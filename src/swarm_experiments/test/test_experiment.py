@@ -13,7 +13,7 @@ import pytest
 from swarm_experiments.bag import topic_counts
 from swarm_experiments.errors import ExperimentError
 from swarm_experiments.experiment import run_sites
-from swarm_experiments.plan import experiment_sites
+from swarm_experiments.sites import experiment_sites
 from swarm_experiments.supervisor import tail
 from swarm_testing.waiting import wait_for
 

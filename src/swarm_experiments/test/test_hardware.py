@@ -7,7 +7,8 @@ import pytest
 from swarm_experiments import bringup, experiment, hardware
 from swarm_experiments.errors import PlanError
 from swarm_experiments.experiment import build_parser, hardware_sources
-from swarm_experiments.plan import experiment_sites, site_plan, SITE_PRESETS
+from swarm_experiments.plan import site_plan
+from swarm_experiments.sites import experiment_sites, SITE_PRESETS
 from swarm_msgs_py.kinematics import Pose
 from test_site_script import plan_of, printed_steps, site_script
 from testbed_drivers.fake_microcar import FakeFirmware, FakeMicrocarServer

@@ -12,7 +12,8 @@ import pytest
 from swarm_experiments.errors import PlanError
 from swarm_experiments.experiment import with_gains
 from swarm_experiments.installation import Installation
-from swarm_experiments.plan import experiment_sites, robot_ids, site_plan, SITE_PRESETS
+from swarm_experiments.plan import site_plan
+from swarm_experiments.sites import experiment_sites, robot_ids, SITE_PRESETS
 from swarm_testing.waiting import wait_for
 
 REPO = pathlib.Path(__file__).resolve().parents[3]

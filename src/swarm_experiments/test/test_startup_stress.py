@@ -20,7 +20,8 @@ import pytest
 from rclpy.node import Node
 from swarm_experiments.bringup import run_once_steps, start_nodes
 from swarm_experiments.errors import SupervisorError
-from swarm_experiments.plan import experiment_sites, free_tcp_port, site_plan
+from swarm_experiments.plan import site_plan
+from swarm_experiments.sites import experiment_sites, free_tcp_port
 from swarm_experiments.supervisor import Supervisor
 from swarm_msgs.msg import ControllerStatus, LinkStats, StateMatrix
 from swarm_msgs_py.link_log import read_link_log

@@ -19,7 +19,8 @@ from swarm_experiments.analysis import load_run
 from swarm_experiments.bag import read_messages
 from swarm_experiments.bringup import run_once_steps, start_nodes
 from swarm_experiments.frames import swarm_metrics, trajectories
-from swarm_experiments.plan import experiment_sites, free_tcp_port, site_plan
+from swarm_experiments.plan import site_plan
+from swarm_experiments.sites import experiment_sites, free_tcp_port
 from swarm_experiments.supervisor import Supervisor
 from swarm_msgs.msg import LinkStats, StateMatrix
 from swarm_msgs_py.qos import STATE_QOS, STATUS_QOS
