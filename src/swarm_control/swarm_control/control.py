@@ -29,7 +29,8 @@ from swarm_control.limits import (limit_commands, Limits, MAX_CONTROL_POINT_M,
                                   TurnLimiter)
 from swarm_control.plausibility import Plausibility
 from swarm_control.state_book import MergedSwarm
-from swarm_msgs_py.frame_map import FrameMap, FrameMapError, site_maps
+from swarm_msgs_py.errors import FrameMapError
+from swarm_msgs_py.frame_map import FrameMap, site_maps
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int32]

@@ -19,10 +19,11 @@ parameter table, ``declare`` and ``run``: every node's ``main``).
 
 from swarm_msgs_py.angles import wrap_angle
 from swarm_msgs_py.commands import SiteCommands
-from swarm_msgs_py.errors import (KinematicsError, LinkLogError, MalformedCommandArray,
-                                  MalformedStateMatrix, ParameterError, SwarmnetError)
+from swarm_msgs_py.errors import (FrameMapError, KinematicsError, LinkLogError,
+                                  MalformedCommandArray, MalformedStateMatrix, ParameterError,
+                                  SwarmnetError)
 from swarm_msgs_py.fault_log import FaultEvent, FaultLog, log_events
-from swarm_msgs_py.frame_map import FrameMap, FrameMapError
+from swarm_msgs_py.frame_map import FrameMap
 from swarm_msgs_py.link_log import DelayRecord, LinkCsvLog, read_link_log
 from swarm_msgs_py.state_matrix import NO_LEADER, SiteStates
 

@@ -40,3 +40,7 @@ class KinematicsError(SwarmnetError, ValueError):
 
 class ParameterError(SwarmnetError, ValueError):
     """A node parameter whose value is out of its range, of the wrong type, or inconsistent."""
+
+
+class FrameMapError(SwarmnetError, ValueError):
+    """A map between a site's arena frame and the swarm frame that cannot be used."""

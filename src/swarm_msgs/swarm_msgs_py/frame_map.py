@@ -23,13 +23,9 @@ import math
 import numpy as np
 import numpy.typing as npt
 from swarm_msgs_py.angles import wrap_angle
-from swarm_msgs_py.errors import SwarmnetError
+from swarm_msgs_py.errors import FrameMapError
 
 FloatArray = npt.NDArray[np.float64]
-
-
-class FrameMapError(SwarmnetError, ValueError):
-    """A map between a site's arena frame and the swarm frame that cannot be used."""
 
 
 @dataclass(frozen=True)
