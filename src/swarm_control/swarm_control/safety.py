@@ -425,23 +425,33 @@ def _centre_constraints(x: FloatArray, r: FloatArray, start: FloatArray,
             row_blocks.append(rows)
             bound_blocks.append(bound[keep] / norm)
             labels += [('pair', a, b) for a, b in zip(i.tolist(), j.tolist())]
-    low = np.asarray(settings.arena_min, dtype=float)
-    high = np.asarray(settings.arena_max, dtype=float)
-    inset = r + settings.margin_m
-    for axis in (0, 1):
-        for name, h, sign in ((WALLS[2 * axis], x[:, axis] - low[axis] - inset, -1.0),
-                              (WALLS[2 * axis + 1], high[axis] - inset - x[:, axis], 1.0)):
-            bound = np.maximum(settings.alpha(h), -_RECOVERY_FRACTION * v_max)
-            robots = np.flatnonzero(mask & (v_max > bound))
-            if robots.size:
-                rows = np.zeros((robots.size, 2 * count))
-                rows[np.arange(robots.size), 2 * robots + axis] = sign
-                row_blocks.append(rows)
-                bound_blocks.append(bound[robots])
-                labels += [(name, a, -1) for a in robots.tolist()]
+    for name, axis, h, sign in _wall_barriers(x, r, settings):
+        bound = np.maximum(settings.alpha(h), -_RECOVERY_FRACTION * v_max)
+        robots = np.flatnonzero(mask & (v_max > bound))
+        if robots.size:
+            rows = np.zeros((robots.size, 2 * count))
+            rows[np.arange(robots.size), 2 * robots + axis] = sign
+            row_blocks.append(rows)
+            bound_blocks.append(bound[robots])
+            labels += [(name, a, -1) for a in robots.tolist()]
     if not row_blocks:
         return np.zeros((0, 2 * count)), np.zeros(0), [], coincident
     return np.vstack(row_blocks), np.concatenate(bound_blocks), labels, coincident
+
+
+def _wall_barriers(x: FloatArray, r: FloatArray, settings: SafetySettings
+                   ) -> list[tuple[str, int, FloatArray, float]]:
+    """Return each wall's name, axis, barrier h of every body and the sign of its normal.
+
+    h is a body's distance to the wall less its radius and the margin, m; the sign is +1
+    where the wall bounds the axis from above (``WALLS`` order: x_min, x_max, y_min, y_max).
+    """
+    low = np.asarray(settings.arena_min, dtype=float)
+    high = np.asarray(settings.arena_max, dtype=float)
+    inset = r + settings.margin_m
+    return [wall for axis in (0, 1)
+            for wall in ((WALLS[2 * axis], axis, x[:, axis] - low[axis] - inset, -1.0),
+                         (WALLS[2 * axis + 1], axis, high[axis] - inset - x[:, axis], 1.0))]
 
 
 def _groups(labels: list[tuple[str, int, int]], mask: npt.NDArray[np.bool_],

@@ -18,7 +18,8 @@ import numpy.typing as npt
 from swarm_control.errors import SafetyError
 from swarm_control.safety import (_checked, _FEASIBLE_TOLERANCE, _headings, _least_distance,
                                   _min_clearance, _pairs, _POLYGON_TOLERANCE, _report,
-                                  FloatArray, IntArray, SafetyResult, SafetySettings, WALLS)
+                                  _wall_barriers, FloatArray, IntArray, SafetyResult,
+                                  SafetySettings)
 
 # The micro-car's pose is its rear axle (the bicycle model's point, the fake firmware's and
 # the telemetry's); its 101.6 x 50.8 mm body's centre lies half the 75 mm wheelbase ahead of
@@ -231,21 +232,16 @@ def _car_constraints(x: FloatArray, r: FloatArray, direction: FloatArray, limit:
             bound_blocks.append(bound[keep] / norm)
             labels += [('pair', a, b)
                        for a, b in zip(first[keep].tolist(), second[keep].tolist())]
-    low = np.asarray(settings.arena_min, dtype=float)
-    high = np.asarray(settings.arena_max, dtype=float)
-    inset = r + settings.margin_m
-    for axis in (0, 1):
-        for name, h, sign in ((WALLS[2 * axis], x[:, axis] - low[axis] - inset, -1.0),
-                              (WALLS[2 * axis + 1], high[axis] - inset - x[:, axis], 1.0)):
-            bound = np.maximum(settings.alpha(h), 0.0)
-            coefficient = sign * direction[:, axis] + lateral * np.abs(normal[:, axis])
-            robots = np.flatnonzero(mask & (coefficient * limit > bound))
-            if robots.size:
-                rows = np.zeros((robots.size, count))
-                rows[np.arange(robots.size), robots] = 1.0
-                row_blocks.append(rows)
-                bound_blocks.append(bound[robots] / coefficient[robots])
-                labels += [(name, a, -1) for a in robots.tolist()]
+    for name, axis, h, sign in _wall_barriers(x, r, settings):
+        bound = np.maximum(settings.alpha(h), 0.0)
+        coefficient = sign * direction[:, axis] + lateral * np.abs(normal[:, axis])
+        robots = np.flatnonzero(mask & (coefficient * limit > bound))
+        if robots.size:
+            rows = np.zeros((robots.size, count))
+            rows[np.arange(robots.size), robots] = 1.0
+            row_blocks.append(rows)
+            bound_blocks.append(bound[robots] / coefficient[robots])
+            labels += [(name, a, -1) for a in robots.tolist()]
     if not row_blocks:
         return np.zeros((0, count)), np.zeros(0), []
     return np.vstack(row_blocks), np.concatenate(bound_blocks), labels
