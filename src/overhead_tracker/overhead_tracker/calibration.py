@@ -1,5 +1,8 @@
 """Arena calibration: the image-to-floor homography of one camera, from reference tags.
 
+(About 400 lines: one camera's calibration, its estimate from the reference tags and its
+file; the file's fields are the record's, so they stay beside it.)
+
 Pure module. A homography of all reference-tag corners (not per-tag PnP, which flips for tags
 parallel to the image plane) maps undistorted image pixels to arena metres on the plane of the
 reference tags. Optional intrinsics (camera matrix and distortion coefficients) undistort the

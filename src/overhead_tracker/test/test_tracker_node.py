@@ -1,4 +1,7 @@
-"""The tracker node with its synthetic camera in the loop: ground_truth in, states out."""
+"""The tracker node with its synthetic camera in the loop: ground_truth in, states out.
+
+(Over 400 lines: one node on a live graph, every test on the same synthetic camera loop.)
+"""
 
 from __future__ import annotations
 

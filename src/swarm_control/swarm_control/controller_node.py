@@ -1,5 +1,8 @@
 """The per-site swarm controller node (executable ``controller``).
 
+(Over 400 lines: one node, whose parameter table and RViz markers take 150 of them; the
+step itself is ``control``'s.)
+
 Subscribes to ``states`` (this site's robots) and ``remote/states`` (other sites' robots as the
 bridge republishes them), merges them by (site, id), leaves out matrices older than
 ``stale_timeout_s``, steps the paper's model at ``rate_hz`` and publishes ``commands`` for this

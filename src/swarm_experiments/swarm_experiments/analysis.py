@@ -1,5 +1,8 @@
 """A recorded run read back: the swarm over time, the link delays, the summary.
 
+(About 420 lines: a run folder's readers and its summary, which reads every one of them; the
+swarm over time is in ``frames``.)
+
 Pure module (no rclpy). Inputs are what a run folder holds, whatever made it (this runner or
 real robots recorded with ``ros2 bag record``):
 

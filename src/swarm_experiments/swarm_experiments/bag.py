@@ -1,5 +1,8 @@
 """rosbag2 bags (MCAP storage plus metadata.yaml) written and read with ``rosbags``.
 
+(About 400 lines: the writer and the reader share the typestore, the topics' QoS and the
+crash repair: one format, one module.)
+
 Pure module: no rclpy, no generated message classes. The recorder node hands it the raw CDR
 bytes of ``raw=True`` subscriptions (``serialize_message`` can append bytes past the CDR end,
 which rosbags rejects); the analysis reads the bags back into rosbags message objects, which

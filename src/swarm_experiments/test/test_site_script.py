@@ -1,4 +1,8 @@
-"""Site plans (plan.py) and scripts/site.sh, which runs them: steps, errors, Ctrl-C, ros2 run."""
+"""Site plans (plan.py) and scripts/site.sh, which runs them: steps, errors, Ctrl-C, ros2 run.
+
+(Over 400 lines: the plans and the script that prints and runs them, tested together as a
+user meets them.)
+"""
 
 import dataclasses
 import os

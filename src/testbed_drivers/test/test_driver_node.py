@@ -1,4 +1,7 @@
-"""The driver node on a live graph: commands per robot, watchdog, status, feedback states."""
+"""The driver node on a live graph: commands per robot, watchdog, status, feedback states.
+
+(Over 400 lines: one node on a live graph, its two drivers sharing every test's fixtures.)
+"""
 
 from __future__ import annotations
 

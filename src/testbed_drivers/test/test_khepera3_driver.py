@@ -1,4 +1,8 @@
-"""The Khepera III Player client against the fake Player server."""
+"""The Khepera III Player client against the fake Player server.
+
+(Over 400 lines: one Player client against one fake server: connection, odometry,
+commands, failures.)
+"""
 
 import contextlib
 import math

@@ -1,4 +1,7 @@
-"""The micro-car driver against the fake firmware, over a pty and over TCP (socket://)."""
+"""The micro-car driver against the fake firmware, over a pty and over TCP (socket://).
+
+(Over 400 lines: one driver against one fake, over both of its transports.)
+"""
 
 import math
 import os

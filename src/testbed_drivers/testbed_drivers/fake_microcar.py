@@ -1,5 +1,8 @@
 """Fake UCLA micro-car firmware: simulated cars behind a pty or a TCP socket.
 
+(About 400 lines: the fake firmware, its pty/TCP server and its command line are one fake,
+which the tests and experiment 3 start as one.)
+
 Pure module (no ROS). It speaks the radio protocol of ``microcar_protocol`` exactly as the
 cars do, so the real ``microcar`` driver runs against it:
 
