@@ -10,6 +10,7 @@ from overhead_tracker.detection import as_gray, EdgeRefiner, TagDetector
 from overhead_tracker.errors import DetectionError, TrackerError
 from overhead_tracker.synthetic import Effects, Occluder, overhead_view, SceneRenderer, TagPose
 import pytest
+from scenes import scattered_tags
 
 EFFECTS = {
     'clean': Effects(blur_sigma_px=0.6, noise_sigma=0.0),
@@ -18,17 +19,6 @@ EFFECTS = {
     'uneven light': Effects(blur_sigma_px=0.8, noise_sigma=2.0, light_gradient=0.6,
                             vignetting=0.5),
 }
-
-
-def scene(count: int = 20, seed: int = 0) -> list[TagPose]:
-    rng = np.random.default_rng(seed)
-    points: list[np.ndarray] = []
-    while len(points) < count:
-        p = rng.uniform([0.15, 0.15], [1.85, 1.35])
-        if all(np.hypot(*(p - q)) > 0.12 for q in points):
-            points.append(p)
-    return [TagPose(i, float(p[0]), float(p[1]), float(rng.uniform(-math.pi, math.pi)), 0.04)
-            for i, p in enumerate(points)]
 
 
 def corner_errors(detector: TagDetector, image: np.ndarray, truth: np.ndarray):
@@ -45,7 +35,7 @@ def corner_errors(detector: TagDetector, image: np.ndarray, truth: np.ndarray):
 def test_all_tags_found_with_subpixel_corners_better_than_cornersubpix(effect, tilt_deg):
     view = overhead_view(1280, 720, (2.0, 1.5), tilt_deg=tilt_deg)
     renderer = SceneRenderer(view)
-    tags = scene()
+    tags = scattered_tags()
     image = renderer.render(tags, EFFECTS[effect], np.random.default_rng(1))
     truth = renderer.true_corners(tags)
     found, edge = corner_errors(TagDetector(refine='edge'), image, truth)
@@ -65,7 +55,7 @@ def test_edge_fit_recovers_corners_started_well_inside_the_tag():
     # re-reading of its rejected candidates): the profiles reach past the border onto data.
     view = overhead_view(1280, 720, (2.0, 1.5), tilt_deg=12.0)
     renderer = SceneRenderer(view)
-    tags = scene()
+    tags = scattered_tags()
     image = renderer.render(tags, EFFECTS['blur'], np.random.default_rng(1))
     truth = renderer.true_corners(tags)
     centres = truth.mean(axis=1, keepdims=True)
@@ -81,7 +71,7 @@ def test_edge_fit_recovers_corners_started_well_inside_the_tag():
 def test_partly_occluded_tag_is_missed_or_right_never_wrong():
     view = overhead_view(1280, 720, (2.0, 1.5))
     renderer = SceneRenderer(view)
-    tags = scene(count=6, seed=3)
+    tags = scattered_tags(count=6, seed=3)
     truth = renderer.true_corners(tags)
     rng = np.random.default_rng(2)
     for k, corner in enumerate(truth[:, 1]):
@@ -126,7 +116,7 @@ def test_malformed_frames_raise_detection_error(frame, match):
 def test_a_single_small_threshold_window_still_finds_the_tags():
     view = overhead_view(1280, 720, (2.0, 1.5))
     renderer = SceneRenderer(view)
-    tags = scene(seed=5)
+    tags = scattered_tags(seed=5)
     image = renderer.render(tags, EFFECTS['noise'], np.random.default_rng(3))
     found, errors = corner_errors(TagDetector(threshold_windows=(5,)), image,
                                   renderer.true_corners(tags))

@@ -19,25 +19,10 @@ from overhead_tracker.measurement import RobotMeasurement
 from overhead_tracker.synthetic import (Cable, Effects, Glare, Occluder, overhead_view,
                                         SceneRenderer, TagPose)
 import pytest
+from scenes import scattered_tags
 
 VIEW = overhead_view(1280, 720, (2.0, 1.5), tilt_deg=8.0)
 BASE = Effects(blur_sigma_px=0.8, noise_sigma=3.0, light_gradient=0.3, vignetting=0.3)
-
-
-def scene(count: int = 20, seed: int = 21, speed: float = 0.0) -> list[TagPose]:
-    """Tags spread over the arena; with a speed, each moves along its heading."""
-    rng = np.random.default_rng(seed)
-    points: list[np.ndarray] = []
-    while len(points) < count:
-        p = rng.uniform([0.15, 0.15], [1.85, 1.35])
-        if all(np.hypot(*(p - q)) > 0.12 for q in points):
-            points.append(p)
-    tags = []
-    for i, p in enumerate(points):
-        theta = float(rng.uniform(-math.pi, math.pi))
-        tags.append(TagPose(i, float(p[0]), float(p[1]), theta, 0.04,
-                            vx=speed * math.cos(theta), vy=speed * math.sin(theta)))
-    return tags
 
 
 def matched(detections: Detections, truth: np.ndarray) -> tuple[int, np.ndarray]:
@@ -68,7 +53,7 @@ def detect_frame(effects: Effects, tags: list[TagPose], seed: int = 5):
     ('lens distortion', dataclasses.replace(BASE, dist_coeffs=(-0.15, 0.03)), 19, 0.3),
 ])
 def test_full_frame_detection_holds_up(name, effects, least_found, median_px):
-    tags = scene()
+    tags = scattered_tags(seed=21)
     image, truth = detect_frame(effects, tags)
     found, errors = matched(TagDetector().detect(image), truth)
     print(f'{name}: {found}/20 found, corner median {np.median(errors):.3f} px')
@@ -78,7 +63,7 @@ def test_full_frame_detection_holds_up(name, effects, least_found, median_px):
 
 def test_motion_blurred_tags_are_found_as_blobs_at_their_mid_exposure_pose():
     # 0.3 m/s over 30 ms: 9 mm, about 5.5 px (two cells) of motion blur on every tag.
-    tags = scene(speed=0.3)
+    tags = scattered_tags(seed=21, speed=0.3)
     effects = dataclasses.replace(BASE, exposure_s=0.03)
     image, truth = detect_frame(effects, tags)
     detector = TagDetector()
@@ -124,7 +109,7 @@ def test_a_measurement_at_its_own_time_is_moved_to_the_step_time():
 
 @pytest.mark.parametrize('name', ['cable', 'hand', 'glare'])
 def test_occluded_or_glared_tags_are_missed_or_right_and_the_others_found(name):
-    tags = scene()
+    tags = scattered_tags(seed=21)
     renderer = SceneRenderer(VIEW)
     truth = renderer.true_corners(tags)
     centres = truth.mean(axis=1)
@@ -153,7 +138,7 @@ def test_occluded_or_glared_tags_are_missed_or_right_and_the_others_found(name):
 
 
 def test_guided_search_finds_a_faint_tag_the_full_frame_detection_misses():
-    tags = scene(count=6, seed=8)
+    tags = scattered_tags(count=6, seed=8)
     renderer = SceneRenderer(VIEW)
     image = renderer.render(tags, dataclasses.replace(BASE, noise_sigma=0.0)).astype(np.float64)
     truth = renderer.true_corners(tags)
@@ -177,7 +162,7 @@ def test_guided_search_finds_a_faint_tag_the_full_frame_detection_misses():
 
 def test_a_motion_blurred_tag_is_fitted_where_its_track_expects_it():
     # 0.3 m/s over 45 ms and JPEG 70: about 8 px of smear, no edge left to fit.
-    tags = scene(count=6, seed=8, speed=0.3)
+    tags = scattered_tags(count=6, seed=8, speed=0.3)
     effects = dataclasses.replace(BASE, exposure_s=0.045, jpeg_quality=70)
     image, truth = detect_frame(effects, tags)
     detector = TagDetector()

@@ -6,9 +6,12 @@ from collections.abc import Callable, Iterator
 import contextlib
 import threading
 import time
+from typing import TypeVar
 
 from swarm_bridge.link import LinkConfig, LinkEngine, LinkSnapshot, PeerSpec, Received
 from swarm_bridge.transport import Transport
+
+T = TypeVar('T', bound=Transport)
 
 FAST = {'heartbeat_period_s': 0.05, 'dead_timeout_s': 0.5, 'connect_timeout_s': 0.5,
         'handshake_timeout_s': 0.5, 'pre_handshake_timeout_s': 0.25, 'backoff_initial_s': 0.02,
@@ -43,8 +46,19 @@ def engine(site: str, peers: list[str], tls, listen: bool = False, port: int = 0
     config = LinkConfig(site=site, peers=tuple(PeerSpec.parse(p) for p in peers), tls=tls,
                         listen_host='127.0.0.1', listen_port=port if listen else None,
                         **settings)
+
+    def make(collector: Collector) -> LinkEngine:
+        return LinkEngine(config, on_receive=collector, clock_ns=clock_ns)
+
+    with collected(make) as started:
+        yield started
+
+
+@contextlib.contextmanager
+def collected(make: Callable[[Collector], T]) -> Iterator[tuple[T, Collector]]:
+    """Start the engine ``make`` builds round a Collector; stop it on the way out."""
     collector = Collector()
-    link = LinkEngine(config, on_receive=collector, clock_ns=clock_ns)
+    link = make(collector)
     collector.engine = link
     link.start()
     try:

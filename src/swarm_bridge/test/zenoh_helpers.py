@@ -6,7 +6,7 @@ from collections.abc import Iterator
 import contextlib
 import socket
 
-from link_helpers import Collector
+from link_helpers import collected, Collector
 from swarm_bridge.zenoh_link import open_router, ZenohEngine, ZenohLinkConfig
 
 FAST = {'heartbeat_period_s': 0.05, 'dead_timeout_s': 0.5}
@@ -35,11 +35,5 @@ def engine(site: str, peers: list[str], tls, **settings) -> Iterator[
         tuple[ZenohEngine, Collector]]:
     """Start a Zenoh engine with a Collector; ``settings`` are ZenohLinkConfig fields."""
     config = ZenohLinkConfig(site=site, peers=tuple(peers), tls=tls, **{**FAST, **settings})
-    collector = Collector()
-    link = ZenohEngine(config, on_receive=collector)
-    collector.engine = link
-    link.start()
-    try:
-        yield link, collector
-    finally:
-        link.stop()
+    with collected(lambda collector: ZenohEngine(config, on_receive=collector)) as started:
+        yield started
