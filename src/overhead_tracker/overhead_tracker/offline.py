@@ -48,6 +48,14 @@ import yaml
 CSV_COLUMNS = ('t', 'id', 'x', 'y', 'theta', 'vx', 'vy')
 
 
+def _source_and_calibration_file(parser: argparse.ArgumentParser) -> None:
+    """Add the calibration commands' ``--source`` (the camera) and ``--out`` (their file)."""
+    parser.add_argument('--source', required=True,
+                        help='camera device, stream URL, video file or image folder')
+    parser.add_argument('--out', required=True,
+                        help='calibration file to write (other cameras in it are kept)')
+
+
 def _common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--arena', required=True, help='arena YAML file (reference tags, robots)')
     parser.add_argument('--camera', default='top', help='camera name (default: top)')
@@ -219,10 +227,7 @@ def calibrate_main(argv: list[str] | None = None) -> int:
         prog='calibrate',
         description="Estimate a camera's image-to-arena homography from the reference tags, "
                     'write it to the calibration file and report the reprojection error (mm).')
-    parser.add_argument('--source', required=True,
-                        help='camera device, stream URL, video file or image folder')
-    parser.add_argument('--out', required=True,
-                        help='calibration file to write (other cameras in it are kept)')
+    _source_and_calibration_file(parser)
     parser.add_argument('--frames', type=int, default=30,
                         help='frames averaged (default 30)')
     parser.add_argument('--intrinsics', default='',
@@ -272,10 +277,7 @@ def calibrate_intrinsics_main(argv: list[str] | None = None) -> int:
         prog='calibrate_intrinsics',
         description="Estimate a camera's lens (camera matrix, distortion) from views of a "
                     'ChArUco board; write them into its entry of the calibration file.')
-    parser.add_argument('--source', required=True,
-                        help='camera device, stream URL, video file or image folder')
-    parser.add_argument('--out', required=True,
-                        help='calibration file to write (other cameras in it are kept)')
+    _source_and_calibration_file(parser)
     parser.add_argument('--camera', default='top', help='camera name (default: top)')
     parser.add_argument('--squares', default='9x6',
                         type=lambda text: _pair_of(text, int, '--squares'),

@@ -44,15 +44,20 @@ def settled_figures(run):
             'closest_pair': over_time['closest_pair'].min()}
 
 
+def assert_follows(figures, mean_ratio_min):
+    """Assert the paper's claims on settled figures, the mean speed ratio at least as given."""
+    assert figures['spread'] < 0.05
+    assert figures['mean_ratio_min'] > mean_ratio_min
+    assert figures['distance_max'] < 1.2
+    assert figures['closest_pair'] > 0.04  # 0.8 model units, as test_paper_claims
+
+
 @pytest.mark.parametrize('seed', [0, 1])
 def test_paper_claims_hold_through_controllers_with_the_papers_delay(spec, seed):
     run = closed_loop.run_closed_loop(dataclasses.replace(spec, seed=seed))
     figures = settled_figures(run)
     print(f'seed {seed}, 0.124 s delay, extrapolated: {figures}')
-    assert figures['spread'] < 0.05
-    assert figures['mean_ratio_min'] > 0.85
-    assert figures['distance_max'] < 1.2
-    assert figures['closest_pair'] > 0.04  # 0.8 model units, as test_paper_claims
+    assert_follows(figures, mean_ratio_min=0.85)
     speeds = np.hypot(*run.velocities[1:].transpose(2, 0, 1))
     assert speeds.max() <= spec.closed_loop.limits.max_speed_mps + 1e-9
     inside = ((run.positions >= 0.0) & (run.positions <= 3.0)).all()
@@ -86,10 +91,7 @@ def test_bad_closed_loop_settings(edit, match):
 def test_unicycles_that_turn_briskly_follow_like_ideal_robots(spec):
     figures = unicycle_figures(spec, robot_heading_gain=20.0, robot_max_turn_rate_rps=20.0)
     print(f'unicycles, heading gain 20/s: {figures}')
-    assert figures['spread'] < 0.05
-    assert figures['mean_ratio_min'] > 0.9
-    assert figures['distance_max'] < 1.2
-    assert figures['closest_pair'] > 0.04
+    assert_follows(figures, mean_ratio_min=0.9)
 
 
 def test_robots_that_track_their_control_points_follow_at_a_kheperas_turn_rate(spec):
@@ -98,10 +100,7 @@ def test_robots_that_track_their_control_points_follow_at_a_kheperas_turn_rate(s
     # 6.8 rad/s; at the heading law's gain 6 /s the same robots reach 0.78 (bench/RESULTS.md).
     figures = unicycle_figures(spec, robot_max_turn_rate_rps=6.8, robot_control_point_m=0.05)
     print(f'unicycles tracking points 5 cm ahead, 6.8 rad/s: {figures}')
-    assert figures['spread'] < 0.05
-    assert figures['mean_ratio_min'] > 0.9
-    assert figures['distance_max'] < 1.2
-    assert figures['closest_pair'] > 0.04
+    assert_follows(figures, mean_ratio_min=0.9)
 
 
 def test_sluggish_heading_loops_make_the_swarm_lag(spec):

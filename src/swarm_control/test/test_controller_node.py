@@ -15,7 +15,7 @@ from swarm_msgs.msg import CommandArray, ControllerStatus, StateMatrix
 from swarm_msgs_py import qos, state_matrix
 from swarm_msgs_py.errors import ParameterError
 from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until
-from two_contexts import two_contexts
+from two_contexts import node_and_probe, two_contexts
 from visualization_msgs.msg import MarkerArray
 
 
@@ -68,21 +68,12 @@ class Probe:
 @pytest.fixture
 def graph(ros_domain):
     namespace = '/ctrl'
-    with two_contexts(ros_domain) as (node_context, probe_context, node_executor,
-                                      probe_executor):
-        controller = ControllerNode(
-            context=node_context, namespace=namespace,
-            parameter_overrides=[Parameter('site', value='ucla'),
-                                 Parameter('stale_timeout_s', value=0.5),
-                                 Parameter('max_speed_mps', value=0.25)])
-        probe = Probe(probe_context, namespace)
-        node_executor.add_node(controller)
-        probe_executor.add_node(probe.node)
-        try:
-            yield controller, probe, [node_executor, probe_executor]
-        finally:
-            controller.destroy_node()
-            probe.node.destroy_node()
+    overrides = [Parameter('site', value='ucla'), Parameter('stale_timeout_s', value=0.5),
+                 Parameter('max_speed_mps', value=0.25)]
+    with node_and_probe(ros_domain, lambda context: ControllerNode(
+            context=context, namespace=namespace, parameter_overrides=overrides),
+            lambda context: Probe(context, namespace)) as nodes:
+        yield nodes
 
 
 def test_commands_only_local_followers_and_reports_status(graph):

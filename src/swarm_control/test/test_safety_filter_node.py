@@ -15,7 +15,7 @@ from swarm_msgs.msg import CommandArray, RobotCommand, SafetyStatus, StateMatrix
 from swarm_msgs_py import qos
 from swarm_msgs_py.errors import ParameterError
 from swarm_testing.ros import DISCOVERY_TIMEOUT_S, ros_context, spin_until
-from two_contexts import two_contexts
+from two_contexts import node_and_probe
 
 # Robot 0 drives at robot 1 (0.2 m apart, khepera3 bodies: bound 0.13 + 0.02 m), robot 2
 # drives at the right wall (2.9 m in a 3 m arena), robot 3 asks for too much speed.
@@ -76,22 +76,12 @@ class Probe:
 @pytest.fixture
 def graph(ros_domain):
     namespace = '/safety'
-    with two_contexts(ros_domain) as (node_context, probe_context, node_executor,
-                                      probe_executor):
-        node = SafetyFilterNode(
-            context=node_context, namespace=namespace,
-            parameter_overrides=[Parameter('site', value='ucla'),
-                                 Parameter('robot_type', value='khepera3'),
-                                 Parameter('stale_timeout_s', value=0.3),
-                                 Parameter('status_rate_hz', value=10.0)])
-        probe = Probe(probe_context, namespace)
-        node_executor.add_node(node)
-        probe_executor.add_node(probe.node)
-        try:
-            yield node, probe, [node_executor, probe_executor]
-        finally:
-            node.destroy_node()
-            probe.node.destroy_node()
+    overrides = [Parameter('site', value='ucla'), Parameter('robot_type', value='khepera3'),
+                 Parameter('stale_timeout_s', value=0.3), Parameter('status_rate_hz', value=10.0)]
+    with node_and_probe(ros_domain, lambda context: SafetyFilterNode(
+            context=context, namespace=namespace, parameter_overrides=overrides),
+            lambda context: Probe(context, namespace)) as nodes:
+        yield nodes
 
 
 def wait_for_filtered(probe, executors):

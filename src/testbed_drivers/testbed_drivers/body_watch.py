@@ -5,11 +5,13 @@ robots truly are; ``BodyWatch`` places each robot's footprint (``profiles``: the
 rectangle ahead of its rear axle, the Khepera III's circle) at those poses and counts the
 contacts with ``contacts.ContactTracker``, as fleet_sim does for its robots, so a run on
 the real drivers records the contacts the bodies had, not only what the states suggest.
-``parse_corner`` reads the ``--arena-min`` / ``--arena-max`` options of the fakes.
+``add_watch_options`` gives the fakes their ``--contacts-site``, ``--arena-min`` and
+``--arena-max`` options; ``watch_from_args`` reads them (``parse_corner``: one corner).
 """
 
 from __future__ import annotations
 
+import argparse
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -58,3 +60,19 @@ def parse_corner(text: str, option: str) -> tuple[float, float]:
     except ValueError:
         raise FakeDeviceError(f'{option}: {text!r} is not x,y') from None
     return x, y
+
+
+def add_watch_options(parser: argparse.ArgumentParser, robots: str) -> None:
+    """Add the fakes' options for watching their ``robots``' bodies (``watch_from_args``)."""
+    parser.add_argument('--contacts-site', default='',
+                        help=f"publish the {robots}' body contacts on "
+                             '/<site>/fleet_sim/contacts (ROS from the environment); '
+                             'default: no ROS')
+    parser.add_argument('--arena-min', default='0,0', help="the arena's lower-left x,y, m")
+    parser.add_argument('--arena-max', default='3,3', help="the arena's upper-right x,y, m")
+
+
+def watch_from_args(args: argparse.Namespace, footprint: Footprint) -> BodyWatch:
+    """Return the watch of bodies of ``footprint`` in the arena the options give."""
+    return BodyWatch(footprint, parse_corner(args.arena_min, '--arena-min'),
+                     parse_corner(args.arena_max, '--arena-max'))

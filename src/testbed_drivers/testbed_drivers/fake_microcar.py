@@ -41,7 +41,7 @@ from typing import Any
 from swarm_msgs_py.errors import SwarmnetError
 from swarm_msgs_py.kinematics import approach, BicycleLimits, clamp, Pose, step_bicycle
 
-from testbed_drivers.body_watch import BodyWatch, parse_corner
+from testbed_drivers.body_watch import add_watch_options, watch_from_args
 from testbed_drivers.errors import FakeDeviceError, RadioFrameError
 from testbed_drivers.microcar_protocol import (BROADCAST, Drive, encode_frame,
                                                FLAG_WATCHDOG_STOPPED, FrameParser, Gps, Stop,
@@ -365,11 +365,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--telemetry-hz', type=float, default=10.0)
     parser.add_argument('--silent', default='',
                         help='cars that send no telemetry, e.g. 3 or 3,4 (a dead car radio)')
-    parser.add_argument('--contacts-site', default='',
-                        help="publish the cars' body contacts on /<site>/fleet_sim/contacts "
-                             '(ROS from the environment); default: no ROS')
-    parser.add_argument('--arena-min', default='0,0', help="the arena's lower-left x,y, m")
-    parser.add_argument('--arena-max', default='3,3', help="the arena's upper-right x,y, m")
+    add_watch_options(parser, 'cars')
     args = parser.parse_args(argv)
     try:
         ids = parse_ids(args.robots)
@@ -381,9 +377,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 parse_ids(args.silent, '--silent')),
             transport=args.transport, listen=parse_address(args.listen, '--listen'),
             link=args.link, telemetry_hz=args.telemetry_hz)
-        watch = BodyWatch(profile('microcar').footprint,
-                          parse_corner(args.arena_min, '--arena-min'),
-                          parse_corner(args.arena_max, '--arena-max'))
+        watch = watch_from_args(args, profile('microcar').footprint)
     except SwarmnetError as error:
         print(f'fake_microcar: {error}', file=sys.stderr)
         return 1

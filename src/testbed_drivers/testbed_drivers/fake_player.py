@@ -35,7 +35,7 @@ from swarm_msgs_py.kinematics import (approach, body_to_differential, clamp_whee
                                       step_unicycle)
 
 from testbed_drivers import player_protocol as pp
-from testbed_drivers.body_watch import BodyWatch, parse_corner
+from testbed_drivers.body_watch import add_watch_options, watch_from_args
 from testbed_drivers.errors import FakeDeviceError, PlayerProtocolError
 from testbed_drivers.fake_microcar import parse_ids, parse_poses
 from testbed_drivers.profiles import KHEPERA3_LIMITS, profile
@@ -324,11 +324,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--axle-length', type=float, default=KHEPERA3_LIMITS.axle_length_m,
                         help='m')
     parser.add_argument('--data-hz', type=float, default=10.0)
-    parser.add_argument('--contacts-site', default='',
-                        help="publish the robots' body contacts on /<site>/fleet_sim/contacts "
-                             '(ROS from the environment); default: no ROS')
-    parser.add_argument('--arena-min', default='0,0', help="the arena's lower-left x,y, m")
-    parser.add_argument('--arena-max', default='3,3', help="the arena's upper-right x,y, m")
+    add_watch_options(parser, 'robots')
     args = parser.parse_args(argv)
     servers = []
     try:
@@ -336,9 +332,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         poses = parse_poses(args.poses, len(ids))
         limits = replace(KHEPERA3_LIMITS, axle_length_m=args.axle_length,
                          max_wheel_speed_mps=args.max_wheel_speed)
-        watch = BodyWatch(profile('khepera3').footprint,
-                          parse_corner(args.arena_min, '--arena-min'),
-                          parse_corner(args.arena_max, '--arena-max'))
+        watch = watch_from_args(args, profile('khepera3').footprint)
         for k, pose in enumerate(poses):
             port = args.base_port + k if args.base_port else 0
             servers.append(FakePlayerServer(pose, limits, (args.host, port),
