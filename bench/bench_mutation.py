@@ -67,6 +67,8 @@ TARGETS = (
            ('*xǁEdgeRefinerǁ*', '*x__fit_lines__*')),
     Target('safety', 'swarm_control', 'swarm_control/safety.py',
            ('test/test_safety.py', 'test/test_safety_mutants.py')),
+    Target('safety_cars', 'swarm_control', 'swarm_control/safety_cars.py',
+           ('test/test_safety.py',)),
     Target('limits', 'swarm_control', 'swarm_control/limits.py', ('test/test_limits.py',)),
     Target('plausibility', 'swarm_control', 'swarm_control/plausibility.py',
            ('test/test_plausibility.py',)),
