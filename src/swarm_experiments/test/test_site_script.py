@@ -1,4 +1,8 @@
-"""Site plans (plan.py) and scripts/site.sh, which runs them: steps, errors, Ctrl-C, ros2 run."""
+"""Site plans (plan.py) and scripts/site.sh, which runs them: steps, errors, Ctrl-C, ros2 run.
+
+(Over 400 lines: the plans and the script that prints and runs them, tested together as a
+user meets them.)
+"""
 
 import dataclasses
 import os
@@ -12,7 +16,8 @@ import pytest
 from swarm_experiments.errors import PlanError
 from swarm_experiments.experiment import with_gains
 from swarm_experiments.installation import Installation
-from swarm_experiments.plan import experiment_sites, robot_ids, site_plan, SITE_PRESETS
+from swarm_experiments.plan import site_plan
+from swarm_experiments.sites import experiment_sites, robot_ids, SITE_PRESETS
 from swarm_testing.waiting import wait_for
 
 REPO = pathlib.Path(__file__).resolve().parents[3]
