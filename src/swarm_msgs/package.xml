@@ -20,9 +20,7 @@
   <exec_depend>rosidl_default_runtime</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>rclpy</exec_depend>
-  <!-- swarm_testing.lint, the lint policy every package's tests share -->
-  <exec_depend>ament_pep257</exec_depend>
-  <exec_depend>python3-mypy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>ament_cmake_pytest</test_depend>
   <test_depend>ament_flake8</test_depend>

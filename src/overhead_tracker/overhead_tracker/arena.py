@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from overhead_tracker.errors import ArenaError
-import yaml
+from swarm_msgs_py.yaml_file import read_yaml
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -228,13 +228,4 @@ def parse_arena(document: Any, source: str = 'arena') -> Arena:
 
 def load_arena(path: str | pathlib.Path) -> Arena:
     """Read and validate an arena YAML file; raise ArenaError naming the problem."""
-    file = pathlib.Path(path)
-    try:
-        text = file.read_text(encoding='utf-8')
-    except OSError as error:
-        raise ArenaError(f'cannot read arena file {file}: {error.strerror}') from error
-    try:
-        document = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        raise ArenaError(f'arena file {file} is not valid YAML: {error}') from error
-    return parse_arena(document, str(file))
+    return parse_arena(read_yaml(path, 'arena file', ArenaError), str(path))

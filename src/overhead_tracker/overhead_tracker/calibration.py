@@ -41,6 +41,7 @@ import numpy.typing as npt
 from overhead_tracker.arena import Arena
 from overhead_tracker.detection import Detections
 from overhead_tracker.errors import ArenaError, CalibrationError
+from swarm_msgs_py.yaml_file import read_yaml
 import yaml
 
 FloatArray = npt.NDArray[np.float64]
@@ -257,12 +258,7 @@ def calibration_from_dict(camera: str, entry: Any, where: str) -> CameraCalibrat
 
 def _camera_entries(file: pathlib.Path) -> dict[str, Any]:
     """Return the raw ``cameras`` mapping of a calibration file; ArenaError if malformed."""
-    try:
-        document = yaml.safe_load(file.read_text(encoding='utf-8'))
-    except OSError as error:
-        raise ArenaError(f'cannot read calibration file {file}: {error.strerror}') from error
-    except yaml.YAMLError as error:
-        raise ArenaError(f'calibration file {file} is not valid YAML: {error}') from error
+    document = read_yaml(file, 'calibration file', ArenaError)
     cameras = document.get('cameras') if isinstance(document, dict) else None
     if not isinstance(cameras, dict) or not cameras:
         raise ArenaError(f'calibration file {file}: no "cameras" mapping')

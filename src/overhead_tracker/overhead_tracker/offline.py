@@ -43,7 +43,7 @@ from overhead_tracker.filtering import FilterSettings
 from overhead_tracker.intrinsics import BoardSpec, IntrinsicsAccumulator
 from overhead_tracker.pipeline import PipelineSettings, StepResult, TrackingPipeline
 from overhead_tracker.prefetch import PrefetchingCamera
-import yaml
+from swarm_msgs_py.yaml_file import read_yaml
 
 CSV_COLUMNS = ('t', 'id', 'x', 'y', 'theta', 'vx', 'vy')
 
@@ -105,12 +105,7 @@ def _report(calibration: CameraCalibration) -> str:
 
 
 def _load_intrinsics(path: str) -> tuple[np.ndarray, np.ndarray]:
-    try:
-        document = yaml.safe_load(pathlib.Path(path).read_text(encoding='utf-8'))
-    except OSError as error:
-        raise ArenaError(f'cannot read intrinsics file {path}: {error.strerror}') from error
-    except yaml.YAMLError as error:
-        raise ArenaError(f'intrinsics file {path} is not valid YAML: {error}') from error
+    document = read_yaml(path, 'intrinsics file', ArenaError)
     try:
         matrix = np.asarray(document['camera_matrix'], dtype=np.float64).reshape(3, 3)
         coefficients = np.asarray(document['dist_coeffs'], dtype=np.float64).ravel()

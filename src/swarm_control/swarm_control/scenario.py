@@ -1,8 +1,9 @@
 """Offline scenarios: load a scenario YAML, build the start, run the model, in arena units.
 
-Pure module (numpy, yaml). A scenario is given in arena metres and seconds, like the live
-system; the model runs in model units through ``units.ModelScale``, one step per control
-period (``rate_hz``), exactly as the controller steps it. See config/experiment2.yaml.
+Pure module (numpy; YAML read by swarm_msgs_py.yaml_file). A scenario is given in arena metres
+and seconds, like the live system; the model runs in model units through ``units.ModelScale``,
+one step per control period (``rate_hz``), exactly as the controller steps it. See
+config/experiment2.yaml.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import numpy.typing as npt
 from swarm_control import model, paths, units
 from swarm_control.errors import ModelError, PathError, ScaleError, ScenarioError, SettingsError
 from swarm_control.limits import Limits, MAX_CONTROL_POINT_M
-import yaml
+from swarm_msgs_py.yaml_file import read_yaml
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -259,15 +260,7 @@ def _loop_settings(data: Any) -> LoopSettings | None:
 
 def load_scenario(path: str | pathlib.Path) -> Scenario:
     """Read and validate a scenario YAML file."""
-    try:
-        text = pathlib.Path(path).read_text(encoding='utf-8')
-    except OSError as error:
-        raise ScenarioError(f'cannot read scenario {path}: {error.strerror}') from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        raise ScenarioError(f'scenario {path} is not valid YAML: {error}') from None
-    return parse_scenario(data)
+    return parse_scenario(read_yaml(path, 'scenario', ScenarioError))
 
 
 def random_starts(rng: np.random.Generator, count: int,

@@ -11,6 +11,7 @@ Pure modules (numpy at most; no rclpy, no generated messages):
   per cause (repeats throttled per cause), with counts for status messages;
 - ``frame_map``: ``FrameMap``, a site's arena frame to the shared swarm frame and back;
 - ``angles``: ``wrap_angle``, the one wrapping convention, (-pi, pi];
+- ``yaml_file``: ``read_yaml``, the one reader of hand-written YAML files (arenas, scenarios);
 - ``errors``: ``SwarmnetError``, the root of every swarmnet error, and this package's errors.
 
 Node-side modules (import rclpy): ``qos`` (the named QoS profiles) and ``node_kit`` (the
@@ -26,10 +27,11 @@ from swarm_msgs_py.fault_log import FaultEvent, FaultLog, log_events
 from swarm_msgs_py.frame_map import FrameMap
 from swarm_msgs_py.link_log import DelayRecord, LinkCsvLog, read_link_log
 from swarm_msgs_py.state_matrix import NO_LEADER, SiteStates
+from swarm_msgs_py.yaml_file import read_yaml
 
 __all__ = [
     'DelayRecord', 'FaultEvent', 'FaultLog', 'FrameMap', 'FrameMapError', 'KinematicsError',
     'LinkCsvLog', 'LinkLogError', 'MalformedCommandArray', 'MalformedStateMatrix', 'NO_LEADER',
     'ParameterError', 'SiteCommands', 'SiteStates', 'SwarmnetError', 'log_events',
-    'read_link_log', 'wrap_angle',
+    'read_link_log', 'read_yaml', 'wrap_angle',
 ]
