@@ -147,6 +147,8 @@ class ControllerNode(Node):
         self._leader_known: bool | None = None
         self._waiting_reported = False
         self._last_swarm: MergedSwarm | None = None
+        # The sites whose states the last step used (none when it could not step).
+        self._fed_sites: set[str] = set()
 
         self._commands_pub = self.create_publisher(CommandArray, 'commands', qos.COMMAND_QOS)
         self._status_pub = self.create_publisher(
@@ -162,7 +164,7 @@ class ControllerNode(Node):
         if values.filtered_commands:
             self.create_subscription(CommandArray, 'filtered_commands',
                                      self._on_filtered_commands, qos.COMMAND_QOS)
-        self.create_timer(self._period_s, self._step)
+        self._step_timer = self.create_timer(self._period_s, self._step)
         self.create_timer(1.0, self._publish_status)
         self.create_timer(1.0 / values.markers_rate_hz, self._publish_markers)
         self.get_logger().info(
@@ -238,16 +240,31 @@ class ControllerNode(Node):
     def _on_local_states(self, msg: StateMatrix) -> None:
         now_ns = self.get_clock().now().nanoseconds
         states = self._convert(msg, 'states', now_ns, expected_site=self._site)
-        if states is not None:
-            self._book.update_local(states, now_ns=now_ns,
-                                    clock_tolerance_ns=self._clock_tolerance_ns())
+        if states is not None and self._book.update_local(
+                states, now_ns=now_ns, clock_tolerance_ns=self._clock_tolerance_ns()):
+            self._step_if_left_out(self._site, states, now_ns)
 
     def _on_remote_states(self, msg: StateMatrix) -> None:
         now_ns = self.get_clock().now().nanoseconds
         states = self._convert(msg, 'remote/states', now_ns)
-        if states is not None:
-            self._book.update_remote(states, now_ns=now_ns,
-                                     clock_tolerance_ns=self._clock_tolerance_ns())
+        if states is not None and self._book.update_remote(
+                states, now_ns=now_ns, clock_tolerance_ns=self._clock_tolerance_ns()):
+            self._step_if_left_out(states.site, states, now_ns)
+
+    def _step_if_left_out(self, site: str, states: state_matrix.SiteStates,
+                          now_ns: int) -> None:
+        """Step at once if ``site``'s fresh ``states`` were missing from the last step.
+
+        After bad, stale or no input the first good matrix is used when it arrives, not up
+        to a period later at the next tick (the timer's phase is arbitrary); the period
+        restarts from this step, so the step rate stays ``rate_hz``.
+        """
+        if site in self._fed_sites:
+            return
+        if (now_ns - states.stamp_ns) * 1e-9 > self._config.stale_timeout_s:
+            return  # left out again by the merge: no reason to step now
+        self._step_timer.reset()
+        self._step()
 
     def _on_filtered_commands(self, msg: CommandArray) -> None:
         try:
@@ -271,6 +288,8 @@ class ControllerNode(Node):
                                  extrapolate=config.extrapolate)
         self._report_staleness(self._book.stale_ages, config.stale_timeout_s)
         self._last_swarm = swarm
+        self._fed_sites = (set() if swarm is None
+                           else set(self._book.known_sites) - set(self._book.stale_ages))
         if swarm is None:
             self._skipped_steps += 1
             if not self._waiting_reported and self._site not in self._book.stale_ages:

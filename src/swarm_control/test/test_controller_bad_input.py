@@ -1,9 +1,16 @@
 """Fault injection into the controller on a live graph (issue 17): bad input never silences it.
 
 Each case feeds good matrices at 20 Hz, injects one kind of bad input, then good input again,
-and checks: the controller commands again within a few periods of the first good matrix, its
-status never says every site is fresh while no finite command goes out, and every distinct
-rejection cause is logged (read from /rosout) once when it starts and once when it ends.
+and checks: a site left out of the steps by bad input is used again as its first good matrix
+arrives (that matrix is what the next command is computed from, with no other input or step
+in between), the controller's status never says every site is fresh while no finite command
+goes out, and every distinct rejection cause is logged (read from /rosout) once when it
+starts and once when it ends.
+
+Each case prints "commands resumed N s after ...": from the first good matrix's stamp to the
+stamp of the first command computed from it (its trip to the controller, the check and the
+step; when the site kept feeding the steps, as after the hour-ahead matrix, also the wait for
+the next step, up to one period). bench/bench_fault_injection.py collects these figures.
 """
 
 from __future__ import annotations
@@ -26,10 +33,6 @@ from two_contexts import two_contexts
 NAMESPACE = '/ctrl_bad'
 LOGGER = 'ctrl_bad.controller'
 PERIOD_S = 0.05
-# The controller must command again within this long after the first good matrix is stamped.
-# It does so in one period on an idle host; 2 s (40 periods) covers delivery on a loaded one
-# and is still a deadline that only a frozen controller misses (25 s before issue 17).
-RESUME_S = 2.0
 # Commands go out every period; a gap this long means the controller stopped (or blocked).
 MAX_GAP_S = 1.0
 LOCAL = [[1.0, 1.0], [1.2, 1.0], [1.0, 1.25]]
@@ -63,6 +66,7 @@ class Feed:
 
     ``local`` and ``remote`` make each tick's matrices from the stamp (ns): the good ones
     unless a test swaps in bad ones; ``extra`` holds one-off matrices, one sent per tick.
+    ``good_from_ns`` is the stamp of the first good tick after ``restore``.
     """
 
     def __init__(self, context):
@@ -78,6 +82,8 @@ class Feed:
         self.status: list[ControllerStatus] = []
         self.logs: list[str] = []
         self.last_stamp_ns = 0
+        self.good_from_ns: int | None = None
+        self._restored = False
         self.node.create_subscription(CommandArray, 'commands', self.commands.append,
                                       qos.COMMAND_QOS)
         self.node.create_subscription(ControllerStatus, 'controller/status',
@@ -103,11 +109,13 @@ class Feed:
             msg = source(stamp_ns)
             if msg is not None:
                 self.pubs[topic].publish(msg)
+        if self._restored:
+            self.good_from_ns, self._restored = stamp_ns, False
 
     def restore(self):
-        """Good input again from the next tick; return the stamp from which it is good."""
+        """Good input again from the next tick (its stamp: ``good_from_ns``)."""
         self.local, self.remote = good_local, good_remote
-        return self.last_stamp_ns + 1
+        self.good_from_ns, self._restored = None, True
 
     def logged(self, *parts):
         return any(all(part in line for part in parts) for line in self.logs)
@@ -133,15 +141,65 @@ def check_status_fresh_only_while_commanding(feed):
                         f'finite command went out in the {MAX_GAP_S} s before it')
 
 
-def check_resumed(feed, executors, good_from_ns):
-    """Wait for a finite command after ``good_from_ns``; it must come within ``RESUME_S``."""
-    def after():
-        return [c for c in feed.commands if finite(c) and c.commands
-                and stamp_ns(c.header) >= good_from_ns]
-    spin_until(executors, lambda: after(), 10.0, 'a command after the bad input')
-    delay_s = (stamp_ns(after()[0].header) - good_from_ns) * 1e-9
-    assert delay_s <= RESUME_S, f'commands resumed {delay_s:.2f} s after good input'
-    print(f'commands resumed {delay_s:.3f} s after the first good matrix')
+class Basis:
+    """What the controller filed and what each command was computed from, in order.
+
+    Recorded on the controller's own thread: ``events`` holds ``('filed', site, stamp_ns)``
+    for every matrix the state book kept and ``('sent', command stamp_ns, {site: stamp_ns})``
+    for every command message, with the matrices of the sites that fed its step.
+    """
+
+    def __init__(self, controller):
+        self.events = []
+        book = controller._book
+        for name in ('update_local', 'update_remote'):
+            setattr(book, name, self._filing(getattr(book, name)))
+        publish = controller._commands_pub.publish
+
+        def sent(msg):
+            held = {'ucla': book._local, **book._remote}
+            self.events.append(('sent', stamp_ns(msg.header), {
+                site: held[site].stamp_ns for site in controller._fed_sites}))
+            publish(msg)
+        controller._commands_pub.publish = sent
+
+    def _filing(self, update):
+        def filed(states, **kwargs):
+            kept = update(states, **kwargs)
+            if kept:
+                self.events.append(('filed', states.site, states.stamp_ns))
+            return kept
+        return filed
+
+    def first_command_from(self, site, since_ns):
+        """Return the index in ``events`` of the first command from ``since_ns`` on, or None.
+
+        That is the first command using a matrix of ``site`` stamped ``since_ns`` or later.
+        """
+        return next((index for index, event in enumerate(list(self.events))
+                     if event[0] == 'sent' and event[2].get(site, -1) >= since_ns), None)
+
+
+def check_resumed(feed, executors, basis, site, *, left_out=True):
+    """Check the first command from ``site``'s good input after the bad input stopped.
+
+    It is computed from the first good matrix the controller filed; with ``left_out`` (the
+    bad input had left ``site`` out of the steps) it is sent as that matrix arrives, the
+    very next thing the controller does after filing it. Print how long after that matrix's
+    stamp the command went out.
+    """
+    spin_until(executors, lambda: feed.good_from_ns is not None and basis.first_command_from(
+        site, feed.good_from_ns) is not None, 10.0, f'a command from good {site} states')
+    index = basis.first_command_from(site, feed.good_from_ns)
+    _, command_ns, used = basis.events[index]
+    first_good = next(event for event in basis.events
+                      if event[:2] == ('filed', site) and event[2] >= feed.good_from_ns)
+    assert used[site] == first_good[2], 'the first command is not from the first good matrix'
+    if left_out:
+        assert basis.events[index - 1] == first_good, (
+            f'the first good {site} matrix waited: {basis.events[index - 5:index + 1]}')
+    print(f'commands resumed {(command_ns - first_good[2]) * 1e-9:.3f} s after the first '
+          f'good matrix ({site})')
 
 
 def check_no_gap(feed, since_ns):
@@ -159,6 +217,7 @@ def graph(ros_domain):
             parameter_overrides=[Parameter('site', value='ucla'),
                                  Parameter('rate_hz', value=1.0 / PERIOD_S)])
         feed = Feed(feed_context)
+        basis = Basis(controller)
         node_executor.add_node(controller)
         feed_executor.add_node(feed.node)
         # The controller spins on its own thread, as it runs: the test thread spins only the
@@ -171,7 +230,7 @@ def graph(ros_domain):
                     s.remote_robots == 3 and not s.stale_sites for s in feed.status),
                     DISCOVERY_TIMEOUT_S + 5, 'commands, logs and a status with both sites '
                     'fresh')
-                yield controller, feed, executors
+                yield controller, feed, executors, basis
         finally:
             controller.destroy_node()
             feed.node.destroy_node()
@@ -185,7 +244,7 @@ def run_for(executors, feed, seconds):
 
 @pytest.mark.parametrize('topic', ['states', 'remote/states'])
 def test_one_second_of_huge_finite_speeds_never_freezes_the_controller(graph, topic):
-    controller, feed, executors = graph
+    controller, feed, executors, basis = graph
     start_ns = feed.last_stamp_ns
     good = good_local if topic == 'states' else good_remote
     site = 'ucla' if topic == 'states' else 'uc'
@@ -200,8 +259,8 @@ def test_one_second_of_huge_finite_speeds_never_freezes_the_controller(graph, to
         feed.remote = huge
     run_for(executors, feed, 1.0)
     check_status_fresh_only_while_commanding(feed)
-    good_from = feed.restore()
-    check_resumed(feed, executors, good_from)
+    feed.restore()
+    check_resumed(feed, executors, basis, site)
     run_for(executors, feed, 1.5)
     check_status_fresh_only_while_commanding(feed)
     if topic == 'remote/states':
@@ -213,14 +272,16 @@ def test_one_second_of_huge_finite_speeds_never_freezes_the_controller(graph, to
 
 
 def test_a_matrix_stamped_an_hour_ahead_is_rejected_and_never_blocks_later_ones(graph):
-    controller, feed, executors = graph
+    controller, feed, executors, basis = graph
     ahead = good_local(feed.last_stamp_ns + HOUR_NS)
     ahead.x = [2.5, 2.5, 2.5]
     feed.extra = [('states', ahead)]
     feed.local = lambda stamp: None  # the hour-ahead matrix alone on the topic for a tick
     run_for(executors, feed, 2 * PERIOD_S)
-    good_from = feed.restore()
-    check_resumed(feed, executors, good_from)
+    feed.restore()
+    # The local states held before stayed fresh: the steps went on, the good matrix is used
+    # at the next one.
+    check_resumed(feed, executors, basis, 'ucla', left_out=False)
     spin_until(executors, lambda: feed.logged('stamp in the future', 'rejected'), 5.0,
                'the future stamp logged')
     run_for(executors, feed, 1.0)
@@ -230,7 +291,7 @@ def test_a_matrix_stamped_an_hour_ahead_is_rejected_and_never_blocks_later_ones(
 
 
 def test_ten_thousand_robots_in_a_matrix_are_rejected_before_any_model_work(graph):
-    controller, feed, executors = graph
+    controller, feed, executors, basis = graph
     start_ns = feed.last_stamp_ns
     crowd_ids = range(10_000)
     # Built once and re-stamped: the feed's one thread also spins the probe subscriptions.
@@ -245,8 +306,8 @@ def test_ten_thousand_robots_in_a_matrix_are_rejected_before_any_model_work(grap
         return crowd
     feed.remote = at_5_hz
     run_for(executors, feed, 1.0)
-    good_from = feed.restore()
-    check_resumed(feed, executors, good_from)
+    feed.restore()
+    check_resumed(feed, executors, basis, 'uc')
     run_for(executors, feed, 1.0)
     check_no_gap(feed, start_ns)
     check_status_fresh_only_while_commanding(feed)
@@ -255,7 +316,7 @@ def test_ten_thousand_robots_in_a_matrix_are_rejected_before_any_model_work(grap
 
 
 def test_every_distinct_rejection_is_logged_when_it_starts_and_when_it_ends(graph):
-    controller, feed, executors = graph
+    controller, feed, executors, basis = graph
     now = feed.last_stamp_ns
     ids = [0, 1, 2]
     many = list(range(150))
@@ -289,7 +350,7 @@ def test_every_distinct_rejection_is_logged_when_it_starts_and_when_it_ends(grap
 
 
 def test_a_step_without_finite_commands_sends_zero_and_says_so(graph, monkeypatch):
-    controller, feed, executors = graph
+    controller, feed, executors, basis = graph
     real = control.follower_commands
     broken = {'on': True}
 
@@ -312,9 +373,14 @@ def test_a_step_without_finite_commands_sends_zero_and_says_so(graph, monkeypatc
     assert all({'ucla', 'uc'} <= set(s.stale_sites) for s in failing)
     assert feed.logged('model step: unusable commands', 'zero velocity')
     broken['on'] = False
-    good_from = feed.last_stamp_ns
-    check_resumed(feed, executors, good_from)
+    good_from = feed.node.get_clock().now().nanoseconds
+    # The input stayed good: the next step, at most one period on, commands again.
+    spin_until(executors, lambda: any(
+        c.vx != 0.0 or c.vy != 0.0 for m in feed.commands if stamp_ns(m.header) >= good_from
+        for c in m.commands), 10.0, 'a moving command after the failure')
+    first = next(m for m in feed.commands if stamp_ns(m.header) >= good_from
+                 and any(c.vx != 0.0 or c.vy != 0.0 for c in m.commands))
+    print(f'commands resumed {(stamp_ns(first.header) - good_from) * 1e-9:.3f} s after the '
+          'model step works again')
     spin_until(executors, lambda: feed.logged('unusable commands ended after'), 5.0,
                'the end line')
-    assert any(c.vx != 0.0 or c.vy != 0.0
-               for m in feed.commands if stamp_ns(m.header) >= good_from for c in m.commands)
