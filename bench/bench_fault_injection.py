@@ -10,7 +10,8 @@ measures what the tests only bound generously:
   (target > 45/s), a listed peer's reconnect time during a connection flood and a burst
   (target <= 1 s);
 - ``controller``: swarm_control test_controller_bad_input.py: how long after bad input stops
-  the controller commands again (target: within one control period);
+  the controller commands again (target: within one control period): from the first good
+  matrix's stamp to the first command computed from it, trip to the controller included;
 - ``recorder``: bench_recorder_crash.py: what a recorder killed with SIGKILL loses (target
   <= 1 s);
 - ``stops``: every node of test_every_node_stops.py started as installed, up, sent SIGINT,
@@ -90,6 +91,8 @@ def controller(rounds: int) -> list[str]:
     if not delays:
         return ['controller: no resumption figure printed MISS']
     print(f'  commands resumed after: {", ".join(f"{d:.3f}" for d in delays)} s')
+    for line in re.findall(r'commands went on; .+', output):
+        print(f'  {line}')
     return [f'controller commands again after bad input stops: max {max(delays):.3f} s over '
             f'{len(delays)} case(s), one period is {PERIOD_S:g} s '
             f'{verdict(max(delays) <= PERIOD_S)}']

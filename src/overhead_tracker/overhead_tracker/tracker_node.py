@@ -40,7 +40,7 @@ from std_srvs.srv import Trigger
 from swarm_msgs.msg import StateMatrix, TagDetection, TagDetectionArray
 from swarm_msgs_py import qos, state_matrix
 from swarm_msgs_py.errors import ParameterError
-from swarm_msgs_py.fault_log import FaultLog, START
+from swarm_msgs_py.fault_log import FaultLog, log_events, START
 from swarm_msgs_py.node_kit import declare, Param, run
 
 NAN9 = [math.nan] * 9
@@ -159,6 +159,9 @@ class TrackerNode(Node):
         self._pipeline_lock = threading.Lock()
         # Camera and pipeline problems, per key: a line when one starts, one when it ends.
         self._problems = FaultLog()
+        # Frames dropped (tracking slower than the cameras): one line when drops start, a
+        # reminder every 10 s, one when the tracking steps have seen none for 2 s.
+        self.frame_drops = FaultLog(repeat_s=10.0)
         self._recalibration = Periodic()
         self._seq = 0
         self._window = FusionWindow(names)
@@ -268,6 +271,7 @@ class TrackerNode(Node):
     # Processing -------------------------------------------------------------------------
 
     def _step(self, frames: list[CameraFrame]) -> None:
+        log_events(self.get_logger(), self.frame_drops.expire())
         with self._pipeline_lock:
             result = self._pipeline.process(frames)
             if self._recalibration.due(float(self._param('recalibrate_period_s'))):
@@ -366,10 +370,10 @@ class _CaptureLog:
         self._node.get_logger().info(f'camera {camera}: end of its source')
 
     def frames_dropped(self, dropped: dict[str, int]) -> None:
-        """Warn, at most every 10 s, that tracking is slower than the cameras."""
-        self._node.get_logger().warning(
-            f'frames dropped because tracking is slower than the cameras: {dropped}',
-            throttle_duration_sec=10.0)
+        """Warn when tracking falls behind the cameras (a reminder every 10 s, and its end)."""
+        log_events(self._node.get_logger(), [self._node.frame_drops.occurred(
+            'tracking', 'frames dropped',
+            f'frames dropped because tracking is slower than the cameras: {dropped}')])
 
 
 def detections_msg(result: CameraResult) -> TagDetectionArray:

@@ -133,6 +133,8 @@ ZENOH_LOGGER = 'swarm_bridge.zenoh_link'
 # A local seq jumping further ahead than this is a restarted counter, not that many lost
 # (at 50 Hz, over half an hour of matrices).
 MAX_LOCAL_GAP = 100_000
+# The source of the local sequence's faults (gaps, restarts) in the log lines.
+_LOCAL_SEQ = 'local states seq'
 CSV_FLUSH_PERIOD_S = 0.1
 _UINT64_MAX = 2**64 - 1
 _Held = TypeVar('_Held', CpuLatencyRequest, FifoScheduling)
@@ -198,8 +200,11 @@ class BridgeNode(Node):
         # Reader threads publish and log received matrices; the timers flush the logs.
         self._republish_lock = threading.Lock()
         self._rejected_local = 0
-        # Local matrices refused, per cause: a line when each starts and when it ends.
+        # Local matrices refused or missed, received ones not republished or logged, per
+        # cause: a line when each starts and when it ends.
         self._local_faults = FaultLog()
+        # Two publishers of this site's states, seen every stats period: reminded less often.
+        self._graph_faults = FaultLog(repeat_s=30.0)
         self._missed_local = 0
         self._unpublishable = 0
         self._csv_errors = 0
@@ -399,14 +404,15 @@ class BridgeNode(Node):
             missed = seq - last - 1
             self._missed_local += missed
             self._engine.skip(missed)
-            self.get_logger().warning(
+            log_events(self.get_logger(), [self._local_faults.occurred(
+                _LOCAL_SEQ, 'never reached the bridge',
                 f'local states seq {last + 1}..{seq - 1} never reached the bridge '
-                f'({self._missed_local} so far; counted lost by the peers)',
-                throttle_duration_sec=5.0)
+                f'({self._missed_local} so far; counted lost by the peers)')])
         elif last is not None and seq > last + 1:
-            self.get_logger().warning(
+            log_events(self.get_logger(), [self._local_faults.occurred(
+                _LOCAL_SEQ, 'restarted counter',
                 f'local states seq jumped from {last} to {seq}: taken as a restarted '
-                'counter, not as lost matrices', throttle_duration_sec=5.0)
+                'counter, not as lost matrices')])
 
     def _send_latest(self) -> None:
         with self._latest_lock:
@@ -439,10 +445,10 @@ class BridgeNode(Node):
             restamped = cdr.restamp(item.payload, item.layout.stamp_ns - offset_ns)
         except MalformedStateMatrix as error:  # A peer clock decades off: no ROS stamp.
             self._unpublishable += 1
-            self.get_logger().error(
-                f'matrix {item.link_seq} of {item.peer} not republished: {error} (clock offset '
-                f'{item.clock_offset_s:.3f} s; {self._unpublishable} so far)',
-                throttle_duration_sec=5.0)
+            log_events(self.get_logger(), [self._local_faults.occurred(
+                f'matrices of {item.peer}', 'not republished',
+                f'matrix {item.link_seq} not republished: {error} (clock offset '
+                f'{item.clock_offset_s:.3f} s; {self._unpublishable} so far)')])
             return
         try:
             self._remote_pub.publish(restamped)
@@ -456,9 +462,9 @@ class BridgeNode(Node):
             self._write_row(item, offset_ns, publish_ns)
         except OSError as error:  # Disk full, say: the link carries on.
             self._csv_errors += 1
-            self.get_logger().error(
-                f'CSV log of {item.peer}: {error} ({self._csv_errors} rows lost so far)',
-                throttle_duration_sec=5.0)
+            log_events(self.get_logger(), [self._local_faults.occurred(
+                f'CSV log of {item.peer}', 'write failed',
+                f'{error} ({self._csv_errors} rows lost so far)')])
 
     def _write_row(self, item: Received, offset_ns: int, publish_ns: int) -> None:
         self._logs[item.peer].write(DelayRecord(
@@ -474,14 +480,18 @@ class BridgeNode(Node):
         self.local_publishers = sorted(
             f'{info.node_namespace.rstrip("/")}/{info.node_name}'
             for info in self.get_publishers_info_by_topic(self._local_sub.topic_name))
+        topic = self._local_sub.topic_name
         if len(self.local_publishers) > 1:
-            self.get_logger().warning(
-                f'{len(self.local_publishers)} publishers on {self._local_sub.topic_name} '
-                f'({", ".join(self.local_publishers)}): another graph on this ROS_DOMAIN_ID, '
-                'or two trackers? Every matrix of both is sent to the peers as this site',
-                throttle_duration_sec=30.0)
+            log_events(self.get_logger(), [self._graph_faults.occurred(
+                topic, 'several publishers',
+                f'{len(self.local_publishers)} publishers ({", ".join(self.local_publishers)})'
+                ': another graph on this ROS_DOMAIN_ID, or two trackers? Every matrix of '
+                'both is sent to the peers as this site')])
+        else:
+            log_events(self.get_logger(), self._graph_faults.resolved(topic))
 
     def _publish_stats(self) -> None:
+        log_events(self.get_logger(), self._local_faults.expire())
         self._check_local_publishers()
         now = self.get_clock().now().to_msg()
         for snap in self._engine.snapshot():

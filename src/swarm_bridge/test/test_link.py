@@ -325,3 +325,21 @@ def test_submit_never_blocks_on_a_peer_that_stops_reading():
         stop.set()
         peer_thread.join(5)
         listener.close()
+
+
+def test_a_peer_that_stays_away_is_logged_once_and_once_more_when_linked(certs, caplog):
+    # Refused every 0.1 s (backoff_max_s): one line when it starts, one with the count when
+    # the link is up, whatever the ephemeral ports and however many attempts in between.
+    caplog.set_level(logging.INFO, logger='swarm_bridge.link')
+    with socket.socket() as probe:
+        probe.bind(('127.0.0.1', 0))
+        port = probe.getsockname()[1]
+    with engine('ucla', [f'uc@127.0.0.1:{port}'], certs['ucla']) as (client, _):
+        refused = 'cannot connect (ConnectionRefusedError)'
+        wait_for(lambda: client._dial_failures.active_counts().get(
+            ('link uc', refused), 0) >= 5, 5, 'five refused attempts')
+        with engine('uc', ['ucla'], certs['uc'], listen=True, port=port):
+            wait_for(lambda: connected(client, 'uc'), 5, 'the link up')
+            _expect_log(caplog, f'link uc: {refused} ended after')
+            messages = [record.getMessage() for record in caplog.records]
+    assert sum(f'127.0.0.1:{port}' in m and 'retrying' in m for m in messages) == 1, messages

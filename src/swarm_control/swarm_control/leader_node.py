@@ -25,6 +25,7 @@ from swarm_msgs.msg import CommandArray, StateMatrix
 from swarm_msgs_py import commands as command_arrays
 from swarm_msgs_py import qos
 from swarm_msgs_py import state_matrix
+from swarm_msgs_py.fault_log import FaultLog, log_events
 from swarm_msgs_py.node_kit import declare, Param, run
 
 PARAMETERS = (
@@ -57,6 +58,9 @@ PARAMETERS = (
 """The leader node's parameters; ``paths.PATH_PARAMETERS`` and the steering ones are live."""
 
 _LIVE = tuple(param.name for param in PARAMETERS if param.live)
+# The sources of the leader's faults, as its log lines name them.
+_MATRICES = 'matrices on states'
+_LEADER_ID = 'leader_id on states'
 
 
 class LeaderNode(Node):
@@ -80,6 +84,8 @@ class LeaderNode(Node):
         self._start_ns = self.get_clock().now().nanoseconds
         self._measured: tuple[int, np.ndarray] | None = None
         self._tracking: bool | None = None
+        # Refused or misnamed matrices, per cause: a line when each starts and when it ends.
+        self._faults = FaultLog()
 
         self._commands_pub = self.create_publisher(CommandArray, 'commands', qos.COMMAND_QOS)
         self._path_pub = self.create_publisher(Path, 'leader/path', qos.LATCHED_QOS)
@@ -138,20 +144,24 @@ class LeaderNode(Node):
         try:
             states = state_matrix.from_msg(msg, expected_site=self._site)
         except state_matrix.MalformedStateMatrix as error:
-            self.get_logger().error(f'rejected a matrix on states: {error}',
-                                    throttle_duration_sec=5.0)
+            log_events(self.get_logger(), [self._faults.occurred(
+                _MATRICES, f'malformed {error.field}', f'rejected: {error}')])
             return
+        log_events(self.get_logger(), self._faults.resolved(_MATRICES))
         matches = np.flatnonzero(states.ids == self._leader_id)
         if matches.size == 0:
             return
         if states.leader_id not in (state_matrix.NO_LEADER, self._leader_id):
-            self.get_logger().warning(
-                f'states name robot {states.leader_id} as the leader, this node steers '
-                f'{self._leader_id}', throttle_duration_sec=10.0)
+            log_events(self.get_logger(), [self._faults.occurred(
+                _LEADER_ID, 'another leader', f'states name robot {states.leader_id} as the '
+                f'leader, this node steers {self._leader_id}')])
+        else:
+            log_events(self.get_logger(), self._faults.resolved(_LEADER_ID))
         if self._measured is None or states.stamp_ns >= self._measured[0]:
             self._measured = (states.stamp_ns, states.positions[int(matches[0])].copy())
 
     def _tick(self) -> None:
+        log_events(self.get_logger(), self._faults.expire())
         now = self.get_clock().now()
         t = self._path_time(now.nanoseconds)
         path = self._path

@@ -66,6 +66,8 @@ PARAMETERS = (
 """The safety filter's parameters (all read-only)."""
 
 _COUNTED = ('pair', 'wall', 'speed', 'stale', 'stopped')
+# The source of the filter's own failures in its log lines.
+_FILTER_STEP = 'safety filter step'
 
 
 class SafetyFilterNode(Node):
@@ -245,14 +247,15 @@ class SafetyFilterNode(Node):
             # No certified command this period: every robot of the site brakes.
             self._periods += 1
             self._infeasible_periods += 1
-            self.get_logger().error(f'safety filter step failed, every robot stopped: {error}',
-                                    throttle_duration_sec=5.0)
+            log_events(self.get_logger(), [self._faults.occurred(
+                _FILTER_STEP, 'failed', f'failed, every robot stopped: {error}')])
             # Counted in infeasible_periods only: 'stopped' counts the operator's stops.
             self._commanded = len(self._known)
             if self._known:
                 self._publish(np.asarray(sorted(self._known), dtype=np.int32),
                               np.zeros((len(self._known), 2)), now_ns)
             return
+        log_events(self.get_logger(), self._faults.resolved(_FILTER_STEP))
         self._periods += 1
         self._infeasible_periods += not result.feasible
         self._min_clearance = min(self._min_clearance, result.min_clearance_m)

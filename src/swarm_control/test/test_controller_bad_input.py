@@ -7,10 +7,12 @@ in between), the controller's status never says every site is fresh while no fin
 goes out, and every distinct rejection cause is logged (read from /rosout) once when it
 starts and once when it ends.
 
-Each case prints "commands resumed N s after ...": from the first good matrix's stamp to the
-stamp of the first command computed from it (its trip to the controller, the check and the
-step; when the site kept feeding the steps, as after the hour-ahead matrix, also the wait for
-the next step, up to one period). bench/bench_fault_injection.py collects these figures.
+The cases that leave a site out print "commands resumed N s after ...": from the stamp of
+the first good matrix to the stamp of the first command computed from it, i.e. the matrix's
+trip to the controller, its checks and the step (and, after a failing model step, from the
+fix to the next tick: up to one period). bench/bench_fault_injection.py collects them. After
+the hour-ahead matrix the commands never stop (the held states stay fresh): that case prints
+how long the good matrix waited for the next tick, not a resumption.
 """
 
 from __future__ import annotations
@@ -144,13 +146,15 @@ def check_status_fresh_only_while_commanding(feed):
 class Basis:
     """What the controller filed and what each command was computed from, in order.
 
-    Recorded on the controller's own thread: ``events`` holds ``('filed', site, stamp_ns)``
-    for every matrix the state book kept and ``('sent', command stamp_ns, {site: stamp_ns})``
-    for every command message, with the matrices of the sites that fed its step.
+    Recorded on the controller's own thread: ``events`` holds ``('filed', site, stamp_ns,
+    fresh)`` for every matrix the state book kept (``fresh``: younger than the stale timeout
+    as it arrived) and ``('sent', command stamp_ns, {site: stamp_ns})`` for every command
+    message, with the matrices of the sites that fed its step.
     """
 
     def __init__(self, controller):
         self.events = []
+        self._controller = controller
         book = controller._book
         for name in ('update_local', 'update_remote'):
             setattr(book, name, self._filing(getattr(book, name)))
@@ -164,10 +168,12 @@ class Basis:
         controller._commands_pub.publish = sent
 
     def _filing(self, update):
-        def filed(states, **kwargs):
-            kept = update(states, **kwargs)
+        def filed(states, *, now_ns, **kwargs):
+            kept = update(states, now_ns=now_ns, **kwargs)
             if kept:
-                self.events.append(('filed', states.site, states.stamp_ns))
+                fresh = (now_ns - states.stamp_ns) * 1e-9 <= (
+                    self._controller._config.stale_timeout_s)
+                self.events.append(('filed', states.site, states.stamp_ns, fresh))
             return kept
         return filed
 
@@ -183,22 +189,25 @@ class Basis:
 def check_resumed(feed, executors, basis, site, *, left_out=True):
     """Check the first command from ``site``'s good input after the bad input stopped.
 
-    It is computed from the first good matrix the controller filed; with ``left_out`` (the
-    bad input had left ``site`` out of the steps) it is sent as that matrix arrives, the
-    very next thing the controller does after filing it. Print how long after that matrix's
-    stamp the command went out.
+    With ``left_out`` (the bad input had left ``site`` out of the steps) it is computed from
+    the first good matrix that arrived fresh (on a loaded host one can arrive stale), and
+    sent as that matrix arrives: the very next thing the controller does after filing it.
+    Print how long after that matrix's stamp the command went out.
     """
     spin_until(executors, lambda: feed.good_from_ns is not None and basis.first_command_from(
         site, feed.good_from_ns) is not None, 10.0, f'a command from good {site} states')
     index = basis.first_command_from(site, feed.good_from_ns)
     _, command_ns, used = basis.events[index]
-    first_good = next(event for event in basis.events
-                      if event[:2] == ('filed', site) and event[2] >= feed.good_from_ns)
-    assert used[site] == first_good[2], 'the first command is not from the first good matrix'
-    if left_out:
-        assert basis.events[index - 1] == first_good, (
-            f'the first good {site} matrix waited: {basis.events[index - 5:index + 1]}')
-    print(f'commands resumed {(command_ns - first_good[2]) * 1e-9:.3f} s after the first '
+    if not left_out:
+        print(f'commands went on; the good matrix was used at the next tick, '
+              f'{(command_ns - used[site]) * 1e-9:.3f} s after its stamp ({site})')
+        return
+    first_good = next(event for event in basis.events if event[:2] == ('filed', site)
+                      and event[2] >= feed.good_from_ns and event[3])
+    assert used[site] == first_good[2], 'not computed from the first good matrix'
+    assert basis.events[index - 1] == first_good, (
+        f'the first good {site} matrix waited: {basis.events[index - 5:index + 1]}')
+    print(f'commands resumed {(command_ns - used[site]) * 1e-9:.3f} s after the first '
           f'good matrix ({site})')
 
 
@@ -273,6 +282,7 @@ def test_one_second_of_huge_finite_speeds_never_freezes_the_controller(graph, to
 
 def test_a_matrix_stamped_an_hour_ahead_is_rejected_and_never_blocks_later_ones(graph):
     controller, feed, executors, basis = graph
+    start_ns = feed.last_stamp_ns
     ahead = good_local(feed.last_stamp_ns + HOUR_NS)
     ahead.x = [2.5, 2.5, 2.5]
     feed.extra = [('states', ahead)]
@@ -288,6 +298,7 @@ def test_a_matrix_stamped_an_hour_ahead_is_rejected_and_never_blocks_later_ones(
     # The controller computes from the current positions, not the hour-ahead ones.
     np.testing.assert_allclose(controller._last_swarm.positions[:3], LOCAL)
     check_status_fresh_only_while_commanding(feed)
+    check_no_gap(feed, start_ns)
 
 
 def test_ten_thousand_robots_in_a_matrix_are_rejected_before_any_model_work(graph):

@@ -8,7 +8,8 @@
 - ``timeouts``: connect, handshake and dead-link timeouts that follow the path's round trip;
 - ``connection``: one established link: reader loop, heartbeats, dead-link check, sending;
 - ``peer``: per-peer state that outlives connections, and the records in and out;
-- ``engine``: ``LinkEngine``, every link of a bridge: listen, dial, submit, snapshot.
+- ``engine``: ``LinkEngine``, every link of a bridge: listen, dial, submit, snapshot; a
+  dialled peer's failures go to a ``FaultLog`` of their own, ended when its link is up.
 """
 
 from swarm_bridge.link.config import LinkConfig, parse_peers, PeerSpec

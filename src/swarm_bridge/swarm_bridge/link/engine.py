@@ -42,11 +42,11 @@ from swarm_bridge.link.config import LinkConfig
 from swarm_bridge.link.connection import Connection
 from swarm_bridge.link.framing import Channel, kernel_rtt_s, tune_socket
 from swarm_bridge.link.handshake import Handshake, handshake
-from swarm_bridge.link.lobby import Lobby, new_failure_log, report_failure
+from swarm_bridge.link.lobby import FAILURE_PERIOD_S, Lobby, new_failure_log, report_failure
 from swarm_bridge.link.peer import LinkSnapshot, Outgoing, Peer, Received
 from swarm_bridge.link.timeouts import RttEstimator
 from swarm_msgs_py import cdr
-from swarm_msgs_py.fault_log import log_events
+from swarm_msgs_py.fault_log import FaultLog, log_events
 from swarm_msgs_py.state_matrix import SiteStates
 
 LOGGER = logging.getLogger(__name__)
@@ -78,6 +78,10 @@ class LinkEngine:
         self.session_id = random.getrandbits(64)
         self.inbound: DropOldestQueue[Received] = DropOldestQueue(config.receive_queue_size)
         self.failures = new_failure_log()
+        # A dialled peer's failures, per cause: a line when each starts, a reminder, and one
+        # with its count and duration when the link is up. Never expired: a peer that stays
+        # away is one fault, however long the backoff between attempts.
+        self._dial_failures = FaultLog(repeat_s=FAILURE_PERIOD_S, quiet_s=FAILURE_PERIOD_S)
         self._peers = {
             spec.name: Peer(spec=spec, queue=DropOldestQueue(config.send_queue_size),
                             delays=DelayWindow(config.delay_window))
@@ -221,11 +225,9 @@ class LinkEngine:
             self._threads.append(thread)
         thread.start()
 
-    def _report_failure(self, peer: Peer, message: str) -> None:
-        # A peer that stays away would fill the log: say each distinct failure once.
-        if message != peer.last_failure:
-            LOGGER.warning('link %s: %s (retrying)', peer.name, message)
-            peer.last_failure = message
+    def _report_failure(self, peer: Peer, cause: str, message: str) -> None:
+        log_events(LOGGER, [self._dial_failures.occurred(
+            f'link {peer.name}', cause, f'{message} (retrying)')])
 
     def _dial_loop(self, peer: Peer) -> None:
         config = self.config
@@ -245,10 +247,11 @@ class LinkEngine:
                     timed_out_message = (f'cannot connect to {host}:{port}: attempts time out '
                                          f'(the first after {timeout_s:.2f} s)')
                 timed_out += 1
-                self._report_failure(peer, timed_out_message)
+                self._report_failure(peer, 'connect timed out', timed_out_message)
             except OSError as error:  # Refused, unreachable: an answer, not a timeout.
                 timed_out = 0
-                self._report_failure(peer, f'cannot connect to {host}:{port}: {error}')
+                self._report_failure(peer, f'cannot connect ({type(error).__name__})',
+                                     f'cannot connect to {host}:{port}: {error}')
             else:
                 timed_out = 0
                 # SYN to SYN-ACK: the new connection's first round-trip sample.
@@ -272,12 +275,14 @@ class LinkEngine:
                                     self._peers, self.timeouts.handshake_s(path), where)
             connection = self._claim(channel, hello, peer, where, path)
         except ProtocolError as error:
-            self._report_failure(dialled, f'protocol error from {where}: {error}')
+            self._report_failure(dialled, 'protocol error',
+                                 f'protocol error from {where}: {error}')
             self._say_bye(channel, str(error))
             self._close(channel)
             return False
         except (LinkClosed, OSError) as error:
-            self._report_failure(dialled, f'{where}: {error or type(error).__name__}')
+            self._report_failure(dialled, f'handshake failed ({type(error).__name__})',
+                                 f'{where}: {error or type(error).__name__}')
             self._close(channel)
             return False
         self._run(connection, where)
@@ -342,7 +347,7 @@ class LinkEngine:
                 peer.clock = connection.clock
                 peer.path = path
             peer.connection = connection
-            peer.last_failure = ''
+        log_events(LOGGER, self._dial_failures.resolved(f'link {peer.name}'))
         LOGGER.info('link %s up (%s, connection %d, %s)', peer.name, where, peer.connects,
                     'TLS' if config.tls else 'plain TCP')
         return connection

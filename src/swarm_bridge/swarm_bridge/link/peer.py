@@ -109,7 +109,6 @@ class Peer:
     oversize: int = 0
     remote_session: int | None = None
     connection: Connection | None = None
-    last_failure: str = ''
 
     @property
     def name(self) -> str:
