@@ -22,8 +22,8 @@ import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
-from swarm_control import safety
-from swarm_control.errors import SafetyError
+from swarm_control import plausibility, safety
+from swarm_control.errors import ImplausibleStates, SafetyError
 from swarm_control.limits import MAX_CONTROL_POINT_M
 from swarm_msgs.msg import CommandArray, SafetyStatus, StateMatrix
 from swarm_msgs_py import commands as command_arrays
@@ -104,6 +104,10 @@ class SafetyFilterNode(Node):
             raise SafetyError(f'robot_type {values.robot_type} drives on the heading law: '
                               f'control_point_m must be 0, got {values.control_point_m}')
         self._stale_timeout_ns = int(values.stale_timeout_s * 1e9)
+        # What a states matrix may hold (the controller's default limits): one stamped in
+        # the future would outrank every later one and freeze the filter's positions.
+        self._plausibility = plausibility.Plausibility(
+            arena_min=tuple(values.arena_min), arena_max=tuple(values.arena_max))
         self._command_timeout_ns = int(values.command_timeout_s * 1e9)
         self._states: state_matrix.SiteStates | None = None
         self._known: set[int] = set()
@@ -148,6 +152,13 @@ class SafetyFilterNode(Node):
         except state_matrix.MalformedStateMatrix as error:
             self._reject(f'states from site {msg.site!r}', f'malformed {error.field}',
                          f'a matrix on states from site {msg.site!r}: {error}')
+            return
+        try:
+            plausibility.check_states(states, self.get_clock().now().nanoseconds,
+                                      self._plausibility)
+        except ImplausibleStates as error:
+            self._reject(f'states from site {msg.site!r}', error.cause,
+                         f'a matrix on states: {error}')
             return
         log_events(self.get_logger(), self._faults.resolved(f'states from site {msg.site!r}'))
         if self._states is not None and states.stamp_ns < self._states.stamp_ns:

@@ -159,3 +159,40 @@ def test_states_already_flowing_fast_when_the_leader_starts(ros_domain):
                 leader.destroy_node()
         finally:
             probe.destroy_node()
+
+
+class _Lines:
+    """Stands in for the leader's logger: keeps every line."""
+
+    def __init__(self):
+        self.lines: list[str] = []
+
+    def warning(self, message):
+        self.lines.append(message)
+
+    info = error = warning
+
+
+def test_each_bad_input_cause_is_logged_when_it_starts_and_when_it_ends(graph):
+    leader, probe, executors = graph
+    log = _Lines()
+    leader.get_logger = lambda: log
+    publisher = probe.create_publisher(StateMatrix, 'states', qos.STATE_QOS)
+    spin_until(executors, lambda: publisher.get_subscription_count() > 0, DISCOVERY_TIMEOUT_S,
+               'the leader subscribed')
+
+    def state(**changes):
+        fields = {'site': 'ucla', 'leader_id': 7, 'ids': [3, 7], 'x': [0.5, 1.5],
+                  'y': [0.5, 1.5], 'vx': [0.0, 0.0], 'vy': [0.0, 0.0], 'theta': [0.0, 0.0]}
+        msg = StateMatrix(**{**fields, **changes})
+        msg.header.stamp = probe.get_clock().now().to_msg()
+        return msg
+    # Each bad kind three times, then a good matrix: one start line and one end line each.
+    for bad in [state(x=[0.5])] * 3 + [state(leader_id=3)] * 3 + [state()]:
+        publisher.publish(bad)
+    spin_until(executors, lambda: sum('ended after 3 times' in line for line in log.lines) == 2,
+               5.0, 'both faults ended')
+    assert sum('rejected' in line and 'StateMatrix.x' in line for line in log.lines) == 1
+    assert sum('as the leader, this node steers 7' in line for line in log.lines) == 1
+    faults = [line for line in log.lines if line.startswith(('matrices on', 'leader_id on'))]
+    assert len(faults) == 4, log.lines

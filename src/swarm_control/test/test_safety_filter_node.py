@@ -194,3 +194,19 @@ def test_an_unknown_robot_type_is_refused_at_start(ros_domain):
         with pytest.raises((ParameterError, rclpy.exceptions.ParameterException)):
             SafetyFilterNode(context=context, namespace='/safety_bad',
                              parameter_overrides=[Parameter('robot_type', value='roomba')])
+
+
+def test_a_matrix_stamped_an_hour_ahead_is_rejected_and_never_freezes_the_states(graph):
+    node, probe, executors = graph
+    wait_for_filtered(probe, executors)
+    ahead = StateMatrix(site='ucla', ids=[0], x=[2.0], y=[2.0], vx=[0.0], vy=[0.0],
+                        theta=[0.0])
+    sent_ns = probe.node.get_clock().now().nanoseconds
+    ahead.header.stamp.sec, ahead.header.stamp.nanosec = divmod(sent_ns + 3600 * 10**9, 10**9)
+    ahead.header.frame_id = 'arena'
+    probe.states_pub.publish(ahead)
+    spin_until(executors, lambda: node._faults.counts.get('stamp in the future') == 1, 5.0,
+               'the future stamp rejected')
+    # The good matrices after it are still taken: the held states are the probe's newest.
+    spin_until(executors, lambda: node._states.stamp_ns > sent_ns
+               and sorted(node._states.ids.tolist()) == [0, 1, 2, 3], 5.0, 'newer states held')
