@@ -202,7 +202,7 @@ class BridgeNode(Node):
         self._rejected_local = 0
         # Local matrices refused or missed, received ones not republished or logged, per
         # cause: a line when each starts and when it ends.
-        self._local_faults = FaultLog()
+        self._faults = FaultLog()
         # Two publishers of this site's states, seen every stats period: reminded less often.
         self._graph_faults = FaultLog(repeat_s=30.0)
         self._missed_local = 0
@@ -378,7 +378,7 @@ class BridgeNode(Node):
             check_site(layout.site, self.site)
         except MalformedStateMatrix as error:
             self._rejected_local += 1
-            log_events(self.get_logger(), [self._local_faults.occurred(
+            log_events(self.get_logger(), [self._faults.occurred(
                 'local states', f'malformed {error.field}',
                 f'not sent: {error} ({self._rejected_local} rejected so far)')])
             with contextlib.suppress(MalformedStateMatrix):
@@ -387,7 +387,7 @@ class BridgeNode(Node):
                     self._follow_local_seq(found.seq)
                     self._engine.skip(1)
             return
-        log_events(self.get_logger(), self._local_faults.resolved('local states'))
+        log_events(self.get_logger(), self._faults.resolved('local states'))
         self._follow_local_seq(layout.seq)
         if self._send_timer is None:
             self._engine.submit_serialized(data, layout, source_ns)
@@ -404,12 +404,12 @@ class BridgeNode(Node):
             missed = seq - last - 1
             self._missed_local += missed
             self._engine.skip(missed)
-            log_events(self.get_logger(), [self._local_faults.occurred(
+            log_events(self.get_logger(), [self._faults.occurred(
                 _LOCAL_SEQ, 'never reached the bridge',
                 f'local states seq {last + 1}..{seq - 1} never reached the bridge '
                 f'({self._missed_local} so far; counted lost by the peers)')])
         elif last is not None and seq > last + 1:
-            log_events(self.get_logger(), [self._local_faults.occurred(
+            log_events(self.get_logger(), [self._faults.occurred(
                 _LOCAL_SEQ, 'restarted counter',
                 f'local states seq jumped from {last} to {seq}: taken as a restarted '
                 'counter, not as lost matrices')])
@@ -445,7 +445,7 @@ class BridgeNode(Node):
             restamped = cdr.restamp(item.payload, item.layout.stamp_ns - offset_ns)
         except MalformedStateMatrix as error:  # A peer clock decades off: no ROS stamp.
             self._unpublishable += 1
-            log_events(self.get_logger(), [self._local_faults.occurred(
+            log_events(self.get_logger(), [self._faults.occurred(
                 f'matrices of {item.peer}', 'not republished',
                 f'matrix {item.link_seq} not republished: {error} (clock offset '
                 f'{item.clock_offset_s:.3f} s; {self._unpublishable} so far)')])
@@ -462,7 +462,7 @@ class BridgeNode(Node):
             self._write_row(item, offset_ns, publish_ns)
         except OSError as error:  # Disk full, say: the link carries on.
             self._csv_errors += 1
-            log_events(self.get_logger(), [self._local_faults.occurred(
+            log_events(self.get_logger(), [self._faults.occurred(
                 f'CSV log of {item.peer}', 'write failed',
                 f'{error} ({self._csv_errors} rows lost so far)')])
 
@@ -491,7 +491,7 @@ class BridgeNode(Node):
             log_events(self.get_logger(), self._graph_faults.resolved(topic))
 
     def _publish_stats(self) -> None:
-        log_events(self.get_logger(), self._local_faults.expire())
+        log_events(self.get_logger(), self._faults.expire())
         self._check_local_publishers()
         now = self.get_clock().now().to_msg()
         for snap in self._engine.snapshot():
