@@ -36,6 +36,7 @@ from rclpy.subscription import Subscription
 from swarm_msgs.msg import ControllerStatus, LinkStats, StateMatrix
 from swarm_msgs_py import qos
 from swarm_msgs_py.errors import MalformedStateMatrix
+from swarm_msgs_py.fault_log import FaultLog, log_events
 from swarm_msgs_py.node_kit import declare, Param, run
 from swarm_viz import plots
 from swarm_viz.niceness import yield_cpu
@@ -131,6 +132,8 @@ class LiveViewNode(Node):
         self._view = LiveView(config)
         self._readers: list[_Readers] = []
         self._streams: list[tuple[Subscription, Handler]] = []
+        # Rejected matrices, per topic and cause: a line when each starts and when it ends.
+        self._faults = FaultLog()
         # The delay records of one batch, per (site, state topic).
         self._delays: dict[tuple[str, str], list[dict[str, Any]]] = {
             (site, topic): [] for site in config.sites for topic in STATE_TOPICS}
@@ -182,8 +185,10 @@ class LiveViewNode(Node):
             try:
                 delays.append(self._view.receive_states(site, topic, data, receive_ns))
             except MalformedStateMatrix as error:
-                self.get_logger().warning(f'/{site}/{topic}: matrix rejected: {error}',
-                                          throttle_duration_sec=5.0)
+                log_events(self.get_logger(), [self._faults.occurred(
+                    f'/{site}/{topic}', f'malformed {error.field}', f'matrix rejected: {error}')])
+                return
+            log_events(self.get_logger(), self._faults.resolved(f'/{site}/{topic}'))
         return take
 
     def _path_handler(self, site: str) -> Handler:
@@ -205,6 +210,7 @@ class LiveViewNode(Node):
 
     def _tick(self) -> None:
         """Take every waiting message, send the delays, draw the scenes that have a client."""
+        log_events(self.get_logger(), self._faults.expire())
         for subscription, handler in self._streams:
             for msg, info in waiting_messages(subscription):
                 handler(msg, info)

@@ -33,6 +33,7 @@ from swarm_msgs_py import commands as command_arrays
 from swarm_msgs_py import qos
 from swarm_msgs_py import state_matrix
 from swarm_msgs_py.errors import SwarmnetError
+from swarm_msgs_py.fault_log import FaultLog, log_events
 from swarm_msgs_py.kinematics import (BicycleLimits, DifferentialLimits, HeadingTracking,
                                       PointTracking)
 from swarm_msgs_py.node_kit import declare, Param, run, Values
@@ -204,6 +205,8 @@ class DriverNode(Node):
                 'relays its states)')
         self._last_counters: dict[str, int] = {}
         self._rejected = 0
+        # Rejected inputs, per topic and cause: a line when each starts and when it ends.
+        self._faults = FaultLog()
         self._seq = 0
         self._reported_unknown: set[int] = set()
         self._status_pub = self.create_publisher(RobotStatusArray, 'driver/status',
@@ -257,9 +260,10 @@ class DriverNode(Node):
             commands = command_arrays.read_msg(msg, expected_site=self._site)
         except command_arrays.MalformedCommandArray as error:
             self._rejected += 1
-            self.get_logger().error(f'rejected a command array: {error}',
-                                    throttle_duration_sec=5.0)
+            log_events(self.get_logger(), [self._faults.occurred(
+                'commands', f'malformed {error.field}', f'rejected a command array: {error}')])
             return
+        log_events(self.get_logger(), self._faults.resolved('commands'))
         self._core.on_commands(commands.ids, commands.velocities, now)
         fresh_unknown = self._core.unknown_ids - self._reported_unknown
         if fresh_unknown:
@@ -274,9 +278,10 @@ class DriverNode(Node):
             states = state_matrix.from_msg(msg, expected_site=self._site)
         except state_matrix.MalformedStateMatrix as error:
             self._rejected += 1
-            self.get_logger().error(f'rejected a state matrix: {error}',
-                                    throttle_duration_sec=5.0)
+            log_events(self.get_logger(), [self._faults.occurred(
+                'states', f'malformed {error.field}', f'rejected a state matrix: {error}')])
             return
+        log_events(self.get_logger(), self._faults.resolved('states'))
         self._core.on_headings(states.ids, states.theta, now)
         if self._gps_relay:
             age_s = max(0.0, (self.get_clock().now().nanoseconds - states.stamp_ns) * 1e-9)
@@ -331,6 +336,7 @@ class DriverNode(Node):
         return ''
 
     def _publish_status(self) -> None:
+        log_events(self.get_logger(), self._faults.expire())
         now = time.monotonic()
         note = self._counter_changes()
         msg = RobotStatusArray()

@@ -198,6 +198,8 @@ class FleetSimNode(Node):
         self._seq = 0
         self._reported_unknown: set[int] = set()
         self._contact_log = FaultLog(repeat_s=_CONTACT_LOG_PERIOD_S, quiet_s=1.0)
+        # Rejected command arrays, per cause: a line when each starts and when it ends.
+        self._faults = FaultLog()
         topic = 'states' if self._mode == 'states' else 'ground_truth'
         self._pub = self.create_publisher(StateMatrix, topic, qos.STATE_QOS)
         self._contacts_pub = self.create_publisher(DiagnosticArray, CONTACTS_TOPIC, 10)
@@ -242,9 +244,10 @@ class FleetSimNode(Node):
         try:
             commands = command_arrays.from_msg(msg, expected_site=self._site)
         except command_arrays.MalformedCommandArray as error:
-            self.get_logger().error(f'rejected a command array: {error}',
-                                    throttle_duration_sec=5.0)
+            log_events(self.get_logger(), [self._faults.occurred(
+                'commands', f'malformed {error.field}', f'rejected a command array: {error}')])
             return
+        log_events(self.get_logger(), self._faults.resolved('commands'))
         now_s = self.get_clock().now().nanoseconds * 1e-9
         unknown = set(self._fleet.command(commands.ids, commands.velocities, now_s))
         fresh = unknown - self._reported_unknown
@@ -275,6 +278,7 @@ class FleetSimNode(Node):
             self._contact_log, events, self._fleet.contacts, time.monotonic()))
 
     def _publish_contacts(self) -> None:
+        log_events(self.get_logger(), self._faults.expire())
         robot = self._fleet.config.profile
         self._contacts_pub.publish(contacts_message(
             self._fleet.contacts, 'fleet_sim', self._site,
