@@ -19,7 +19,7 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from swarm_control import control, paths
+from swarm_control import control, paths, plausibility
 from swarm_control.errors import PathError
 from swarm_msgs.msg import CommandArray, StateMatrix
 from swarm_msgs_py import commands as command_arrays
@@ -61,6 +61,8 @@ _LIVE = tuple(param.name for param in PARAMETERS if param.live)
 # The sources of the leader's faults, as its log lines name them.
 _MATRICES = 'matrices on states'
 _LEADER_ID = 'leader_id on states'
+# A states stamp may be this far ahead of the node clock (the controller's default), s.
+_CLOCK_TOLERANCE_S = plausibility.Plausibility().clock_tolerance_s
 
 
 class LeaderNode(Node):
@@ -146,6 +148,13 @@ class LeaderNode(Node):
         except state_matrix.MalformedStateMatrix as error:
             log_events(self.get_logger(), [self._faults.occurred(
                 _MATRICES, f'malformed {error.field}', f'rejected: {error}')])
+            return
+        ahead_s = (states.stamp_ns - self.get_clock().now().nanoseconds) * 1e-9
+        if ahead_s > _CLOCK_TOLERANCE_S:
+            # Kept, it would outrank every later matrix: the leader steered from one position.
+            log_events(self.get_logger(), [self._faults.occurred(
+                _MATRICES, plausibility.FUTURE_STAMP, f'rejected: stamped {ahead_s:.3f} s '
+                f'ahead of this clock (tolerance {_CLOCK_TOLERANCE_S:g} s)')])
             return
         log_events(self.get_logger(), self._faults.resolved(_MATRICES))
         matches = np.flatnonzero(states.ids == self._leader_id)
