@@ -2,8 +2,9 @@
 
 Subscribes to ``states`` (this site's robots) and ``remote/states`` (other sites' robots as the
 bridge republishes them), merges them by (site, id), leaves out matrices older than
-``stale_timeout_s``, steps the paper's model at ``rate_hz`` and publishes ``commands`` for this
-site's followers only (never the leader). Publishes ``controller/status`` at 1 Hz and
+``stale_timeout_s``, steps the paper's model at ``rate_hz`` (and at once when a fresh matrix of
+a site the last step left out arrives) and publishes ``commands`` for this site's followers
+only (never the leader). Publishes ``controller/status`` at 1 Hz and
 ``swarm/markers`` at ``markers_rate_hz``. The math lives in the pure modules ``state_book``
 (merging), ``control`` (the model step), ``limits`` (command limits), ``plausibility`` (what
 an incoming matrix may hold) and ``swarm_msgs_py.fault_log`` (one line when a fault starts,
