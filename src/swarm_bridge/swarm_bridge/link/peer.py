@@ -112,7 +112,6 @@ class Peer:
     latest: LatestValue = field(default_factory=LatestValue)
     remote_session: int | None = None
     connection: Connection | None = None
-    last_failure: str = ''
 
     @property
     def name(self) -> str:
