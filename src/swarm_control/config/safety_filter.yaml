@@ -14,6 +14,6 @@
     arena_max: [3.0, 3.0]
     stale_timeout_s: 0.5      # states older than this stop the robots, s
     command_timeout_s: 0.5    # desired commands older than this are no longer sent, s
-    rate_hz: 50.0
+    rate_hz: 20.0
     status_rate_hz: 2.0
     control_point_m: 0.0      # > 0: commands move the points this far ahead (the drivers' tracking_point_m)

@@ -24,6 +24,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 from swarm_control import safety
 from swarm_control.errors import SafetyError
+from swarm_control.latest_qos import LATEST_STATE_QOS
 from swarm_control.limits import MAX_CONTROL_POINT_M
 from swarm_msgs.msg import CommandArray, SafetyStatus, StateMatrix
 from swarm_msgs_py import commands as command_arrays
@@ -53,7 +54,7 @@ PARAMETERS = (
     Param('command_timeout_s', 0.5,
           "A robot's desired command older than this is no longer sent, s",
           low=0.01, high=60.0),
-    Param('rate_hz', 50.0, 'Filtered command messages per second, Hz', low=1.0, high=500.0),
+    Param('rate_hz', 20.0, 'Filtered command messages per second, Hz', low=1.0, high=500.0),
     Param('status_rate_hz', 2.0, 'safety/status messages per second, Hz', low=0.1, high=50.0),
     Param('allow_reverse', False,
           "Cars only: their drivers' allow_reverse (a command behind a car backs it up)"),
@@ -124,7 +125,7 @@ class SafetyFilterNode(Node):
         self._status_pub = self.create_publisher(SafetyStatus, 'safety/status', qos.STATUS_QOS)
 
         # Last: everything that can call back, once every piece of state above exists.
-        self.create_subscription(StateMatrix, 'states', self._on_states, qos.STATE_QOS)
+        self.create_subscription(StateMatrix, 'states', self._on_states, LATEST_STATE_QOS)
         self.create_subscription(CommandArray, 'commands_desired', self._on_desired,
                                  qos.COMMAND_QOS)
         self.create_subscription(Bool, 'safety/stop', self._on_stop_topic, qos.LATCHED_QOS)

@@ -62,7 +62,8 @@ class Feed:
     """Plays the tracker (``states``) and the bridge (``remote/states``); records outputs.
 
     ``local`` and ``remote`` make each tick's matrices from the stamp (ns): the good ones
-    unless a test swaps in bad ones; ``extra`` holds one-off matrices, one sent per tick.
+    unless a test swaps in bad ones; ``extra`` holds one-off matrices, one sent per tick
+    instead of that tick's matrix on its topic.
     """
 
     def __init__(self, context):
@@ -96,12 +97,14 @@ class Feed:
     def publish(self):
         stamp_ns = self.node.get_clock().now().nanoseconds
         self.last_stamp_ns = stamp_ns
-        if self.extra:  # one per tick, so no burst overflows a subscription's queue
-            topic, msg = self.extra.pop(0)
-            self.pubs[topic].publish(msg)
+        extra_topic = None
+        if self.extra:  # one per tick, in place of that tick's matrix on its topic: the
+            # controller reads only the newest matrix of a topic (LATEST_STATE_QOS)
+            extra_topic, msg = self.extra.pop(0)
+            self.pubs[extra_topic].publish(msg)
         for topic, source in (('states', self.local), ('remote/states', self.remote)):
             msg = source(stamp_ns)
-            if msg is not None:
+            if msg is not None and topic != extra_topic:
                 self.pubs[topic].publish(msg)
 
     def restore(self):

@@ -58,9 +58,11 @@ class Probe:
     def publish(self):
         self.published += 1
         stamp = self.node.get_clock().now().to_msg()
-        if self.send_malformed:
+        if self.send_malformed and self.published % 2:
+            # Instead of a good matrix, not before one: the controller reads only the newest.
             self.local_pub.publish(matrix('ucla', [0, 1, 2], LOCAL, stamp, x_extra=[5.0]))
-        self.local_pub.publish(matrix('ucla', [0, 1, 2], LOCAL, stamp, leader_id=0))
+        else:
+            self.local_pub.publish(matrix('ucla', [0, 1, 2], LOCAL, stamp, leader_id=0))
         if self.send_remote:
             self.remote_pub.publish(matrix('uc', [0, 1, 2], REMOTE, stamp))
 
