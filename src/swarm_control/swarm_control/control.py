@@ -150,9 +150,8 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
     is its last command while the limiter remembers it, since that is the point's velocity.
     The measured velocity would be the lagging centre's; a model restarted from it every
     period loses each turn the robot has not completed yet, and the swarm falls behind.
-    The remembered command is this controller's: where a safety filter changes it on the way
-    (a brake, an operator stop), the model overestimates the point's speed until the limiter
-    forgets it (``memory_s``) or the measured positions catch it up.
+    The remembered command is this controller's, unless the limiter is ``sent_by_filter``
+    (a safety filter's echo of what it sent, a brake or an operator stop included).
 
     The model runs in the swarm frame: every robot's control point and velocity, taken in its
     own site's arena frame, go through that site's ``frame_maps`` entry (``to_swarm_frame``;

@@ -137,7 +137,7 @@ class ControllerNode(Node):
             {name: values[name] for name in control.SETTING_NAMES})
         self._period_s = 1.0 / values.rate_hz
         self._book = StateBook(self._site)
-        self._limiter = TurnLimiter()
+        self._limiter = TurnLimiter(sent_by_filter=values.filtered_commands)
         self._steps = 0
         self._skipped_steps = 0
         self._rejected = 0

@@ -86,11 +86,18 @@ class TurnLimiter:
     commands (as a unicycle does) to a crawl.
     """
 
-    def __init__(self, memory_s: float = 1.0) -> None:
-        """Forget a robot's last command after ``memory_s`` seconds (> 0)."""
+    def __init__(self, memory_s: float = 1.0, sent_by_filter: bool = False) -> None:
+        """Forget a robot's last command after ``memory_s`` seconds (> 0).
+
+        With ``sent_by_filter`` a safety filter sends the robots their commands: only what
+        it reports sending (``remember_sent``) is a point's velocity, and ``remember``
+        keeps the headings alone. Otherwise a step that runs before the filter's echo of
+        the previous one would overwrite that echo with the controller's own command.
+        """
         if not (math.isfinite(memory_s) and memory_s > 0.0):
             raise SettingsError(f'memory_s must be finite and > 0, got {memory_s}')
         self.memory_s = memory_s
+        self.sent_by_filter = sent_by_filter
         self._last: dict[int, tuple[float, float]] = {}
         self._velocity: dict[int, tuple[float, float, float]] = {}
 
@@ -122,6 +129,8 @@ class TurnLimiter:
     def remember(self, ids: IntArray, commands: FloatArray, now_s: float) -> None:
         """Record the commands sent at ``now_s`` (the headings of the moving ones).
 
+        With ``sent_by_filter`` only the headings: the velocities come from the filter.
+
         A non-finite command (or time) is never recorded: a NaN heading kept here would be
         every later command's reference, so one bad step would poison all that follow.
         """
@@ -129,7 +138,8 @@ class TurnLimiter:
             return
         for robot_id, (vx, vy) in zip(ids, commands):
             if math.isfinite(vx) and math.isfinite(vy):
-                self._velocity[int(robot_id)] = (float(vx), float(vy), now_s)
+                if not self.sent_by_filter:
+                    self._velocity[int(robot_id)] = (float(vx), float(vy), now_s)
                 if vx != 0.0 or vy != 0.0:
                     self._last[int(robot_id)] = (math.atan2(vy, vx), now_s)
 

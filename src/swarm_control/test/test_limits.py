@@ -126,3 +126,18 @@ def test_the_velocities_a_filter_sent_replace_the_commands_but_not_the_headings(
     # Forgotten after memory_s, like the controller's own.
     assert limiter.commanded_velocities(ids, measured, now_s=12.0).tolist() == \
         measured.tolist()
+
+
+def test_with_a_filter_the_controllers_own_commands_never_overwrite_its_echo():
+    # The review's case: a step runs before the filter's echo of the previous step arrives.
+    limiter = TurnLimiter(memory_s=1.0, sent_by_filter=True)
+    ids = np.array([4], dtype=np.int32)
+    measured = np.array([[0.01, 0.0]])
+    limiter.remember(ids, np.array([[0.2, 0.0]]), now_s=10.0)
+    # No echo yet: the measured velocity, not the controller's unfiltered wish.
+    assert limiter.commanded_velocities(ids, measured, now_s=10.01).tolist() == [[0.01, 0.0]]
+    limiter.remember_sent(ids, np.array([[0.05, 0.0]]), now_s=10.02)
+    limiter.remember(ids, np.array([[0.0, 0.2]]), now_s=10.05)
+    assert limiter.commanded_velocities(ids, measured, now_s=10.06).tolist() == [[0.05, 0.0]]
+    # The turn limit counts from the controller's own last heading.
+    assert limiter.headings() == {4: pytest.approx(math.pi / 2)}
