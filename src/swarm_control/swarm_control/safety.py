@@ -36,7 +36,7 @@ live in their own site's arena, not in this one, so they are never obstacles her
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import functools
 import math
 
@@ -208,6 +208,8 @@ class SafetyResult:
         feasible: False when the constraints could not all be met (robots already overlapping
             with no way out): the robots involved are then stopped (velocity zero).
         stopped_ids: The robots stopped for that reason.
+        yield_failed: True when cars with the right of way (``certify_car_speeds``) had
+            to be filtered with the others, because those could not yield to them.
 
     """
 
@@ -216,6 +218,7 @@ class SafetyResult:
     min_clearance_m: float
     feasible: bool = True
     stopped_ids: tuple[int, ...] = field(default=())
+    yield_failed: bool = False
 
     def count(self, kind: str) -> int:
         """Return how many robots were changed by ``kind`` (one of ``KINDS``)."""
@@ -320,9 +323,10 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
     the heading's normal) with ``|k| <= geometry.lateral_ratio`` as the car steers: each
     barrier holds for the worst such ``k`` (the steering the car will have is not known).
 
-    ``right_of_way`` (a car's leader): those cars keep their commands and the others yield,
-    certified against their motion as obstacles; only where the others cannot (no speeds
-    meet every barrier) are all the cars filtered together.
+    ``right_of_way`` (a car's leader): those cars are certified against the walls (and each
+    other) alone, and the others yield, certified against that motion as obstacles; only
+    where the others cannot (no speeds meet every barrier) are all the cars filtered
+    together (``yield_failed``).
 
     Args:
         ids: Robot ids, (N,), unique.
@@ -358,6 +362,11 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
                                 speed_limits, reverse, geometry)
             if yielded is not None:
                 return yielded
+            joint = certify_car_speeds(robot_ids, x, theta, r, wanted, settings,
+                                       controlled=mask, velocities=moving,
+                                       speed_limits=speed_limits, reverse=reverse,
+                                       geometry=geometry)
+            return replace(joint, yield_failed=True)
     wanted_speed = np.hypot(wanted[:, 0], wanted[:, 1])
     limit = wanted_speed if speed_limits is None else np.array(speed_limits, dtype=np.float64)
     if limit.shape != (count,) or not np.isfinite(limit).all() or (limit < 0.0).any():
@@ -402,10 +411,21 @@ def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
               mask: npt.NDArray[np.bool_], moving: FloatArray, settings: SafetySettings,
               speed_limits: npt.ArrayLike | None, reverse: bool,
               geometry: CarGeometry) -> SafetyResult | None:
-    """Certify the other cars against ``first`` moving as commanded; None if they cannot."""
-    speed = np.minimum(np.hypot(wanted[:, 0], wanted[:, 1]), settings.max_speed_mps)
+    """Certify ``first`` against the walls, then the others against its motion; None if not.
+
+    None when the others cannot yield (no speeds meet every barrier).
+    """
+    lead = np.flatnonzero(first)
+    limits = None if speed_limits is None else np.asarray(speed_limits, dtype=np.float64)[lead]
+    # The cars with the right of way among themselves and the walls only: no command passes
+    # uncertified.
+    own = certify_car_speeds(robot_ids[lead], x[lead], theta[lead], r[lead], wanted[lead],
+                             settings, speed_limits=limits, reverse=reverse, geometry=geometry)
+    sent = wanted.copy()
+    sent[lead] = own.velocities
+    speed = np.hypot(sent[:, 0], sent[:, 1])
     heading = np.column_stack((np.cos(theta), np.sin(theta)))
-    backing = reverse & (np.einsum('ij,ij->i', heading, wanted) < 0.0)
+    backing = reverse & (np.einsum('ij,ij->i', heading, sent) < 0.0)
     motion = moving.copy()
     # The motion a car sent its command makes now: along its heading (or back), at |v|.
     motion[first] = (np.where(backing, -speed, speed)[:, None] * heading)[first]
@@ -415,11 +435,11 @@ def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
     if not result.feasible:
         return None
     velocities = result.velocities.copy()
-    scale = np.divide(speed, np.hypot(wanted[:, 0], wanted[:, 1]), out=np.zeros(len(speed)),
-                      where=speed > 0.0)
-    velocities[first] = (wanted * scale[:, None])[first]
-    return SafetyResult(velocities=velocities, interventions=result.interventions,
-                        min_clearance_m=result.min_clearance_m)
+    velocities[first] = sent[first]
+    return SafetyResult(velocities=velocities,
+                        interventions=own.interventions + result.interventions,
+                        min_clearance_m=result.min_clearance_m, feasible=own.feasible,
+                        stopped_ids=own.stopped_ids)
 
 
 def _ahead(x: FloatArray, theta: FloatArray, offset_m: float) -> FloatArray:

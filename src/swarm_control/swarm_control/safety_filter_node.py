@@ -8,9 +8,11 @@ of every robot, kept apart from the others and inside the arena and below the sp
 robot known from the states at once and every period until released; robots whose states
 are older than ``stale_timeout_s`` are stopped too. Interventions are counted on
 ``safety/status``. Micro-cars are certified for the motion they make along their headings
-(``safety.certify_car_speeds``), their followers yielding to the site's leader; robots that
-track a control point are certified at their centres (``point_headings``). Only this site's
-robots are avoided: other sites' robots live in their own arenas.
+(``safety.certify_car_speeds``), their followers yielding to the site's leader (kept off the
+walls like every car; when the followers cannot yield, one log line when that starts and
+one, with its count, when it ends); robots that track a control point are certified at
+their centres (``point_headings``). Only this site's robots are avoided: other sites'
+robots live in their own arenas.
 """
 
 from __future__ import annotations
@@ -256,6 +258,13 @@ class SafetyFilterNode(Node):
             return
         self._periods += 1
         self._infeasible_periods += not result.feasible
+        if result.yield_failed:
+            log_events(self.get_logger(), [self._faults.occurred(
+                'right of way', 'followers cannot yield',
+                'the followers cannot yield to the leader: every car filtered together, the '
+                'leader braked too')])
+        else:
+            log_events(self.get_logger(), self._faults.resolved('right of way'))
         self._min_clearance = min(self._min_clearance, result.min_clearance_m)
         for kind in ('pair', 'wall', 'speed'):
             self._counts[kind] += result.count(kind)

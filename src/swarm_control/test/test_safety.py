@@ -372,7 +372,20 @@ def test_the_others_yield_to_a_car_with_right_of_way_and_brake_it_only_if_they_c
     assert held.velocities[0].tolist() == [0.0, 0.0]
     assert 0.0 <= -held.velocities[1, 0] < 0.2
     assert [item.robot_id for item in held.interventions] == [1]
+    assert held.yield_failed and not moving.yield_failed
     # Without right of way the two share the braking (both are filtered at once).
     shared = certify_car_speeds(*args, [[-0.05, 0.0], [-0.2, 0.0]], SETTINGS,
                                 reverse=True, geometry=geometry)
     assert -shared.velocities[1, 0] < 0.2
+
+
+def test_a_car_with_right_of_way_is_still_kept_off_the_walls():
+    # The leader drives at the west wall, its body 6 mm beyond the margin, far from car 0.
+    x = [[1.5, 1.5], [0.12, 0.5]]
+    result = certify_car_speeds([0, 1], x, [0.0, math.pi], [CAR_RADIUS] * 2,
+                                [[0.1, 0.0], [-0.3, 0.0]], SETTINGS, reverse=True,
+                                geometry=CARS['microcar'], right_of_way=[False, True])
+    assert result.velocities[0].tolist() == [0.1, 0.0]
+    assert 0.0 <= -result.velocities[1, 0] < 0.3
+    assert [(item.robot_id, 'wall' in item.kinds) for item in result.interventions] == [(1, True)]
+    assert not result.yield_failed
