@@ -31,6 +31,7 @@ from swarm_msgs_py.errors import LinkLogError
 from swarm_msgs_py.frame_map import FrameMap
 from swarm_msgs_py.link_log import parse_link_log_name, read_link_log
 from swarm_msgs_py.state_matrix import from_msg, MalformedStateMatrix, NO_LEADER, SiteStates
+from testbed_drivers.bodies import Body, clearance, Footprint, wall_clearance
 
 
 @dataclass(frozen=True)
@@ -313,60 +314,75 @@ def load_run(run_dir: pathlib.Path, view: str | None = None, period_s: float = 0
                swarm_timeline(sites[view], period_s, frame_maps=maps), maps)
 
 
-def body_clearance(record: SiteRecord, radius_m: float) -> dict[str, Any]:
-    """Clearance between the site's robots, each a circle of ``radius_m``, from its states.
+def _bodies(states: SiteStates, footprint: Footprint) -> list[Body]:
+    """Place ``footprint`` at every robot's pose of ``states`` (a car's pose: its rear axle)."""
+    return [Body.at_pose(footprint, x, y, theta) for (x, y), theta in
+            zip(states.positions.tolist(), states.theta.tolist())]
 
-    Every recorded matrix of the site's own robots counts (one arena: other sites' robots
-    live in theirs). Returns ``radius_m``; ``min_clearance_m``, the smallest centre distance
-    less both radii over the record (None with fewer than two robots); ``contacts``, how
-    many times a pair went from apart (or first seen) to touching; ``pairs_in_contact``, the
-    distinct pairs that ever touched, as ``"a-b"`` ids.
+
+def body_clearance(record: SiteRecord, footprint: Footprint) -> dict[str, Any]:
+    """Clearance between the site's robots' bodies, ``footprint`` at each pose, from its states.
+
+    The bodies are the fakes' (``testbed_drivers.bodies``, the profiles' footprints: a
+    micro-car's rectangle sits ahead of its rear axle), measured exactly. Every recorded
+    matrix of the site's own robots counts (one arena: other sites' robots live in theirs).
+    Returns ``footprint`` (its description); ``min_clearance_m``, the smallest distance
+    between two outlines over the record (negative: overlapping; None with fewer than two
+    robots); ``contacts``, how many times a pair went from apart (or first seen) to
+    touching; ``pairs_in_contact``, the distinct pairs that ever touched, as ``"a-b"`` ids.
     """
     smallest = np.inf
     contacts = 0
     touching: set[tuple[int, int]] = set()
     ever: set[tuple[int, int]] = set()
+    reach = footprint.bounding_radius_m
     for _, states in record.states:
         if states.count < 2:
             continue
+        bodies = _bodies(states, footprint)
+        centres = np.array([(body.x, body.y) for body in bodies])
         first, second = np.triu_indices(states.count, k=1)
-        gaps = (np.hypot(*(states.positions[first] - states.positions[second]).T)
-                - 2.0 * radius_m)
-        smallest = min(smallest, float(gaps.min()))
+        # A lower bound of each clearance; only pairs that may touch or set a new minimum
+        # are measured exactly.
+        bounds = np.hypot(*(centres[first] - centres[second]).T) - 2.0 * reach
         ids = states.ids.tolist()
-        now = {(ids[a], ids[b]) for a, b in zip(first[gaps < 0.0], second[gaps < 0.0])}
-        now = {(min(a, b), max(a, b)) for a, b in now}
+        now = set()
+        for a, b in zip(*(side[bounds < max(smallest, 0.0)] for side in (first, second))):
+            gap = clearance(bodies[a], bodies[b])
+            smallest = min(smallest, gap)
+            if gap < 0.0:
+                now.add((min(ids[a], ids[b]), max(ids[a], ids[b])))
         contacts += len(now - touching)
         ever |= now
         touching = now
-    return {'radius_m': radius_m,
+    return {'footprint': footprint.describe(),
             'min_clearance_m': None if smallest == np.inf else finite_or_none(smallest),
             'contacts': contacts,
             'pairs_in_contact': [f'{a}-{b}' for a, b in sorted(ever)]}
 
 
 def arena_clearance(record: SiteRecord, arena_m: tuple[float, float],
-                    radius_m: float) -> dict[str, Any]:
-    """How the site's robots, circles of ``radius_m``, kept inside its arena [0, 0]-arena_m.
+                    footprint: Footprint) -> dict[str, Any]:
+    """How the site's robots' bodies (``footprint`` at each pose) kept inside [0, 0]-arena_m.
 
-    Every recorded matrix of the site's own states counts. Returns ``arena_m``;
-    ``min_wall_clearance_m``, the smallest distance from a body's edge to a wall (negative:
-    the body crossed it; None without states); ``samples_outside``, robot samples whose body
-    crossed a wall; ``robots_outside``, the ids that ever did; ``inside_all_the_time``.
+    Every recorded matrix of the site's own states counts. Returns ``arena_m``,
+    ``footprint``; ``min_wall_clearance_m``, the smallest distance from a body's outline to
+    a wall (negative: the body crossed it; None without states); ``samples_outside``, robot
+    samples whose body crossed a wall; ``robots_outside``, the ids that ever did;
+    ``inside_all_the_time``.
     """
-    high = np.asarray(arena_m, dtype=np.float64)
+    high = (float(arena_m[0]), float(arena_m[1]))
     smallest = np.inf
     outside = 0
     robots: set[int] = set()
     for _, states in record.states:
-        if states.count == 0:
-            continue
-        gaps = np.minimum(states.positions, high - states.positions).min(axis=1) - radius_m
-        smallest = min(smallest, float(gaps.min()))
-        crossed = gaps < 0.0
-        outside += int(crossed.sum())
-        robots |= {int(i) for i in states.ids[crossed]}
-    return {'arena_m': [float(v) for v in arena_m], 'radius_m': radius_m,
+        for robot_id, body in zip(states.ids.tolist(), _bodies(states, footprint)):
+            gap = wall_clearance(body, (0.0, 0.0), high)
+            smallest = min(smallest, gap)
+            if gap < 0.0:
+                outside += 1
+                robots.add(int(robot_id))
+    return {'arena_m': [float(v) for v in arena_m], 'footprint': footprint.describe(),
             'min_wall_clearance_m': None if smallest == np.inf else finite_or_none(smallest),
             'samples_outside': outside, 'robots_outside': sorted(robots),
             'inside_all_the_time': outside == 0 and smallest != np.inf}

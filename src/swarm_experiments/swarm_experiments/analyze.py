@@ -25,7 +25,7 @@ from swarm_experiments.errors import AnalysisError, ExperimentError
 from swarm_experiments.figures import (plot_delay_histograms, plot_delays, plot_snapshots,
                                        plot_speeds)
 from swarm_experiments.frames import trajectories
-from swarm_experiments.plan import BODY_RADIUS_M
+from swarm_experiments.plan import BODY_FOOTPRINTS
 from swarm_experiments.report import build_report, replay_data
 from swarm_msgs_py.frame_map import area_in_swarm, FrameMap
 
@@ -106,9 +106,9 @@ def inside_arena(run: Run, experiment: dict[str, Any] | None,
     """Per site, whether its robots' bodies stayed inside its arena (``arena_clearance``)."""
     testbeds = {site.get('name'): site.get('testbed')
                 for site in (experiment or {}).get('sites', [])}
-    return {site: arena_clearance(run.sites[site], arena, BODY_RADIUS_M[testbeds[site]])
+    return {site: arena_clearance(run.sites[site], arena, BODY_FOOTPRINTS[testbeds[site]])
             for site, (arena, _) in arenas.items()
-            if site in run.sites and testbeds.get(site) in BODY_RADIUS_M}
+            if site in run.sites and testbeds.get(site) in BODY_FOOTPRINTS}
 
 
 def clearances(run: Run, experiment: dict[str, Any] | None) -> dict[str, Any]:
@@ -122,8 +122,8 @@ def clearances(run: Run, experiment: dict[str, Any] | None) -> dict[str, Any]:
     result = {}
     for site in experiment.get('sites', []):
         name, testbed = site.get('name'), site.get('testbed')
-        if name in run.sites and testbed in BODY_RADIUS_M:
-            result[name] = body_clearance(run.sites[name], BODY_RADIUS_M[testbed])
+        if name in run.sites and testbed in BODY_FOOTPRINTS:
+            result[name] = body_clearance(run.sites[name], BODY_FOOTPRINTS[testbed])
     return result
 
 

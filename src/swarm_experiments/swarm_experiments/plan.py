@@ -21,12 +21,13 @@ import socket
 from typing import Any
 
 from swarm_control.control import GAIN_NAMES
-from swarm_control.safety import ROBOT_RADII_M
 from swarm_experiments import hardware
 from swarm_experiments.errors import PlanError
 from swarm_experiments.installation import Installation
 from swarm_experiments.supervisor import ProcessSpec
 from swarm_msgs_py.frame_map import FrameMap
+from testbed_drivers.bodies import Circle
+from testbed_drivers.profiles import profile
 
 EXPERIMENTS = ('1', '2', '3', 'netem', 'sweep')
 ROLES = ('server', 'client', 'none')
@@ -117,10 +118,12 @@ DESIRED_COMMANDS = 'commands:=commands_desired'
 # The controller behind a filter remembers what the filter sent (its control points move at
 # that), not its own desired commands.
 FILTERED_COMMANDS = 'filtered_commands:=commands'
-# Each testbed's robots as circles for the run's clearance figures (analyze), m: fleet_sim's
-# ideal robots (50 mm) and the tracked testbed's (its robot_radius_m, 80 mm); the micro-car
-# and the Khepera III as the safety filter's bodies (swarm_control.safety.ROBOT_RADII_M).
-BODY_RADIUS_M = {'virtual': 0.05, 'tracked': 0.08, **ROBOT_RADII_M}
+# Each testbed's robot bodies for the run's clearances (analyze): the fakes' own footprints
+# (testbed_drivers.profiles: fleet_sim's ideal robot, the micro-car's rectangle ahead of its
+# rear axle, the Khepera III), and the tracked testbed's 80 mm circle (its robot_radius_m).
+BODY_FOOTPRINTS = {'virtual': profile('ideal').footprint, 'tracked': Circle(radius_m=0.08),
+                   'microcar': profile('microcar').footprint,
+                   'khepera3': profile('khepera3').footprint}
 
 _SITE_NAME = re.compile(r'^[a-z][a-z0-9_]*$')
 # The SiteConfig fields that name a site's real hardware (the runner's per-site options).

@@ -280,7 +280,7 @@ def problems(summary: Mapping[str, Any]) -> list[str]:
     for site, clearance in (summary.get('clearance') or {}).items():
         if clearance.get('contacts'):
             found.append(f'{site}: {clearance["contacts"]} times two robots\' bodies '
-                         f'(circles of {clearance["radius_m"] * 1000:.1f} mm) touched in the '
+                         f'({clearance["footprint"]}) touched in the '
                          'tracked states')
     for name, reason in summary.get('figures_not_made', {}).items():
         found.append(f'figure {name} not made: {reason}')
@@ -313,10 +313,11 @@ def _problems_section(summary: Mapping[str, Any]) -> str:
                      '</code> in the bags).</p>')
     clearance = summary.get('clearance')
     if clearance:
-        columns = ('radius_m', 'min_clearance_m', 'contacts')
+        columns = ('min_clearance_m', 'contacts')
         parts.append('<p>Clearance between the bodies, from the recorded states:</p>')
-        parts.append(_table(('site', *columns),
-                            [(_text(site), *(_number(values.get(k)) for k in columns))
+        parts.append(_table(('site', 'footprint', *columns),
+                            [(_text(site), _text(values.get('footprint', '?')),
+                              *(_number(values.get(k)) for k in columns))
                              for site, values in clearance.items()]))
     for site, rejected in summary.get('rejected_messages', {}).items():
         listed = rejected[:MAX_LISTED_REJECTIONS]

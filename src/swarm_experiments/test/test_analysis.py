@@ -1,6 +1,7 @@
 """analyze on a synthetic run folder: summary numbers, rejected messages, figures."""
 
 import json
+import math
 
 from bagtools import link_stats, path_msg, state_matrix, write_bag, write_link
 import numpy as np
@@ -10,8 +11,10 @@ from swarm_experiments.analysis import (arena_clearance, body_clearance, load_li
 from swarm_experiments.analyze import analyze, main
 from swarm_experiments.errors import AnalysisError
 from swarm_experiments.frames import merge_frame, swarm_metrics, trajectories
+from swarm_experiments.plan import BODY_FOOTPRINTS
 from swarm_msgs_py.link_log import CSV_COLUMNS
 from swarm_msgs_py.state_matrix import NO_LEADER, SiteStates
+from testbed_drivers.bodies import Circle
 
 S = 1_000_000_000
 HEADER = ','.join(CSV_COLUMNS) + '\n'
@@ -124,13 +127,30 @@ def test_body_clearance_counts_each_touch_of_a_pair_once():
     # Robot 2 closes in on robot 1 (50 mm circles touch under 0.1 m), backs off, touches again.
     record = SiteRecord('uc', states=[at(k, x) for k, x in
                                       enumerate([0.5, 0.09, 0.08, 0.3, 0.05, 0.2])])
-    result = body_clearance(record, 0.05)
+    result = body_clearance(record, Circle(0.05))
     assert result['contacts'] == 2
     assert result['min_clearance_m'] == pytest.approx(-0.05)
     assert result['pairs_in_contact'] == ['1-2']
-    apart = body_clearance(SiteRecord('uc', states=[at(0, 0.5)]), 0.05)
+    apart = body_clearance(SiteRecord('uc', states=[at(0, 0.5)]), Circle(0.05))
     assert apart['contacts'] == 0 and apart['min_clearance_m'] == pytest.approx(0.4)
-    assert body_clearance(SiteRecord('uc'), 0.05)['min_clearance_m'] is None
+    assert body_clearance(SiteRecord('uc'), Circle(0.05))['min_clearance_m'] is None
+
+
+def test_a_cars_body_is_the_fakes_rectangle_ahead_of_its_rear_axle():
+    # Car 1 faces east at x 0, car 2 west at x 0.2 (poses: rear axles). The fakes' bodies
+    # (101.6 x 50.8 mm, centres 37.5 mm ahead) are 23.4 mm apart nose to nose; circles round
+    # the axles would say 86 mm.
+    states = SiteStates.from_columns(
+        site='ucla', seq=0, stamp_ns=0, frame_id='arena', ids=[1, 2], x=[0.0, 0.2],
+        y=[1.0, 1.0], vx=[0.0] * 2, vy=[0.0] * 2, theta=[0.0, math.pi], leader_id=NO_LEADER)
+    record = SiteRecord('ucla', states=[(0, states)])
+    footprint = BODY_FOOTPRINTS['microcar']
+    assert body_clearance(record, footprint)['min_clearance_m'] == pytest.approx(
+        0.2 - 2 * (0.0375 + 0.0508), abs=1e-9)
+    # Car 1's tail is 13.3 mm behind its axle at x 0: through the west wall.
+    walls = arena_clearance(record, (1.5, 2.0), footprint)
+    assert walls['min_wall_clearance_m'] == pytest.approx(0.0375 - 0.0508, abs=1e-9)
+    assert walls['robots_outside'] == [1]
 
 
 def test_analyze_reports_clearance_per_site_from_the_testbeds_in_run_json(run_dir):
@@ -140,7 +160,8 @@ def test_analyze_reports_clearance_per_site_from_the_testbeds_in_run_json(run_di
     # UCLA's robots stay 1 m apart or more (ucla_states); UC's two are 0.5 m apart.
     assert summary['clearance']['ucla']['min_clearance_m'] == pytest.approx(1.0 - 0.1)
     assert summary['clearance']['uc'] == {
-        'radius_m': 0.065, 'min_clearance_m': pytest.approx(0.5 - 0.13), 'contacts': 0,
+        'footprint': 'circle 130 mm across', 'min_clearance_m': pytest.approx(0.5 - 0.13),
+        'contacts': 0,
         'pairs_in_contact': []}
     assert 'Clearance between the bodies' in (run_dir / 'report.html').read_text()
 
@@ -151,15 +172,15 @@ def test_arena_clearance_says_whether_every_body_stayed_inside():
             site='ucla', seq=k, stamp_ns=k, frame_id='arena', ids=[1, 2], x=[0.5, x],
             y=[1.0, 1.0], vx=[0.0] * 2, vy=[0.0] * 2, theta=[0.0] * 2, leader_id=NO_LEADER))
     inside = arena_clearance(SiteRecord('ucla', states=[at(0, 1.3), at(1, 1.4)]), (1.5, 2.0),
-                             0.05)
+                             Circle(0.05))
     assert inside['inside_all_the_time'] and inside['samples_outside'] == 0
     assert inside['min_wall_clearance_m'] == pytest.approx(0.05)
     crossed = arena_clearance(SiteRecord('ucla', states=[at(0, 1.3), at(1, 1.48), at(2, 1.6)]),
-                              (1.5, 2.0), 0.05)
+                              (1.5, 2.0), Circle(0.05))
     assert not crossed['inside_all_the_time']
     assert crossed['samples_outside'] == 2 and crossed['robots_outside'] == [2]
     assert crossed['min_wall_clearance_m'] == pytest.approx(-0.15)
-    assert arena_clearance(SiteRecord('ucla'), (1.5, 2.0), 0.05)['min_wall_clearance_m'] is None
+    assert arena_clearance(SiteRecord('ucla'), (1.5, 2.0), Circle(0.05))['min_wall_clearance_m'] is None
 
 
 def test_analyze_measures_the_swarm_in_the_swarm_frame_and_each_site_in_its_arena(run_dir):
