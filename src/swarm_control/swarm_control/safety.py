@@ -429,9 +429,18 @@ def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
     motion = moving.copy()
     # The motion a car sent its command makes now: along its heading (or back), at |v|.
     motion[first] = (np.where(backing, -speed, speed)[:, None] * heading)[first]
-    result = certify_car_speeds(robot_ids, x, theta, r, wanted, settings,
-                                controlled=mask & ~first, velocities=motion,
-                                speed_limits=speed_limits, reverse=reverse, geometry=geometry)
+    others = mask & ~first
+    result = certify_car_speeds(robot_ids, x, theta, r, wanted, settings, controlled=others,
+                                velocities=motion, speed_limits=speed_limits, reverse=reverse,
+                                geometry=geometry)
+    if not result.feasible and reverse:
+        # Braking is not enough: the cars in the way drive out of it along their axes,
+        # forward or back, as fast as the leader comes (a car cannot step aside).
+        escape = _escapes(first, others, x, theta, r, motion, wanted, settings, geometry)
+        if escape is not None:
+            result = certify_car_speeds(robot_ids, x, theta, r, escape, settings,
+                                        controlled=others, velocities=motion,
+                                        speed_limits=None, reverse=reverse, geometry=geometry)
     if not result.feasible:
         return None
     velocities = result.velocities.copy()
@@ -440,6 +449,35 @@ def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
                         interventions=own.interventions + result.interventions,
                         min_clearance_m=result.min_clearance_m, feasible=own.feasible,
                         stopped_ids=own.stopped_ids)
+
+
+def _escapes(first: npt.NDArray[np.bool_], others: npt.NDArray[np.bool_], x: FloatArray,
+             theta: FloatArray, r: FloatArray, motion: FloatArray, wanted: FloatArray,
+             settings: SafetySettings, geometry: CarGeometry) -> FloatArray | None:
+    """Return ``wanted`` with the cars in the way of ``first`` sent out of it; None if none.
+
+    A car is in the way when standing still would break its barrier with a car of ``first``
+    (that car's motion alone closes in faster than the barrier allows). It is sent along its
+    heading, or back, whichever leads away from that car, at the larger of its own desired
+    speed and the closing speed (at most the speed limit).
+    """
+    centres = _ahead(x, theta, geometry.offset_m)
+    heading = np.column_stack((np.cos(theta), np.sin(theta)))
+    escape = wanted.copy()
+    moved = False
+    for lead in np.flatnonzero(first).tolist():
+        d = centres - centres[lead]
+        safe = r + r[lead] + settings.margin_m
+        bound = np.maximum(settings.alpha(np.einsum('ij,ij->i', d, d) - safe ** 2), 0.0)
+        closing = 2.0 * (d @ motion[lead])
+        for car in np.flatnonzero(others & (closing > bound)).tolist():
+            away = 1.0 if heading[car] @ d[car] >= 0.0 else -1.0
+            speed = min(max(float(np.hypot(*wanted[car])),
+                            float(closing[car]) / (2.0 * max(float(np.hypot(*d[car])), 1e-9))),
+                        settings.max_speed_mps)
+            escape[car] = away * speed * heading[car]
+            moved = True
+    return escape if moved else None
 
 
 def _ahead(x: FloatArray, theta: FloatArray, offset_m: float) -> FloatArray:

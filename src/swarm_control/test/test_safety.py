@@ -367,12 +367,21 @@ def test_the_others_yield_to_a_car_with_right_of_way_and_brake_it_only_if_they_c
     options = {'reverse': True, 'geometry': geometry, 'right_of_way': [False, True]}
     moving = certify_car_speeds(*args, [[-0.2, 0.0], [-0.2, 0.0]], SETTINGS, **options)
     assert moving.velocities.tolist() == [[-0.2, 0.0], [-0.2, 0.0]]
-    # Car 0 is sent nothing (it cannot yield): the leader is braked after all.
-    held = certify_car_speeds(*args, [[0.0, 0.0], [-0.2, 0.0]], SETTINGS, **options)
+    # Car 0 is sent nothing: braking cannot make way, so it drives out of the leader's way
+    # along its axis (west, its heading), as fast as the leader comes.
+    escaping = certify_car_speeds(*args, [[0.0, 0.0], [-0.2, 0.0]], SETTINGS, **options)
+    assert escaping.velocities[1].tolist() == [-0.2, 0.0]
+    assert escaping.velocities[0].tolist() == pytest.approx([-0.2, 0.0])
+    assert not escaping.yield_failed and not moving.yield_failed
+    # Car 2 stands right behind car 0 (its way out): the leader is braked after all.
+    blocked = ([0, 1, 2], [[1.0, 1.5], [1.15, 1.5], [0.87, 1.5]], [math.pi] * 3,
+               [CAR_RADIUS] * 3)
+    held = certify_car_speeds(*blocked, [[0.0, 0.0], [-0.2, 0.0], [0.0, 0.0]], SETTINGS,
+                              reverse=True, geometry=geometry, right_of_way=[False, True, False])
     assert held.velocities[0].tolist() == [0.0, 0.0]
     assert 0.0 <= -held.velocities[1, 0] < 0.2
     assert [item.robot_id for item in held.interventions] == [1]
-    assert held.yield_failed and not moving.yield_failed
+    assert held.yield_failed
     # Without right of way the two share the braking (both are filtered at once).
     shared = certify_car_speeds(*args, [[-0.05, 0.0], [-0.2, 0.0]], SETTINGS,
                                 reverse=True, geometry=geometry)
