@@ -62,13 +62,15 @@ class SwarmArea:
     Each site's arena maps onto it (``FrameMap.fit``: as large as fits, centred), so every
     site plays the whole area at its own scale. The leader circles its centre; the model's
     ``length_scale_m`` (swarm metres per model unit) is chosen with the path so the swarm
-    fits the area with room between bodies.
+    fits the area with room between bodies; ``gains`` (``NAME=VALUE``, model units) are the
+    model gains every site's controller plays it with (a site's own ``gains`` win).
     """
 
     size_m: tuple[float, float]
     leader_radius_m: float
     leader_speed_mps: float
     length_scale_m: float
+    gains: tuple[str, ...] = ()
 
     @property
     def center(self) -> tuple[float, float]:
@@ -81,10 +83,14 @@ class SwarmArea:
 # 'testbeds': the square UCLA's 1.5 m width holds (at scale 1 but for ARENA_INSET_M); the leader's
 # circle, speed and the model scale chosen by closed-loop runs and live runs of experiment 3
 # (/work/notes/arena12-results.md): 10 + 10 robots and the leader stay inside with room
-# between the bodies.
+# between the bodies. Its gains: the paper's Morse repulsion packs robots closer than their
+# bodies (0.05-0.1 m centre to centre in closed loop), so robots stood at the safety
+# filter's margins; three times the repulsion (Cr) keeps them 0.14-0.17 m apart, and
+# stronger alignment (C0) and leader attraction (Cl) keep the swarm with the leader
+# (closed loop and experiment 3, /work/notes/cars12-results.md).
 SWARM_AREAS = {
     'paper': SwarmArea((3.0, 3.0), 1.0, 0.2, 0.05),
-    'testbeds': SwarmArea((1.5, 1.5), 0.35, 0.1, 0.05),
+    'testbeds': SwarmArea((1.5, 1.5), 0.35, 0.1, 0.05, gains=('Cr=30.0', 'C0=0.05', 'Cl=0.02')),
 }
 # Start grids of real-driver testbeds in the swarm frame: 0.3 m apart, four to a row, centred
 # on the area; micro-cars and Kheperas offset by half a step, so two sites never overlap in
@@ -534,8 +540,8 @@ class _SiteBuilder:
         area = site.area
         scale = () if area == SWARM_AREAS['paper'] else (
             f'length_scale_m:={area.length_scale_m!r}',)
-        gains = tuple(f'{name}:={float(value)!r}' for name, _, value in
-                      (entry.partition('=') for entry in site.gains))
+        chosen = dict(entry.partition('=')[::2] for entry in (*area.gains, *site.gains))
+        gains = tuple(f'{name}:={float(value)!r}' for name, value in chosen.items())
         self.node('controller', 'swarm_control', 'controller', 'controller',
                   f'site:={site.name}', *self.arena_params, f'control_point_m:={control_point}',
                   *points, *maps, *scale, *gains, *filtered, remaps=controller_remaps)

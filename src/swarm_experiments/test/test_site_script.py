@@ -172,8 +172,12 @@ def test_each_site_plays_the_swarm_area_on_its_own_arena(tmp_path):
 def test_per_site_gains_reach_that_sites_controller_only(tmp_path):
     uc, ucla = experiment_sites('3', 40, 7447, uc_testbed='khepera3')
     ucla = dataclasses.replace(ucla, gains=('Cl=0.01', 'C0=0.02'))
-    assert {'Cl:=0.01', 'C0:=0.02'} <= set(plan_of(tmp_path, ucla)['ucla/controller'].argv)
-    assert not any(a.startswith('Cl:=') for a in plan_of(tmp_path, uc)['uc/controller'].argv)
+    ucla_argv = plan_of(tmp_path, ucla)['ucla/controller'].argv
+    assert {'Cl:=0.01', 'C0:=0.02', 'Cr:=30.0'} <= set(ucla_argv)
+    # The site's own gains replace the swarm area's (testbeds: Cr 30, C0 0.05, Cl 0.02).
+    assert [a for a in ucla_argv if a.startswith(('Cl:=', 'C0:='))] == ['C0:=0.02', 'Cl:=0.01']
+    uc_argv = plan_of(tmp_path, uc)['uc/controller'].argv
+    assert {'Cr:=30.0', 'C0:=0.05', 'Cl:=0.02'} <= set(uc_argv)
     for bad in (('Cx=1',), ('Cl=x',), ('Cl',)):
         with pytest.raises(PlanError, match='must be NAME=NUMBER'):
             plan_of(tmp_path, dataclasses.replace(ucla, gains=bad))
