@@ -180,7 +180,8 @@ def test_arena_clearance_says_whether_every_body_stayed_inside():
     assert not crossed['inside_all_the_time']
     assert crossed['samples_outside'] == 2 and crossed['robots_outside'] == [2]
     assert crossed['min_wall_clearance_m'] == pytest.approx(-0.15)
-    assert arena_clearance(SiteRecord('ucla'), (1.5, 2.0), Circle(0.05))['min_wall_clearance_m'] is None
+    empty = arena_clearance(SiteRecord('ucla'), (1.5, 2.0), Circle(0.05))
+    assert empty['min_wall_clearance_m'] is None
 
 
 def test_analyze_measures_the_swarm_in_the_swarm_frame_and_each_site_in_its_arena(run_dir):
