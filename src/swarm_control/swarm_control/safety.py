@@ -180,6 +180,8 @@ class SafetyResult:
         feasible: False when the constraints could not all be met (robots already overlapping
             with no way out): the robots involved are then stopped (velocity zero).
         stopped_ids: The robots stopped for that reason.
+        yield_failed: True when cars with the right of way (``certify_car_speeds``) had
+            to be filtered with the others, because those could not yield to them.
 
     """
 
@@ -188,6 +190,7 @@ class SafetyResult:
     min_clearance_m: float
     feasible: bool = True
     stopped_ids: tuple[int, ...] = field(default=())
+    yield_failed: bool = False
 
     def count(self, kind: str) -> int:
         """Return how many robots were changed by ``kind`` (one of ``KINDS``)."""

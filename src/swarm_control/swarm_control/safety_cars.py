@@ -10,7 +10,7 @@ Arena units (m, m/s).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 
 import numpy as np
@@ -78,9 +78,10 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
     the heading's normal) with ``|k| <= geometry.lateral_ratio`` as the car steers: each
     barrier holds for the worst such ``k`` (the steering the car will have is not known).
 
-    ``right_of_way`` (a car's leader): those cars keep their commands and the others yield,
-    certified against their motion as obstacles; only where the others cannot (no speeds
-    meet every barrier) are all the cars filtered together.
+    ``right_of_way`` (a car's leader): those cars are certified against the walls (and each
+    other) alone, and the others yield, certified against that motion as obstacles; only
+    where the others cannot (no speeds meet every barrier) are all the cars filtered
+    together (``yield_failed``).
 
     Args:
         ids: Robot ids, (N,), unique.
@@ -116,6 +117,11 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
                                 speed_limits, reverse, geometry)
             if yielded is not None:
                 return yielded
+            joint = certify_car_speeds(robot_ids, x, theta, r, wanted, settings,
+                                       controlled=mask, velocities=moving,
+                                       speed_limits=speed_limits, reverse=reverse,
+                                       geometry=geometry)
+            return replace(joint, yield_failed=True)
     wanted_speed = np.hypot(wanted[:, 0], wanted[:, 1])
     limit = wanted_speed if speed_limits is None else np.array(speed_limits, dtype=np.float64)
     if limit.shape != (count,) or not np.isfinite(limit).all() or (limit < 0.0).any():
@@ -160,24 +166,73 @@ def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
               mask: npt.NDArray[np.bool_], moving: FloatArray, settings: SafetySettings,
               speed_limits: npt.ArrayLike | None, reverse: bool,
               geometry: CarGeometry) -> SafetyResult | None:
-    """Certify the other cars against ``first`` moving as commanded; None if they cannot."""
-    speed = np.minimum(np.hypot(wanted[:, 0], wanted[:, 1]), settings.max_speed_mps)
+    """Certify ``first`` against the walls, then the others against its motion; None if not.
+
+    None when the others cannot yield (no speeds meet every barrier).
+    """
+    lead = np.flatnonzero(first)
+    limits = None if speed_limits is None else np.asarray(speed_limits, dtype=np.float64)[lead]
+    # The cars with the right of way among themselves and the walls only: no command passes
+    # uncertified.
+    own = certify_car_speeds(robot_ids[lead], x[lead], theta[lead], r[lead], wanted[lead],
+                             settings, speed_limits=limits, reverse=reverse, geometry=geometry)
+    sent = wanted.copy()
+    sent[lead] = own.velocities
+    speed = np.hypot(sent[:, 0], sent[:, 1])
     heading = np.column_stack((np.cos(theta), np.sin(theta)))
-    backing = reverse & (np.einsum('ij,ij->i', heading, wanted) < 0.0)
+    backing = reverse & (np.einsum('ij,ij->i', heading, sent) < 0.0)
     motion = moving.copy()
     # The motion a car sent its command makes now: along its heading (or back), at |v|.
     motion[first] = (np.where(backing, -speed, speed)[:, None] * heading)[first]
-    result = certify_car_speeds(robot_ids, x, theta, r, wanted, settings,
-                                controlled=mask & ~first, velocities=motion,
-                                speed_limits=speed_limits, reverse=reverse, geometry=geometry)
+    others = mask & ~first
+    result = certify_car_speeds(robot_ids, x, theta, r, wanted, settings, controlled=others,
+                                velocities=motion, speed_limits=speed_limits, reverse=reverse,
+                                geometry=geometry)
+    if not result.feasible and reverse:
+        # Braking is not enough: the cars in the way drive out of it along their axes,
+        # forward or back, as fast as the leader comes (a car cannot step aside).
+        escape = _escapes(first, others, x, theta, r, motion, wanted, settings, geometry)
+        if escape is not None:
+            result = certify_car_speeds(robot_ids, x, theta, r, escape, settings,
+                                        controlled=others, velocities=motion,
+                                        speed_limits=None, reverse=reverse, geometry=geometry)
     if not result.feasible:
         return None
     velocities = result.velocities.copy()
-    scale = np.divide(speed, np.hypot(wanted[:, 0], wanted[:, 1]), out=np.zeros(len(speed)),
-                      where=speed > 0.0)
-    velocities[first] = (wanted * scale[:, None])[first]
-    return SafetyResult(velocities=velocities, interventions=result.interventions,
-                        min_clearance_m=result.min_clearance_m)
+    velocities[first] = sent[first]
+    return SafetyResult(velocities=velocities,
+                        interventions=own.interventions + result.interventions,
+                        min_clearance_m=result.min_clearance_m, feasible=own.feasible,
+                        stopped_ids=own.stopped_ids)
+
+
+def _escapes(first: npt.NDArray[np.bool_], others: npt.NDArray[np.bool_], x: FloatArray,
+             theta: FloatArray, r: FloatArray, motion: FloatArray, wanted: FloatArray,
+             settings: SafetySettings, geometry: CarGeometry) -> FloatArray | None:
+    """Return ``wanted`` with the cars in the way of ``first`` sent out of it; None if none.
+
+    A car is in the way when standing still would break its barrier with a car of ``first``
+    (that car's motion alone closes in faster than the barrier allows). It is sent along its
+    heading, or back, whichever leads away from that car, at the larger of its own desired
+    speed and the closing speed (at most the speed limit).
+    """
+    centres = _ahead(x, theta, geometry.offset_m)
+    heading = np.column_stack((np.cos(theta), np.sin(theta)))
+    escape = wanted.copy()
+    moved = False
+    for lead in np.flatnonzero(first).tolist():
+        d = centres - centres[lead]
+        safe = r + r[lead] + settings.margin_m
+        bound = np.maximum(settings.alpha(np.einsum('ij,ij->i', d, d) - safe ** 2), 0.0)
+        closing = 2.0 * (d @ motion[lead])
+        for car in np.flatnonzero(others & (closing > bound)).tolist():
+            away = 1.0 if heading[car] @ d[car] >= 0.0 else -1.0
+            speed = min(max(float(np.hypot(*wanted[car])),
+                            float(closing[car]) / (2.0 * max(float(np.hypot(*d[car])), 1e-9))),
+                        settings.max_speed_mps)
+            escape[car] = away * speed * heading[car]
+            moved = True
+    return escape if moved else None
 
 
 def _ahead(x: FloatArray, theta: FloatArray, offset_m: float) -> FloatArray:

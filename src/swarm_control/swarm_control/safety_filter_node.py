@@ -8,9 +8,11 @@ of every robot, kept apart from the others and inside the arena and below the sp
 robot known from the states at once and every period until released; robots whose states
 are older than ``stale_timeout_s`` are stopped too. Interventions are counted on
 ``safety/status``. Micro-cars are certified for the motion they make along their headings
-(``safety_cars.certify_car_speeds``), their followers yielding to the site's leader; robots that
-track a control point are certified at their centres (``point_headings``). Only this site's
-robots are avoided: other sites' robots live in their own arenas.
+(``safety_cars.certify_car_speeds``), their followers yielding to the site's leader (kept off
+the walls like every car; when the followers cannot yield, one log line when that starts and
+one, with its count, when it ends); robots that track a control point are certified at
+their centres (``point_headings``). Only this site's robots are avoided: other sites'
+robots live in their own arenas.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 from swarm_control import plausibility, safety, safety_cars
 from swarm_control.errors import ImplausibleStates, SafetyError
+from swarm_control.latest_qos import LATEST_STATE_QOS
 from swarm_control.limits import MAX_CONTROL_POINT_M
 from swarm_msgs.msg import CommandArray, SafetyStatus, StateMatrix
 from swarm_msgs_py import commands as command_arrays
@@ -53,7 +56,7 @@ PARAMETERS = (
     Param('command_timeout_s', 0.5,
           "A robot's desired command older than this is no longer sent, s",
           low=0.01, high=60.0),
-    Param('rate_hz', 50.0, 'Filtered command messages per second, Hz', low=1.0, high=500.0),
+    Param('rate_hz', 20.0, 'Filtered command messages per second, Hz', low=1.0, high=500.0),
     Param('status_rate_hz', 2.0, 'safety/status messages per second, Hz', low=0.1, high=50.0),
     Param('allow_reverse', False,
           "Cars only: their drivers' allow_reverse (a command behind a car backs it up)"),
@@ -130,7 +133,7 @@ class SafetyFilterNode(Node):
         self._status_pub = self.create_publisher(SafetyStatus, 'safety/status', qos.STATUS_QOS)
 
         # Last: everything that can call back, once every piece of state above exists.
-        self.create_subscription(StateMatrix, 'states', self._on_states, qos.STATE_QOS)
+        self.create_subscription(StateMatrix, 'states', self._on_states, LATEST_STATE_QOS)
         self.create_subscription(CommandArray, 'commands_desired', self._on_desired,
                                  qos.COMMAND_QOS)
         self.create_subscription(Bool, 'safety/stop', self._on_stop_topic, qos.LATCHED_QOS)
@@ -269,6 +272,13 @@ class SafetyFilterNode(Node):
         log_events(self.get_logger(), self._faults.resolved(_FILTER_STEP))
         self._periods += 1
         self._infeasible_periods += not result.feasible
+        if result.yield_failed:
+            log_events(self.get_logger(), [self._faults.occurred(
+                'right of way', 'followers cannot yield',
+                'the followers cannot yield to the leader: every car filtered together, the '
+                'leader braked too')])
+        else:
+            log_events(self.get_logger(), self._faults.resolved('right of way'))
         self._min_clearance = min(self._min_clearance, result.min_clearance_m)
         for kind in ('pair', 'wall', 'speed'):
             self._counts[kind] += result.count(kind)

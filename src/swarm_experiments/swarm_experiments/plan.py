@@ -192,8 +192,8 @@ class _SiteBuilder:
         area = site.area
         scale = () if area == SWARM_AREAS['paper'] else (
             f'length_scale_m:={area.length_scale_m!r}',)
-        gains = tuple(f'{name}:={float(value)!r}' for name, _, value in
-                      (entry.partition('=') for entry in site.gains))
+        chosen = dict(entry.partition('=')[::2] for entry in (*area.gains, *site.gains))
+        gains = tuple(f'{name}:={float(value)!r}' for name, value in chosen.items())
         self.node('controller', 'swarm_control', 'controller', 'controller',
                   f'site:={site.name}', *self.arena_params, f'control_point_m:={control_point}',
                   *points, *maps, *scale, *gains, *filtered, remaps=controller_remaps)

@@ -2,7 +2,7 @@
 
 Pure module (no rclpy). A site's testbed (``TESTBEDS``) fixes its arena (``ARENA_M``), how
 its robots track their commands (``TRACKING_POINT_M``), its safety filter's bodies and
-tuning, and its robots' radius in the analysis (``BODY_RADIUS_M``). Every site plays one
+tuning, and its robots' bodies in the analysis (``BODY_FOOTPRINTS``). Every site plays one
 swarm area (``SWARM_AREAS``): ``area_map`` maps a testbed's arena onto it, ``start_poses``
 places a real-driver testbed's robots in it.
 """
@@ -12,8 +12,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from swarm_control.safety import ROBOT_RADII_M
 from swarm_msgs_py.frame_map import FrameMap
+from testbed_drivers.bodies import Circle
+from testbed_drivers.profiles import profile
 
 TESTBEDS = ('virtual', 'tracked', 'microcar', 'khepera3')
 # Each testbed's floor, arena [0, 0] to [width, height], m: UCLA's micro-car testbed and UC's
@@ -34,13 +35,15 @@ class SwarmArea:
     Each site's arena maps onto it (``FrameMap.fit``: as large as fits, centred), so every
     site plays the whole area at its own scale. The leader circles its centre; the model's
     ``length_scale_m`` (swarm metres per model unit) is chosen with the path so the swarm
-    fits the area with room between bodies.
+    fits the area with room between bodies; ``gains`` (``NAME=VALUE``, model units) are the
+    model gains every site's controller plays it with (a site's own ``gains`` win).
     """
 
     size_m: tuple[float, float]
     leader_radius_m: float
     leader_speed_mps: float
     length_scale_m: float
+    gains: tuple[str, ...] = ()
 
     @property
     def center(self) -> tuple[float, float]:
@@ -53,10 +56,14 @@ class SwarmArea:
 # 'testbeds': the square UCLA's 1.5 m width holds (at scale 1 but for ARENA_INSET_M); the leader's
 # circle, speed and the model scale chosen by closed-loop runs and live runs of experiment 3
 # (/work/notes/arena12-results.md): 10 + 10 robots and the leader stay inside with room
-# between the bodies.
+# between the bodies. Its gains: the paper's Morse repulsion packs robots closer than their
+# bodies (0.05-0.1 m centre to centre in closed loop), so robots stood at the safety
+# filter's margins; three times the repulsion (Cr) keeps them 0.14-0.17 m apart, and
+# stronger alignment (C0) and leader attraction (Cl) keep the swarm with the leader
+# (closed loop and experiment 3, bench/RESULTS.md, cars12 of stop 14).
 SWARM_AREAS = {
     'paper': SwarmArea((3.0, 3.0), 1.0, 0.2, 0.05),
-    'testbeds': SwarmArea((1.5, 1.5), 0.35, 0.1, 0.05),
+    'testbeds': SwarmArea((1.5, 1.5), 0.35, 0.1, 0.05, gains=('Cr=30.0', 'C0=0.05', 'Cl=0.02')),
 }
 # Start grids of real-driver testbeds in the swarm frame: 0.3 m apart, four to a row, centred
 # on the area; micro-cars and Kheperas offset by half a step, so two sites never overlap in
@@ -83,10 +90,12 @@ ALLOW_REVERSE = {'microcar': True, 'khepera3': True}
 # age and the command path's delay on a loaded machine (the filter's defaults are 0.02 m, 5).
 SAFETY_TUNING = {'microcar': ('margin_m:=0.04', 'gamma:=3.0'),
                  'khepera3': ('margin_m:=0.04', 'gamma:=3.0')}
-# Each testbed's robots as circles for the run's clearance figures (analyze), m: fleet_sim's
-# ideal robots (50 mm) and the tracked testbed's (its robot_radius_m, 80 mm); the micro-car
-# and the Khepera III as the safety filter's bodies (swarm_control.safety.ROBOT_RADII_M).
-BODY_RADIUS_M = {'virtual': 0.05, 'tracked': 0.08, **ROBOT_RADII_M}
+# Each testbed's robot bodies for the run's clearances (analyze): the fakes' own footprints
+# (testbed_drivers.profiles: fleet_sim's ideal robot, the micro-car's rectangle ahead of its
+# rear axle, the Khepera III), and the tracked testbed's 80 mm circle (its robot_radius_m).
+BODY_FOOTPRINTS = {'virtual': profile('ideal').footprint, 'tracked': Circle(radius_m=0.08),
+                   'microcar': profile('microcar').footprint,
+                   'khepera3': profile('khepera3').footprint}
 
 
 def arena_of(testbed: str, area: SwarmArea) -> tuple[float, float]:
