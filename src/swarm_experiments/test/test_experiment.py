@@ -1,5 +1,6 @@
 """The experiment runner as a user runs it: run folders, every process stopped, Ctrl-C."""
 
+import contextlib
 import io
 import json
 import os
@@ -47,6 +48,17 @@ def processes_of(run_dir):
     return pids
 
 
+@contextlib.contextmanager
+def no_leftovers(run_dir):
+    """On the way out, kill what is still running for ``run_dir`` (a test that failed midway)."""
+    try:
+        yield
+    finally:
+        for pid in processes_of(run_dir):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
 def domain_base(ros_domains):
     """Return --domain-base for two leased domains (the sites take base+1 and base+2)."""
     return ros_domains(2).ids[0] - 1
@@ -55,12 +67,13 @@ def domain_base(ros_domains):
 def finished_run(args, run_dir, base):
     """Run ``experiment ARGS`` into ``run_dir``; check it ended well and cleanly; its summary."""
     # The timeout only catches a hang: a 10 s run takes about 40 s here under load.
-    result = subprocess.run(
-        [experiment_exe(), *args, '--out', str(run_dir), '--no-progress',
-         '--domain-base', str(base)],
-        capture_output=True, text=True, timeout=300, env=run_env(), cwd=run_dir.parent)
-    assert result.returncode == 0, result.stdout + result.stderr
-    assert processes_of(run_dir) == []
+    with no_leftovers(run_dir):
+        result = subprocess.run(
+            [experiment_exe(), *args, '--out', str(run_dir), '--no-progress',
+             '--domain-base', str(base)],
+            capture_output=True, text=True, timeout=300, env=run_env(), cwd=run_dir.parent)
+        assert result.returncode == 0, result.stdout + result.stderr
+        assert processes_of(run_dir) == []
     return json.loads((run_dir / 'summary.json').read_text())
 
 
@@ -104,33 +117,34 @@ def test_experiment_3_drives_fake_robots_through_the_real_drivers(tmp_path, ros_
 
 def test_ctrl_c_stops_every_node_and_keeps_the_recording(tmp_path, ros_domains):
     run_dir = tmp_path / 'interrupted'
-    runner = subprocess.Popen(
-        [experiment_exe(), '2', '--duration', '120', '--out', str(run_dir), '--no-progress',
-         '--domain-base', str(domain_base(ros_domains))],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=run_env(),
-        cwd=tmp_path)
-    try:
-        csv_path = run_dir / 'links' / 'link_uc_from_ucla.csv'
+    with no_leftovers(run_dir):
+        runner = subprocess.Popen(
+            [experiment_exe(), '2', '--duration', '120', '--out', str(run_dir), '--no-progress',
+             '--domain-base', str(domain_base(ros_domains))],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=run_env(),
+            cwd=tmp_path)
+        try:
+            csv_path = run_dir / 'links' / 'link_uc_from_ucla.csv'
 
-        def delivered():
-            assert runner.poll() is None, runner.stdout.read()
-            return csv_path.exists() and len(csv_path.read_text().splitlines()) > 20
-        wait_for(delivered, 60.0, 'the bridge to deliver 20 matrices')
-        assert len(processes_of(run_dir)) >= 8
-        runner.send_signal(signal.SIGINT)
-        output, _ = runner.communicate(timeout=60)
-    finally:
-        if runner.poll() is None:
-            runner.kill()
-            runner.wait(timeout=10)
-    assert runner.returncode == 130, output
-    assert 'interrupted; every node stopped' in output
-    assert processes_of(run_dir) == []
-    for site in ('ucla', 'uc'):
-        assert (run_dir / 'bags' / site / 'metadata.yaml').exists(), f'{site} bag not closed'
-    summary = json.loads((run_dir / 'summary.json').read_text())
-    # At least what had arrived when Ctrl-C came (20 rows), every one of them analysed.
-    assert summary['delay']['ucla->uc']['received'] >= 20
+            def delivered():
+                assert runner.poll() is None, runner.stdout.read()
+                return csv_path.exists() and len(csv_path.read_text().splitlines()) > 20
+            wait_for(delivered, 60.0, 'the bridge to deliver 20 matrices')
+            assert len(processes_of(run_dir)) >= 8
+            runner.send_signal(signal.SIGINT)
+            output, _ = runner.communicate(timeout=60)
+        finally:
+            if runner.poll() is None:
+                runner.kill()
+                runner.wait(timeout=10)
+        assert runner.returncode == 130, output
+        assert 'interrupted; every node stopped' in output
+        assert processes_of(run_dir) == []
+        for site in ('ucla', 'uc'):
+            assert (run_dir / 'bags' / site / 'metadata.yaml').exists(), f'{site} bag not closed'
+        summary = json.loads((run_dir / 'summary.json').read_text())
+        # At least what had arrived when Ctrl-C came (20 rows), every one of them analysed.
+        assert summary['delay']['ucla->uc']['received'] >= 20
 
 
 @pytest.mark.root('experiment netem: network namespaces, /dev/net/tun')
@@ -159,21 +173,23 @@ def test_a_site_that_fails_to_come_up_names_the_node_its_status_and_its_last_lin
         tmp_path, ros_domains):
     """Issue 18 item 3: UC's bridge cannot listen (its port is taken) and dies at start-up."""
     run_dir = tmp_path / 'failed'
-    with socket.create_server(('127.0.0.1', 0)) as taken:
-        port = taken.getsockname()[1]
-        sites = experiment_sites('2', domain_base(ros_domains), port)
-        with pytest.raises(ExperimentError) as caught:
-            run_sites(sites, run_dir, 30.0, experiment='2', progress=False, stream=io.StringIO())
-    log = run_dir / 'logs' / 'uc_bridge.log'
-    last = tail(log, 20)
-    assert str(port) in '\n'.join(last), 'the bridge died of something else'
-    lines = str(caught.value).splitlines()
-    which = 'last line' if len(last) == 1 else f'last {len(last)} lines'
-    assert lines[0] == \
-        f'not every site came up: uc/bridge exited with status 1; {which} of {log}:'
-    assert lines[1:len(last) + 1] == [f'    {line}' for line in last]
-    assert processes_of(run_dir) == []
-    # The folder still tells what happened: the error in run.json and on the report page.
-    assert json.loads((run_dir / 'run.json').read_text())['error'] == str(caught.value)
-    assert 'the run failed: not every site came up: uc/bridge exited with status 1' in \
-        (run_dir / 'report.html').read_text()
+    with no_leftovers(run_dir):
+        with socket.create_server(('127.0.0.1', 0)) as taken:
+            port = taken.getsockname()[1]
+            sites = experiment_sites('2', domain_base(ros_domains), port)
+            with pytest.raises(ExperimentError) as caught:
+                run_sites(sites, run_dir, 30.0, experiment='2', progress=False,
+                          stream=io.StringIO())
+        log = run_dir / 'logs' / 'uc_bridge.log'
+        last = tail(log, 20)
+        assert str(port) in '\n'.join(last), 'the bridge died of something else'
+        lines = str(caught.value).splitlines()
+        which = 'last line' if len(last) == 1 else f'last {len(last)} lines'
+        assert lines[0] == \
+            f'not every site came up: uc/bridge exited with status 1; {which} of {log}:'
+        assert lines[1:len(last) + 1] == [f'    {line}' for line in last]
+        assert processes_of(run_dir) == []
+        # The folder still tells what happened: the error in run.json and on the report page.
+        assert json.loads((run_dir / 'run.json').read_text())['error'] == str(caught.value)
+        assert 'the run failed: not every site came up: uc/bridge exited with status 1' in \
+            (run_dir / 'report.html').read_text()

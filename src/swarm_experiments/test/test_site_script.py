@@ -325,7 +325,7 @@ def test_site_script_stops_every_node_on_ctrl_c(tmp_path, ros_domain):
     script = subprocess.Popen(
         ['bash', str(SCRIPT), 'ucla', '--domain', str(ros_domain), '--role', 'none',
          '--run-dir', str(tmp_path)], stderr=subprocess.PIPE, text=True)
-    lines = []
+    lines, pids = [], []
     try:
         for line in script.stderr:
             lines.append(line)
@@ -340,8 +340,12 @@ def test_site_script_stops_every_node_on_ctrl_c(tmp_path, ros_domain):
         script.send_signal(signal.SIGINT)
         rest = script.communicate(timeout=60)[1]
     finally:
-        if script.poll() is None:
+        if script.poll() is None:  # It hung: take its nodes down with it.
             script.kill()
+            script.wait(timeout=10)
+            for pid in pids:
+                if running(pid):
+                    os.kill(pid, signal.SIGKILL)
     assert script.returncode == 130, ''.join(lines) + rest
     assert 'site: stopping ucla' in rest
     for pid in pids:
