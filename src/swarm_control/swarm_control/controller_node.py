@@ -25,7 +25,6 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from swarm_control import control, model, plausibility, units
 from swarm_control.errors import ControlError, ImplausibleStates, SettingsError
-from swarm_control.latest_qos import LATEST_STATE_QOS
 from swarm_control.limits import MAX_CONTROL_POINT_M, TurnLimiter
 from swarm_control.state_book import MergedSwarm, StateBook
 from swarm_msgs.msg import CommandArray, ControllerStatus, StateMatrix
@@ -164,9 +163,9 @@ class ControllerNode(Node):
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.create_subscription(StateMatrix, 'states', self._on_local_states,
-                                 LATEST_STATE_QOS)
+                                 qos.LATEST_STATE_QOS)
         self.create_subscription(
-            StateMatrix, 'remote/states', self._on_remote_states, LATEST_STATE_QOS)
+            StateMatrix, 'remote/states', self._on_remote_states, qos.LATEST_STATE_QOS)
         if values.filtered_commands:
             self.create_subscription(CommandArray, 'filtered_commands',
                                      self._on_filtered_commands, qos.COMMAND_QOS)

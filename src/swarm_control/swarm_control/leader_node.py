@@ -21,7 +21,6 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from swarm_control import control, paths, plausibility
 from swarm_control.errors import PathError
-from swarm_control.latest_qos import LATEST_STATE_QOS
 from swarm_msgs.msg import CommandArray, StateMatrix
 from swarm_msgs_py import commands as command_arrays
 from swarm_msgs_py import qos
@@ -99,7 +98,7 @@ class LeaderNode(Node):
         # Last: everything that can call back, once every piece of state above exists.
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-        self.create_subscription(StateMatrix, 'states', self._on_states, LATEST_STATE_QOS)
+        self.create_subscription(StateMatrix, 'states', self._on_states, qos.LATEST_STATE_QOS)
         self.create_timer(1.0 / values.rate_hz, self._tick)
         self.get_logger().info(f'leader {self._site}/{self._leader_id}: {values.path} path')
 

@@ -26,7 +26,6 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 from swarm_control import plausibility, safety, safety_cars
 from swarm_control.errors import ImplausibleStates, SafetyError
-from swarm_control.latest_qos import LATEST_STATE_QOS
 from swarm_control.limits import MAX_CONTROL_POINT_M
 from swarm_msgs.msg import CommandArray, SafetyStatus, StateMatrix
 from swarm_msgs_py import commands as command_arrays
@@ -133,7 +132,7 @@ class SafetyFilterNode(Node):
         self._status_pub = self.create_publisher(SafetyStatus, 'safety/status', qos.STATUS_QOS)
 
         # Last: everything that can call back, once every piece of state above exists.
-        self.create_subscription(StateMatrix, 'states', self._on_states, LATEST_STATE_QOS)
+        self.create_subscription(StateMatrix, 'states', self._on_states, qos.LATEST_STATE_QOS)
         self.create_subscription(CommandArray, 'commands_desired', self._on_desired,
                                  qos.COMMAND_QOS)
         self.create_subscription(Bool, 'safety/stop', self._on_stop_topic, qos.LATCHED_QOS)

@@ -189,15 +189,22 @@ def test_each_bad_input_cause_is_logged_when_it_starts_and_when_it_ends(graph):
         return msg
     ahead = state(x=[2.5, 2.5])
     ahead.header.stamp.sec += 3600
+
+    def progress():  # What each matrix moves (not the timer's lines about the leader).
+        faults = [line for line in log.lines if line.startswith(('matrices on', 'leader_id on'))]
+        return len(faults), sum(leader._faults.active_counts().values())
+
     # Each bad kind three times, then a good matrix: one start line and one end line each.
+    # One at a time: the leader reads only the newest matrix (LATEST_STATE_QOS).
     for bad in [state(x=[0.5])] * 3 + [ahead] * 3 + [state(leader_id=3)] * 3 + [state()]:
+        before = progress()
         publisher.publish(bad)
+        spin_until(executors, lambda: progress() != before, 5.0, 'the leader to take it')
     spin_until(executors, lambda: sum('ended after 3 times' in line for line in log.lines) == 3,
-               5.0, 'the three faults ended')
+               5.0, f'the three faults ended: {log.lines}')
     assert sum('rejected' in line and 'StateMatrix.x' in line for line in log.lines) == 1
     assert sum('s ahead of this clock' in line for line in log.lines) == 1
     assert sum('as the leader, this node steers 7' in line for line in log.lines) == 1
-    faults = [line for line in log.lines if line.startswith(('matrices on', 'leader_id on'))]
-    assert len(faults) == 6, log.lines
+    assert progress()[0] == 6, log.lines
     # The hour-ahead matrix was not kept: the good one after it is the leader's measurement.
     np.testing.assert_allclose(leader._measured[1], [1.5, 1.5])

@@ -14,6 +14,15 @@ STATE_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=10,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
+# A control loop's state inputs (controller, safety filter, leader): only the newest matrix
+# is worth reading. With STATE_QOS's history a loaded node that reads one matrix per
+# publication never drains the backlog and acts on states half a second old (experiment 3:
+# 0.50 s at the safety filter against 0.12 s at the recorder; bench/RESULTS.md, stop 14).
+# Same reliability and durability: compatible with every STATE_QOS publisher.
+LATEST_STATE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
 # Commands to drivers: reliable, and only the newest few are worth delivering.
 COMMAND_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=5,
