@@ -20,20 +20,10 @@ find "$root/build" -maxdepth 3 -name 'pytest.xml' -delete 2>/dev/null || true
 rm -rf "$root/build/"*/test_results
 
 status=0
-test_args=(--metas "$root/colcon.meta" --executor sequential --return-code-on-test-failure)
-if [ "$#" -gt 0 ] || [ "${SWARMNET_TEST_LANES:-2}" = 1 ]; then
-  colcon test "${test_args[@]}" --event-handlers console_direct+ summary+ "$@" || status=$?
-else
-  # Two lanes: swarm_experiments (the integration tests, about half the suite's time) beside
-  # every other package, one package at a time in each. Tests lease their ROS domains and
-  # ports, so the lanes never meet; each lane's output is printed whole, package by package.
-  colcon --log-base "$root/log/test-integration" test "${test_args[@]}" \
-    --event-handlers console_cohesion+ summary+ --packages-select swarm_experiments &
-  integration=$!
-  colcon --log-base "$root/log/test-packages" test "${test_args[@]}" \
-    --event-handlers console_cohesion+ summary+ --packages-skip swarm_experiments || status=$?
-  wait "$integration" || status=$?
-fi
+# Sequential: the node tests rely on DDS discovery and on timing; two cores are not enough
+# to run several packages' graphs at once without starving them.
+colcon test --metas "$root/colcon.meta" --executor sequential --return-code-on-test-failure \
+  --event-handlers console_direct+ summary+ "$@" || status=$?
 
 summary=$(colcon test-result --verbose --all 2>&1 || true)
 echo "$summary"

@@ -89,7 +89,10 @@ def test_a_site_publishing_under_another_sites_key_is_refused(zcerts, caplog):
                    connect=(endpoint,)) as (sender, _), \
             engine('uc', ['ucla', 'sceaux'], zcerts['uc'], mode='client',
                    connect=(endpoint,)) as (receiver, collector):
-        wait_for(lambda: _connected(receiver, 'ucla'), 10.0, 'uc sees ucla')
+        # Both ways: ucla's session must know uc's subscription before it publishes (Zenoh
+        # drops a publication no known subscription matches).
+        wait_for(lambda: _connected(receiver, 'ucla') and _connected(sender, 'uc'), 10.0,
+                 'uc and ucla see each other')
         forger = _client(zcerts, 'sceaux', endpoint)
         try:
             forged = cdr.serialize(make_states('ucla', 999))
