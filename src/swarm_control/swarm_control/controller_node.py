@@ -164,6 +164,9 @@ class ControllerNode(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.create_subscription(StateMatrix, 'states', self._on_local_states,
                                  qos.LATEST_STATE_QOS)
+        # One topic carries every peer site's matrices, so a history of one holds the newest of
+        # any site: right for two sites. With three or more, a site's matrix can be replaced by
+        # another's before it is read; such runs need a topic per peer site (not built yet).
         self.create_subscription(
             StateMatrix, 'remote/states', self._on_remote_states, qos.LATEST_STATE_QOS)
         if values.filtered_commands:

@@ -194,9 +194,12 @@ def test_a_matrix_stamped_an_hour_ahead_is_rejected_and_never_freezes_the_states
     sent_ns = probe.node.get_clock().now().nanoseconds
     ahead.header.stamp.sec, ahead.header.stamp.nanosec = divmod(sent_ns + 3600 * 10**9, 10**9)
     ahead.header.frame_id = 'arena'
+    # Alone on the topic: the filter reads only the newest matrix (LATEST_STATE_QOS).
+    probe.send_states = False
     probe.states_pub.publish(ahead)
     spin_until(executors, lambda: node._faults.counts.get('stamp in the future') == 1, 5.0,
                'the future stamp rejected')
+    probe.send_states = True
     # The good matrices after it are still taken: the held states are the probe's newest.
     spin_until(executors, lambda: node._states.stamp_ns > sent_ns
                and sorted(node._states.ids.tolist()) == [0, 1, 2, 3], 5.0, 'newer states held')

@@ -1,6 +1,6 @@
 """swarmnet's shared library beside its interfaces: the contract every package meets through.
 
-Pure modules (numpy at most; no rclpy, no generated messages):
+Pure modules (numpy and PyYAML at most; no rclpy, no generated messages):
 
 - ``state_matrix``: StateMatrix to and from ``SiteStates`` arrays, validated;
 - ``commands``: CommandArray to and from ``SiteCommands``;

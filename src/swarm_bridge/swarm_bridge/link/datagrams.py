@@ -21,10 +21,10 @@ import socket
 import threading
 
 from swarm_bridge import protocol
-from swarm_bridge.errors import DatagramRefused, LinkError, ProtocolError
-from swarm_bridge.link.sealing import (connection_id_of, DatagramKey, MAX_UDP_PAYLOAD, Opened,
-                                       Opener, Sealer, STATE_OVERHEAD, TOO_LARGE,
-                                       UNKNOWN_ADDRESS, UNKNOWN_CONNECTION)
+from swarm_bridge.errors import BridgeError, DatagramRefused, LinkError, ProtocolError
+from swarm_bridge.link.sealing import (connection_id_of, DatagramKey, MAX_UDP_PAYLOAD,
+                                       NOT_TAKEN, Opened, Opener, Sealer, STATE_OVERHEAD,
+                                       TOO_LARGE, UNKNOWN_ADDRESS, UNKNOWN_CONNECTION)
 from swarm_msgs_py.fault_log import FaultLog, log_events
 
 LOGGER = logging.getLogger(__name__)
@@ -104,6 +104,8 @@ class DatagramPort:
                 self.taken += 1
             except DatagramRefused as refused:
                 self.refuse(refused, address[:2])
+            except BridgeError as error:  # e.g. its accounting: this datagram, not the thread
+                self.refuse(DatagramRefused(NOT_TAKEN, str(error)), address[:2])
 
     def refuse(self, refused: DatagramRefused, address: Address) -> None:
         """Count and log (per cause) a datagram that is not delivered."""

@@ -54,6 +54,7 @@ AUTHENTICATION = 'datagram failed authentication'
 REPLAYED = 'datagram replayed or too old'
 BEFORE_READY = 'datagram matrix before this side said READY'
 BAD_MATRIX = 'datagram matrix malformed'
+NOT_TAKEN = 'datagram matrix not taken'
 
 
 class DatagramKind(enum.IntEnum):
