@@ -131,15 +131,9 @@ class ZenohEngine:
         self._session = session
         reliability = (zenoh.Reliability.RELIABLE if config.reliable
                        else zenoh.Reliability.BEST_EFFORT)
-        # Reliable means every matrix: Zenoh's default congestion control drops a sample
-        # when the session's transmission queue is full (measured: 0.1 % lost between five
-        # sites on loopback). The latest-value mode keeps dropping: a newer matrix follows.
-        congestion = (zenoh.CongestionControl.BLOCK if config.reliable
-                      else zenoh.CongestionControl.DROP)
         try:
             self._publisher = session.declare_publisher(
-                states_key(config.site), reliability=reliability, congestion_control=congestion,
-                express=True)
+                states_key(config.site), reliability=reliability, express=True)
             self._declared.append(session.declare_queryable(clock_key(config.site),
                                                             self._answer_echo))
             for name in self._peers:
