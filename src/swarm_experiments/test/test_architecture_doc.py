@@ -1,6 +1,7 @@
 """docs/architecture.md is true of the code: every topic and service a node offers has its row."""
 
 import ast
+import functools
 import pathlib
 import re
 
@@ -39,6 +40,7 @@ def endpoint_name(argument, constants):
     return None
 
 
+@functools.cache
 def code_endpoints():
     """(kind, name, module) of every named topic and service the product code creates."""
     trees = {path: ast.parse(path.read_text(), str(path)) for path in product_modules()}
@@ -54,7 +56,7 @@ def code_endpoints():
                 if name:
                     found.add((ENDPOINTS[node.func.attr], name,
                                str(path.relative_to(ROOT / 'src'))))
-    return found
+    return frozenset(found)
 
 
 def documented(section):
