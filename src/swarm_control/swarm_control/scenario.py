@@ -281,6 +281,16 @@ def random_starts(rng: np.random.Generator, count: int,
 
     """
     fixed = 0 if avoid is None else len(avoid)
+    # Disks of radius min_separation / 2 around the points are disjoint and lie in the region
+    # grown by that radius: more points than that area holds disks can never be drawn.
+    width, height = region[2] - region[0], region[3] - region[1]
+    if min_separation > 0:
+        room = int((width + min_separation) * (height + min_separation)
+                   / (math.pi * min_separation ** 2 / 4))
+        if count > room:
+            raise ScenarioError(
+                f'could not place {count} robots {min_separation} apart in {region}: at most '
+                f'{room} fit; enlarge the region or lower the separation')
     placed = np.empty((fixed + count, 2), dtype=np.float64)
     if fixed:
         placed[:fixed] = np.asarray(avoid, dtype=np.float64).reshape(fixed, 2)

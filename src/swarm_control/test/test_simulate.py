@@ -66,7 +66,8 @@ def test_the_shipped_experiment_loads():
     ({'gains': {'lr': 0}}, 'gains: MorseParams.lr must be > 0'),
     ({'leader': {'site': 'mars'}}, "leader.site 'mars' is not one of the sites"),
     ({'leader': {'path': 'spiral'}}, "unknown path 'spiral'"),
-    ({'start': {'region': [0, 0, 0.2, 0.2], 'min_separation_m': 0.15}}, 'could not place'),
+    ({'start': {'region': [0, 0, 0.1, 0.1], 'min_separation_m': 0.15}},
+     'could not place 5 robots 0.15 apart .* at most 3 fit'),
     ({'duration_s': -1}, 'duration_s must be finite and > 0'),
 ])
 def test_bad_scenarios_name_the_problem(tmp_path, capsys, edit, match):
@@ -105,6 +106,14 @@ def test_usage_errors_exit_2_and_unwritable_outputs_return_1(tmp_path, capsys):
 def test_a_start_that_is_not_a_mapping_is_refused():
     with pytest.raises(ScenarioError, match='start must be a mapping'):
         scenario.parse_scenario({**yaml.safe_load(SMALL), 'start': [1, 2]})
+
+
+def test_random_starts_give_up_after_their_tries_when_the_region_is_nearly_full():
+    # Six disks' worth of room (the quick bound passes), but only four points fit 0.15 apart
+    # in a 0.2 m square: the draws run out.
+    with pytest.raises(ScenarioError, match='could not place 5 robots 0.15 apart'):
+        scenario.random_starts(np.random.default_rng(0), 5, (0.0, 0.0, 0.2, 0.2), 0.15,
+                               max_tries=2000)
 
 
 def test_random_starts_keep_their_separation():

@@ -2,7 +2,8 @@
 
 Each site's state source (fleet_sim, at 10 times its configured rate) runs throughout; the
 rest of both sites' graphs (recorder, controller, leader, bridge: what the runner starts) is
-brought up and torn down several times on a machine loaded by one busy loop per core. A round
+brought up and torn down on a machine loaded by one busy loop per core (once here; the bench's
+50 consecutive starts, ``bench/bench_experiment_starts.py``, repeat it). A round
 ends once every node of it is up and working (each has published, the recorder subscribed,
 matrices crossed the bridge both ways). A node whose threads or callbacks can run before it
 is built dies here, or logs a traceback. One run serves two tests: nothing may die or log a
@@ -31,7 +32,7 @@ from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, sp
 
 pytestmark = pytest.mark.integration
 
-ROUNDS = 2  # each about 25 s here under the load; the whole run stays near a minute
+ROUNDS = 1  # about 25 s here under the load; repeated starts belong to the bench
 SOURCE_RATE_HZ = 200.0
 # Generous: only a hang (a graph that never delivers) runs into it.
 ROUND_TIMEOUT_S = 60.0
