@@ -7,10 +7,14 @@ import time
 
 from forwarder import Forwarder
 from link_helpers import connected, engine, snap
+import pytest
 from states import make_states
-from swarm_bridge.link.datagrams import DatagramPort
-from swarm_bridge.link.sealing import (MALFORMED, REPLAYED, UNKNOWN_ADDRESS,
+from swarm_bridge import protocol
+from swarm_bridge.errors import ProtocolError
+from swarm_bridge.link.datagrams import DatagramPath, DatagramPort, Sending
+from swarm_bridge.link.sealing import (DatagramKey, MALFORMED, REPLAYED, Sealer, UNKNOWN_ADDRESS,
                                        UNKNOWN_CONNECTION)
+from swarm_msgs_py.fault_log import FaultLog
 from swarm_testing.waiting import wait_for
 
 
@@ -19,9 +23,9 @@ def _capture(port: DatagramPort) -> list[tuple[bytes, tuple[str, int]]]:
     sent: list[tuple[bytes, tuple[str, int]]] = []
     send = port.send
 
-    def copying(datagram: bytes, address: tuple[str, int]) -> None:
+    def copying(datagram: bytes, address: tuple[str, int]) -> bool:
         sent.append((datagram, address))
-        send(datagram, address)
+        return send(datagram, address)
 
     port.send = copying
     return sent
@@ -132,11 +136,11 @@ def test_a_matrix_overtaken_on_the_path_is_never_delivered(certs):
         port = client.datagram_port
         send, held = port.send, []
 
-        def holding_back_matrix_1(datagram: bytes, address: tuple[str, int]) -> None:
+        def holding_back_matrix_1(datagram: bytes, address: tuple[str, int]) -> bool:
             if datagram[1] == 1 and int.from_bytes(datagram[10:18], 'big') == 1:
                 held.append((datagram, address))  # It arrives after matrix 2 (below).
-            else:
-                send(datagram, address)
+                return True
+            return send(datagram, address)
 
         port.send = holding_back_matrix_1
         for seq in range(3):
@@ -147,3 +151,62 @@ def test_a_matrix_overtaken_on_the_path_is_never_delivered(certs):
         assert [item.link_seq for item in at_server.items] == [0, 2]
         assert server.peer('ucla').latest.stale == 1
         assert snap(server, 'ucla').lost == 0
+
+
+@pytest.fixture
+def lone_port():
+    """Yield a datagram port on loopback without its reader thread (paths driven by hand)."""
+    port = DatagramPort('127.0.0.1', 0, 1200, FaultLog(), time.time_ns)
+    yield port
+    port.close()
+    port.release()
+
+
+def _accepted_path(port: DatagramPort, peer_key: DatagramKey) -> DatagramPath:
+    """Return an acceptor's path on ``port`` holding the dialler's ``peer_key``."""
+    path = DatagramPath(port, None, 'ucla')
+    path.take_key(protocol.DatagramKeyFrame(peer_key.connection_id, 40000, 1200, peer_key.key),
+                  lambda *_: None)
+    return path
+
+
+def test_only_the_newest_datagram_moves_the_acceptors_address(lone_port):
+    key = DatagramKey.fresh()
+    path, dialler = _accepted_path(lone_port, key), Sealer(key)
+    old, new = ('192.0.2.1', 5000), ('192.0.2.1', 6000)  # The dialler's NAT rebinds.
+    sealed = {seq: dialler.seal_state(seq, 0, 0, b'cdr') for seq in range(3)}
+    path.unseal(sealed[0], old)
+    assert path.address == old
+    path.unseal(sealed[2], new)
+    assert path.address == new
+    # Matrix 1 left before the rebinding and arrives late: authentic, but moves nothing back.
+    assert path.unseal(sealed[1], old).newest is False
+    assert path.address == new
+    # Probes count on their own: a probe delayed behind a newer one moves nothing either.
+    probes = [dialler.seal_probe() for _ in range(2)]
+    path.unseal(probes[1], new)
+    path.unseal(probes[0], old)
+    assert path.address == new
+
+
+def test_a_key_announcing_a_live_connections_id_is_refused(lone_port):
+    key = DatagramKey.fresh()
+    first = _accepted_path(lone_port, key)
+    with pytest.raises(ProtocolError, match="another connection's"):
+        _accepted_path(lone_port, DatagramKey(key.connection_id, DatagramKey.fresh().key))
+    # The first connection keeps its route: its datagrams are still taken, not refused.
+    assert first.unseal(Sealer(key).seal_state(0, 0, 0, b'cdr'), ('192.0.2.1', 5000)).newest
+    with pytest.raises(ProtocolError):
+        lone_port.register(key.connection_id, lambda *_: None)
+
+
+def test_a_datagram_the_socket_does_not_take_is_dropped_not_sent(lone_port):
+    key = DatagramKey.fresh()
+    path = DatagramPath(lone_port, '127.0.0.1', 'uc')
+    path.take_key(protocol.DatagramKeyFrame(key.connection_id, 9, 1200, key.key),
+                  lambda *_: None)
+    assert path.send_state(0, 0, 0, b'cdr') is Sending.SENT  # Nobody listens: still sent.
+    assert path.send_state(1, 0, 0, b'x' * 1200) is Sending.ON_STREAM  # Too large.
+    lone_port.sock.close()
+    assert path.send_state(2, 0, 0, b'cdr') is Sending.DROPPED
+    assert lone_port.send_failures == 1

@@ -25,7 +25,7 @@ from swarm_bridge import protocol
 from swarm_bridge.accounting import ClockOffsetEstimator
 from swarm_bridge.errors import AccountingError, DatagramRefused, LinkClosed, ProtocolError
 from swarm_bridge.link.config import LinkConfig
-from swarm_bridge.link.datagrams import Address, DatagramPath
+from swarm_bridge.link.datagrams import Address, DatagramPath, Sending
 from swarm_bridge.link.framing import Channel, set_user_timeout
 from swarm_bridge.link.peer import Peer, Received
 from swarm_bridge.link.sealing import (BAD_MATRIX, BEFORE_READY, DatagramKind,
@@ -134,10 +134,13 @@ class Connection:
             if channel.pending and datagrams is None:
                 return  # The housekeeper writes the backlog first, then the queue.
             for item in peer.queue.drain():
-                if datagrams is not None and datagrams.send_state(
-                        item.link_seq, self.clock_ns(), item.source_ns, item.payload):
-                    peer.sent += 1
-                    continue  # Else too large for a datagram: on the stream, behind the rest.
+                if datagrams is not None:
+                    sending = datagrams.send_state(item.link_seq, self.clock_ns(),
+                                                   item.source_ns, item.payload)
+                    if sending is Sending.SENT:
+                        peer.sent += 1
+                    if sending is not Sending.ON_STREAM:
+                        continue  # Sent, or dropped by the socket (counted there): not sent.
                 # One write per frame: with TCP_NODELAY it leaves at once, in one segment.
                 frame = protocol.encode_state(item.link_seq, self.clock_ns(),
                                               item.source_ns, item.payload)

@@ -7,8 +7,9 @@ that connection, or refuses it. ``DatagramPath`` is one connection's: its own fr
 (``swarm_bridge.link.sealing``), given to the peer over the TLS link in a DATAGRAM_KEY frame,
 the peer's key once it comes, and the address its datagrams go to: for a dialler the server's
 (the TCP peer's host, the UDP port its key frame names), for an acceptor the address of the
-dialler's latest authenticated datagram (so a NAT in between is no matter: the dialler probes
-every heartbeat). Every refused datagram is counted and logged per cause in the engine's
+dialler's newest authenticated datagram (so a NAT in between is no matter: the dialler probes
+every heartbeat; a datagram delayed behind a later one of its kind never moves it back).
+Every refused datagram is counted and logged per cause in the engine's
 ``FaultLog`` (source ``datagrams``), never delivered.
 """
 
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 import contextlib
+import enum
 import logging
 import socket
 import threading
@@ -32,6 +34,14 @@ SOURCE = 'datagrams'  # The FaultLog source every refused datagram is counted un
 Address = tuple[str, int]
 # A connection's handler of a datagram sent under its peer's key: raises DatagramRefused.
 Receiver = Callable[[bytes, Address, int], None]
+
+
+class Sending(enum.Enum):
+    """What became of a matrix given to ``DatagramPath.send_state``."""
+
+    SENT = 'left as a datagram'
+    ON_STREAM = 'not for a datagram (no address yet, too large): the TLS stream takes it'
+    DROPPED = 'the socket did not take it (counted in send_failures): lost, not late'
 
 
 class DatagramPort:
@@ -58,8 +68,15 @@ class DatagramPort:
         self._stopping = False
 
     def register(self, connection_id: int, receiver: Receiver) -> None:
-        """Route the datagrams of the peer's ``connection_id`` to ``receiver``."""
+        """Route the datagrams of the peer's ``connection_id`` to ``receiver``.
+
+        Raise ProtocolError if another connection's datagrams already go by that id: a peer
+        that announces a live connection's id must not take that connection's datagrams.
+        """
         with self._lock:
+            if connection_id in self._routes:
+                raise ProtocolError(f'DATAGRAM_KEY announces connection id {connection_id:#x}, '
+                                    "another connection's")
             self._routes[connection_id] = receiver
 
     def unregister(self, connection_id: int) -> None:
@@ -67,15 +84,21 @@ class DatagramPort:
         with self._lock:
             self._routes.pop(connection_id, None)
 
-    def send(self, datagram: bytes, address: Address) -> None:
-        """Send ``datagram`` now or never (a full socket buffer drops it: lost, not late)."""
+    def send(self, datagram: bytes, address: Address) -> bool:
+        """Send ``datagram`` now or never (a full socket buffer drops it: lost, not late).
+
+        Return whether it left; one that did not is counted in ``send_failures`` (and the
+        receiver counts its matrix lost).
+        """
         try:
             self.sock.sendto(datagram, socket.MSG_DONTWAIT, address)
-        except OSError as error:  # BlockingIOError included; the receiver counts it lost.
+        except OSError as error:  # BlockingIOError included.
             self.send_failures += 1
             if self.send_failures == 1 or self.send_failures % 100 == 0:
                 LOGGER.warning('datagram to %s:%d not sent: %s (%d so far)', address[0],
                                address[1], error, self.send_failures)
+            return False
+        return True
 
     def run(self) -> None:
         """Read and route datagrams until ``close`` (the engine's datagram thread)."""
@@ -161,14 +184,16 @@ class DatagramPath:
             if not 1 <= frame.udp_port <= 65535:
                 raise ProtocolError(f'DATAGRAM_KEY names UDP port {frame.udp_port}')
             self.address = (self._peer_host, frame.udp_port)
-        self.opener = Opener(key, self.port.max_bytes)
-        self.port.register(key.connection_id, receiver)
+        opener = Opener(key, self.port.max_bytes)
+        self.port.register(key.connection_id, receiver)  # Before: close unregisters its id.
+        self.opener = opener
 
     def unseal(self, datagram: bytes, address: Address) -> Opened:
         """Authenticate the peer's datagram from ``address``; raise DatagramRefused if not.
 
         A dialler takes datagrams from the server's address only; an acceptor sends to the
-        address of the dialler's latest authenticated datagram.
+        address of the dialler's newest authenticated datagram: one delayed behind a later one
+        of its kind (from an address the dialler has left) is delivered but moves nothing.
         """
         opener = self.opener
         if opener is None:  # Routed only once registered: cannot happen.
@@ -176,19 +201,23 @@ class DatagramPath:
         if self.dialled and address != self.address:
             raise DatagramRefused(UNKNOWN_ADDRESS, f'expected {self.address}')
         opened = opener.unseal(datagram)
-        if not self.dialled and address != self.address:
+        if not self.dialled and address != self.address and (
+                opened.newest or self.address is None):
             LOGGER.info('link %s: datagrams go to %s:%d (%s)', self.peer_name, address[0],
                         address[1], 'learned' if self.address is None else 'moved')
             self.address = address
         return opened
 
-    def send_state(self, link_seq: int, send_ns: int, source_ns: int, payload: bytes) -> bool:
-        """Send a matrix as a datagram; False if it cannot go so (no address yet, too large)."""
+    def send_state(self, link_seq: int, send_ns: int, source_ns: int,
+                   payload: bytes) -> Sending:
+        """Send a matrix as a datagram; say whether it left, goes on the stream, or dropped."""
         address = self.address
         if address is None or len(payload) + STATE_OVERHEAD > self.send_limit:
-            return False
-        self.port.send(self._sealer.seal_state(link_seq, send_ns, source_ns, payload), address)
-        return True
+            return Sending.ON_STREAM
+        if self.port.send(self._sealer.seal_state(link_seq, send_ns, source_ns, payload),
+                          address):
+            return Sending.SENT
+        return Sending.DROPPED
 
     def send_probe(self) -> None:
         """Dialler: send a probe to the server (its address, and a NAT's mapping, kept)."""

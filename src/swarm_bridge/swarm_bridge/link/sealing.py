@@ -88,13 +88,18 @@ class DatagramKey:
 
 @dataclass(frozen=True)
 class Opened:
-    """A datagram that passed every check: its kind, counter and (STATE) contents."""
+    """A datagram that passed every check: its kind, counter and (STATE) contents.
+
+    ``newest``: its counter is above every one taken of its kind before (not a datagram
+    delayed behind a later one).
+    """
 
     kind: DatagramKind
     counter: int
     send_ns: int = 0
     source_ns: int = 0
     payload: bytes = b''
+    newest: bool = False
 
 
 def connection_id_of(datagram: bytes) -> int:
@@ -200,16 +205,17 @@ class Opener:
                                            bytes(datagram[HEADER.size:]), header)
         except InvalidTag:
             raise DatagramRefused(AUTHENTICATION, f'{kind.name} counter {counter}') from None
+        newest = counter > window.highest
         if kind is DatagramKind.PROBE:
             if plaintext:
                 raise DatagramRefused(MALFORMED, f'a PROBE carries {len(plaintext)} bytes')
             window.take(counter)
-            return Opened(kind, counter)
+            return Opened(kind, counter, newest=newest)
         if len(plaintext) < _TIMES.size:
             raise DatagramRefused(MALFORMED, 'a STATE without its times')
         window.take(counter)
         send_ns, source_ns = _TIMES.unpack_from(plaintext)
-        return Opened(kind, counter, send_ns, source_ns, plaintext[_TIMES.size:])
+        return Opened(kind, counter, send_ns, source_ns, plaintext[_TIMES.size:], newest)
 
 
 class LatestValue:
