@@ -5,6 +5,7 @@ Run from the repository root with the environment sourced, as root (namespaces, 
     python bench/bench_transports.py [--seconds 40] [--delay-ms 120] [--jitter-ms 10]
                                      [--loss-percent 1]
                                      [--transports tls,zenoh,zenoh-latest,tls-datagrams]
+                                     [--paths 30:5,120:10] [--cuts 5,20]
 
 Two network namespaces joined by ``swarm_testing.impair.TunRelay`` (the same delay, jitter and
 loss both ways; FIFO jitter, so the path itself never reorders). For each transport, the
@@ -27,6 +28,13 @@ every matrix it hands to ROS (after the latest-value filter). Printed per transp
 delay from the offer to the hand-off (one host, one clock: no offset estimate in it) p50,
 p95, p99 and max, the fraction of offered matrices delivered, and how many were delivered
 after a newer one (out of order). Certificates are made fresh (mutual TLS everywhere).
+
+``--paths DELAY:JITTER,...`` (ms) runs every transport on each path in turn (the same loss),
+in place of ``--delay-ms``/``--jitter-ms``. ``--cuts S,...`` adds, on the last path, a run per
+transport and cut: ucla offers for 5 s, the path is cut both ways for S s, then restored, and
+ucla offers 10 s more. Printed per cut: the time from the restore to the first delivered
+matrix offered after it (fresh states again), how many matrices offered before the cut were
+still delivered after the restore (stale ones), and the delivered fraction.
 """
 
 from __future__ import annotations
@@ -54,6 +62,8 @@ DEFAULT_TRANSPORTS = ('tls', 'zenoh', 'zenoh-latest', 'tls-datagrams')
 PERIOD_S = 0.02
 PORT = 7447
 LINK_LIMIT_S = 20.0
+BEFORE_CUT_S = 5.0  # Offered before a cut (the link settled).
+AFTER_CUT_S = 10.0  # Offered after the restore.
 
 
 def _files(certs: str, site: str) -> TlsFiles:
@@ -122,6 +132,7 @@ def run_sender(args: argparse.Namespace) -> None:
         time.sleep(0.01)
     time.sleep(1.0)  # Both ends' clock estimates settle.
     offered = int(args.seconds / PERIOD_S)
+    print('offering', flush=True)  # A cut run's parent times the cut from here.
     start = time.monotonic()
     for seq in range(offered):
         time.sleep(max(0.0, start + seq * PERIOD_S - time.monotonic()))
@@ -136,8 +147,14 @@ def _percentile(values: list[float], fraction: float) -> float:
     return ordered[min(len(ordered) - 1, int(fraction * len(ordered)))]
 
 
-def summarize(records: list[list[int]], offered: int) -> dict[str, float]:
-    """Delay percentiles (ms), delivered fraction and out-of-order count of one run."""
+def summarize(records: list[list[int]], offered: int,
+              cut_ns: tuple[int, int] | None = None) -> dict[str, float]:
+    """Delay percentiles (ms), delivered fraction and out-of-order count of one run.
+
+    ``cut_ns``: (cut, restore) wall times of a cut run: adds the seconds from the restore to
+    the first delivery of a matrix offered after it (None: none came) and the count of
+    matrices offered before the cut delivered after the restore.
+    """
     delays_ms = [(recv_ns - source_ns) * 1e-6 for _, recv_ns, source_ns in records]
     seqs = [seq for seq, _, _ in records]
     newest, out_of_order = -1, 0
@@ -146,17 +163,33 @@ def summarize(records: list[list[int]], offered: int) -> dict[str, float]:
             out_of_order += 1
         newest = max(newest, seq)
     delivered = len({seq for seq in seqs if 0 <= seq < offered})
-    return {'p50': _percentile(delays_ms, 0.50), 'p95': _percentile(delays_ms, 0.95),
-            'p99': _percentile(delays_ms, 0.99), 'max': max(delays_ms),
-            'delivered': delivered / offered, 'out_of_order': out_of_order,
-            'duplicates': len(seqs) - len(set(seqs)), 'offered': offered}
+    summary = {'p50': _percentile(delays_ms, 0.50), 'p95': _percentile(delays_ms, 0.95),
+               'p99': _percentile(delays_ms, 0.99), 'max': max(delays_ms),
+               'delivered': delivered / offered, 'out_of_order': out_of_order,
+               'duplicates': len(seqs) - len(set(seqs)), 'offered': offered}
+    if cut_ns is not None:
+        cut, restore = cut_ns
+        fresh = [recv_ns for _, recv_ns, source_ns in records if source_ns >= restore]
+        summary['fresh_after_s'] = (min(fresh) - restore) * 1e-9 if fresh else None
+        summary['stale_after'] = sum(1 for _, recv_ns, source_ns in records
+                                     if recv_ns >= restore and source_ns < cut)
+    return summary
 
 
-def run_one(transport: str, relay, certs: str, seconds: float, work: pathlib.Path) -> dict:
-    """Run receiver and sender of ``transport`` in their namespaces; return the summary."""
+def run_one(transport: str, relay, certs: str, seconds: float, work: pathlib.Path,
+            cut_s: float | None = None) -> dict:
+    """Run receiver and sender of ``transport`` in their namespaces; return the summary.
+
+    With ``cut_s``, ucla offers for BEFORE_CUT_S + ``cut_s`` + AFTER_CUT_S and the path is
+    cut for ``cut_s`` after the first BEFORE_CUT_S.
+    """
+    if cut_s is not None:
+        seconds = BEFORE_CUT_S + cut_s + AFTER_CUT_S
     base = [sys.executable, str(pathlib.Path(__file__).resolve()), '--transport', transport,
             '--certs', certs, '--address', relay.addr_b, '--seconds', str(seconds)]
-    received, offered = work / f'{transport}_received.json', work / f'{transport}_sent.json'
+    tag = transport if cut_s is None else f'{transport}_cut{cut_s:g}'
+    received, offered = work / f'{tag}_received.json', work / f'{tag}_sent.json'
+    cut_ns = None
     receiver = subprocess.Popen(
         ['ip', 'netns', 'exec', relay.ns_b, *base, '--child', 'receiver', '--out',
          str(received)], stdout=subprocess.PIPE, text=True)
@@ -164,13 +197,47 @@ def run_one(transport: str, relay, certs: str, seconds: float, work: pathlib.Pat
         assert receiver.stdout is not None
         if receiver.stdout.readline().strip() != 'ready':
             raise SystemExit(f'{transport}: the receiver did not start')
-        subprocess.run(['ip', 'netns', 'exec', relay.ns_a, *base, '--child', 'sender',
-                        '--out', str(offered)], check=True, timeout=seconds + 60)
+        sender = subprocess.Popen(['ip', 'netns', 'exec', relay.ns_a, *base, '--child',
+                                   'sender', '--out', str(offered)], stdout=subprocess.PIPE,
+                                  text=True)
+        try:
+            assert sender.stdout is not None
+            if sender.stdout.readline().strip() != 'offering':
+                raise SystemExit(f'{transport}: the sender did not link')
+            if cut_s is not None:
+                time.sleep(BEFORE_CUT_S)
+                cut = time.time_ns()
+                relay.cut(True)
+                time.sleep(cut_s)
+                restore = time.time_ns()
+                relay.cut(False)
+                cut_ns = (cut, restore)
+            if sender.wait(timeout=seconds + 60) != 0:
+                raise SystemExit(f'{transport}: the sender failed ({sender.returncode})')
+        finally:
+            if sender.poll() is None:
+                sender.kill()
+                sender.wait(timeout=30)
     finally:
         receiver.send_signal(signal.SIGTERM)
         receiver.wait(timeout=30)
     return summarize(json.loads(received.read_text())['records'],
-                     json.loads(offered.read_text())['offered'])
+                     json.loads(offered.read_text())['offered'], cut_ns)
+
+
+def _paths(args: argparse.Namespace, parser: argparse.ArgumentParser) -> list[tuple[float,
+                                                                                    float]]:
+    """Return the (delay, jitter) ms of every path to run: ``--paths`` or the one path."""
+    if not args.paths:
+        return [(args.delay_ms, args.jitter_ms)]
+    paths = []
+    for text in args.paths.split(','):
+        delay, _, jitter = text.partition(':')
+        try:
+            paths.append((float(delay), float(jitter or 0)))
+        except ValueError:
+            parser.error(f'--paths: {text!r} is not DELAY_MS:JITTER_MS')
+    return paths
 
 
 def main() -> int:
@@ -181,6 +248,10 @@ def main() -> int:
     parser.add_argument('--jitter-ms', type=float, default=10.0)
     parser.add_argument('--loss-percent', type=float, default=1.0)
     parser.add_argument('--transports', default=','.join(DEFAULT_TRANSPORTS))
+    parser.add_argument('--paths', help='DELAY_MS:JITTER_MS,... (in place of --delay-ms and '
+                        '--jitter-ms)')
+    parser.add_argument('--cuts', default='', help='cut lengths, s, comma-separated: a cut run '
+                        'per transport and cut, on the last path')
     parser.add_argument('--seed', type=int, default=13)
     parser.add_argument('--keep', help='directory to keep the raw records in (JSON)')
     parser.add_argument('--child', choices=('receiver', 'sender'), help=argparse.SUPPRESS)
@@ -200,26 +271,51 @@ def main() -> int:
     for name in transports:
         if name not in TRANSPORTS:
             parser.error(f'transport {name!r} is not one of {", ".join(TRANSPORTS)}')
-    impairment = Impairment(delay_s=args.delay_ms * 1e-3, jitter_s=args.jitter_ms * 1e-3,
-                            loss=args.loss_percent * 1e-2)
-    print(f'path: {args.delay_ms:g} ms +- {args.jitter_ms:g} ms one way, '
-          f'{args.loss_percent:g} % loss each way; {args.seconds:g} s at 50 Hz per transport',
-          flush=True)
-    print(f'{"transport":<14}{"p50 ms":>9}{"p95 ms":>9}{"p99 ms":>9}{"max ms":>9}'
-          f'{"delivered":>11}{"out of order":>14}{"dup":>5}', flush=True)
+    try:
+        cuts = [float(text) for text in args.cuts.split(',') if text]
+    except ValueError:
+        parser.error(f'--cuts: {args.cuts!r} is not a list of seconds')
+    paths = _paths(args, parser)
+    header = (f'{"transport":<14}{"p50 ms":>9}{"p95 ms":>9}{"p99 ms":>9}{"max ms":>9}'
+              f'{"delivered":>11}{"out of order":>14}{"dup":>5}')
     with tempfile.TemporaryDirectory() as tmp:
         work = pathlib.Path(args.keep or tmp)
         work.mkdir(parents=True, exist_ok=True)
         certs = work / 'certs'
         make_certs(certs, ['ucla', 'uc'])
         os.chmod(tmp, 0o755)
-        for name in transports:
-            with NetnsPair('swz') as pair, TunRelay(pair.ns_a, pair.ns_b, impairment=impairment,
-                                                    seed=args.seed) as relay:
-                result = run_one(name, relay, str(certs), args.seconds, work)
-            print(f'{name:<14}{result["p50"]:9.1f}{result["p95"]:9.1f}{result["p99"]:9.1f}'
-                  f'{result["max"]:9.1f}{result["delivered"] * 100:10.2f}%'
-                  f'{result["out_of_order"]:14d}{result["duplicates"]:5d}', flush=True)
+        for path_number, (delay_ms, jitter_ms) in enumerate(paths):
+            impairment = Impairment(delay_s=delay_ms * 1e-3, jitter_s=jitter_ms * 1e-3,
+                                    loss=args.loss_percent * 1e-2)
+            print(f'path: {delay_ms:g} ms +- {jitter_ms:g} ms one way, '
+                  f'{args.loss_percent:g} % loss each way; {args.seconds:g} s at 50 Hz per '
+                  'transport', flush=True)
+            print(header, flush=True)
+            for name in transports:
+                with NetnsPair('swz') as pair, TunRelay(pair.ns_a, pair.ns_b,
+                                                        impairment=impairment,
+                                                        seed=args.seed) as relay:
+                    result = run_one(name, relay, str(certs), args.seconds, work)
+                print(f'{name:<14}{result["p50"]:9.1f}{result["p95"]:9.1f}{result["p99"]:9.1f}'
+                      f'{result["max"]:9.1f}{result["delivered"] * 100:10.2f}%'
+                      f'{result["out_of_order"]:14d}{result["duplicates"]:5d}', flush=True)
+            if path_number < len(paths) - 1 or not cuts:
+                continue
+            for cut_s in cuts:
+                print(f'cut: {cut_s:g} s, both ways, on this path ({BEFORE_CUT_S:g} s offered '
+                      f'before, {AFTER_CUT_S:g} s after)', flush=True)
+                print(f'{"transport":<14}{"fresh after s":>14}{"stale after":>12}'
+                      f'{"delivered":>11}{"out of order":>14}', flush=True)
+                for name in transports:
+                    with NetnsPair('swz') as pair, TunRelay(pair.ns_a, pair.ns_b,
+                                                            impairment=impairment,
+                                                            seed=args.seed) as relay:
+                        result = run_one(name, relay, str(certs), args.seconds, work, cut_s)
+                    fresh = result['fresh_after_s']
+                    fresh_text = 'never' if fresh is None else f'{fresh:.3f}'
+                    print(f'{name:<14}{fresh_text:>14}{result["stale_after"]:12d}'
+                          f'{result["delivered"] * 100:10.2f}%{result["out_of_order"]:14d}',
+                          flush=True)
     return 0
 
 
