@@ -26,6 +26,7 @@ from swarm_msgs.msg import LinkStats, StateMatrix
 from swarm_msgs_py.qos import STATE_QOS, STATUS_QOS
 from swarm_testing.domains import DomainLease
 from swarm_testing.ros import DISCOVERY_TIMEOUT_S, executor_for, ros_context, spin_until
+from testbed_drivers.profiles import profile
 
 pytestmark = pytest.mark.integration
 
@@ -159,23 +160,49 @@ def test_the_swarm_gathers_and_heads_for_the_leader(finished):
     assert path is not None and len(path) > 10
 
 
+def closest_within_a_site(frame):
+    """Return the closest two robots of one site in ``frame``, centre to centre, m.
+
+    Robots of different sites share the swarm frame but not a floor: only a pair of one
+    site can touch.
+    """
+    sites = np.array(frame.sites)
+    closest = math.inf
+    for site in set(frame.sites):
+        points = frame.positions[sites == site]
+        if len(points) > 1:
+            gaps = np.hypot(*(points[:, None] - points[None, :]).transpose(2, 0, 1))
+            closest = min(closest, float(gaps[~np.eye(len(points), dtype=bool)].min()))
+    return closest
+
+
 def test_the_swarm_follows_the_leader_at_its_speed(finished):
     """The paper's claim, live: speeds converge to a common magnitude near the leader's."""
     run = load_run(finished['run_dir'])
     # The swarm is one until UCLA's bridge stops: the settled span ends there (frames count
     # from UCLA's first recorded matrix).
     end = (finished['bridge_stop_ns'] - run.sites['ucla'].states[0][0]) / 1e9
-    last = [swarm_metrics(frame) for frame in run.frames
-            if end - SETTLED_S < frame.time_s <= end and len(frame.sites) == 21]
+    settled = [frame for frame in run.frames
+               if end - SETTLED_S < frame.time_s <= end and len(frame.sites) == 21]
     # Frames are every 0.1 s: at least a quarter of the settled span must hold the whole swarm.
-    assert len(last) >= 2.5 * SETTLED_S, f'only {len(last)} complete frames in the settled span'
+    assert len(settled) >= 2.5 * SETTLED_S, \
+        f'only {len(settled)} complete frames in the settled span'
+    last = [swarm_metrics(frame) for frame in settled]
     mean = {key: float(np.mean([m[key] for m in last]))
-            for key in ('speed_mean', 'speed_std', 'leader_speed', 'leader_distance_mean',
-                        'closest_pair')}
-    assert mean['speed_mean'] > 0.8 * mean['leader_speed'], mean
-    assert mean['speed_std'] < 0.04, mean
+            for key in ('speed_mean', 'speed_std', 'leader_speed', 'leader_distance_mean')}
+    # Experiment 2 gives 0.91 of the leader's speed and a spread of 0.010 m/s (60 s runs).
+    assert 0.85 * mean['leader_speed'] < mean['speed_mean'] < 1.15 * mean['leader_speed'], mean
+    assert mean['speed_std'] < 0.03, mean
     assert mean['leader_distance_mean'] < 1.4, mean
-    assert mean['closest_pair'] > 0.05, mean
+    # Once settled, no two bodies of a site touch in any frame (fleet_sim's ideal robots are
+    # 100 mm across; the gathering before may bring them into contact: bench/RESULTS.md).
+    closest = min(closest_within_a_site(frame) for frame in settled)
+    assert closest > 2 * profile('ideal').footprint.radius_m, f'closest pair {closest:.3f} m'
+    # No robot ever goes faster than the controllers' and the leader's 0.3 m/s limit (fleet_sim
+    # follows its command; its velocity estimate may overshoot a little on a turn).
+    fastest = max(float(np.hypot(*frame.velocities.T).max()) for frame in run.frames
+                  if len(frame.sites))
+    assert fastest < 0.3 * 1.1, f'a robot at {fastest:.3f} m/s'
 
 
 def test_the_bags_hold_what_was_published(finished):

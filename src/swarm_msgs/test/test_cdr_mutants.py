@@ -19,10 +19,10 @@ COLUMNS = ('x', 'y', 'vx', 'vy', 'theta')
 
 def _states(n: int = 3, site: str = 'ucla', frame_id: str = 'arena', **changes) -> SiteStates:
     ids = np.arange(10, 10 + n, dtype=np.int32)
-    fields = dict(site=site, seq=7, stamp_ns=1_700_000_000_123_456_789, frame_id=frame_id,
-                  leader_id=int(ids[0]) if n else NO_LEADER, ids=ids,
-                  positions=np.arange(2.0 * n).reshape(n, 2),
-                  velocities=-np.arange(2.0 * n).reshape(n, 2), theta=np.full(n, 0.5))
+    fields = {'site': site, 'seq': 7, 'stamp_ns': 1_700_000_000_123_456_789,
+              'frame_id': frame_id, 'leader_id': int(ids[0]) if n else NO_LEADER, 'ids': ids,
+              'positions': np.arange(2.0 * n).reshape(n, 2),
+              'velocities': -np.arange(2.0 * n).reshape(n, 2), 'theta': np.full(n, 0.5)}
     fields.update(changes)
     return SiteStates(**fields)
 
