@@ -1,4 +1,8 @@
-"""ROS 2 node ``bridge``: this site's ``states`` to every peer site, theirs to ``remote/states``.
+"""ROS 2 node ``bridge``: this site's ``states`` to every peer site, each one's back.
+
+Each peer site's matrices are republished on ``remote/<peer>/states`` (one topic per peer,
+so that a reader with a history of one, the controller, never loses one site's newest
+matrix to another's) and on ``remote/states`` (every peer's, for viewers).
 
 (Over 400 lines: one node, whose parameter table alone takes 80 of them.)
 
@@ -118,7 +122,8 @@ PARAMETERS = (
     Param('backoff_initial_s', 0.05, 'first wait between failed dials, s', low=0.0, high=60.0),
     Param('backoff_max_s', 0.5, 'longest wait between dials (doubling from initial), s',
           low=0.0, high=300.0),
-    Param('send_queue_size', 100, 'matrices buffered per peer; full = drop oldest',
+    Param('send_queue_size', 100, 'matrices buffered per peer (zenoh: in front of its sender '
+          'thread, for all peers); full = drop oldest, counted in dropped_overflow',
           low=1, high=100000),
     Param('receive_queue_size', 100, 'received matrices buffered for ROS; full = drop oldest',
           low=1, high=100000),
@@ -221,6 +226,9 @@ class BridgeNode(Node):
         self._send_timer: Timer | None = None
         self.local_publishers: list[str] = []
         self._remote_pub = self.create_publisher(StateMatrix, 'remote/states', STATE_QOS)
+        self._peer_pubs = {peer: self.create_publisher(StateMatrix, f'remote/{peer}/states',
+                                                       STATE_QOS)
+                           for peer in self._engine.peer_names}
         self._stats_pub = self.create_publisher(LinkStats, 'bridge/link_stats', STATUS_QOS)
         # Subscribed now; matrices wait in its history until the intake thread starts.
         self._intake = RawSubscriptionThread(self, StateMatrix, 'states', STATE_QOS,
@@ -320,6 +328,7 @@ class BridgeNode(Node):
             dead_timeout_s=values.dead_timeout_s,
             dead_timeout_max_s=values.dead_timeout_max_s,
             receive_queue_size=values.receive_queue_size,
+            send_queue_size=values.send_queue_size,
             max_frame_bytes=values.max_frame_bytes)
         return ZenohEngine(config, on_receive=self._republish_received)
 
@@ -458,6 +467,7 @@ class BridgeNode(Node):
                 f'{item.clock_offset_s:.3f} s; {self._unpublishable} so far)')])
             return
         try:
+            self._peer_pubs[item.peer].publish(restamped)
             self._remote_pub.publish(restamped)
         except RuntimeError:  # rclpy's RCLError: "publisher's context is invalid".
             if self.context.ok():

@@ -46,9 +46,12 @@ def test_states_cross_a_zenoh_router_with_stats_and_log(zcerts, tmp_path, ros_do
             'uc', ['ucla'], zcerts['uc'], tmp_path / 'uc', endpoint))
         source, sink = Node('source', context=ctx_a), Node('sink', context=ctx_b)
         remote: list[StateMatrix] = []
+        from_ucla: list[StateMatrix] = []
         stats: list[LinkStats] = []
         publisher = source.create_publisher(StateMatrix, 'states', STATE_QOS)
         sink.create_subscription(StateMatrix, 'remote/states', remote.append, STATE_QOS)
+        sink.create_subscription(StateMatrix, 'remote/ucla/states', from_ucla.append,
+                                 STATE_QOS)
         sink.create_subscription(LinkStats, 'bridge/link_stats', stats.append, STATUS_QOS)
         executors = []
         for context, nodes in ((ctx_a, (sender, source)), (ctx_b, (receiver, sink))):
@@ -63,8 +66,9 @@ def test_states_cross_a_zenoh_router_with_stats_and_log(zcerts, tmp_path, ros_do
             publisher.publish(to_msg(make_states('ucla', published[-1],
                                                  stamp_ns=time.time_ns())))
         try:
-            spin_until(executors, lambda: len(remote) >= 10, DISCOVERY_TIMEOUT_S + 10,
-                       'ten remote states over zenoh', every=publish)
+            spin_until(executors, lambda: len(remote) >= 10 and len(from_ucla) >= 10,
+                       DISCOVERY_TIMEOUT_S + 10, 'ten remote states over zenoh, on both topics',
+                       every=publish)
             spin_until(executors, lambda: stats and stats[-1].received >= 10, 5,
                        'link stats counting them')
         finally:
@@ -75,6 +79,8 @@ def test_states_cross_a_zenoh_router_with_stats_and_log(zcerts, tmp_path, ros_do
             source.destroy_node()
             sink.destroy_node()
     assert sender.transport == 'zenoh' and all(msg.site == 'ucla' for msg in remote)
+    # The peer's own topic carries its matrices too (the merged one, every peer's).
+    assert {msg.seq for msg in from_ucla[:5]} <= {msg.seq for msg in remote}
     last = stats[-1]
     assert (last.site, last.peer, last.connected, last.connects) == ('uc', 'ucla', True, 1)
     assert last.duplicates == 0 and last.reordered == 0

@@ -3,9 +3,10 @@
 (Over 400 lines: one node, whose parameter table and RViz markers take 150 of them; the
 step itself is ``control``'s.)
 
-Subscribes to ``states`` (this site's robots) and ``remote/states`` (other sites' robots as the
-bridge republishes them), merges them by (site, id), leaves out matrices older than
-``stale_timeout_s``, steps the paper's model at ``rate_hz`` (and at once when a fresh matrix of
+Subscribes to ``states`` (this site's robots) and ``remote/<peer>/states`` for each of
+``peer_sites`` (other sites' robots as the bridge republishes them; ``remote/states``, every
+peer's on one topic, when ``peer_sites`` is empty), merges them by (site, id), leaves out
+matrices older than ``stale_timeout_s``, steps the paper's model at ``rate_hz`` (and at once when a fresh matrix of
 a site the last step left out arrives) and publishes ``commands`` for this site's followers
 only (never the leader). Publishes ``controller/status`` at 1 Hz and
 ``swarm/markers`` at ``markers_rate_hz``. The math lives in the pure modules ``state_book``
@@ -104,6 +105,9 @@ PARAMETERS = (
           'A safety filter sends the robots the commands (its output on topic '
           'filtered_commands): the control points move at those, not at this '
           "controller's own commands"),
+    Param('peer_sites', Parameter.Type.STRING_ARRAY,
+          'The other sites, one subscription each (remote/<peer>/states, a history of one '
+          'per site); empty: every peer on remote/states (right for one peer)'),
     Param('site_frame_maps', Parameter.Type.STRING_ARRAY,
           "site=scale,rotation_rad,offset_x,offset_y: each site's map from its arena frame "
           'to the swarm frame the model runs in (swarm_msgs_py.frame_map); a site not '
@@ -136,6 +140,11 @@ class ControllerNode(Node):
         if not values.site:
             raise SettingsError('parameter site must not be empty')
         self._site: str = values.site
+        peer_sites = list(values.peer_sites)
+        if self._site in peer_sites or len(set(peer_sites)) != len(peer_sites) \
+                or not all(peer_sites):
+            raise SettingsError(f'parameter peer_sites {peer_sites}: other sites, each once '
+                                f'(not this site {self._site!r}, none empty)')
         self._config = control.ControllerConfig.from_values(
             {name: values[name] for name in control.SETTING_NAMES})
         self._period_s = 1.0 / values.rate_hz
@@ -164,11 +173,16 @@ class ControllerNode(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.create_subscription(StateMatrix, 'states', self._on_local_states,
                                  qos.LATEST_STATE_QOS)
-        # One topic carries every peer site's matrices, so a history of one holds the newest of
-        # any site: right for two sites. With three or more, a site's matrix can be replaced by
-        # another's before it is read; such runs need a topic per peer site (not built yet).
-        self.create_subscription(
-            StateMatrix, 'remote/states', self._on_remote_states, qos.LATEST_STATE_QOS)
+        # One topic per peer site, each with a history of one: a site's newest matrix is
+        # never replaced by another site's before it is read. Without peer_sites, the
+        # bridge's merged remote/states (one peer: the same thing).
+        for peer in peer_sites:
+            self.create_subscription(
+                StateMatrix, f'remote/{peer}/states',
+                lambda msg, peer=peer: self._on_remote_states(msg, peer), qos.LATEST_STATE_QOS)
+        if not peer_sites:
+            self.create_subscription(
+                StateMatrix, 'remote/states', self._on_remote_states, qos.LATEST_STATE_QOS)
         if values.filtered_commands:
             self.create_subscription(CommandArray, 'filtered_commands',
                                      self._on_filtered_commands, qos.COMMAND_QOS)
@@ -252,9 +266,10 @@ class ControllerNode(Node):
                 states, now_ns=now_ns, clock_tolerance_ns=self._clock_tolerance_ns()):
             self._step_if_left_out(self._site, states, now_ns)
 
-    def _on_remote_states(self, msg: StateMatrix) -> None:
+    def _on_remote_states(self, msg: StateMatrix, peer: str | None = None) -> None:
         now_ns = self.get_clock().now().nanoseconds
-        states = self._convert(msg, 'remote/states', now_ns)
+        topic = 'remote/states' if peer is None else f'remote/{peer}/states'
+        states = self._convert(msg, topic, now_ns, expected_site=peer)
         if states is not None and self._book.update_remote(
                 states, now_ns=now_ns, clock_tolerance_ns=self._clock_tolerance_ns()):
             self._step_if_left_out(states.site, states, now_ns)

@@ -161,6 +161,7 @@ def test_gains_change_live_and_bad_values_are_refused(ros_domain):
     (Parameter('integrator', value='euler'), ParameterError, 'integrator is .euler.'),
     (Parameter('site', value=''), SettingsError, 'parameter site must not be empty'),
     (Parameter('arena_min', value=[5.0, 0.0]), SettingsError, 'must be below arena_max'),
+    (Parameter('peer_sites', value=['uc', 'ucla']), SettingsError, 'peer_sites'),
 ])
 def test_bad_parameters_at_start_are_errors_naming_them(ros_domain, override, error, match):
     with ros_context(ros_domain) as context:
@@ -168,10 +169,43 @@ def test_bad_parameters_at_start_are_errors_naming_them(ros_domain, override, er
             ControllerNode(context=context, namespace='/ctrl_bad', parameter_overrides=[override])
 
 
+class PeersProbe(Probe):
+    """Plays a bridge of two peers: each one's matrix on its own topic, in the same tick."""
+
+    def __init__(self, context, namespace):
+        super().__init__(context, namespace)
+        self.send_remote = False
+        self.ticks = 0
+        self.peer_pubs = {peer: self.node.create_publisher(
+            StateMatrix, f'remote/{peer}/states', qos.STATE_QOS) for peer in ('uc', 'eth')}
+        self.node.create_timer(0.05, self.publish_peers)
+
+    def publish_peers(self):
+        stamp = self.node.get_clock().now().to_msg()
+        self.ticks += 1
+        for offset, (peer, publisher) in enumerate(self.peer_pubs.items()):
+            if peer == 'uc' and self.ticks % 5 == 0:
+                # Instead (the topic holds one): a matrix of another site on it, refused.
+                publisher.publish(matrix('eth', [7], [[0.5, 0.5]], stamp))
+            else:
+                publisher.publish(matrix(peer, [0, 1, 2], np.add(REMOTE, 0.1 * offset), stamp))
+
+
+def test_each_peer_site_has_its_own_topic(ros_domain):
+    overrides = [Parameter('site', value='ucla'), Parameter('peer_sites', value=['uc', 'eth'])]
+    with node_and_probe(ros_domain, lambda context: ControllerNode(
+            context=context, namespace='/peers', parameter_overrides=overrides),
+            lambda context: PeersProbe(context, '/peers')) as (controller, probe, executors):
+        spin_until(executors, lambda: any(s.remote_robots == 6 for s in probe.status)
+                   and controller._rejected > 0, DISCOVERY_TIMEOUT_S + 5,
+                   "both peers' robots in the status, the stray matrix refused")
+    assert all(s.remote_robots <= 6 for s in probe.status)
+
+
 def test_the_live_parameters_are_the_controller_settings():
     assert {p.name for p in PARAMETERS if p.live} == set(control.SETTING_NAMES)
     assert {p.name for p in PARAMETERS if not p.live} == {'site', 'rate_hz', 'markers_rate_hz',
-                                                          'filtered_commands'}
+                                                          'filtered_commands', 'peer_sites'}
 
 
 def test_states_already_flowing_fast_when_the_controller_starts(ros_domain):

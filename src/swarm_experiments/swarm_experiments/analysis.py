@@ -6,12 +6,13 @@ swarm over time is in ``frames``.)
 Pure module (no rclpy). Inputs are what a run folder holds, whatever made it (this runner or
 real robots recorded with ``ros2 bag record``):
 
-* ``bags/<site>/``: a rosbag2 bag per site with ``/<site>/states``, ``/<site>/remote/states``,
-  ``/<site>/leader/path`` and ``/<site>/bridge/link_stats``;
+* ``bags/<site>/``: a rosbag2 bag per site with ``/<site>/states``,
+  ``/<site>/remote/<peer>/states`` (one per peer; ``/<site>/remote/states``, every peer's, in
+  older bags), ``/<site>/leader/path`` and ``/<site>/bridge/link_stats``;
 * ``links/link_<site>_from_<peer>.csv``: the bridge's delay log of every received matrix.
 
 The swarm is seen from one site (the leader's by default): its own ``states`` plus the
-``remote/states`` its bridge delivered, on that site's clock (receive time of the bag). That is
+peers' states its bridge delivered, on that site's clock (receive time of the bag). That is
 the swarm its controller steps, and it needs no clock shared between hosts. With the sites'
 frame maps (run.json's ``arenas``) every site's states are taken into the swarm frame, as the
 controllers model them; a site without one is taken as it is (identity).
@@ -22,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 import pathlib
+import re
 from typing import Any
 
 import numpy as np
@@ -102,7 +104,8 @@ class SiteRecord:
     Attributes:
         site: The site (``bag_site``: the bag's directory name, as a rule).
         states: ``(log time ns, SiteStates)`` of its own ``states``.
-        remote: ``(log time ns, SiteStates)`` of ``remote/states`` (any peer).
+        remote: ``(log time ns, SiteStates)`` of ``remote/<peer>/states`` (every peer's; of
+            ``remote/states`` in a bag without them, as recorded before one topic per peer).
         leader_path: The leader's planned path, (K, 2) m, or None if not recorded.
         link_stats: The last ``bridge/link_stats`` per peer, as dicts of the message fields.
         rejected: Messages that failed validation, with the reason (never silently dropped).
@@ -125,6 +128,8 @@ class SiteRecord:
         return any(s.leader_id != NO_LEADER for _, s in self.states)
 
 
+# A site's topic of one peer's matrices, relative to /<site>/ (the bridge's remote/<peer>/states).
+PEER_STATES = re.compile(r'remote/[a-z][a-z0-9_]*/states')
 LINK_STATS_FIELDS = ('connected', 'sent', 'received', 'lost', 'duplicates', 'reordered',
                      'dropped_overflow', 'connects', 'delay_mean', 'delay_p50', 'delay_p95',
                      'delay_max', 'rtt', 'clock_offset')
@@ -170,8 +175,14 @@ def read_site_bag(path: pathlib.Path, site: str | None = None) -> SiteRecord:
     record = SiteRecord(site)
     prefix = f'/{site}/'
     topics = {prefix + t: t for t in
-              ('states', 'remote/states', 'leader/path', 'bridge/link_stats',
-               'fleet_sim/contacts')}
+              ('states', 'leader/path', 'bridge/link_stats', 'fleet_sim/contacts')}
+    try:
+        per_peer = [t for t, (_, count) in topic_counts(path).items() if count
+                    and t.startswith(prefix) and PEER_STATES.fullmatch(t[len(prefix):])]
+    except BagError as error:
+        raise AnalysisError(str(error)) from None
+    # One topic per peer site; a bag of before them has every peer on remote/states.
+    topics.update({t: 'remote/states' for t in per_peer or [prefix + 'remote/states']})
     try:
         for message in read_messages(path, topics):
             kind = topics[message.topic]
@@ -391,6 +402,13 @@ def arena_clearance(record: SiteRecord, arena_m: tuple[float, float],
             'inside_all_the_time': outside == 0 and smallest != np.inf}
 
 
+def _count_by_site(matrices: list[tuple[int, SiteStates]]) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for _, states in matrices:
+        counts[states.site] = counts.get(states.site, 0) + 1
+    return dict(sorted(counts.items()))
+
+
 def summarize(run: Run, settle_s: float = 5.0) -> dict[str, Any]:
     """Return the content of the run's summary.json.
 
@@ -429,7 +447,8 @@ def summarize(run: Run, settle_s: float = 5.0) -> dict[str, Any]:
         'sites': sorted(run.sites),
         'robots_per_site': robots_per_site,
         'messages_in_bags': {
-            site: {'states': len(r.states), 'remote_states': len(r.remote)}
+            site: {'states': len(r.states), 'remote_states': len(r.remote),
+                   'remote_states_by_site': _count_by_site(r.remote)}
             for site, r in run.sites.items()},
         'rejected_messages': {site: r.rejected for site, r in run.sites.items() if r.rejected},
         'contacts': {site: r.contacts for site, r in run.sites.items() if r.contacts is not None},

@@ -41,6 +41,10 @@ PARAMETERS = (
     Param('bag_path', '', 'Bag directory to create (must not exist); required'),
     Param('topics', DEFAULT_TOPICS,
           'Topics to record, relative to the node namespace or absolute'),
+    Param('peer_sites', Parameter.Type.STRING_ARRAY,
+          "The other sites: remote/states in topics stands for each one's "
+          'remote/<peer>/states (the bridge publishes one topic per peer); empty: '
+          'remote/states as it is'),
     Param('storage', 'mcap', 'rosbag2 storage', choices=('mcap', 'sqlite3')),
     Param('discovery_period_s', 0.5,
           'How often to look for publishers of topics not yet recorded, s',
@@ -49,6 +53,14 @@ PARAMETERS = (
           'Longest a received message waits in memory (all a SIGKILL loses, plus 25 %), s',
           low=0.05, high=0.8),
 )
+
+
+def peer_topics(topics: list[str], peers: list[str]) -> list[str]:
+    """Return ``topics`` with ``remote/states`` replaced by each peer's topic (if ``peers``)."""
+    if not peers:
+        return topics
+    return [name for topic in topics for name in (
+        [f'remote/{peer}/states' for peer in peers] if topic == 'remote/states' else [topic])]
 
 
 def message_class(msgtype: str) -> Any:
@@ -98,14 +110,15 @@ class RecorderNode(Node):
         values = declare(self, PARAMETERS)
         if not values.bag_path:
             raise BagError('parameter bag_path is empty: say where to write the bag')
-        for topic in values.topics:
+        topics = peer_topics(list(values.topics), list(values.peer_sites))
+        for topic in topics:
             try:
                 validate_topic_name(topic)
             except InvalidTopicNameException as error:
                 reason = str(error).splitlines()[0]  # rclpy adds the name and a caret below
                 raise BagError(f'parameter topics: {topic!r} is not a topic name: {reason}') \
                     from None
-        self._topics = [self.resolve_topic_name(t) for t in values.topics]
+        self._topics = [self.resolve_topic_name(t) for t in topics]
         if not self._topics:
             raise BagError('parameter topics is empty: nothing to record')
         self._recording: dict[str, Any] = {}

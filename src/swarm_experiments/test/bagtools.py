@@ -57,12 +57,15 @@ TYPES = {'states': 'swarm_msgs/msg/StateMatrix', 'remote/states': 'swarm_msgs/ms
 
 def write_bag(path: pathlib.Path, site: str, messages: list[tuple[str, int, Any]]) -> None:
     """Write ``(relative topic, log time ns, message)`` into a bag of ``site``."""
+    def msgtype(topic: str) -> str:  # remote/<peer>/states: one topic per peer
+        return TYPES['remote/states' if topic.startswith('remote/') else topic]
+
     with BagWriter(path, TYPESTORE) as bag:
         for topic in dict.fromkeys(t for t, _, _ in messages):
-            bag.add_topic(f'/{site}/{topic}', TYPES[topic], [TopicQos()])
+            bag.add_topic(f'/{site}/{topic}', msgtype(topic), [TopicQos()])
         for topic, ns, msg in messages:
             bag.write(f'/{site}/{topic}', ns,
-                      TYPESTORE.serialize_cdr(msg, TYPES[topic]).tobytes())
+                      TYPESTORE.serialize_cdr(msg, msgtype(topic)).tobytes())
 
 
 def write_link(path: pathlib.Path, rows: list[tuple[int, int, float]]) -> None:

@@ -39,7 +39,9 @@ def run_dir(tmp_path):
     (run / 'bags').mkdir(parents=True)
     (run / 'links').mkdir()
     ucla = [('states', k * S // 10, ucla_states(k)) for k in range(51)]
-    ucla += [('remote/states', k * S // 10 + S // 100, uc_states(k)) for k in range(3, 51)]
+    # One topic per peer (the bridge's remote/<peer>/states); test_report reads the older
+    # bags' remote/states.
+    ucla += [('remote/uc/states', k * S // 10 + S // 100, uc_states(k)) for k in range(3, 51)]
     ucla += [('leader/path', 1, path_msg([(0.0, 0.0), (1.0, 0.0)])),
              ('bridge/link_stats', 5 * S, link_stats('ucla', 'uc', sent=50, received=9))]
     ucla.sort(key=lambda item: item[1])

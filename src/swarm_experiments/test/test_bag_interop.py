@@ -82,7 +82,8 @@ def test_analyze_accepts_ros2_bag_record_bags(tmp_path, storage):
     summary = summarize(loaded)
     assert summary['sites'] == ['uc', 'ucla']
     assert summary['robots_per_site'] == {'uc': 2, 'ucla': 2}
-    assert summary['messages_in_bags']['ucla'] == {'states': 30, 'remote_states': 30}
+    assert summary['messages_in_bags']['ucla'] == {'states': 30, 'remote_states': 30,
+                                                   'remote_states_by_site': {'uc': 30}}
 
 
 def test_a_bag_without_the_sites_topics_is_named(tmp_path):

@@ -188,7 +188,7 @@ def test_the_bags_hold_what_was_published(finished):
     # UC's bag holds every matrix UC's bridge received (its CSV log) since recording began:
     # aligned from the last one, each pair has the same stamp (the bridge moved the bag's into
     # UC's clock by the logged clock offset), so none is missing in between.
-    remote = [m.msg for m in read_messages(run_dir / 'bags' / 'uc', ['/uc/remote/states'])]
+    remote = [m.msg for m in read_messages(run_dir / 'bags' / 'uc', ['/uc/remote/ucla/states'])]
     with open(run_dir / 'links' / 'link_uc_from_ucla.csv', newline='') as stream:
         logged = [int(row['stamp_ns']) - round(float(row['clock_offset_s']) * 1e9)
                   for row in csv.DictReader(stream)]
