@@ -17,6 +17,7 @@
     heartbeat_period_s: 0.1
     dead_timeout_s: 1.0
     receive_queue_size: 100
+    send_queue_size: 100        # matrices waiting for the sender thread; full = drop oldest (counted)
     max_frame_bytes: 1048576
     log_dir: ~/.ros/swarm_bridge
     stats_period_s: 1.0

@@ -69,6 +69,7 @@ class ZenohLinkConfig:
     dead_timeout_s: float = 1.0
     dead_timeout_max_s: float = 10.0
     receive_queue_size: int = 100
+    send_queue_size: int = 100
     max_frame_bytes: int = 1 << 20
     delay_window: int = 1000
 
@@ -104,8 +105,9 @@ class ZenohLinkConfig:
         if self.dead_timeout_s <= self.heartbeat_period_s:
             raise LinkError(f'dead_timeout_s {self.dead_timeout_s} must exceed '
                             f'heartbeat_period_s {self.heartbeat_period_s}')
-        if self.receive_queue_size < 1 or self.max_frame_bytes < 1:
-            raise LinkError('receive_queue_size and max_frame_bytes must be >= 1')
+        if min(self.receive_queue_size, self.send_queue_size, self.max_frame_bytes) < 1:
+            raise LinkError('receive_queue_size, send_queue_size and max_frame_bytes must be '
+                            '>= 1')
         if self.tls is not None:
             self.tls.check()
 

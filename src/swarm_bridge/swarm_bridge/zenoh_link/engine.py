@@ -1,9 +1,13 @@
 """The Zenoh transport: this site's matrices published under its key, each peer's subscribed.
 
 Pure of rclpy (imports zenoh). ``ZenohEngine`` is a ``swarm_bridge.transport.Transport``:
-``submit_serialized`` puts the serialized StateMatrix, untouched, under ``<site>/states`` with
-its ``Stamps`` as the attachment (one publication reaches every subscriber: no per-peer queue);
-each configured peer's ``<peer>/states`` is subscribed, and every sample is checked (stamps,
+``submit_serialized`` queues the serialized StateMatrix, untouched, for the sender thread,
+which puts it under ``<site>/states`` with its ``Stamps`` as the attachment (one publication
+reaches every subscriber: one queue, not one per peer). Reliable publications use congestion
+control BLOCK, so Zenoh never drops one when its transmission queue is full; the sender
+thread waits instead, never the caller: the queue in front of it is bounded
+(``send_queue_size``, drop oldest), and what it pushes out is counted (``dropped_overflow``
+of every peer, and a gap in ``link_seq`` at the receivers) and logged. Each configured peer's ``<peer>/states`` is subscribed, and every sample is checked (stamps,
 CDR, the site it names against the key's) before it becomes a ``Received`` on ``inbound``.
 
 Clock offset and round trip come from echoes, as on the TLS link: every ``heartbeat_period_s``
@@ -11,7 +15,9 @@ a query to each peer's ``<peer>/bridge/clock``, answered with its receive and re
 feeds the peer's ``ClockOffsetEstimator`` and its round-trip estimate (``RttEstimator``). A
 peer whose echoes stop for its dead timeout (which follows that round trip as the TLS link's
 does, ``swarm_bridge.link.timeouts``) is disconnected; it is connected again (``connects``
-+ 1) at its next answer. A peer's matrices
++ 1) at its next answer. The subscribers are declared before the queryable: a peer's first echo answer comes
+after its subscription is declared, so a matrix put once the peer is connected is not
+dropped for want of a known subscriber (the loss at link-up). A peer's matrices
 are republished only once one echo has measured its clock (the delays need its offset):
 those before are counted and logged as ``unsynchronized``. The sequence numbers are one per
 publisher (``link_seq``): gaps are lost, late ones reordered, a new ``session_id`` restarts.
@@ -52,6 +58,15 @@ import zenoh
 LOGGER = logging.getLogger(__name__)
 # Echoes sent back to back at start, so that the first matrices get a good offset at once.
 INITIAL_ECHOES = 4
+
+
+@dataclass(frozen=True)
+class _Outgoing:
+    """A local matrix waiting for the sender thread: its link_seq taken at submit."""
+
+    seq: int
+    payload: bytes
+    source_ns: int
 
 
 @dataclass
@@ -103,6 +118,9 @@ class ZenohEngine:
         self._publisher: zenoh.Publisher | None = None
         self._declared: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = []
         self._housekeeper: threading.Thread | None = None
+        self._outgoing: DropOldestQueue[_Outgoing] = DropOldestQueue(config.send_queue_size)
+        self._wake_sender = threading.Event()
+        self._sender: threading.Thread | None = None
 
     @property
     def peer_names(self) -> list[str]:
@@ -129,16 +147,21 @@ class ZenohEngine:
                             f'{list(config.connect)}, listen {list(config.listen)}): '
                             f'{error}') from None
         self._session = session
-        reliability = (zenoh.Reliability.RELIABLE if config.reliable
-                       else zenoh.Reliability.BEST_EFFORT)
+        # Reliable: BLOCK, so a full transmission queue holds the sender thread rather than
+        # dropping a matrix. Latest value: DROP, a newer matrix follows anyway.
+        reliability, congestion = (
+            (zenoh.Reliability.RELIABLE, zenoh.CongestionControl.BLOCK) if config.reliable
+            else (zenoh.Reliability.BEST_EFFORT, zenoh.CongestionControl.DROP))
         try:
             self._publisher = session.declare_publisher(
-                states_key(config.site), reliability=reliability, express=True)
-            self._declared.append(session.declare_queryable(clock_key(config.site),
-                                                            self._answer_echo))
+                states_key(config.site), reliability=reliability,
+                congestion_control=congestion, express=True)
+            # Subscribers first: a peer answers echoes only after it declared them.
             for name in self._peers:
                 self._declared.append(session.declare_subscriber(
                     states_key(name), functools.partial(self._on_sample, name)))
+            self._declared.append(session.declare_queryable(clock_key(config.site),
+                                                            self._answer_echo))
         except zenoh.ZError as error:
             self._session = self._publisher = None
             self._declared.clear()
@@ -147,6 +170,9 @@ class ZenohEngine:
         self._housekeeper = threading.Thread(target=self._keep_house, daemon=True,
                                              name='swarm_bridge_zenoh_echoes')
         self._housekeeper.start()
+        self._sender = threading.Thread(target=self._send_queued, daemon=True,
+                                        name='swarm_bridge_zenoh_sender')
+        self._sender.start()
         LOGGER.info('site %s on zenoh (%s, connect %s, listen %s, %s, %s) publishing %s',
                     config.site, config.mode, ', '.join(config.connect) or '-',
                     ', '.join(config.listen) or '-',
@@ -154,12 +180,18 @@ class ZenohEngine:
                     'reliable' if config.reliable else 'best effort', states_key(config.site))
 
     def stop(self, timeout_s: float = 5.0) -> None:
-        """Stop the echoes, undeclare everything and close the session (bounded)."""
+        """Stop the echoes and the sender, undeclare everything, close the session (bounded).
+
+        The sender puts what is queued first; one held by a congested session past
+        ``timeout_s`` is let go when the session closes.
+        """
         self._stopping.set()
-        if self._housekeeper is not None:
-            self._housekeeper.join(timeout_s)
-            if self._housekeeper.is_alive():
-                LOGGER.error('zenoh echo thread still running after %.1f s', timeout_s)
+        self._wake_sender.set()
+        for thread in (self._housekeeper, self._sender):
+            if thread is not None:
+                thread.join(timeout_s)
+                if thread.is_alive():
+                    LOGGER.error('%s still running after %.1f s', thread.name, timeout_s)
         session, self._session = self._session, None
         if session is not None:
             for declared in self._declared:
@@ -168,6 +200,8 @@ class ZenohEngine:
             if self._publisher is not None:
                 self._publisher.undeclare()
             session.close()
+        if self._sender is not None:
+            self._sender.join(timeout_s)
 
     def submit(self, states: SiteStates, source_ns: int) -> None:
         """Serialize ``states`` and ``submit_serialized`` them (tests, tools)."""
@@ -175,23 +209,50 @@ class ZenohEngine:
         self.submit_serialized(payload, cdr.layout(payload), source_ns)
 
     def submit_serialized(self, payload: bytes, layout: cdr.Layout, source_ns: int) -> None:
-        """Publish a validated serialized local matrix with its stamps; never blocks.
+        """Queue a validated serialized local matrix for the sender thread; never blocks.
 
-        Every matrix takes the next ``link_seq``; those Zenoh drops (congestion) show as gaps
-        on the subscribers' side. ``sent`` counts it for each peer connected now.
+        Every matrix takes the next ``link_seq`` here; one pushed out of the full send queue
+        shows as a gap on the subscribers' side and in every peer's ``dropped_overflow``.
         """
-        publisher = self._publisher
-        if publisher is None or self._stopping.is_set():
+        if self._publisher is None or self._stopping.is_set():
             return
         with self._seq_lock:
             seq = self._next_seq
             self._next_seq += 1
-        stamps = Stamps(self.session_id, seq, self.clock_ns(), source_ns)
-        publisher.put(payload, attachment=stamps.encode())
+        dropped = self._outgoing.put(_Outgoing(seq, payload, source_ns))
+        self._wake_sender.set()
+        if dropped is not None:
+            self._report('send queue', 'matrices dropped', f'the send queue is full '
+                         f'({self.config.send_queue_size}): matrix {dropped.seq} dropped '
+                         f'({self._outgoing.dropped} so far; the peers count them lost)')
+
+    def _send_queued(self) -> None:
+        """Put queued matrices, oldest first, until stopped (the sender thread)."""
+        stopping = False
+        while not stopping:
+            self._wake_sender.wait()
+            self._wake_sender.clear()
+            stopping = self._stopping.is_set()  # Then one last round: what is queued now.
+            for item in self._outgoing.drain():
+                if not self._put(item):
+                    return
+
+    def _put(self, item: _Outgoing) -> bool:
+        """Publish one matrix (BLOCK: waits while Zenoh is congested); False once closed."""
+        publisher = self._publisher
+        if publisher is None:
+            return False
+        stamps = Stamps(self.session_id, item.seq, self.clock_ns(), item.source_ns)
+        try:
+            publisher.put(item.payload, attachment=stamps.encode())
+        except zenoh.ZError as error:  # The session closed under it (stop).
+            LOGGER.debug('zenoh put of matrix %d failed: %s', item.seq, error)
+            return False
         for peer in self._peers.values():
             if peer.connected:
                 with peer.lock:
                     peer.sent += 1
+        return True
 
     def skip(self, count: int) -> None:
         """Count ``count`` local matrices the bridge never got: a gap in ``link_seq``."""
@@ -210,7 +271,8 @@ class ZenohEngine:
                     peer=peer.name, connected=peer.connected, sent=peer.sent,
                     received=sequence.received, lost=sequence.lost,
                     duplicates=sequence.duplicates, reordered=sequence.reordered,
-                    dropped_overflow=peer.inbound_dropped, oversize=peer.oversize,
+                    dropped_overflow=self._outgoing.dropped + peer.inbound_dropped,
+                    oversize=peer.oversize,
                     connects=peer.connects, refused_claims=peer.refused,
                     delay=peer.delays.summary(), rtt_s=peer.clock.rtt_s,
                     clock_offset_s=peer.clock.offset_s, smoothed_rtt_s=peer.path.srtt_s,
