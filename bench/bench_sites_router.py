@@ -8,7 +8,8 @@ Issue 13's scale-out target: ten sites through one router on this machine, every
 reaches every other site once, added latency p50 at most 2 ms on loopback paths. One router
 (the installed ``router`` executable, mutual TLS, access control for the listed
 sites) and one process per site, each a ``ZenohEngine`` client of the router that lists every
-other site as a peer (what the bridge node runs on ``transport: zenoh``). Once every site is
+other site as a peer (reliable: congestion control BLOCK behind its bounded send queue, whose
+overflow is counted and printed) (what the bridge node runs on ``transport: zenoh``). Once every site is
 linked to every other, each offers a matrix of ``--robots`` robots at ``--rate-hz`` for
 ``--seconds`` and records what it hands over (peer, link sequence, offer and hand-off
 times). One host, one clock: the delay is the offer-to-hand-off time, with no offset
@@ -85,7 +86,8 @@ def run_site(args: argparse.Namespace) -> None:
     time.sleep(DRAIN_S)
     engine.stop()
     with lock:
-        pathlib.Path(args.out).write_text(json.dumps({'offered': offered, 'records': records}))
+        pathlib.Path(args.out).write_text(json.dumps({
+            'offered': offered, 'records': records, 'send_dropped': engine.send_dropped}))
 
 
 def _percentile(values: list[float], fraction: float) -> float:
@@ -199,10 +201,11 @@ def main() -> int:
     short = {label: pair for label, pair in pairs.items() if pair['delivered'] < pair['offered']}
     all_delays = [delay for pair in pairs.values() for delay in pair['delays_ms']]
     worst = max(pairs, key=lambda label: _percentile(pairs[label]['delays_ms'] or [1e9], 0.5))
+    send_dropped = sum(result['send_dropped'] for result in results.values())
     print(f'{len(pairs)} ordered pairs: {delivered}/{offered} matrices delivered '
           f'({delivered / offered * 100:.3f} %), {duplicates} duplicates, '
           f'{out_of_order} out of order; pairs short of every matrix: '
-          f'{len(short)}')
+          f'{len(short)}; pushed out of full send queues (counted): {send_dropped}')
     for label in sorted(short)[:5]:
         missing = short[label]['missing']
         print(f'  {label}: {len(missing)} missing, seqs {missing[:8]}')

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import threading
 import time
 
 import pytest
@@ -60,6 +61,35 @@ def test_two_sites_through_a_router_count_every_matrix(zcerts):
     # One host, a loaded one: offset and delay within a few ms of zero.
     assert abs(first.clock_offset_s) < 0.05 and -0.05 < first.delay_s < 0.5
     assert math.isfinite(snap.rtt_s) and snap.connects == 1
+
+
+def test_a_congested_sender_never_blocks_submit_and_counts_what_it_drops(zcerts, caplog):
+    with router(zcerts) as endpoint, \
+            engine('ucla', ['uc'], zcerts['ucla'], mode='client', connect=(endpoint,),
+                   send_queue_size=3) as (sender, _), \
+            engine('uc', ['ucla'], zcerts['uc'], mode='client',
+                   connect=(endpoint,)) as (receiver, collector):
+        wait_for(lambda: _connected(sender, 'uc') and _connected(receiver, 'ucla'), 10.0,
+                 'both sites see each other')
+        # A put held as BLOCK holds it while Zenoh's transmission queue is full.
+        congested, put = threading.Event(), sender._put
+        sender._put = lambda item: congested.wait(10.0) and put(item)
+        sender.submit(make_states('ucla', 0), source_ns=1)
+        wait_for(lambda: not len(sender._outgoing), 5.0, 'the sender holding the first')
+        started = time.monotonic()
+        with caplog.at_level(logging.WARNING, logger='swarm_bridge.zenoh_link.engine'):
+            for seq in range(1, 11):
+                sender.submit(make_states('ucla', seq), source_ns=1)
+        submitting_s = time.monotonic() - started
+        congested.set()
+        wait_for(lambda: 10 in collector.seqs(), 5.0, 'the newest matrix received')
+        sent = next(s for s in sender.snapshot() if s.peer == 'uc')
+        got = next(s for s in receiver.snapshot() if s.peer == 'ucla')
+    assert submitting_s < 0.5  # Ten submits, none waiting for the held put.
+    # 0 in flight, 1..7 pushed out of the queue of 3 by 8..10: counted at both ends.
+    assert collector.seqs() == [0, 8, 9, 10]
+    assert sent.dropped_overflow == 7 and (got.received, got.lost) == (4, 7)
+    assert 'the send queue is full (3)' in caplog.text
 
 
 def test_a_plain_zenoh_subscriber_reads_a_sites_states_as_ros_cdr(zcerts):

@@ -24,9 +24,9 @@ from typing import Any
 
 from swarm_experiments import hardware
 from swarm_experiments.errors import ExperimentError, PlanError, SupervisorError
-from swarm_experiments.plan import (RECORDER_READY, SETTLE_AFTER_SOURCES_S, site_plan, SitePlan,
-                                    Step)
-from swarm_experiments.sites import DEFAULT_LISTEN, ROLES, SITE_PRESETS, SiteConfig
+from swarm_experiments.plan import (RECORDER_READY, ROUTER_READY, router_step,
+                                    SETTLE_AFTER_SOURCES_S, site_plan, SitePlan, Step)
+from swarm_experiments.sites import DEFAULT_LISTEN, ROLES, SITE_PRESETS, SiteConfig, TRANSPORTS
 from swarm_experiments.supervisor import Child, describe_exit, Supervisor
 from swarm_experiments.testbeds import TESTBEDS
 
@@ -34,6 +34,8 @@ from swarm_experiments.testbeds import TESTBEDS
 ONCE_TIMEOUT_S = 60.0
 # Every recorder must have its bag open this long after it started.
 RECORDER_TIMEOUT_S = 20.0
+# The Zenoh router must listen this long after it started.
+ROUTER_TIMEOUT_S = 20.0
 
 
 class StopSignal(BaseException):  # noqa: N818 (a signal, like KeyboardInterrupt, not an error)
@@ -114,6 +116,23 @@ def start_nodes(supervisor: Supervisor, plans: Sequence[SitePlan],
     return children
 
 
+def start_router(supervisor: Supervisor, router: Step,
+                 timeout_s: float = ROUTER_TIMEOUT_S) -> Child:
+    """Start the Zenoh router and wait until it listens; raise SupervisorError if it never does.
+
+    The sites' bridges are its clients: a client finding no router at start gives up.
+    """
+    child = supervisor.start(router.process())
+    deadline = time.monotonic() + timeout_s
+    while ROUTER_READY not in child.log_path.read_text():
+        supervisor.check_alive()
+        if time.monotonic() > deadline:
+            raise SupervisorError(f'the router does not listen after {timeout_s:.0f} s '
+                                  f'(log {child.log_path})')
+        time.sleep(0.05)
+    return child
+
+
 def _wait_recorders(supervisor: Supervisor, recorders: list[Child], timeout_s: float) -> None:
     """Wait until each recorder has its bag open (its log says so); raise if one never does."""
     deadline = time.monotonic() + timeout_s
@@ -128,8 +147,10 @@ def _wait_recorders(supervisor: Supervisor, recorders: list[Child], timeout_s: f
         time.sleep(0.05)
 
 
-def serve(plan: SitePlan, say: Callable[[str], None]) -> int:
+def serve(plan: SitePlan, say: Callable[[str], None], router: Step | None = None) -> int:
     """Bring ``plan``'s site up and keep it up until Ctrl-C; return the exit status.
+
+    ``router``: a Zenoh router to run too, started (and listening) before the site's nodes.
 
     130 after Ctrl-C (or SIGTERM/SIGHUP); else, once every node has exited by itself, 0 if
     all exited with status 0, 1 otherwise.
@@ -138,6 +159,9 @@ def serve(plan: SitePlan, say: Callable[[str], None]) -> int:
     with signals_stop(), Supervisor(plan.log_dir) as supervisor:
         try:
             run_once_steps([plan])
+            if router is not None:
+                child = start_router(supervisor, router)
+                say(f'started router (pid {child.process.pid}, log {child.log_path})')
             start_nodes(supervisor, [plan], lambda child: say(
                 f'started {child.spec.name} (pid {child.process.pid}, log {child.log_path})'))
             say(f'site {site.name} up on ROS_DOMAIN_ID={site.domain}; Ctrl-C stops it')
@@ -168,9 +192,12 @@ def _site_from_args(args: argparse.Namespace) -> SiteConfig:
                         'give --domain and --robots')
     site = preset or SiteConfig(args.site, args.domain)
     changes: dict[str, Any] = {}
-    for name in ('domain', 'role', 'robots', 'testbed', 'seed', 'listen'):
+    for name in ('domain', 'role', 'robots', 'testbed', 'seed', 'listen', 'transport',
+                 'router'):
         if getattr(args, name) is not None:
             changes[name] = getattr(args, name)
+    if args.transport == 'zenoh' and args.role is None:
+        changes['role'] = 'client'  # of the router
     if args.peers is not None:
         changes['peers'] = tuple(p for p in args.peers.split(',') if p)
     if args.peer_testbeds is not None:
@@ -202,6 +229,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--listen', help=f'where a server listens (default {DEFAULT_LISTEN})')
     parser.add_argument('--peers', help='bridge peers, comma-separated: NAME@HOST:PORT to dial '
                         '(client), NAME to accept (server)')
+    parser.add_argument('--transport', choices=TRANSPORTS,
+                        help='bridge transport: tls (links, default) or zenoh (a client of '
+                        'the Zenoh router at --router; --peers then names every other site)')
+    parser.add_argument('--router', metavar='ENDPOINT',
+                        help="zenoh: the router's endpoint, e.g. tls/192.0.2.1:7447")
+    parser.add_argument('--start-router', action='store_true',
+                        help='zenoh: also run the router here, listening on --router, for this '
+                        'site and its peers (their certificates from the same CA: --certs)')
     parser.add_argument('--robots', help='follower ids: 1-10 or 1,2,3')
     parser.add_argument('--leader', help="this site's leader robot id, or none")
     parser.add_argument('--testbed', choices=TESTBEDS,
@@ -264,7 +299,9 @@ def main(argv: list[str] | None = None) -> int:
         site = _site_from_args(args)
         root = pathlib.Path(os.environ.get('SWARMNET_ROOT', '.'))
         run_dir = (args.run_dir or root / 'runs' / f'site-{site.name}').absolute()
-        plan = site_plan(site, run_dir, args.certs.absolute() if args.certs else None)
+        certs = args.certs.absolute() if args.certs else None
+        plan = site_plan(site, run_dir, certs)
+        router = router_step([site], run_dir, certs) if args.start_router else None
         if args.check:
             warnings = preflight(site)
             for warning in warnings:
@@ -275,11 +312,12 @@ def main(argv: list[str] | None = None) -> int:
             return 1 if warnings else 0
         plan.prepare()
         if args.print:
-            print('\n'.join(step.line() for step in plan.steps))
+            print('\n'.join(step.line() for step in (
+                plan.steps if router is None else (*plan.steps, router))))
             return 0
         for warning in preflight(site):
             say(f'warning: {warning}; starting anyway (the node retries and says so)')
-        return serve(plan, say)
+        return serve(plan, say, router)
     except ExperimentError as error:
         print(f'site: {error}', file=sys.stderr)
         return 1

@@ -7,6 +7,9 @@
   (``--uc-testbed khepera3``: UC too runs a real driver, Khepera III against fake Player).
 * ``--ucla-testbed tracked`` (1-3): UCLA's states come from the real tracker, which sees
   fleet_sim's true poses through its synthetic overhead camera.
+* ``--sites ucla,uc,eth`` (2): two or more virtual sites (``--robots-per-site`` each), each
+  on its own ROS domain, their bridges Zenoh clients of one router the runner starts (mutual
+  TLS, access control): every site receives every other site's matrices.
 * ``netem``: as 2, each site in its own network namespace, the link between them impaired
   (delay, jitter, loss) by swarm_testing's ``impair`` relay.
 * ``sweep``: ``netem`` over a grid of delays and losses, and a figure of cohesion against them.
@@ -33,13 +36,14 @@ from typing import Any, TextIO
 
 from swarm_experiments.analyze import analyze, format_summary
 from swarm_experiments.bringup import (preflight, run_once_steps, signals_stop, start_nodes,
-                                       StopSignal)
+                                       start_router, StopSignal)
 from swarm_experiments.errors import AnalysisError, ExperimentError, PlanError, SupervisorError
-from swarm_experiments.plan import SETTLE_AFTER_SOURCES_S, site_plan, SitePlan, Step
+from swarm_experiments.plan import (router_step, SETTLE_AFTER_SOURCES_S, site_plan, SitePlan,
+                                    Step)
 from swarm_experiments.progress import Progress, received_counts
 from swarm_experiments.report import build_report, FIGURE_CAPTIONS
 from swarm_experiments.sites import (check_site, experiment_sites, EXPERIMENTS, free_tcp_port,
-                                     SiteConfig)
+                                     router_sites, SiteConfig)
 from swarm_experiments.supervisor import Supervisor
 from swarm_experiments.sweep import DEFAULT_DELAYS_MS, DEFAULT_LOSSES_PERCENT
 
@@ -100,6 +104,8 @@ def run_sites(sites: list[SiteConfig], run_dir: pathlib.Path, duration_s: float,
     run_dir.mkdir(parents=True, exist_ok=True)
     run_dir = run_dir.resolve()
     plans = [site_plan(site, run_dir, run_dir / 'certs') for site in sites]
+    zenoh = [site for site in sites if site.transport == 'zenoh' and site.role != 'none']
+    router = router_step(zenoh, run_dir) if zenoh else None
     for plan in plans:
         plan.prepare()
         for warning in preflight(plan.site):
@@ -113,6 +119,8 @@ def run_sites(sites: list[SiteConfig], run_dir: pathlib.Path, duration_s: float,
             'processes': {plan.site.name: [command_line(step, plan.site.netns)
                                            for step in plan.steps]
                           for plan in plans}}
+    if router is not None:
+        info['router'] = command_line(router, None)
     info.update(extra or {})
     (run_dir / 'run.json').write_text(json.dumps(info, indent=2) + '\n')
 
@@ -120,7 +128,7 @@ def run_sites(sites: list[SiteConfig], run_dir: pathlib.Path, duration_s: float,
     try:
         with signals_stop(), Supervisor(run_dir / 'logs') as supervisor:
             monitor, started = _bring_up(supervisor, plans, run_dir / 'links', stream,
-                                         progress_prefix)
+                                         progress_prefix, router)
             try:
                 while (elapsed := time.monotonic() - started) < duration_s:
                     supervisor.check_alive()
@@ -171,9 +179,11 @@ def record_failure(run_dir: pathlib.Path, info: dict[str, Any], error: str) -> N
 
 
 def _bring_up(supervisor: Supervisor, plans: list[SitePlan], links_dir: pathlib.Path,
-              stream: TextIO, prefix: Callable[[], str] | None = None
-              ) -> tuple[Progress, float]:
+              stream: TextIO, prefix: Callable[[], str] | None = None,
+              router: Step | None = None) -> tuple[Progress, float]:
     """Start every site and wait until all are up; return the watcher and the start time.
+
+    ``router``: the Zenoh router of the sites, started (and listening) before them.
 
     Raises:
         ExperimentError: A node died or never got ready (named, with its last log lines), or
@@ -183,6 +193,8 @@ def _bring_up(supervisor: Supervisor, plans: list[SitePlan], links_dir: pathlib.
     sites = [plan.site for plan in plans]
     try:
         run_once_steps(plans)
+        if router is not None:
+            start_router(supervisor, router)
         start_nodes(supervisor, plans)
     except SupervisorError as error:
         raise ExperimentError(f'not every site came up: {error}') from None
@@ -218,9 +230,9 @@ def _wait_up(supervisor: Supervisor, monitor: Progress, started: float,
 
 
 def _links_up(sites: list[SiteConfig], links_dir: pathlib.Path) -> dict[str, bool]:
-    """Per bridged site: its delay log has a received matrix (the runner cannot see DDS)."""
+    """Per bridged site: its delay logs have a matrix of every peer (no DDS reach here)."""
     counts = received_counts(links_dir)
-    return {site.name: any(n > 0 for (name, _), n in counts.items() if name == site.name)
+    return {site.name: all(counts.get((site.name, peer), 0) > 0 for peer in site.peer_names)
             for site in sites if site.role != 'none'}
 
 
@@ -245,6 +257,11 @@ def _numbers(text: str) -> list[float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f'{text!r} is not a comma-separated list of numbers') \
             from None
+
+
+def _names(text: str) -> list[str]:
+    """Parse ``ucla,uc,eth`` (argparse type)."""
+    return [name for name in text.split(',') if name]
 
 
 def hardware_sources(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
@@ -305,6 +322,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--gains', action='append', default=[], metavar='SITE:NAME=VALUE',
                         help="experiments 1-3: a model gain of one site's controller (per-site "
                              'gains), e.g. ucla:Cl=0.01; repeat for more')
+    parser.add_argument('--sites', type=_names, default=None, metavar='SITE,SITE,...',
+                        help='experiment 2: these virtual sites (two or more, e.g. '
+                             'ucla,uc,eth), each on its own ROS domain (base+1, base+2, ...), '
+                             'joined through one Zenoh router the runner starts')
+    parser.add_argument('--robots-per-site', type=int, default=10,
+                        help='with --sites: followers per site (default %(default)s)')
     parser.add_argument('--no-progress', action='store_true', help='no progress line')
     real = parser.add_argument_group(
         'real hardware, experiments 1-3 (default: the fakes and the synthetic camera; '
@@ -330,7 +353,17 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     out = args.out or default_run_dir(args.experiment)
     try:
-        if args.experiment in ('1', '2', '3'):
+        if args.sites is not None:
+            if args.experiment != '2' or hardware_sources(args) or args.ucla_testbed \
+                    or args.uc_testbed != 'virtual':
+                raise ExperimentError('--sites runs experiment 2 with virtual sites only')
+            duration = DEFAULT_DURATION_S if args.duration is None else args.duration
+            router = f'tls/127.0.0.1:{free_tcp_port()}'
+            sites = with_gains(router_sites(args.sites, args.domain_base, router,
+                                            args.robots_per_site), args.gains)
+            run_sites(sites, out, duration, experiment='2',
+                      progress=not args.no_progress)
+        elif args.experiment in ('1', '2', '3'):
             duration = DEFAULT_DURATION_S if args.duration is None else args.duration
             sites = experiment_sites(args.experiment, args.domain_base, free_tcp_port(),
                                      uc_testbed=args.uc_testbed,

@@ -26,10 +26,12 @@ from swarm_experiments.testbeds import (ALLOW_REVERSE, SAFETY_BODIES, SAFETY_TUN
 # Stop order: the state sources first; after a pause (see SETTLE_AFTER_SOURCES_S) the rest,
 # so the bridges publish link statistics that count every matrix; the recorder last, so the
 # bag holds the last message of every other node.
-STOP_ORDER = {'fleet_sim': 0, 'driver': 0, 'fake_microcar': 0, 'recorder': 2}
+STOP_ORDER = {'fleet_sim': 0, 'driver': 0, 'fake_microcar': 0, 'recorder': 2, 'router': 2}
 DEFAULT_STOP_ORDER = 1
 # The recorder logs this once its bag is open; the other nodes start after it.
 RECORDER_READY = 'bag open:'
+# The Zenoh router prints this once it listens; the sites' bridges start after it.
+ROUTER_READY = 'listening on'
 # Longer than the bridge's stats_period_s (1 s): its last link_stats come after the last matrix.
 SETTLE_AFTER_SOURCES_S = 1.5
 # Fake Player servers listen from this port up, 32 ports per ROS domain, so sites never share.
@@ -165,7 +167,7 @@ class _SiteBuilder:
         if site.record:
             # First: the runner starts the others once its bag is open.
             self.node('recorder', 'swarm_experiments', 'recorder', 'recorder',
-                      f'bag_path:={self.run_dir / "bags" / site.name}')
+                      f'bag_path:={self.run_dir / "bags" / site.name}', *self.peer_sites)
         {'virtual': self.virtual, 'tracked': self.tracked, 'microcar': self.microcar,
          'khepera3': self.khepera3}[site.testbed]()
         control_point = TRACKING_POINT_M[site.testbed]
@@ -196,13 +198,20 @@ class _SiteBuilder:
         gains = tuple(f'{name}:={float(value)!r}' for name, value in chosen.items())
         self.node('controller', 'swarm_control', 'controller', 'controller',
                   f'site:={site.name}', *self.arena_params, f'control_point_m:={control_point}',
-                  *points, *maps, *scale, *gains, *filtered, remaps=controller_remaps)
+                  *points, *maps, *scale, *gains, *filtered, *self.peer_sites,
+                  remaps=controller_remaps)
         if site.leader is not None:
             self.node('leader', 'swarm_control', 'leader', 'leader', f'site:={site.name}',
                       f'leader_id:={site.leader}', *self.leader_path(), remaps=remaps)
         if site.role != 'none':
             self.bridge()
         return SitePlan(site, self.run_dir, tuple(self.steps), dict(self.files))
+
+    @property
+    def peer_sites(self) -> tuple[str, ...]:
+        """The peer sites, for the nodes that read each one's ``remote/<peer>/states``."""
+        names = self.site.peer_names
+        return (f"peer_sites:=[{', '.join(names)}]",) if names else ()
 
     def leader_path(self) -> tuple[str, ...]:
         """Return the leader's circle round the swarm area's centre, in this site's arena."""
@@ -344,23 +353,59 @@ class _SiteBuilder:
 
     def bridge(self) -> None:
         site, certs = self.site, self.certs
+        zenoh = site.transport == 'zenoh'
         if not (certs / 'ca.pem').is_file():
             # One CA for this site and its peers; sites on other hosts need these same files.
-            names = ['ucla', 'uc', site.name, *(peer.split('@', 1)[0] for peer in site.peers)]
+            # Through a router: every site of the run and the router, in the same order at
+            # every site (the certificates are made once).
+            names = ['ucla', 'uc', *sorted({site.name, *site.peer_names}), 'router'] if zenoh \
+                else ['ucla', 'uc', site.name, *site.peer_names]
             self.plain('once', 'make_certs', 'swarm_bridge', 'make_certs', '--out', str(certs),
                        *dict.fromkeys(names))
         # Peers quoted: rcl's YAML reader refuses a bare name@host:port inside [...].
         peers = ', '.join(f"'{peer}'" for peer in site.peers)
-        params = [f'site:={site.name}', f'role:={site.role}',
-                  f'log_dir:={self.run_dir / "links"}', f'tls.ca:={certs / "ca.pem"}',
-                  f'tls.cert:={certs / f"{site.name}.pem"}',
+        params = [f'site:={site.name}', f'log_dir:={self.run_dir / "links"}',
+                  f'tls.ca:={certs / "ca.pem"}', f'tls.cert:={certs / f"{site.name}.pem"}',
                   f'tls.key:={certs / f"{site.name}.key"}', f'peers:=[{peers}]']
+        if zenoh:
+            params += ['transport:=zenoh', 'zenoh.mode:=client',
+                       f"zenoh.connect:=['{site.router}']"]
+            self.node('bridge', 'swarm_bridge', 'bridge', 'bridge_zenoh', *params)
+            return
+        params.insert(1, f'role:={site.role}')
         if site.role == 'server':
             host, _, port = site.listen.rpartition(':')
             params += [f'listen_host:={host}', f'listen_port:={port}']
         # The role's defaults (heartbeats, queues, backoff) from bridge_<role>.yaml; the
         # site's own values given here override them.
         self.node('bridge', 'swarm_bridge', 'bridge', f'bridge_{site.role}', *params)
+
+
+def router_step(sites: Sequence[SiteConfig], run_dir: pathlib.Path,
+                certs: pathlib.Path | None = None,
+                installation: Installation | None = None) -> Step:
+    """Return the Zenoh router of ``sites`` (transport zenoh, all through one endpoint).
+
+    It listens on the sites' ``router`` endpoint with the certificates in ``certs`` (default
+    ``<run_dir>/certs``; ``router.pem``, made by the sites' ``make_certs`` step) and lets each
+    site, and each of their peers, publish only under its own keys (access control). Its
+    ``ROS_LOG_DIR`` is the run's, as the nodes' (it marks the run's processes).
+
+    Raises:
+        PlanError: The sites are not all on transport zenoh through the same router.
+
+    """
+    endpoints = {site.router for site in sites}
+    if not sites or any(site.transport != 'zenoh' for site in sites) or len(endpoints) != 1:
+        raise PlanError('a router serves sites on transport zenoh through one endpoint (got '
+                        f'{", ".join(f"{s.name}: {s.transport} {s.router}" for s in sites)})')
+    names = dict.fromkeys(name for site in sites for name in (site.name, *site.peer_names))
+    certs = certs or run_dir / 'certs'
+    installation = installation or Installation.from_env()
+    argv = (*installation.command('swarm_bridge', 'router'), '--listen', endpoints.pop(),
+            '--ca', str(certs / 'ca.pem'), '--cert', str(certs / 'router.pem'),
+            '--key', str(certs / 'router.key'), '--sites', *names)
+    return Step('node', 'router', argv, {'ROS_LOG_DIR': str(run_dir / 'logs' / 'ros')})
 
 
 def _decimal(value: float) -> str:

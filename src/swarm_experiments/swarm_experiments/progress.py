@@ -127,12 +127,13 @@ class Progress:
         return bool(self._monitors)
 
     def site_up(self) -> dict[str, bool]:
-        """Per site: its own states seen, and (with a bridge) remote states received."""
+        """Per site: its own states seen, and (with a bridge) every peer's states received."""
         up = {}
         for thread in self._monitors:
             own, remote, _ = thread.monitor.snapshot()
             site = next(s for s in self._sites if s.name == thread.monitor.site)
-            up[site.name] = own is not None and (site.role == 'none' or bool(remote))
+            up[site.name] = own is not None and (
+                site.role == 'none' or set(site.peer_names) <= set(remote))
         return up
 
     def line(self, elapsed_s: float, duration_s: float, links_dir: pathlib.Path) -> str:

@@ -26,6 +26,9 @@ from swarm_msgs_py.frame_map import FrameMap
 
 EXPERIMENTS = ('1', '2', '3', 'netem', 'sweep')
 ROLES = ('server', 'client', 'none')
+# The bridge's transports (swarm_bridge.transport.TRANSPORTS): TLS/TCP links, or Zenoh
+# clients of one router (the runner starts it for sites it runs).
+TRANSPORTS = ('tls', 'zenoh')
 DEFAULT_LISTEN = '127.0.0.1:47470'
 _SITE_NAME = re.compile(r'^[a-z][a-z0-9_]*$')
 # The SiteConfig fields that name a site's real hardware (the runner's per-site options).
@@ -48,7 +51,11 @@ class SiteConfig:
         leader: This site's leader robot id (it follows the leader path), or None.
         netns: Network namespace to run in, or None for the host's.
         listen: Where a server's bridge listens, ``HOST:PORT``.
-        peers: Bridge peers: ``NAME@HOST:PORT`` to dial (client), ``NAME`` to accept (server).
+        peers: Bridge peers: ``NAME@HOST:PORT`` to dial (client), ``NAME`` to accept (server);
+            with transport zenoh, ``NAME`` of every other site.
+        transport: The bridge's transport: ``tls`` (links dialled or accepted) or ``zenoh``
+            (a client of the Zenoh router at ``router``).
+        router: zenoh: the router's endpoint, e.g. ``tls/127.0.0.1:7447``.
         seed: Fleet simulator seed (start poses), or None for its config's.
         record: Whether the site runs a recorder (a rosbag2 bag of its topics).
         peer_testbeds: ``site=testbed`` of the peers whose robots track another control
@@ -84,6 +91,8 @@ class SiteConfig:
     netns: str | None = None
     listen: str = DEFAULT_LISTEN
     peers: tuple[str, ...] = ()
+    transport: str = 'tls'
+    router: str = ''
     seed: int | None = None
     record: bool = True
     peer_testbeds: tuple[str, ...] = ()
@@ -94,6 +103,11 @@ class SiteConfig:
     calibration: str = ''
     swarm_area: str = ''
     gains: tuple[str, ...] = ()
+
+    @property
+    def peer_names(self) -> tuple[str, ...]:
+        """The peer sites' names (``peers`` without their addresses)."""
+        return tuple(peer.split('@', 1)[0] for peer in self.peers)
 
     @property
     def camera_sources(self) -> list[tuple[str, str]]:
@@ -190,6 +204,18 @@ def check_site(site: SiteConfig) -> None:
     robot_ids(site.robots)
     if site.leader is not None and site.leader < 0:
         raise PlanError(f'{where}: leader must be a robot id or None (got {site.leader})')
+    if site.transport not in TRANSPORTS:
+        raise PlanError(f'{where}: transport must be tls or zenoh (got {site.transport!r})')
+    if site.transport == 'zenoh' and site.role != 'none':
+        if not site.router:
+            raise PlanError(f"{where}: transport zenoh needs the router's endpoint (e.g. "
+                            'tls/127.0.0.1:7447)')
+        if any('@' in peer for peer in site.peers):
+            raise PlanError(f'{where}: with transport zenoh, peers are site names (got '
+                            f'{", ".join(site.peers)})')
+    if site.name in site.peer_names or len(set(site.peer_names)) != len(site.peers):
+        raise PlanError(f'{where}: peers must be other sites, each once (got '
+                        f'{", ".join(site.peers)})')
     host, _, port = site.listen.rpartition(':')
     if not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise PlanError(f'{where}: listen must be HOST:PORT (got {site.listen!r})')
@@ -316,3 +342,30 @@ def experiment_sites(experiment: str, domain_base: int, port: int,
         ucla = dataclasses.replace(ucla, peer_testbeds=(f'uc={uc.testbed}',))
     # The server first, so the client's first dial finds it listening.
     return [uc, ucla]
+
+
+def router_sites(names: Sequence[str], domain_base: int, router: str,
+                 robots: int = 10) -> list[SiteConfig]:
+    """Return the sites of a run of ``names`` through one Zenoh router at ``router``.
+
+    Site k (from 0) runs ``robots`` virtual followers ``100 k + 1 ..`` on ROS domain
+    ``domain_base + 1 + k``, seed ``k + 1``; the first also runs the leader (robot 0). Each is
+    a client of the router and lists every other site as a peer, so every site receives every
+    other site's matrices. ``ucla,uc`` are the paper's two sites (followers 1-10 and 101-110).
+    """
+    if len(names) < 2:
+        raise PlanError(f'--sites needs two sites or more (got {", ".join(names) or "none"})')
+    if len(set(names)) != len(names):
+        raise PlanError(f'--sites lists a site twice: {", ".join(names)}')
+    if not 1 <= robots <= 99:
+        raise PlanError(f'robots per site must be 1..99 (got {robots})')
+    last = domain_base + len(names)
+    if domain_base + 1 < 0 or last > 232:
+        raise PlanError(f'ROS domains {domain_base + 1}..{last} are not all inside 0..232 '
+                        f'(domain base {domain_base})')
+    return [SiteConfig(name, domain_base + 1 + k, 'client',
+                       robots=f'{100 * k + 1}-{100 * k + robots}',
+                       leader=0 if k == 0 else None, seed=k + 1, transport='zenoh',
+                       router=router, peers=tuple(n for n in names if n != name),
+                       swarm_area='paper')
+            for k, name in enumerate(names)]

@@ -77,6 +77,27 @@ def finished_run(args, run_dir, base):
     return json.loads((run_dir / 'summary.json').read_text())
 
 
+def test_three_sites_through_a_router_each_receive_both_others(tmp_path, ros_domains):
+    run_dir = tmp_path / 'sites3'
+    # The duration counts from the nodes' start: the last site links a few seconds in.
+    summary = finished_run(['--sites', 'ucla,uc,eth', '--robots-per-site', '2',
+                            '--duration', '8'], run_dir, ros_domains(3).ids[0] - 1)
+    sites = ('ucla', 'uc', 'eth')
+    assert sorted(summary['delay']) == sorted(f'{a}->{b}' for a in sites for b in sites
+                                              if a != b)
+    for direction, entry in summary['delay'].items():
+        # Reliable, congestion control BLOCK: none lost once linked.
+        assert entry['received'] > 0 and entry['lost'] == 0, (direction, entry)
+    for site in sites:
+        # One topic per peer in each site's bag, both peers there (the recorders find the
+        # topics a few seconds into a short run: few messages, maybe none yet).
+        topics = topic_counts(run_dir / 'bags' / site)
+        assert {f'/{site}/remote/{peer}/states' for peer in set(sites) - {site}} <= set(topics)
+        assert summary['messages_in_bags'][site]['remote_states_by_site'].keys() <= \
+            set(sites) - {site}
+    assert 'listening on' in (run_dir / 'logs' / 'router.log').read_text()
+
+
 def test_experiment_1_with_the_tracker_leaves_a_complete_run_folder(tmp_path, ros_domains):
     run_dir = tmp_path / 'exp1'
     summary = finished_run(['1', '--duration', '10', '--ucla-testbed', 'tracked'], run_dir,

@@ -16,8 +16,8 @@ import pytest
 from swarm_experiments.errors import PlanError
 from swarm_experiments.experiment import with_gains
 from swarm_experiments.installation import Installation
-from swarm_experiments.plan import site_plan
-from swarm_experiments.sites import experiment_sites, robot_ids, SITE_PRESETS
+from swarm_experiments.plan import router_step, site_plan
+from swarm_experiments.sites import experiment_sites, robot_ids, router_sites, SITE_PRESETS
 from swarm_testing.waiting import wait_for
 
 REPO = pathlib.Path(__file__).resolve().parents[3]
@@ -264,12 +264,63 @@ def test_tracked_testbed_puts_the_tracker_between_fleet_sim_and_the_controller(t
     ({'testbed': 'hovercraft'}, 'testbed must be virtual, tracked, microcar or khepera3'),
     ({'listen': 'nowhere'}, "listen must be HOST:PORT (got 'nowhere')"),
     ({'name': 'UCLA'}, "bad site name 'UCLA'"),
-    ({'peer_testbeds': ('uc:khepera3',)}, "peer testbed 'uc:khepera3' must be site=testbed")])
+    ({'peer_testbeds': ('uc:khepera3',)}, "peer testbed 'uc:khepera3' must be site=testbed"),
+    ({'transport': 'pigeon'}, "transport must be tls or zenoh (got 'pigeon')"),
+    ({'transport': 'zenoh'}, "transport zenoh needs the router's endpoint"),
+    ({'transport': 'zenoh', 'router': 'tls/127.0.0.1:7447'}, 'peers are site names'),
+    ({'peers': ('uc', 'uc')}, 'peers must be other sites, each once')])
 def test_bad_site_settings_are_named(tmp_path, changes, message):
     site = dataclasses.replace(SITE_PRESETS['ucla'], **changes)
     with pytest.raises(PlanError) as caught:
         site_plan(site, tmp_path)
     assert message in str(caught.value)
+
+
+def test_sites_through_a_router_are_zenoh_clients_each_listing_every_other(tmp_path):
+    sites = router_sites(['ucla', 'uc', 'eth'], 40, 'tls/127.0.0.1:7447', robots=2)
+    assert [(s.name, s.domain, s.robots, s.leader, s.peers) for s in sites] == [
+        ('ucla', 41, '1-2', 0, ('uc', 'eth')), ('uc', 42, '101-102', None, ('ucla', 'eth')),
+        ('eth', 43, '201-202', None, ('ucla', 'uc'))]
+    plans = [plan_of(tmp_path, site) for site in sites]
+    eth = plans[2]
+    bridge = eth['eth/bridge'].argv
+    assert {'transport:=zenoh', 'zenoh.mode:=client', "zenoh.connect:=['tls/127.0.0.1:7447']",
+            "peers:=['ucla', 'uc']"} <= set(bridge)
+    assert 'share/swarm_bridge/config/bridge_zenoh.yaml' in ' '.join(bridge)
+    assert not any(arg.startswith('role:=') for arg in bridge)
+    for name in ('eth/controller', 'eth/recorder'):
+        assert 'peer_sites:=[ucla, uc]' in eth[name].argv
+    # One CA for every site and the router: the same make_certs at each site, run once.
+    made = {plan[f'{site.name}/make_certs'].argv for plan, site in zip(plans, sites)}
+    assert len(made) == 1
+    assert made.pop()[-6:] == ('--out', f'{tmp_path}/certs', 'ucla', 'uc', 'eth', 'router')
+    router = router_step(sites, tmp_path)
+    assert router.argv[-12:] == (
+        '--listen', 'tls/127.0.0.1:7447', '--ca', f'{tmp_path}/certs/ca.pem', '--cert',
+        f'{tmp_path}/certs/router.pem', '--key', f'{tmp_path}/certs/router.key', '--sites',
+        'ucla', 'uc', 'eth')
+
+
+def test_site_script_runs_a_zenoh_site_and_its_router(tmp_path):
+    result = site_script('eth', '--domain', '43', '--robots', '201-202', '--transport', 'zenoh',
+                         '--router', 'tls/127.0.0.1:7447', '--peers', 'ucla,uc',
+                         '--start-router', '--run-dir', str(tmp_path), '--print')
+    assert result.returncode == 0, result.stderr
+    steps = {name: argv for _, name, _, argv in printed_steps(result.stdout)}
+    assert "zenoh.connect:=['tls/127.0.0.1:7447']" in steps['eth/bridge']
+    assert list(steps)[-1] == 'router'
+    assert steps['router'][-4:] == ('--sites', 'eth', 'ucla', 'uc')
+
+
+def test_sites_through_a_router_refuse_bad_requests():
+    with pytest.raises(PlanError, match='two sites or more'):
+        router_sites(['ucla'], 40, 'tls/127.0.0.1:7447')
+    with pytest.raises(PlanError, match='lists a site twice'):
+        router_sites(['ucla', 'uc', 'ucla'], 40, 'tls/127.0.0.1:7447')
+    with pytest.raises(PlanError, match='not all inside 0..232'):
+        router_sites(['ucla', 'uc', 'eth'], 230, 'tls/127.0.0.1:7447')
+    with pytest.raises(PlanError, match='transport zenoh through one endpoint'):
+        router_step(experiment_sites('2', 40, 7447), pathlib.Path('/tmp'))
 
 
 def test_robot_ids_take_ranges_and_lists():

@@ -127,6 +127,11 @@ class ZenohEngine:
         """Configured peers, in configuration order."""
         return list(self._peers)
 
+    @property
+    def send_dropped(self) -> int:
+        """Local matrices pushed out of the full send queue (in every peer's overflow count)."""
+        return self._outgoing.dropped
+
     def peer(self, name: str) -> ZenohPeer:
         """Return the bookkeeping of peer ``name``."""
         return self._peers[name]
@@ -224,7 +229,7 @@ class ZenohEngine:
         if dropped is not None:
             self._report('send queue', 'matrices dropped', f'the send queue is full '
                          f'({self.config.send_queue_size}): matrix {dropped.seq} dropped '
-                         f'({self._outgoing.dropped} so far; the peers count them lost)')
+                         f'({self.send_dropped} so far; the peers count them lost)')
 
     def _send_queued(self) -> None:
         """Put queued matrices, oldest first, until stopped (the sender thread)."""
@@ -271,7 +276,7 @@ class ZenohEngine:
                     peer=peer.name, connected=peer.connected, sent=peer.sent,
                     received=sequence.received, lost=sequence.lost,
                     duplicates=sequence.duplicates, reordered=sequence.reordered,
-                    dropped_overflow=self._outgoing.dropped + peer.inbound_dropped,
+                    dropped_overflow=self.send_dropped + peer.inbound_dropped,
                     oversize=peer.oversize,
                     connects=peer.connects, refused_claims=peer.refused,
                     delay=peer.delays.summary(), rtt_s=peer.clock.rtt_s,
