@@ -6,9 +6,9 @@ step itself is ``control``'s.)
 Subscribes to ``states`` (this site's robots) and ``remote/<peer>/states`` for each of
 ``peer_sites`` (other sites' robots as the bridge republishes them; ``remote/states``, every
 peer's on one topic, when ``peer_sites`` is empty), merges them by (site, id), leaves out
-matrices older than ``stale_timeout_s``, steps the paper's model at ``rate_hz`` (and at once when a fresh matrix of
-a site the last step left out arrives) and publishes ``commands`` for this site's followers
-only (never the leader). Publishes ``controller/status`` at 1 Hz and
+matrices older than ``stale_timeout_s``, steps the paper's model at ``rate_hz`` (and at once
+when a fresh matrix of a site the last step left out arrives) and publishes ``commands`` for
+this site's followers only (never the leader). Publishes ``controller/status`` at 1 Hz and
 ``swarm/markers`` at ``markers_rate_hz``. The math lives in the pure modules ``state_book``
 (merging), ``control`` (the model step), ``limits`` (command limits), ``plausibility`` (what
 an incoming matrix may hold) and ``swarm_msgs_py.fault_log`` (one line when a fault starts,

@@ -182,7 +182,7 @@ def read_site_bag(path: pathlib.Path, site: str | None = None) -> SiteRecord:
     except BagError as error:
         raise AnalysisError(str(error)) from None
     # One topic per peer site; a bag of before them has every peer on remote/states.
-    topics.update({t: 'remote/states' for t in per_peer or [prefix + 'remote/states']})
+    topics.update(dict.fromkeys(per_peer or [prefix + 'remote/states'], 'remote/states'))
     try:
         for message in read_messages(path, topics):
             kind = topics[message.topic]

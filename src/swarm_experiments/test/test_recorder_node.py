@@ -14,7 +14,8 @@ from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from ros2bag import check_with_mcap_ros2
 from swarm_experiments.bag import read_messages, topic_counts, TopicQos
 from swarm_experiments.errors import BagError
-from swarm_experiments.recorder_node import message_class, RecorderNode, subscription_qos
+from swarm_experiments.recorder_node import (message_class, peer_topics, RecorderNode,
+                                             subscription_qos)
 from swarm_experiments.supervisor import ProcessSpec, stop_processes, Supervisor
 from swarm_msgs.msg import StateMatrix, TagDetection, TagDetectionArray
 from swarm_msgs_py.errors import ParameterError
@@ -204,3 +205,9 @@ def test_recorder_built_while_states_already_stream_in_records_from_its_first(
     seqs = [m.msg.seq for m in read_messages(tmp_path / 'bag', ['/ucla/states'])]
     assert len(seqs) >= 200 and seqs == sorted(set(seqs))
     assert seqs[0] > 50, 'recorded states published before the recorder existed'
+
+
+def test_with_peer_sites_remote_states_stands_for_each_peers_topic():
+    assert peer_topics(['states', 'remote/states', 'commands'], ['uc', 'eth']) == [
+        'states', 'remote/uc/states', 'remote/eth/states', 'commands']
+    assert peer_topics(['states', 'remote/states'], []) == ['states', 'remote/states']

@@ -7,18 +7,19 @@ reaches every subscriber: one queue, not one per peer). Reliable publications us
 control BLOCK, so Zenoh never drops one when its transmission queue is full; the sender
 thread waits instead, never the caller: the queue in front of it is bounded
 (``send_queue_size``, drop oldest), and what it pushes out is counted (``dropped_overflow``
-of every peer, and a gap in ``link_seq`` at the receivers) and logged. Each configured peer's ``<peer>/states`` is subscribed, and every sample is checked (stamps,
-CDR, the site it names against the key's) before it becomes a ``Received`` on ``inbound``.
+of every peer, and a gap in ``link_seq`` at the receivers) and logged. Each configured
+peer's ``<peer>/states`` is subscribed, and every sample is checked (stamps, CDR, the site
+it names against the key's) before it becomes a ``Received`` on ``inbound``.
 
 Clock offset and round trip come from echoes, as on the TLS link: every ``heartbeat_period_s``
 a query to each peer's ``<peer>/bridge/clock``, answered with its receive and reply times,
 feeds the peer's ``ClockOffsetEstimator`` and its round-trip estimate (``RttEstimator``). A
 peer whose echoes stop for its dead timeout (which follows that round trip as the TLS link's
 does, ``swarm_bridge.link.timeouts``) is disconnected; it is connected again (``connects``
-+ 1) at its next answer. The subscribers are declared before the queryable: a peer's first echo answer comes
-after its subscription is declared, so a matrix put once the peer is connected is not
-dropped for want of a known subscriber (the loss at link-up). A peer's matrices
-are republished only once one echo has measured its clock (the delays need its offset):
++ 1) at its next answer. The subscribers are declared before the queryable: a peer's first
+echo answer comes after its subscription is declared, so a matrix put once the peer is
+connected is not dropped for want of a known subscriber (the loss at link-up). A peer's
+matrices are republished only once one echo has measured its clock (the delays need its offset):
 those before are counted and logged as ``unsynchronized``. The sequence numbers are one per
 publisher (``link_seq``): gaps are lost, late ones reordered, a new ``session_id`` restarts.
 
