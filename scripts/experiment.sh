@@ -6,6 +6,8 @@
 #
 # Default: experiment 2 (two sites, UCLA and UC, on separate ROS domains, joined only by the
 # bridge over TLS on loopback), 60 s, into runs/<UTC time>-exp2. `--help` lists every option.
+# `--sites ucla,uc,eth` (experiment 2): three or more virtual sites, each on its own ROS domain,
+# through one Zenoh router the runner starts; every site receives every other site's states.
 # netem and sweep need root (network namespaces). Remake a run's figures with
 #   install/swarm_experiments/lib/swarm_experiments/analyze RUN_DIR   (or ros2 run ... analyze)
 # Runs `ros2 run swarm_experiments experiment` where a ros2 CLI is on PATH, else the installed
