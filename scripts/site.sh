@@ -9,7 +9,9 @@
 #                                           per step
 #
 # Through a Zenoh router: --transport zenoh --router tls/HOST:PORT --peers OTHER,SITES (one
-# site also --start-router). SITE presets: ucla (client, followers 1-10, leader 0, domain 51) and uc (server, followers
+# site also --start-router).
+#
+# SITE presets: ucla (client, followers 1-10, leader 0, domain 51) and uc (server, followers
 # 101-110, no leader, domain 52); any other name needs --domain and --robots.
 # Runs `ros2 run swarm_experiments site` where a ros2 CLI is on PATH, else the installed
 # <prefix>/lib/swarm_experiments/site (which, likewise, starts every node through `ros2 run`
