@@ -206,8 +206,8 @@ class ZenohEngine:
             if self._publisher is not None:
                 self._publisher.undeclare()
             session.close()
-        if self._sender is not None:
-            self._sender.join(timeout_s)
+        if self._sender is not None and self._sender.is_alive():
+            self._sender.join(1.0)  # A put the closed session let go ends at once.
 
     def submit(self, states: SiteStates, source_ns: int) -> None:
         """Serialize ``states`` and ``submit_serialized`` them (tests, tools)."""
