@@ -18,8 +18,8 @@ import numpy.typing as npt
 from swarm_control.errors import SafetyError
 from swarm_control.safety import (_checked, _FEASIBLE_TOLERANCE, _headings, _least_distance,
                                   _min_clearance, _pairs, _POLYGON_TOLERANCE, _report,
-                                  _wall_barriers, FloatArray, IntArray, SafetyResult,
-                                  SafetySettings)
+                                  _wall_barriers, FloatArray, IntArray, Intervention,
+                                  SafetyResult, SafetySettings)
 
 # The micro-car's pose is its rear axle (the bicycle model's point, the fake firmware's and
 # the telemetry's); its 101.6 x 50.8 mm body's centre lies half the 75 mm wheelbase ahead of
@@ -44,6 +44,12 @@ class CarGeometry:
     offset_m: float = 0.0
     lateral_ratio: float = 0.0
 
+
+# The margin a car with the right of way keeps from the others when they cannot yield, m:
+# it is braked only for a contact that is imminent. Issue 12 asks 20 mm between bodies; the
+# circles hold the bodies with room (6 mm past a micro-car's nose, 31 mm past its sides),
+# and 5 mm more is room for the states' age (measured: 10 mm kept 11 mm in experiment 3).
+RIGHT_OF_WAY_MARGIN_M = 0.025
 
 CARS = {'microcar': CarGeometry(
     offset_m=0.5 * _MICROCAR_WHEELBASE_M,
@@ -113,15 +119,8 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
         if first.shape != (count,):
             raise SafetyError(f'right_of_way must be a boolean array of shape ({count},)')
         if first.any():
-            yielded = _yield_to(first, robot_ids, x, theta, r, wanted, mask, moving, settings,
-                                speed_limits, reverse, geometry)
-            if yielded is not None:
-                return yielded
-            joint = certify_car_speeds(robot_ids, x, theta, r, wanted, settings,
-                                       controlled=mask, velocities=moving,
-                                       speed_limits=speed_limits, reverse=reverse,
-                                       geometry=geometry)
-            return replace(joint, yield_failed=True)
+            return _yield_to(first, robot_ids, x, theta, r, wanted, mask, moving, settings,
+                             speed_limits, reverse, geometry)
     wanted_speed = np.hypot(wanted[:, 0], wanted[:, 1])
     limit = wanted_speed if speed_limits is None else np.array(speed_limits, dtype=np.float64)
     if limit.shape != (count,) or not np.isfinite(limit).all() or (limit < 0.0).any():
@@ -165,10 +164,13 @@ def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
               theta: FloatArray, r: FloatArray, wanted: FloatArray,
               mask: npt.NDArray[np.bool_], moving: FloatArray, settings: SafetySettings,
               speed_limits: npt.ArrayLike | None, reverse: bool,
-              geometry: CarGeometry) -> SafetyResult | None:
-    """Certify ``first`` against the walls, then the others against its motion; None if not.
+              geometry: CarGeometry) -> SafetyResult:
+    """Certify ``first`` against the walls, then the others against its motion.
 
-    None when the others cannot yield (no speeds meet every barrier).
+    Where the others cannot yield (no speeds meet every barrier, even driving out of the
+    way), those in the way stop, ``first`` is braked only for an imminent contact with them
+    (``RIGHT_OF_WAY_MARGIN_M``), and the others are certified again against that motion
+    (``yield_failed``).
     """
     lead = np.flatnonzero(first)
     limits = None if speed_limits is None else np.asarray(speed_limits, dtype=np.float64)[lead]
@@ -178,14 +180,12 @@ def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
                              settings, speed_limits=limits, reverse=reverse, geometry=geometry)
     sent = wanted.copy()
     sent[lead] = own.velocities
-    speed = np.hypot(sent[:, 0], sent[:, 1])
     heading = np.column_stack((np.cos(theta), np.sin(theta)))
-    backing = reverse & (np.einsum('ij,ij->i', heading, sent) < 0.0)
     motion = moving.copy()
-    # The motion a car sent its command makes now: along its heading (or back), at |v|.
-    motion[first] = (np.where(backing, -speed, speed)[:, None] * heading)[first]
+    motion[first] = _motion(sent, heading, reverse)[first]
     others = mask & ~first
-    result = certify_car_speeds(robot_ids, x, theta, r, wanted, settings, controlled=others,
+    commands = wanted
+    result = certify_car_speeds(robot_ids, x, theta, r, commands, settings, controlled=others,
                                 velocities=motion, speed_limits=speed_limits, reverse=reverse,
                                 geometry=geometry)
     if not result.feasible and reverse:
@@ -193,17 +193,68 @@ def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
         # forward or back, as fast as the leader comes (a car cannot step aside).
         escape = _escapes(first, others, x, theta, r, motion, wanted, settings, geometry)
         if escape is not None:
-            result = certify_car_speeds(robot_ids, x, theta, r, escape, settings,
+            commands = escape
+            result = certify_car_speeds(robot_ids, x, theta, r, commands, settings,
                                         controlled=others, velocities=motion,
                                         speed_limits=None, reverse=reverse, geometry=geometry)
-    if not result.feasible:
-        return None
+    interventions = own.interventions
+    stopped = own.stopped_ids
+    feasible = own.feasible
+    yield_failed = not result.feasible
+    if yield_failed:
+        # The others cannot yield: the cars in the way stop (``result`` halted them) and the
+        # leader keeps its way unless a contact with them is imminent: it is certified
+        # against their motion with RIGHT_OF_WAY_MARGIN_M, not the margin the others keep
+        # (filtered with them, it was braked by every follower the model drew near, stopped
+        # and burst off to catch its path up).
+        held = moving.copy()
+        held[others] = _motion(result.velocities, heading, reverse)[others]
+        # The leader's body less the margin it gives up: every pair with it keeps
+        # RIGHT_OF_WAY_MARGIN_M (its walls stay as ``own`` certified them).
+        shrink = max(settings.margin_m - RIGHT_OF_WAY_MARGIN_M, 0.0)
+        near = np.where(first, np.maximum(r - shrink, 1e-6), r)
+        braked = certify_car_speeds(robot_ids, x, theta, near, sent, settings,
+                                    controlled=first, velocities=held,
+                                    speed_limits=speed_limits, reverse=reverse,
+                                    geometry=geometry)
+        sent[first] = braked.velocities[first]
+        motion[first] = _motion(sent, heading, reverse)[first]
+        interventions = _merged(own.interventions + tuple(
+            item for item in braked.interventions if item.robot_id in robot_ids[lead]))
+        stopped += braked.stopped_ids
+        feasible = feasible and braked.feasible
+        # The others again, against the leader's final motion and with the same margin
+        # from it (a car behind a braked leader brakes too).
+        result = certify_car_speeds(robot_ids, x, theta, near, commands, settings,
+                                    controlled=others, velocities=motion,
+                                    speed_limits=speed_limits if commands is wanted else None,
+                                    reverse=reverse, geometry=geometry)
+        feasible = feasible and result.feasible
     velocities = result.velocities.copy()
     velocities[first] = sent[first]
     return SafetyResult(velocities=velocities,
-                        interventions=own.interventions + result.interventions,
-                        min_clearance_m=result.min_clearance_m, feasible=own.feasible,
-                        stopped_ids=own.stopped_ids)
+                        interventions=interventions + result.interventions,
+                        min_clearance_m=result.min_clearance_m, feasible=feasible,
+                        stopped_ids=stopped + result.stopped_ids, yield_failed=yield_failed)
+
+
+def _motion(commands: FloatArray, heading: FloatArray, reverse: bool) -> FloatArray:
+    """Return the motion cars sent ``commands`` make now: along their headings (or back)."""
+    speed = np.hypot(commands[:, 0], commands[:, 1])
+    backing = reverse & (np.einsum('ij,ij->i', heading, commands) < 0.0)
+    return np.where(backing, -speed, speed)[:, None] * heading
+
+
+def _merged(interventions: tuple[Intervention, ...]) -> tuple[Intervention, ...]:
+    """Return one intervention per robot: the first's desired, the last's filtered, all kinds."""
+    by_robot: dict[int, Intervention] = {}
+    for item in interventions:
+        seen = by_robot.get(item.robot_id)
+        by_robot[item.robot_id] = item if seen is None else replace(
+            item, desired=seen.desired, kinds=seen.kinds | item.kinds,
+            partners=tuple(dict.fromkeys(seen.partners + item.partners)),
+            walls=tuple(dict.fromkeys(seen.walls + item.walls)))
+    return tuple(by_robot.values())
 
 
 def _escapes(first: npt.NDArray[np.bool_], others: npt.NDArray[np.bool_], x: FloatArray,

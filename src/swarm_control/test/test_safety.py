@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from swarm_control.errors import ControlError, SafetyError
 from swarm_control.safety import body_radius, filter_velocities, ROBOT_RADII_M, SafetySettings
-from swarm_control.safety_cars import CARS, certify_car_speeds
+from swarm_control.safety_cars import CARS, certify_car_speeds, RIGHT_OF_WAY_MARGIN_M
 
 DT = 0.02
 SETTINGS = SafetySettings(margin_m=0.02, gamma=5.0, max_speed_mps=0.3,
@@ -380,12 +380,38 @@ def test_the_others_yield_to_a_car_with_right_of_way_and_brake_it_only_if_they_c
                               reverse=True, geometry=geometry, right_of_way=[False, True, False])
     assert held.velocities[0].tolist() == [0.0, 0.0]
     assert 0.0 <= -held.velocities[1, 0] < 0.2
-    assert [item.robot_id for item in held.interventions] == [1]
+    # Car 0's way out (west at 0.2) is held too: it stays where it stands.
+    assert sorted(item.robot_id for item in held.interventions) == [0, 1]
     assert held.yield_failed
     # Without right of way the two share the braking (both are filtered at once).
     shared = certify_car_speeds(*args, [[-0.05, 0.0], [-0.2, 0.0]], SETTINGS,
                                 reverse=True, geometry=geometry)
     assert -shared.velocities[1, 0] < 0.2
+
+
+def test_a_leader_the_others_cannot_yield_to_is_braked_only_for_an_imminent_contact():
+    # The leader (car 1) drives west at car 0, which cannot get out of the way (car 2
+    # stands behind it). The leader keeps its speed until the others' margin is long
+    # passed, and stops RIGHT_OF_WAY_MARGIN_M short of car 0, never touching it.
+    settings = SafetySettings(margin_m=0.04, gamma=3.0, max_speed_mps=0.3,
+                              arena_min=(0.0, 0.0), arena_max=(3.0, 3.0))
+    x = np.array([[1.0, 1.5], [1.5, 1.5], [0.87, 1.5]])
+    theta = [math.pi] * 3
+    closest = math.inf
+    speed_at_margin = None
+    for _ in range(400):
+        result = certify_car_speeds([0, 1, 2], x, theta, [CAR_RADIUS] * 3,
+                                    [[0.0, 0.0], [-0.1, 0.0], [0.0, 0.0]], settings,
+                                    reverse=True, geometry=CARS['microcar'],
+                                    right_of_way=[False, True, False])
+        assert result.velocities[[0, 2]].tolist() == [[0.0, 0.0]] * 2
+        x = x + DT * result.velocities
+        gap = x[1, 0] - x[0, 0] - 2 * CAR_RADIUS
+        closest = min(closest, gap)
+        if speed_at_margin is None and gap <= settings.margin_m:
+            speed_at_margin = -result.velocities[1, 0]
+    assert speed_at_margin is not None and speed_at_margin > 0.02
+    assert RIGHT_OF_WAY_MARGIN_M - 1e-3 <= closest < RIGHT_OF_WAY_MARGIN_M + 2e-3
 
 
 def test_a_car_with_right_of_way_is_still_kept_off_the_walls():
