@@ -285,8 +285,11 @@ def _report(robot_ids: IntArray, wanted: FloatArray, result: FloatArray,
     walls_of: dict[int, list[str]] = {}
     for kind, a, b in active:
         if kind == 'pair':
-            partners_of.setdefault(a, []).append(int(robot_ids[b]))
-            partners_of.setdefault(b, []).append(int(robot_ids[a]))
+            # A pair may have several rows (cars' body circles): each partner once.
+            for one, other in ((a, b), (b, a)):
+                partners = partners_of.setdefault(one, [])
+                if int(robot_ids[other]) not in partners:
+                    partners.append(int(robot_ids[other]))
         else:
             walls_of.setdefault(a, []).append(kind)
     interventions = []

@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 from swarm_control.errors import SafetyError
 from swarm_control.safety import (_checked, _FEASIBLE_TOLERANCE, _headings, _least_distance,
-                                  _min_clearance, _pairs, _POLYGON_TOLERANCE, _report,
+                                  _pairs, _POLYGON_TOLERANCE, _report,
                                   _wall_barriers, FloatArray, IntArray, Intervention,
                                   SafetyResult, SafetySettings)
 
@@ -30,30 +30,52 @@ _MICROCAR_MAX_STEERING_RAD = 0.5
 
 @dataclass(frozen=True)
 class CarGeometry:
-    """Where a car's body circle sits and how its centre may move (``certify_car_speeds``).
+    """Where a car's body circles sit and how they may move (``certify_car_speeds``).
 
     Attributes:
         offset_m: The body circle's centre lies this far ahead of the pose (the rear
             axle), m.
         lateral_ratio: The circle's centre moves at most this much sideways per metre
             driven: ``offset_m tan(max steering) / wheelbase`` (a point ahead of the rear
-            axle swings out as the car turns).
+            axle swings out as the car turns; a point ``a`` ahead swings ``a / offset_m``
+            as much).
+        circles: The body as circles ``(ahead of the pose m, radius m)`` in place of one
+            circle of the robot's radius at ``offset_m`` (a long body is held much closer
+            by two circles than by the one round it); () for that one circle.
 
     """
 
     offset_m: float = 0.0
     lateral_ratio: float = 0.0
+    circles: tuple[tuple[float, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        """Reject circles without ``offset_m`` (their swing scales from it) or radius."""
+        if self.circles and not self.offset_m > 0.0:
+            raise SafetyError('a car body of circles needs offset_m > 0')
+        for ahead, radius in self.circles:
+            if not (math.isfinite(ahead) and math.isfinite(radius) and radius > 0.0):
+                raise SafetyError(f'car body circle ({ahead}, {radius}) must be finite, '
+                                  'radius > 0')
 
 
 # The margin a car with the right of way keeps from the others when they cannot yield, m:
-# it is braked only for a contact that is imminent. Issue 12 asks 20 mm between bodies; the
-# circles hold the bodies with room (6 mm past a micro-car's nose, 31 mm past its sides),
-# and 5 mm more is room for the states' age (measured: 10 mm kept 11 mm in experiment 3).
+# it is braked only for a contact that is imminent. Issue 12 asks 20 mm between bodies (the
+# circles hold them: corner to corner the bodies are as far apart as their circles); 5 mm
+# more is room for the states' age (measured: 10 mm kept 11 mm in experiment 3).
 RIGHT_OF_WAY_MARGIN_M = 0.025
+
+# The micro-car's 101.6 x 50.8 mm body as its two 50.8 mm square halves, each in its
+# circumscribed circle (35.9 mm): side by side two cars' circles are then 21 mm (not
+# 63 mm) wider apart than their bodies, nose to nose 21 mm (not 12).
+_MICROCAR_HALF_M = 0.25 * 0.1016
+_MICROCAR_HALF_RADIUS_M = math.hypot(_MICROCAR_HALF_M, 0.5 * 0.0508)
 
 CARS = {'microcar': CarGeometry(
     offset_m=0.5 * _MICROCAR_WHEELBASE_M,
-    lateral_ratio=0.5 * math.tan(_MICROCAR_MAX_STEERING_RAD))}
+    lateral_ratio=0.5 * math.tan(_MICROCAR_MAX_STEERING_RAD),
+    circles=((0.5 * _MICROCAR_WHEELBASE_M + _MICROCAR_HALF_M, _MICROCAR_HALF_RADIUS_M),
+             (0.5 * _MICROCAR_WHEELBASE_M - _MICROCAR_HALF_M, _MICROCAR_HALF_RADIUS_M)))}
 """Robot types that move only along their headings at the speed they are sent (car-like,
 heading law; the filter certifies their speeds along their headings), with their geometry."""
 
@@ -65,7 +87,8 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
                        speed_limits: npt.ArrayLike | None = None,
                        reverse: bool = False,
                        geometry: CarGeometry = CarGeometry(),
-                       right_of_way: npt.ArrayLike | None = None) -> SafetyResult:
+                       right_of_way: npt.ArrayLike | None = None,
+                       pair_margins: npt.ArrayLike | None = None) -> SafetyResult:
     """Return the commands slowed so that cars, which move along their headings, stay safe.
 
     A car on the heading law (``swarm_msgs_py.kinematics.HeadingTracking``) sent velocity
@@ -83,6 +106,9 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
     ``geometry.offset_m`` ahead of the rear axle moves at ``s_i (h_i + k n_i)`` (``n_i``
     the heading's normal) with ``|k| <= geometry.lateral_ratio`` as the car steers: each
     barrier holds for the worst such ``k`` (the steering the car will have is not known).
+
+    With ``geometry.circles`` every car's body is those circles (``radii`` then only
+    decides which cars are in a leader's way).
 
     ``right_of_way`` (a car's leader): those cars are certified against the walls (and each
     other) alone, and the others yield, certified against that motion as obstacles; only
@@ -105,6 +131,9 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
         reverse: Whether the cars reverse to commands behind them.
         geometry: Where the body circles sit ahead of the poses, and how they swing out.
         right_of_way: Which controlled cars the others yield to, (N,) bool; default none.
+        pair_margins: The clearance each car's pairs keep, (N,), m (a pair keeps the
+            smaller of its two); default ``settings.margin_m`` for all. The walls keep
+            ``settings.margin_m``.
 
     Raises:
         SafetyError: An input of the wrong shape, not finite, a repeated id, a radius <= 0.
@@ -129,10 +158,15 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
     direction = np.column_stack((np.cos(theta), np.sin(theta)))
     if reverse:
         direction[np.einsum('ij,ij->i', direction, wanted) < 0.0] *= -1.0
-    centres = _ahead(x, theta, geometry.offset_m)
-    rows, bounds, labels = _car_constraints(centres, r, direction, limit, mask, moving,
-                                            settings, geometry.lateral_ratio)
-    clearance = _min_clearance(centres, r)
+    margins = np.full(count, settings.margin_m) if pair_margins is None else np.array(
+        pair_margins, dtype=np.float64)
+    if margins.shape != (count,) or not np.isfinite(margins).all() or (margins < 0.0).any():
+        raise SafetyError(f'pair_margins must be {count} finite margins >= 0')
+    owner, centres, radius, lateral = _circles(x, theta, r, geometry)
+    rows, bounds, labels = _car_constraints(centres, radius, direction[owner], limit[owner],
+                                            mask[owner], moving[owner], settings, lateral,
+                                            owner, count, margins[owner])
+    clearance = _circle_clearance(centres, radius, owner)
     speed = limit.copy()
     active: list[tuple[str, int, int]] = []
     halted: list[int] = []
@@ -209,14 +243,14 @@ def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
         # and burst off to catch its path up).
         held = moving.copy()
         held[others] = _motion(result.velocities, heading, reverse)[others]
-        # The leader's body less the margin it gives up: every pair with it keeps
-        # RIGHT_OF_WAY_MARGIN_M (its walls stay as ``own`` certified them).
-        shrink = max(settings.margin_m - RIGHT_OF_WAY_MARGIN_M, 0.0)
-        near = np.where(first, np.maximum(r - shrink, 1e-6), r)
-        braked = certify_car_speeds(robot_ids, x, theta, near, sent, settings,
+        # Every pair with the leader keeps RIGHT_OF_WAY_MARGIN_M (its walls stay as
+        # ``own`` certified them).
+        margins = np.where(first, min(settings.margin_m, RIGHT_OF_WAY_MARGIN_M),
+                           settings.margin_m)
+        braked = certify_car_speeds(robot_ids, x, theta, r, sent, settings,
                                     controlled=first, velocities=held,
                                     speed_limits=speed_limits, reverse=reverse,
-                                    geometry=geometry)
+                                    geometry=geometry, pair_margins=margins)
         sent[first] = braked.velocities[first]
         motion[first] = _motion(sent, heading, reverse)[first]
         interventions = _merged(own.interventions + tuple(
@@ -225,10 +259,10 @@ def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
         feasible = feasible and braked.feasible
         # The others again, against the leader's final motion and with the same margin
         # from it (a car behind a braked leader brakes too).
-        result = certify_car_speeds(robot_ids, x, theta, near, commands, settings,
+        result = certify_car_speeds(robot_ids, x, theta, r, commands, settings,
                                     controlled=others, velocities=motion,
                                     speed_limits=speed_limits if commands is wanted else None,
-                                    reverse=reverse, geometry=geometry)
+                                    reverse=reverse, geometry=geometry, pair_margins=margins)
         feasible = feasible and result.feasible
     velocities = result.velocities.copy()
     velocities[first] = sent[first]
@@ -295,33 +329,67 @@ def _ahead(x: FloatArray, theta: FloatArray, offset_m: float) -> FloatArray:
     return x + offset_m * np.column_stack((np.cos(theta), np.sin(theta)))
 
 
+def _circles(x: FloatArray, theta: FloatArray, r: FloatArray, geometry: CarGeometry
+             ) -> tuple[IntArray, FloatArray, FloatArray, FloatArray]:
+    """Return each body circle's car, centre, radius and sideways swing per metre driven."""
+    count = len(r)
+    if not geometry.circles:
+        return (np.arange(count), _ahead(x, theta, geometry.offset_m), r,
+                np.full(count, geometry.lateral_ratio))
+    per_car = len(geometry.circles)
+    owner = np.repeat(np.arange(count), per_car)
+    ahead = np.tile([a for a, _ in geometry.circles], count)
+    heading = np.column_stack((np.cos(theta), np.sin(theta)))[owner]
+    return (owner, x[owner] + ahead[:, None] * heading,
+            np.tile([c for _, c in geometry.circles], count),
+            geometry.lateral_ratio * np.abs(ahead) / geometry.offset_m)
+
+
+def _circle_clearance(x: FloatArray, r: FloatArray, owner: IntArray) -> float:
+    """Return the smallest clearance between circles of two different cars (inf if none)."""
+    if len(r) < 2:
+        return math.inf
+    first, second = _pairs(len(r))
+    other = owner[first] != owner[second]
+    if not other.any():
+        return math.inf
+    first, second = first[other], second[other]
+    distance = np.hypot(*(x[first] - x[second]).T)
+    return float((distance - r[first] - r[second]).min())
+
+
 def _car_constraints(x: FloatArray, r: FloatArray, direction: FloatArray, limit: FloatArray,
                      mask: npt.NDArray[np.bool_], moving: FloatArray,
-                     settings: SafetySettings, lateral: float = 0.0
+                     settings: SafetySettings, lateral: FloatArray, owner: IntArray,
+                     count: int, margins: FloatArray
                      ) -> tuple[FloatArray, FloatArray, list[tuple[str, int, int]]]:
     """Build A s <= b over the cars' speeds for the pair and wall barriers; label the rows.
 
-    A car's circle moves at ``s (direction + k normal)``, ``|k| <= lateral``: each row
-    takes the worst ``k``. Rows that cannot bind at any speeds within [0, limit] are left
-    out; rows have unit norm.
+    The rows are over body circles (``owner``: each circle's car, whose speed ``s`` moves
+    it, one of ``count``), the arrays per circle. A circle moves at ``s (direction + k
+    normal)``, ``|k| <= lateral``: each row takes the worst ``k``. Circles of one car are
+    never a pair. Rows that cannot bind at any speeds within [0, limit] are left out; rows
+    have unit norm; labels name the cars.
     """
     normal = np.column_stack((-direction[:, 1], direction[:, 0]))
-    count = len(r)
+    circles = len(r)
     row_blocks: list[FloatArray] = []
     bound_blocks: list[FloatArray] = []
     labels: list[tuple[str, int, int]] = []
-    if count >= 2:
-        first, second = _pairs(count)
+    if circles >= 2:
+        first, second = _pairs(circles)
+        apart = owner[first] != owner[second]
+        first, second = first[apart], second[apart]
         d = x[first] - x[second]
         distance_sq = np.einsum('ij,ij->i', d, d)
-        safe = r[first] + r[second] + settings.margin_m
+        safe = r[first] + r[second] + np.minimum(margins[first], margins[second])
         # -2 d.(v_i - v_j) <= alpha(h); inside the bound, at least not closing in. A robot
         # that is not commanded moves at its measured velocity: a known term, to the right.
         bound = np.maximum(settings.alpha(distance_sq - safe ** 2), 0.0)
         ci = 2.0 * (-np.einsum('ij,ij->i', d, direction[first])
-                    + lateral * np.abs(np.einsum('ij,ij->i', d, normal[first])))
+                    + lateral[first] * np.abs(np.einsum('ij,ij->i', d, normal[first])))
         cj = 2.0 * (np.einsum('ij,ij->i', d, direction[second])
-                    + lateral * np.abs(np.einsum('ij,ij->i', d, normal[second])))
+                    + lateral[second] * np.abs(np.einsum('ij,ij->i', d, normal[second])))
         bound = (bound + np.where(mask[first], 0.0, 2.0 * np.einsum('ij,ij->i', d, moving[first]))
                  - np.where(mask[second], 0.0, 2.0 * np.einsum('ij,ij->i', d, moving[second])))
         ci = np.where(mask[first], ci, 0.0)
@@ -332,22 +400,22 @@ def _car_constraints(x: FloatArray, r: FloatArray, direction: FloatArray, limit:
             norm = np.maximum(np.hypot(ci[keep], cj[keep]), 1e-12)
             rows = np.zeros((keep.size, count))
             line = np.arange(keep.size)
-            rows[line, first[keep]] = ci[keep] / norm
-            rows[line, second[keep]] += cj[keep] / norm
+            rows[line, owner[first[keep]]] = ci[keep] / norm
+            rows[line, owner[second[keep]]] += cj[keep] / norm
             row_blocks.append(rows)
             bound_blocks.append(bound[keep] / norm)
-            labels += [('pair', a, b)
-                       for a, b in zip(first[keep].tolist(), second[keep].tolist())]
+            labels += [('pair', a, b) for a, b in
+                       zip(owner[first[keep]].tolist(), owner[second[keep]].tolist())]
     for name, axis, h, sign in _wall_barriers(x, r, settings):
         bound = np.maximum(settings.alpha(h), 0.0)
         coefficient = sign * direction[:, axis] + lateral * np.abs(normal[:, axis])
         robots = np.flatnonzero(mask & (coefficient * limit > bound))
         if robots.size:
             rows = np.zeros((robots.size, count))
-            rows[np.arange(robots.size), robots] = 1.0
+            rows[np.arange(robots.size), owner[robots]] = 1.0
             row_blocks.append(rows)
             bound_blocks.append(bound[robots] / coefficient[robots])
-            labels += [(name, a, -1) for a in robots.tolist()]
+            labels += [(name, a, -1) for a in owner[robots].tolist()]
     if not row_blocks:
         return np.zeros((0, count)), np.zeros(0), []
     return np.vstack(row_blocks), np.concatenate(bound_blocks), labels

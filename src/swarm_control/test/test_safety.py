@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from swarm_control.errors import ControlError, SafetyError
 from swarm_control.safety import body_radius, filter_velocities, ROBOT_RADII_M, SafetySettings
-from swarm_control.safety_cars import CARS, certify_car_speeds, RIGHT_OF_WAY_MARGIN_M
+from swarm_control.safety_cars import (CarGeometry, CARS, certify_car_speeds,
+                                       RIGHT_OF_WAY_MARGIN_M)
 
 DT = 0.02
 SETTINGS = SafetySettings(margin_m=0.02, gamma=5.0, max_speed_mps=0.3,
@@ -397,6 +398,7 @@ def test_a_leader_the_others_cannot_yield_to_is_braked_only_for_an_imminent_cont
                               arena_min=(0.0, 0.0), arena_max=(3.0, 3.0))
     x = np.array([[1.0, 1.5], [1.5, 1.5], [0.87, 1.5]])
     theta = [math.pi] * 3
+    front, rear = CARS['microcar'].circles
     closest = math.inf
     speed_at_margin = None
     for _ in range(400):
@@ -406,12 +408,36 @@ def test_a_leader_the_others_cannot_yield_to_is_braked_only_for_an_imminent_cont
                                     right_of_way=[False, True, False])
         assert result.velocities[[0, 2]].tolist() == [[0.0, 0.0]] * 2
         x = x + DT * result.velocities
-        gap = x[1, 0] - x[0, 0] - 2 * CAR_RADIUS
+        # The leader's front body circle to car 0's rear one (both face west).
+        gap = (x[1, 0] - front[0]) - (x[0, 0] - rear[0]) - front[1] - rear[1]
         closest = min(closest, gap)
         if speed_at_margin is None and gap <= settings.margin_m:
             speed_at_margin = -result.velocities[1, 0]
     assert speed_at_margin is not None and speed_at_margin > 0.02
     assert RIGHT_OF_WAY_MARGIN_M - 1e-3 <= closest < RIGHT_OF_WAY_MARGIN_M + 2e-3
+
+
+def test_a_car_is_held_by_its_two_half_circles_not_the_circle_round_it():
+    # Car 1 (facing north) drives at car 0's side (car 0 faces east): it stops with its nose
+    # about the margin plus the circles' 21 mm from car 0's side, where one circle round
+    # each car would stop it 57 mm away.
+    x = np.array([[1.0, 1.5], [1.0375, 1.2]])
+    theta = [0.0, math.pi / 2]
+    for _ in range(300):
+        result = certify_car_speeds([0, 1], x, theta, [CAR_RADIUS] * 2,
+                                    [[0.0, 0.0], [0.0, 0.1]], SETTINGS,
+                                    geometry=CARS['microcar'])
+        x = x + DT * result.velocities
+    nose = x[1, 1] + 0.0375 + 0.0508
+    side = x[0, 1] - 0.0254
+    assert SETTINGS.margin_m < side - nose < 0.045
+    single = CarGeometry(offset_m=CARS['microcar'].offset_m,
+                         lateral_ratio=CARS['microcar'].lateral_ratio)
+    held = certify_car_speeds([0, 1], x, theta, [CAR_RADIUS] * 2, [[0.0, 0.0], [0.0, 0.1]],
+                              SETTINGS, geometry=single)
+    assert held.velocities[1, 1] < 0.01
+    with pytest.raises(SafetyError, match='offset_m > 0'):
+        CarGeometry(circles=((0.0, 0.03),))
 
 
 def test_a_car_with_right_of_way_is_still_kept_off_the_walls():

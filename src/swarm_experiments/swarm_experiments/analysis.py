@@ -108,6 +108,9 @@ class SiteRecord:
         rejected: Messages that failed validation, with the reason (never silently dropped).
         contacts: The last ``fleet_sim/contacts`` diagnostic's values (counts, clearances),
             or None when the bag holds none.
+        commands: ``(log time ns, stamp ns)`` of the controller's commands to the followers
+            (``commands_desired`` where a safety filter runs, else ``commands``; the
+            leader node's, which hold the leader alone, left out).
 
     """
 
@@ -118,6 +121,7 @@ class SiteRecord:
     link_stats: dict[str, dict[str, Any]] = field(default_factory=dict)
     rejected: list[str] = field(default_factory=list)
     contacts: dict[str, str] | None = None
+    commands: list[tuple[int, int]] = field(default_factory=list)
 
     @property
     def has_leader(self) -> bool:
@@ -171,7 +175,9 @@ def read_site_bag(path: pathlib.Path, site: str | None = None) -> SiteRecord:
     prefix = f'/{site}/'
     topics = {prefix + t: t for t in
               ('states', 'remote/states', 'leader/path', 'bridge/link_stats',
-               'fleet_sim/contacts')}
+               'fleet_sim/contacts', 'commands', 'commands_desired')}
+    by_topic: dict[str, list[tuple[int, int, tuple[int, ...]]]] = {
+        'commands': [], 'commands_desired': []}
     try:
         for message in read_messages(path, topics):
             kind = topics[message.topic]
@@ -188,6 +194,11 @@ def read_site_bag(path: pathlib.Path, site: str | None = None) -> SiteRecord:
                 record.leader_path = np.array(
                     [[p.pose.position.x, p.pose.position.y] for p in poses],
                     dtype=np.float64).reshape(-1, 2)
+            elif kind in by_topic:
+                stamp = message.msg.header.stamp
+                by_topic[kind].append((message.log_time_ns,
+                                       stamp.sec * 1_000_000_000 + stamp.nanosec,
+                                       tuple(command.id for command in message.msg.commands)))
             elif kind == 'fleet_sim/contacts':
                 record.contacts = {value.key: value.value
                                    for status in message.msg.status for value in status.values}
@@ -197,6 +208,10 @@ def read_site_bag(path: pathlib.Path, site: str | None = None) -> SiteRecord:
                     name: _stat_value(name, getattr(stats, name)) for name in LINK_STATS_FIELDS}
     except BagError as error:
         raise AnalysisError(str(error)) from None
+    leaders = {states.leader_id for _, states in record.states}
+    record.commands = [(log_ns, stamp_ns) for log_ns, stamp_ns, ids in
+                       by_topic['commands_desired'] or by_topic['commands']
+                       if ids and not (len(ids) == 1 and ids[0] in leaders)]
     return record
 
 
@@ -391,6 +406,89 @@ def arena_clearance(record: SiteRecord, arena_m: tuple[float, float],
             'inside_all_the_time': outside == 0 and smallest != np.inf}
 
 
+TARGET_WINDOW_S = 20.0
+"""The window of issue 12's following targets: the last 20 s of the run."""
+
+
+def following(run: Run, window_s: float = TARGET_WINDOW_S) -> dict[str, Any]:
+    """Return how the followers followed the leader over the last ``window_s`` s (swarm frame).
+
+    Means over the frames with a leader: ``leader_speed_mps``, ``follower_speed_mps`` (the
+    followers' mean speed), ``speed_ratio`` (their ratio), ``spread_mps`` (the followers'
+    speed standard deviation), ``centre_lag_m`` (the leader to the followers' mean
+    position), and ``per_site`` follower speeds; ``window_s``, ``frames``. Empty without
+    frames with a leader.
+    """
+    if not run.frames:
+        return {}
+    end = run.frames[-1].time_s
+    window = [f for f in run.frames if f.time_s >= end - window_s and f.leader is not None]
+    if not window:
+        return {}
+    leader, mean, spread, lag = [], [], [], []
+    per_site: dict[str, list[float]] = {}
+    for frame in window:
+        speeds = np.hypot(frame.velocities[:, 0], frame.velocities[:, 1])
+        followers = np.arange(len(speeds)) != frame.leader
+        if not followers.any():
+            continue
+        leader.append(float(speeds[frame.leader]))
+        mean.append(float(speeds[followers].mean()))
+        spread.append(float(speeds[followers].std()))
+        lag.append(float(np.hypot(*(frame.positions[followers].mean(axis=0)
+                                    - frame.positions[frame.leader]))))
+        sites = np.asarray(frame.sites)
+        for site in sorted(set(frame.sites)):
+            mine = followers & (sites == site)
+            if mine.any():
+                per_site.setdefault(site, []).append(float(speeds[mine].mean()))
+    if not leader:
+        return {}
+    leader_speed = float(np.mean(leader))
+    return {'window_s': window_s, 'frames': len(leader),
+            'leader_speed_mps': finite_or_none(leader_speed),
+            'follower_speed_mps': finite_or_none(float(np.mean(mean))),
+            'speed_ratio': (finite_or_none(float(np.mean(mean)) / leader_speed)
+                            if leader_speed > 0.0 else None),
+            'spread_mps': finite_or_none(float(np.mean(spread))),
+            'centre_lag_m': finite_or_none(float(np.mean(lag))),
+            'per_site': {site: {'follower_speed_mps': finite_or_none(float(np.mean(v)))}
+                         for site, v in per_site.items()}}
+
+
+def sense_to_act(record: SiteRecord) -> dict[str, Any]:
+    """Return the controller's sense-to-act latency at a site: command less state stamp, s.
+
+    For each of the controller's commands (``SiteRecord.commands``), the newest state matrix
+    the recorder had logged by then: this site's own (``local``) and each peer's
+    (``remote``, by peer). Both stamps are the sites' clocks (one host here). Statistics
+    as ``delay_statistics``; a source without states is left out. An estimate: the
+    controller may have stepped on an older matrix than the newest logged.
+    """
+    if not record.commands:
+        return {}
+    log_ns = np.array([log for log, _ in record.commands], dtype=np.int64)
+    stamps = np.array([stamp for _, stamp in record.commands], dtype=np.int64)
+    sources: dict[str, list[tuple[int, int]]] = {
+        'local': [(log, states.stamp_ns) for log, states in record.states]}
+    for log, states in record.remote:
+        sources.setdefault(f'remote/{states.site}', []).append((log, states.stamp_ns))
+    result: dict[str, Any] = {'commands': int(len(stamps))}
+    for name, stream in sources.items():
+        if not stream:
+            continue
+        logs = np.array([log for log, _ in stream], dtype=np.int64)
+        order = np.argsort(logs, kind='stable')
+        logs = logs[order]
+        newest = np.maximum.accumulate(np.array([stamp for _, stamp in stream],
+                                                dtype=np.int64)[order])
+        index = np.searchsorted(logs, log_ns, side='right') - 1
+        seen = index >= 0
+        if seen.any():
+            result[name] = delay_statistics((stamps[seen] - newest[index[seen]]) * 1e-9)
+    return result
+
+
 def summarize(run: Run, settle_s: float = 5.0) -> dict[str, Any]:
     """Return the content of the run's summary.json.
 
@@ -436,5 +534,8 @@ def summarize(run: Run, settle_s: float = 5.0) -> dict[str, Any]:
         'delay': delay,
         'final': final,
         'settled': settled,
+        'following': following(run),
+        'sense_to_act': {site: latency for site, record in run.sites.items()
+                         if (latency := sense_to_act(record))},
         'frame_maps': {site: frame_map.text() for site, frame_map in run.frame_maps.items()},
     }

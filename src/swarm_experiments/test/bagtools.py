@@ -50,9 +50,19 @@ def link_stats(site: str, peer: str, sent: int, received: int, lost: int = 0) ->
         delay_max=0.003, rtt=0.002, clock_offset=0.0)
 
 
+def command_array(site: str, ns: int, ids: list[int]) -> Any:
+    """Commands stamped ``ns`` for robots ``ids`` (all at rest)."""
+    commands = [T['swarm_msgs/msg/RobotCommand'](id=robot_id, vx=0.0, vy=0.0, speed=0.0,
+                                                 heading=0.0)
+                for robot_id in ids]
+    return T['swarm_msgs/msg/CommandArray'](header=header(ns), site=site, commands=commands)
+
+
 TYPES = {'states': 'swarm_msgs/msg/StateMatrix', 'remote/states': 'swarm_msgs/msg/StateMatrix',
          'leader/path': 'nav_msgs/msg/Path', 'bridge/link_stats': 'swarm_msgs/msg/LinkStats',
-         'fleet_sim/contacts': 'diagnostic_msgs/msg/DiagnosticArray'}
+         'fleet_sim/contacts': 'diagnostic_msgs/msg/DiagnosticArray',
+         'commands': 'swarm_msgs/msg/CommandArray',
+         'commands_desired': 'swarm_msgs/msg/CommandArray'}
 
 
 def write_bag(path: pathlib.Path, site: str, messages: list[tuple[str, int, Any]]) -> None:

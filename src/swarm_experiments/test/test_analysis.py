@@ -3,11 +3,13 @@
 import json
 import math
 
-from bagtools import link_stats, path_msg, state_matrix, write_bag, write_link
+from bagtools import (command_array, link_stats, path_msg, state_matrix, write_bag,
+                      write_link)
 import numpy as np
 import pytest
-from swarm_experiments.analysis import (arena_clearance, body_clearance, load_link_log,
-                                        load_run, SiteRecord)
+from swarm_experiments.analysis import (arena_clearance, body_clearance, following,
+                                        load_link_log, load_run, read_site_bag, sense_to_act,
+                                        SiteRecord)
 from swarm_experiments.analyze import analyze, main
 from swarm_experiments.errors import AnalysisError
 from swarm_experiments.frames import merge_frame, swarm_metrics, trajectories
@@ -87,6 +89,49 @@ def test_summary_reports_delays_losses_and_final_metrics(run_dir):
         png = run_dir / 'figures' / f'{name}.png'
         assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
         assert f'figures/{name}.png' in summary['figures']
+
+
+def test_following_reports_the_issues_target_figures_over_its_window(run_dir):
+    summary = analyze(run_dir)
+    result = summary['following']
+    assert result == following(load_run(run_dir))
+    # The leader drives at 0.1 m/s; UCLA's followers rest, UC's move at 0.2 and 0.4.
+    assert result['leader_speed_mps'] == pytest.approx(0.1)
+    assert result['per_site'] == {'ucla': {'follower_speed_mps': 0.0},
+                                  'uc': {'follower_speed_mps': pytest.approx(0.3)}}
+    assert result['speed_ratio'] == pytest.approx(result['follower_speed_mps'] / 0.1)
+    assert result['window_s'] == 20.0 and result['frames'] == 51
+    # The last 1 s only: every frame holds both sites (followers 0, 0, 0.2, 0.4).
+    last = following(load_run(run_dir), window_s=1.0)
+    assert last['follower_speed_mps'] == pytest.approx(0.15)
+    assert last['spread_mps'] == pytest.approx(np.std([0, 0, 0.2, 0.4]))
+    assert last['frames'] == 11
+    # At t = 5 s the leader is at (0.5, 0), the followers' mean at (0.5, 1.375).
+    assert 1.3 < last['centre_lag_m'] < 1.45
+
+
+def test_sense_to_act_is_each_command_stamp_less_the_newest_state_stamp(tmp_path):
+    # States stamped k / 10 s, logged 20 ms later; peer's stamped 30 ms earlier, logged at
+    # k / 10 + 50 ms; the controller's commands stamped k / 10 + 60 ms (logged 5 ms
+    # later); the leader node's own commands (the leader alone) are not the controller's.
+    messages = [('states', k * S // 10 + 20_000_000, ucla_states(k)) for k in range(10)]
+    messages += [('remote/states', k * S // 10 + 50_000_000,
+                  state_matrix('uc', k, k * S // 10 - 30_000_000, [101], [[1.0, 1.0]],
+                               [[0.0, 0.0]])) for k in range(10)]
+    messages += [('commands_desired', k * S // 10 + 65_000_000,
+                  command_array('ucla', k * S // 10 + 60_000_000, [1, 2])) for k in range(10)]
+    messages += [('commands_desired', k * S // 10 + 66_000_000,
+                  command_array('ucla', k * S // 10, [0])) for k in range(10)]
+    messages.sort(key=lambda item: item[1])
+    write_bag(tmp_path / 'ucla', 'ucla', messages)
+    record = read_site_bag(tmp_path / 'ucla')
+    assert len(record.commands) == 10
+    latency = sense_to_act(record)
+    assert latency['commands'] == 10
+    assert latency['local']['p50_s'] == pytest.approx(0.060)
+    assert latency['local']['max_s'] == pytest.approx(0.060)
+    assert latency['remote/uc']['mean_s'] == pytest.approx(0.090)
+    assert sense_to_act(SiteRecord('ucla')) == {}
 
 
 def test_trajectories_start_once_every_site_is_known(run_dir):
