@@ -64,6 +64,13 @@ class CarGeometry:
 # circles hold them: corner to corner the bodies are as far apart as their circles); 5 mm
 # more is room for the states' age (measured: 10 mm kept 11 mm in experiment 3).
 RIGHT_OF_WAY_MARGIN_M = 0.025
+# The margin the others keep from a car with the right of way while they can yield, m:
+# more than the margin, so that they brake or drive out of its way while there is room
+# (measured: at the margin they were caught in its way in 277 of 622 periods of experiment
+# 3, and the leader was braked to 0.07 of the 0.19 m/s it wanted).
+YIELD_MARGIN_M = 0.08
+# How many cars deep the right of way passes on to cars sent out of the leader's way.
+_CHAIN_DEPTH = 3
 
 # The micro-car's 101.6 x 50.8 mm body as its two 50.8 mm square halves, each in its
 # circumscribed circle (35.9 mm): side by side two cars' circles are then 21 mm (not
@@ -131,9 +138,9 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
         reverse: Whether the cars reverse to commands behind them.
         geometry: Where the body circles sit ahead of the poses, and how they swing out.
         right_of_way: Which controlled cars the others yield to, (N,) bool; default none.
-        pair_margins: The clearance each car's pairs keep, (N,), m (a pair keeps the
-            smaller of its two); default ``settings.margin_m`` for all. The walls keep
-            ``settings.margin_m``.
+        pair_margins: Each car's share of the clearance its pairs keep, (N,), m (a pair
+            keeps the mean of its two cars'); default ``settings.margin_m`` for all. The
+            walls keep ``settings.margin_m``.
 
     Raises:
         SafetyError: An input of the wrong shape, not finite, a repeated id, a radius <= 0.
@@ -198,8 +205,11 @@ def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
               theta: FloatArray, r: FloatArray, wanted: FloatArray,
               mask: npt.NDArray[np.bool_], moving: FloatArray, settings: SafetySettings,
               speed_limits: npt.ArrayLike | None, reverse: bool,
-              geometry: CarGeometry) -> SafetyResult:
+              geometry: CarGeometry, depth: int = 0) -> SafetyResult:
     """Certify ``first`` against the walls, then the others against its motion.
+
+    Cars sent out of the way that cannot go (another car in theirs) get the right of way
+    too, up to ``_CHAIN_DEPTH`` links, and the cars in their way yield to them.
 
     Where the others cannot yield (no speeds meet every barrier, even driving out of the
     way), those in the way stop, ``first`` is braked only for an imminent contact with them
@@ -219,18 +229,31 @@ def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
     motion[first] = _motion(sent, heading, reverse)[first]
     others = mask & ~first
     commands = wanted
+    # The others yield early: their pairs with the leader keep YIELD_MARGIN_M, so that they
+    # brake or drive out of its way while there is room to.
+    early = _leader_margins(first, settings.margin_m, max(settings.margin_m, YIELD_MARGIN_M))
     result = certify_car_speeds(robot_ids, x, theta, r, commands, settings, controlled=others,
                                 velocities=motion, speed_limits=speed_limits, reverse=reverse,
-                                geometry=geometry)
+                                geometry=geometry, pair_margins=early)
     if not result.feasible and reverse:
         # Braking is not enough: the cars in the way drive out of it along their axes,
         # forward or back, as fast as the leader comes (a car cannot step aside).
-        escape = _escapes(first, others, x, theta, r, motion, wanted, settings, geometry)
+        escape = _escapes(first, others, x, theta, r, motion, wanted,
+                          replace(settings, margin_m=max(settings.margin_m, YIELD_MARGIN_M)),
+                          geometry)
         if escape is not None:
             commands = escape
             result = certify_car_speeds(robot_ids, x, theta, r, commands, settings,
                                         controlled=others, velocities=motion,
-                                        speed_limits=None, reverse=reverse, geometry=geometry)
+                                        speed_limits=None, reverse=reverse, geometry=geometry,
+                                        pair_margins=early)
+            if not result.feasible and depth < _CHAIN_DEPTH:
+                # A car on its way out is blocked by another: it goes first too, the
+                # leader behind it (certified with it), the blocking car yields.
+                movers = others & (escape != wanted).any(axis=1)
+                chained = _yield_to(first | movers, robot_ids, x, theta, r, escape, mask,
+                                    moving, settings, None, reverse, geometry, depth + 1)
+                return chained
     interventions = own.interventions
     stopped = own.stopped_ids
     feasible = own.feasible
@@ -245,8 +268,7 @@ def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
         held[others] = _motion(result.velocities, heading, reverse)[others]
         # Every pair with the leader keeps RIGHT_OF_WAY_MARGIN_M (its walls stay as
         # ``own`` certified them).
-        margins = np.where(first, min(settings.margin_m, RIGHT_OF_WAY_MARGIN_M),
-                           settings.margin_m)
+        margins = _leader_margins(first, settings.margin_m, RIGHT_OF_WAY_MARGIN_M)
         braked = certify_car_speeds(robot_ids, x, theta, r, sent, settings,
                                     controlled=first, velocities=held,
                                     speed_limits=speed_limits, reverse=reverse,
@@ -270,6 +292,15 @@ def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
                         interventions=interventions + result.interventions,
                         min_clearance_m=result.min_clearance_m, feasible=feasible,
                         stopped_ids=stopped + result.stopped_ids, yield_failed=yield_failed)
+
+
+def _leader_margins(first: npt.NDArray[np.bool_], margin_m: float,
+                    leader_margin_m: float) -> FloatArray:
+    """Return ``pair_margins``: pairs with ``first`` keep ``leader_margin_m``, others ``margin_m``.
+
+    (Never below 0: ``leader_margin_m`` under half ``margin_m`` is not met exactly.)
+    """
+    return np.where(first, max(2.0 * leader_margin_m - margin_m, 0.0), margin_m)
 
 
 def _motion(commands: FloatArray, heading: FloatArray, reverse: bool) -> FloatArray:
@@ -382,7 +413,7 @@ def _car_constraints(x: FloatArray, r: FloatArray, direction: FloatArray, limit:
         first, second = first[apart], second[apart]
         d = x[first] - x[second]
         distance_sq = np.einsum('ij,ij->i', d, d)
-        safe = r[first] + r[second] + np.minimum(margins[first], margins[second])
+        safe = r[first] + r[second] + 0.5 * (margins[first] + margins[second])
         # -2 d.(v_i - v_j) <= alpha(h); inside the bound, at least not closing in. A robot
         # that is not commanded moves at its measured velocity: a known term, to the right.
         bound = np.maximum(settings.alpha(distance_sq - safe ** 2), 0.0)

@@ -374,16 +374,23 @@ def test_the_others_yield_to_a_car_with_right_of_way_and_brake_it_only_if_they_c
     assert escaping.velocities[1].tolist() == [-0.2, 0.0]
     assert escaping.velocities[0].tolist() == pytest.approx([-0.2, 0.0])
     assert not escaping.yield_failed and not moving.yield_failed
-    # Car 2 stands right behind car 0 (its way out): the leader is braked after all.
-    blocked = ([0, 1, 2], [[1.0, 1.5], [1.15, 1.5], [0.87, 1.5]], [math.pi] * 3,
-               [CAR_RADIUS] * 3)
-    held = certify_car_speeds(*blocked, [[0.0, 0.0], [-0.2, 0.0], [0.0, 0.0]], SETTINGS,
+    # Car 2 stands right behind car 0 (its way out): car 0 goes first too, car 2 drives out
+    # of its way in turn, and the leader keeps its speed.
+    train = ([0, 1, 2], [[1.0, 1.5], [1.15, 1.5], [0.87, 1.5]], [math.pi] * 3,
+             [CAR_RADIUS] * 3)
+    chained = certify_car_speeds(*train, [[0.0, 0.0], [-0.2, 0.0], [0.0, 0.0]], SETTINGS,
+                                 reverse=True, geometry=geometry,
+                                 right_of_way=[False, True, False])
+    np.testing.assert_allclose(chained.velocities, [[-0.2, 0.0]] * 3, atol=1e-9)
+    assert not chained.yield_failed
+    # With the west wall behind car 2, the three brake together: the leader is braked.
+    walled = ([0, 1, 2], [[0.25, 1.5], [0.40, 1.5], [0.12, 1.5]], [math.pi] * 3,
+              [CAR_RADIUS] * 3)
+    held = certify_car_speeds(*walled, [[0.0, 0.0], [-0.2, 0.0], [0.0, 0.0]], SETTINGS,
                               reverse=True, geometry=geometry, right_of_way=[False, True, False])
-    assert held.velocities[0].tolist() == [0.0, 0.0]
-    assert 0.0 <= -held.velocities[1, 0] < 0.2
-    # Car 0's way out (west at 0.2) is held too: it stays where it stands.
-    assert sorted(item.robot_id for item in held.interventions) == [0, 1]
-    assert held.yield_failed
+    assert 0.0 <= -held.velocities[1, 0] < 0.1
+    assert -held.velocities[0, 0] < 0.01 and -held.velocities[2, 0] < 0.01
+    assert 'wall' in {kind for item in held.interventions for kind in item.kinds}
     # Without right of way the two share the braking (both are filtered at once).
     shared = certify_car_speeds(*args, [[-0.05, 0.0], [-0.2, 0.0]], SETTINGS,
                                 reverse=True, geometry=geometry)
@@ -391,9 +398,9 @@ def test_the_others_yield_to_a_car_with_right_of_way_and_brake_it_only_if_they_c
 
 
 def test_a_leader_the_others_cannot_yield_to_is_braked_only_for_an_imminent_contact():
-    # The leader (car 1) drives west at car 0, which cannot get out of the way (car 2
-    # stands behind it). The leader keeps its speed until the others' margin is long
-    # passed, and stops RIGHT_OF_WAY_MARGIN_M short of car 0, never touching it.
+    # The leader (car 1) drives west at car 0, which cannot get out of the way (cars do not
+    # reverse here). The leader keeps its speed until the others' margin is long passed,
+    # and stops RIGHT_OF_WAY_MARGIN_M short of car 0, never touching it.
     settings = SafetySettings(margin_m=0.04, gamma=3.0, max_speed_mps=0.3,
                               arena_min=(0.0, 0.0), arena_max=(3.0, 3.0))
     x = np.array([[1.0, 1.5], [1.5, 1.5], [0.87, 1.5]])
@@ -404,7 +411,7 @@ def test_a_leader_the_others_cannot_yield_to_is_braked_only_for_an_imminent_cont
     for _ in range(400):
         result = certify_car_speeds([0, 1, 2], x, theta, [CAR_RADIUS] * 3,
                                     [[0.0, 0.0], [-0.1, 0.0], [0.0, 0.0]], settings,
-                                    reverse=True, geometry=CARS['microcar'],
+                                    geometry=CARS['microcar'],
                                     right_of_way=[False, True, False])
         assert result.velocities[[0, 2]].tolist() == [[0.0, 0.0]] * 2
         x = x + DT * result.velocities

@@ -113,6 +113,15 @@ def test_experiment_3_drives_fake_robots_through_the_real_drivers(tmp_path, ros_
     assert 'GPS relay' not in (run_dir / 'logs' / 'ucla_driver.log').read_text()
     # The fakes simulate the robots' bodies: their contact reports are in both bags.
     assert sorted(summary['contacts']) == ['uc', 'ucla']
+    # Issue 12's claims that hold over the whole of a short run (the following needs a
+    # minute: bench/RESULTS.md): no body touched another, every body stayed inside its
+    # arena, and every site's controller acted on fresh states.
+    for site in ('ucla', 'uc'):
+        assert summary['contacts'][site]['contacts'] == '0', summary['contacts'][site]
+        assert summary['clearance'][site]['contacts'] == 0, summary['clearance'][site]
+        assert summary['arena'][site]['inside_all_the_time'], summary['arena'][site]
+        assert summary['sense_to_act'][site]['local']['p50_s'] < 0.5, summary['sense_to_act']
+    assert summary['following']['leader_speed_mps'] is not None, summary['following']
 
 
 def test_ctrl_c_stops_every_node_and_keeps_the_recording(tmp_path, ros_domains):
