@@ -95,7 +95,8 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
                        reverse: bool = False,
                        geometry: CarGeometry = CarGeometry(),
                        right_of_way: npt.ArrayLike | None = None,
-                       pair_margins: npt.ArrayLike | None = None) -> SafetyResult:
+                       pair_margins: npt.ArrayLike | None = None,
+                       back_off_walls: bool = True) -> SafetyResult:
     """Return the commands slowed so that cars, which move along their headings, stay safe.
 
     A car on the heading law (``swarm_msgs_py.kinematics.HeadingTracking``) sent velocity
@@ -141,6 +142,9 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
         pair_margins: Each car's share of the clearance its pairs keep, (N,), m (a pair
             keeps the mean of its two cars'); default ``settings.margin_m`` for all. The
             walls keep ``settings.margin_m``.
+        back_off_walls: With ``reverse``, a car that a wall holds still while its command
+            is ahead of it backs off instead (its command reversed, certified again): it
+            would never turn otherwise.
 
     Raises:
         SafetyError: An input of the wrong shape, not finite, a repeated id, a radius <= 0.
@@ -194,6 +198,21 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
             # NNLS rounding (about 1e-9 of the largest row): a car held still gets zero.
             speed[speed < _POLYGON_TOLERANCE * settings.max_speed_mps] = 0.0
             active = [labels[k] for k in np.flatnonzero(weights[:len(labels)] > 0.0)]
+    walled = np.zeros(count, dtype=bool)
+    walled[[i for kind, i, _ in active if kind != 'pair']] = True
+    heading = np.column_stack((np.cos(theta), np.sin(theta)))
+    stuck = (walled & (speed == 0.0) & (wanted_speed > 0.0)
+             & (np.einsum('ij,ij->i', heading, wanted) >= 0.0))
+    if reverse and back_off_walls and stuck.any():
+        # A car a wall holds still would never turn (it turns only while moving): it backs
+        # off instead, its tail away from its command, so that its nose swings towards it
+        # (HeadingTracking steers a reversing car's tail towards the command).
+        backing = wanted.copy()
+        backing[stuck] *= -1.0
+        return certify_car_speeds(robot_ids, x, theta, r, backing, settings, controlled=mask,
+                                  velocities=moving, speed_limits=speed_limits, reverse=reverse,
+                                  geometry=geometry, pair_margins=pair_margins,
+                                  back_off_walls=False)
     scale = np.divide(speed, wanted_speed, out=np.zeros(count), where=wanted_speed > 0.0)
     result = np.where(mask[:, None], wanted * scale[:, None], moving)
     stopped = tuple(int(robot_ids[i]) for i in halted)

@@ -447,6 +447,18 @@ def test_a_car_is_held_by_its_two_half_circles_not_the_circle_round_it():
         CarGeometry(circles=((0.0, 0.03),))
 
 
+def test_a_car_a_wall_holds_still_backs_off_to_turn():
+    # The car faces the east wall at its margin and is sent north-east: forward it may not
+    # go, and standing it never turns; it backs off south-west, its nose swinging north.
+    args = ([0], [[2.885, 1.5]], [0.0], [CAR_RADIUS], [[0.1, 0.1]], SETTINGS)
+    backing = certify_car_speeds(*args, reverse=True, geometry=CARS['microcar'])
+    np.testing.assert_allclose(backing.velocities, [[-0.1, -0.1]])
+    held = certify_car_speeds(*args, geometry=CARS['microcar'])
+    assert held.velocities.tolist() == [[0.0, 0.0]]
+    assert certify_car_speeds(*args, reverse=True, geometry=CARS['microcar'],
+                              back_off_walls=False).velocities.tolist() == [[0.0, 0.0]]
+
+
 def test_a_car_with_right_of_way_is_still_kept_off_the_walls():
     # The leader drives at the west wall, its body 6 mm beyond the margin, far from car 0.
     x = [[1.5, 1.5], [0.12, 0.5]]
