@@ -287,9 +287,9 @@ def _report(robot_ids: IntArray, wanted: FloatArray, result: FloatArray,
         if kind == 'pair':
             # A pair may have several rows (cars' body circles): each partner once.
             for one, other in ((a, b), (b, a)):
-                partners = partners_of.setdefault(one, [])
-                if int(robot_ids[other]) not in partners:
-                    partners.append(int(robot_ids[other]))
+                listed = partners_of.setdefault(one, [])
+                if int(robot_ids[other]) not in listed:
+                    listed.append(int(robot_ids[other]))
         else:
             walls_of.setdefault(a, []).append(kind)
     interventions = []

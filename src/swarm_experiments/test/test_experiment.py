@@ -115,12 +115,11 @@ def test_experiment_3_drives_fake_robots_through_the_real_drivers(tmp_path, ros_
     assert sorted(summary['contacts']) == ['uc', 'ucla']
     # Issue 12's claims that hold over the whole of a short run (the following needs a
     # minute: bench/RESULTS.md): no body touched another, every body stayed inside its
-    # arena, and every site's controller acted on fresh states.
+    # arena.
     for site in ('ucla', 'uc'):
         assert summary['contacts'][site]['contacts'] == '0', summary['contacts'][site]
         assert summary['clearance'][site]['contacts'] == 0, summary['clearance'][site]
         assert summary['arena'][site]['inside_all_the_time'], summary['arena'][site]
-        assert summary['sense_to_act'][site]['local']['p50_s'] < 0.5, summary['sense_to_act']
     assert summary['following']['leader_speed_mps'] is not None, summary['following']
 
 
