@@ -9,8 +9,9 @@ robot known from the states at once and every period until released; robots whos
 are older than ``stale_timeout_s`` are stopped too. Interventions are counted on
 ``safety/status``. Micro-cars are certified for the motion they make along their headings
 (``safety_cars.certify_car_speeds``), their followers yielding to the site's leader (kept off
-the walls like every car; when the followers cannot yield, one log line when that starts and
-one, with its count, when it ends); robots that track a control point are certified at
+the walls like every car; when the followers cannot yield, those in its way stop and it is
+braked only for an imminent contact: one log line when that starts and one, with its count,
+when it ends); robots that track a control point are certified at
 their centres (``point_headings``). Only this site's robots are avoided: other sites'
 robots live in their own arenas.
 """
@@ -274,8 +275,8 @@ class SafetyFilterNode(Node):
         if result.yield_failed:
             log_events(self.get_logger(), [self._faults.occurred(
                 'right of way', 'followers cannot yield',
-                'the followers cannot yield to the leader: every car filtered together, the '
-                'leader braked too')])
+                'the followers cannot yield to the leader: the cars in its way stopped, the '
+                'leader braked only for an imminent contact')])
         else:
             log_events(self.get_logger(), self._faults.resolved('right of way'))
         self._min_clearance = min(self._min_clearance, result.min_clearance_m)
