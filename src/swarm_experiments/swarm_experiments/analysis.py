@@ -485,7 +485,8 @@ def sense_to_act(record: SiteRecord) -> dict[str, Any]:
         index = np.searchsorted(logs, log_ns, side='right') - 1
         seen = index >= 0
         if seen.any():
-            result[name] = delay_statistics((stamps[seen] - newest[index[seen]]) * 1e-9)
+            result[name] = delay_statistics(
+                ((stamps[seen] - newest[index[seen]]) * 1e-9).astype(np.float64))
     return result
 
 
