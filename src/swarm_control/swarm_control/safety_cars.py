@@ -17,9 +17,9 @@ import numpy as np
 import numpy.typing as npt
 from swarm_control.errors import SafetyError
 from swarm_control.safety import (_checked, _FEASIBLE_TOLERANCE, _headings, _least_distance,
-                                  _min_clearance, _pairs, _POLYGON_TOLERANCE, _report,
-                                  _wall_barriers, FloatArray, IntArray, SafetyResult,
-                                  SafetySettings)
+                                  _pairs, _POLYGON_TOLERANCE, _report,
+                                  _wall_barriers, FloatArray, IntArray, Intervention,
+                                  SafetyResult, SafetySettings)
 
 # The micro-car's pose is its rear axle (the bicycle model's point, the fake firmware's and
 # the telemetry's); its 101.6 x 50.8 mm body's centre lies half the 75 mm wheelbase ahead of
@@ -30,24 +30,59 @@ _MICROCAR_MAX_STEERING_RAD = 0.5
 
 @dataclass(frozen=True)
 class CarGeometry:
-    """Where a car's body circle sits and how its centre may move (``certify_car_speeds``).
+    """Where a car's body circles sit and how they may move (``certify_car_speeds``).
 
     Attributes:
         offset_m: The body circle's centre lies this far ahead of the pose (the rear
             axle), m.
         lateral_ratio: The circle's centre moves at most this much sideways per metre
             driven: ``offset_m tan(max steering) / wheelbase`` (a point ahead of the rear
-            axle swings out as the car turns).
+            axle swings out as the car turns; a point ``a`` ahead swings ``a / offset_m``
+            as much).
+        circles: The body as circles ``(ahead of the pose m, radius m)`` in place of one
+            circle of the robot's radius at ``offset_m`` (a long body is held much closer
+            by two circles than by the one round it); () for that one circle.
 
     """
 
     offset_m: float = 0.0
     lateral_ratio: float = 0.0
+    circles: tuple[tuple[float, float], ...] = ()
 
+    def __post_init__(self) -> None:
+        """Reject circles without ``offset_m`` (their swing scales from it) or radius."""
+        if self.circles and not self.offset_m > 0.0:
+            raise SafetyError('a car body of circles needs offset_m > 0')
+        for ahead, radius in self.circles:
+            if not (math.isfinite(ahead) and math.isfinite(radius) and radius > 0.0):
+                raise SafetyError(f'car body circle ({ahead}, {radius}) must be finite, '
+                                  'radius > 0')
+
+
+# The margin a car with the right of way keeps from the others when they cannot yield, m:
+# it is braked only for a contact that is imminent. Issue 12 asks 20 mm between bodies (the
+# circles hold them: corner to corner the bodies are as far apart as their circles); 5 mm
+# more is room for the states' age (measured: 10 mm kept 11 mm in experiment 3).
+RIGHT_OF_WAY_MARGIN_M = 0.025
+# The margin the others keep from a car with the right of way while they can yield, m:
+# more than the margin, so that they brake or drive out of its way while there is room
+# (measured: at the margin they were caught in its way in 277 of 622 periods of experiment
+# 3, and the leader was braked to 0.07 of the 0.19 m/s it wanted).
+YIELD_MARGIN_M = 0.08
+# How many cars deep the right of way passes on to cars sent out of the leader's way.
+_CHAIN_DEPTH = 3
+
+# The micro-car's 101.6 x 50.8 mm body as its two 50.8 mm square halves, each in its
+# circumscribed circle (35.9 mm): side by side two cars' circles are then 21 mm (not
+# 63 mm) wider apart than their bodies, nose to nose 21 mm (not 12).
+_MICROCAR_HALF_M = 0.25 * 0.1016
+_MICROCAR_HALF_RADIUS_M = math.hypot(_MICROCAR_HALF_M, 0.5 * 0.0508)
 
 CARS = {'microcar': CarGeometry(
     offset_m=0.5 * _MICROCAR_WHEELBASE_M,
-    lateral_ratio=0.5 * math.tan(_MICROCAR_MAX_STEERING_RAD))}
+    lateral_ratio=0.5 * math.tan(_MICROCAR_MAX_STEERING_RAD),
+    circles=((0.5 * _MICROCAR_WHEELBASE_M + _MICROCAR_HALF_M, _MICROCAR_HALF_RADIUS_M),
+             (0.5 * _MICROCAR_WHEELBASE_M - _MICROCAR_HALF_M, _MICROCAR_HALF_RADIUS_M)))}
 """Robot types that move only along their headings at the speed they are sent (car-like,
 heading law; the filter certifies their speeds along their headings), with their geometry."""
 
@@ -59,7 +94,9 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
                        speed_limits: npt.ArrayLike | None = None,
                        reverse: bool = False,
                        geometry: CarGeometry = CarGeometry(),
-                       right_of_way: npt.ArrayLike | None = None) -> SafetyResult:
+                       right_of_way: npt.ArrayLike | None = None,
+                       pair_margins: npt.ArrayLike | None = None,
+                       back_off_walls: bool = True) -> SafetyResult:
     """Return the commands slowed so that cars, which move along their headings, stay safe.
 
     A car on the heading law (``swarm_msgs_py.kinematics.HeadingTracking``) sent velocity
@@ -77,6 +114,9 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
     ``geometry.offset_m`` ahead of the rear axle moves at ``s_i (h_i + k n_i)`` (``n_i``
     the heading's normal) with ``|k| <= geometry.lateral_ratio`` as the car steers: each
     barrier holds for the worst such ``k`` (the steering the car will have is not known).
+
+    With ``geometry.circles`` every car's body is those circles (``radii`` then only
+    decides which cars are in a leader's way).
 
     ``right_of_way`` (a car's leader): those cars are certified against the walls (and each
     other) alone, and the others yield, certified against that motion as obstacles; only
@@ -99,6 +139,12 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
         reverse: Whether the cars reverse to commands behind them.
         geometry: Where the body circles sit ahead of the poses, and how they swing out.
         right_of_way: Which controlled cars the others yield to, (N,) bool; default none.
+        pair_margins: Each car's share of the clearance its pairs keep, (N,), m (a pair
+            keeps the mean of its two cars'); default ``settings.margin_m`` for all. The
+            walls keep ``settings.margin_m``.
+        back_off_walls: With ``reverse``, a car that a wall holds still while its command
+            is ahead of it backs off instead (its command reversed, certified again): it
+            would never turn otherwise.
 
     Raises:
         SafetyError: An input of the wrong shape, not finite, a repeated id, a radius <= 0.
@@ -113,15 +159,8 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
         if first.shape != (count,):
             raise SafetyError(f'right_of_way must be a boolean array of shape ({count},)')
         if first.any():
-            yielded = _yield_to(first, robot_ids, x, theta, r, wanted, mask, moving, settings,
-                                speed_limits, reverse, geometry)
-            if yielded is not None:
-                return yielded
-            joint = certify_car_speeds(robot_ids, x, theta, r, wanted, settings,
-                                       controlled=mask, velocities=moving,
-                                       speed_limits=speed_limits, reverse=reverse,
-                                       geometry=geometry)
-            return replace(joint, yield_failed=True)
+            return _yield_to(first, robot_ids, x, theta, r, wanted, mask, moving, settings,
+                             speed_limits, reverse, geometry)
     wanted_speed = np.hypot(wanted[:, 0], wanted[:, 1])
     limit = wanted_speed if speed_limits is None else np.array(speed_limits, dtype=np.float64)
     if limit.shape != (count,) or not np.isfinite(limit).all() or (limit < 0.0).any():
@@ -130,10 +169,15 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
     direction = np.column_stack((np.cos(theta), np.sin(theta)))
     if reverse:
         direction[np.einsum('ij,ij->i', direction, wanted) < 0.0] *= -1.0
-    centres = _ahead(x, theta, geometry.offset_m)
-    rows, bounds, labels = _car_constraints(centres, r, direction, limit, mask, moving,
-                                            settings, geometry.lateral_ratio)
-    clearance = _min_clearance(centres, r)
+    margins = np.full(count, settings.margin_m) if pair_margins is None else np.array(
+        pair_margins, dtype=np.float64)
+    if margins.shape != (count,) or not np.isfinite(margins).all() or (margins < 0.0).any():
+        raise SafetyError(f'pair_margins must be {count} finite margins >= 0')
+    owner, centres, radius, lateral = _circles(x, theta, r, geometry)
+    rows, bounds, labels = _car_constraints(centres, radius, direction[owner], limit[owner],
+                                            mask[owner], moving[owner], settings, lateral,
+                                            owner, count, margins[owner])
+    clearance = _circle_clearance(centres, radius, owner)
     speed = limit.copy()
     active: list[tuple[str, int, int]] = []
     halted: list[int] = []
@@ -154,6 +198,21 @@ def certify_car_speeds(ids: npt.ArrayLike, positions: npt.ArrayLike, headings: n
             # NNLS rounding (about 1e-9 of the largest row): a car held still gets zero.
             speed[speed < _POLYGON_TOLERANCE * settings.max_speed_mps] = 0.0
             active = [labels[k] for k in np.flatnonzero(weights[:len(labels)] > 0.0)]
+    walled = np.zeros(count, dtype=bool)
+    walled[[i for kind, i, _ in active if kind != 'pair']] = True
+    heading = np.column_stack((np.cos(theta), np.sin(theta)))
+    stuck = (walled & (speed == 0.0) & (wanted_speed > 0.0)
+             & (np.einsum('ij,ij->i', heading, wanted) >= 0.0))
+    if reverse and back_off_walls and stuck.any():
+        # A car a wall holds still would never turn (it turns only while moving): it backs
+        # off instead, its tail away from its command, so that its nose swings towards it
+        # (HeadingTracking steers a reversing car's tail towards the command).
+        backing = wanted.copy()
+        backing[stuck] *= -1.0
+        return certify_car_speeds(robot_ids, x, theta, r, backing, settings, controlled=mask,
+                                  velocities=moving, speed_limits=speed_limits, reverse=reverse,
+                                  geometry=geometry, pair_margins=pair_margins,
+                                  back_off_walls=False)
     scale = np.divide(speed, wanted_speed, out=np.zeros(count), where=wanted_speed > 0.0)
     result = np.where(mask[:, None], wanted * scale[:, None], moving)
     stopped = tuple(int(robot_ids[i]) for i in halted)
@@ -165,10 +224,16 @@ def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
               theta: FloatArray, r: FloatArray, wanted: FloatArray,
               mask: npt.NDArray[np.bool_], moving: FloatArray, settings: SafetySettings,
               speed_limits: npt.ArrayLike | None, reverse: bool,
-              geometry: CarGeometry) -> SafetyResult | None:
-    """Certify ``first`` against the walls, then the others against its motion; None if not.
+              geometry: CarGeometry, depth: int = 0) -> SafetyResult:
+    """Certify ``first`` against the walls, then the others against its motion.
 
-    None when the others cannot yield (no speeds meet every barrier).
+    Cars sent out of the way that cannot go (another car in theirs) get the right of way
+    too, up to ``_CHAIN_DEPTH`` links, and the cars in their way yield to them.
+
+    Where the others cannot yield (no speeds meet every barrier, even driving out of the
+    way), those in the way stop, ``first`` is braked only for an imminent contact with them
+    (``RIGHT_OF_WAY_MARGIN_M``), and the others are certified again against that motion
+    (``yield_failed``).
     """
     lead = np.flatnonzero(first)
     limits = None if speed_limits is None else np.asarray(speed_limits, dtype=np.float64)[lead]
@@ -178,32 +243,102 @@ def _yield_to(first: npt.NDArray[np.bool_], robot_ids: IntArray, x: FloatArray,
                              settings, speed_limits=limits, reverse=reverse, geometry=geometry)
     sent = wanted.copy()
     sent[lead] = own.velocities
-    speed = np.hypot(sent[:, 0], sent[:, 1])
     heading = np.column_stack((np.cos(theta), np.sin(theta)))
-    backing = reverse & (np.einsum('ij,ij->i', heading, sent) < 0.0)
     motion = moving.copy()
-    # The motion a car sent its command makes now: along its heading (or back), at |v|.
-    motion[first] = (np.where(backing, -speed, speed)[:, None] * heading)[first]
+    motion[first] = _motion(sent, heading, reverse)[first]
     others = mask & ~first
-    result = certify_car_speeds(robot_ids, x, theta, r, wanted, settings, controlled=others,
+    commands = wanted
+    # The others yield early: their pairs with the leader keep YIELD_MARGIN_M, so that they
+    # brake or drive out of its way while there is room to.
+    early = _leader_margins(first, settings.margin_m, max(settings.margin_m, YIELD_MARGIN_M))
+    result = certify_car_speeds(robot_ids, x, theta, r, commands, settings, controlled=others,
                                 velocities=motion, speed_limits=speed_limits, reverse=reverse,
-                                geometry=geometry)
+                                geometry=geometry, pair_margins=early)
     if not result.feasible and reverse:
         # Braking is not enough: the cars in the way drive out of it along their axes,
         # forward or back, as fast as the leader comes (a car cannot step aside).
-        escape = _escapes(first, others, x, theta, r, motion, wanted, settings, geometry)
+        escape = _escapes(first, others, x, theta, r, motion, wanted,
+                          replace(settings, margin_m=max(settings.margin_m, YIELD_MARGIN_M)),
+                          geometry)
         if escape is not None:
-            result = certify_car_speeds(robot_ids, x, theta, r, escape, settings,
+            commands = escape
+            result = certify_car_speeds(robot_ids, x, theta, r, commands, settings,
                                         controlled=others, velocities=motion,
-                                        speed_limits=None, reverse=reverse, geometry=geometry)
-    if not result.feasible:
-        return None
+                                        speed_limits=None, reverse=reverse, geometry=geometry,
+                                        pair_margins=early)
+            if not result.feasible and depth < _CHAIN_DEPTH:
+                # A car on its way out is blocked by another: it goes first too, the
+                # leader behind it (certified with it), the blocking car yields.
+                movers = others & (escape != wanted).any(axis=1)
+                chained = _yield_to(first | movers, robot_ids, x, theta, r, escape, mask,
+                                    moving, settings, None, reverse, geometry, depth + 1)
+                return chained
+    interventions = own.interventions
+    stopped = own.stopped_ids
+    feasible = own.feasible
+    yield_failed = not result.feasible
+    if yield_failed:
+        # The others cannot yield: the cars in the way stop (``result`` halted them) and the
+        # leader keeps its way unless a contact with them is imminent: it is certified
+        # against their motion with RIGHT_OF_WAY_MARGIN_M, not the margin the others keep
+        # (filtered with them, it was braked by every follower the model drew near, stopped
+        # and burst off to catch its path up).
+        held = moving.copy()
+        held[others] = _motion(result.velocities, heading, reverse)[others]
+        # Every pair with the leader keeps RIGHT_OF_WAY_MARGIN_M (its walls stay as
+        # ``own`` certified them).
+        margins = _leader_margins(first, settings.margin_m, RIGHT_OF_WAY_MARGIN_M)
+        braked = certify_car_speeds(robot_ids, x, theta, r, sent, settings,
+                                    controlled=first, velocities=held,
+                                    speed_limits=speed_limits, reverse=reverse,
+                                    geometry=geometry, pair_margins=margins)
+        sent[first] = braked.velocities[first]
+        motion[first] = _motion(sent, heading, reverse)[first]
+        interventions = _merged(own.interventions + tuple(
+            item for item in braked.interventions if item.robot_id in robot_ids[lead]))
+        stopped += braked.stopped_ids
+        feasible = feasible and braked.feasible
+        # The others again, against the leader's final motion and with the same margin
+        # from it (a car behind a braked leader brakes too).
+        result = certify_car_speeds(robot_ids, x, theta, r, commands, settings,
+                                    controlled=others, velocities=motion,
+                                    speed_limits=speed_limits if commands is wanted else None,
+                                    reverse=reverse, geometry=geometry, pair_margins=margins)
+        feasible = feasible and result.feasible
     velocities = result.velocities.copy()
     velocities[first] = sent[first]
     return SafetyResult(velocities=velocities,
-                        interventions=own.interventions + result.interventions,
-                        min_clearance_m=result.min_clearance_m, feasible=own.feasible,
-                        stopped_ids=own.stopped_ids)
+                        interventions=interventions + result.interventions,
+                        min_clearance_m=result.min_clearance_m, feasible=feasible,
+                        stopped_ids=stopped + result.stopped_ids, yield_failed=yield_failed)
+
+
+def _leader_margins(first: npt.NDArray[np.bool_], margin_m: float,
+                    leader_margin_m: float) -> FloatArray:
+    """Return ``pair_margins``: pairs with ``first`` keep ``leader_margin_m``, others ``margin_m``.
+
+    (Never below 0: ``leader_margin_m`` under half ``margin_m`` is not met exactly.)
+    """
+    return np.where(first, max(2.0 * leader_margin_m - margin_m, 0.0), margin_m)
+
+
+def _motion(commands: FloatArray, heading: FloatArray, reverse: bool) -> FloatArray:
+    """Return the motion cars sent ``commands`` make now: along their headings (or back)."""
+    speed = np.hypot(commands[:, 0], commands[:, 1])
+    backing = reverse & (np.einsum('ij,ij->i', heading, commands) < 0.0)
+    return np.where(backing, -speed, speed)[:, None] * heading
+
+
+def _merged(interventions: tuple[Intervention, ...]) -> tuple[Intervention, ...]:
+    """Return one intervention per robot: the first's desired, the last's filtered, all kinds."""
+    by_robot: dict[int, Intervention] = {}
+    for item in interventions:
+        seen = by_robot.get(item.robot_id)
+        by_robot[item.robot_id] = item if seen is None else replace(
+            item, desired=seen.desired, kinds=seen.kinds | item.kinds,
+            partners=tuple(dict.fromkeys(seen.partners + item.partners)),
+            walls=tuple(dict.fromkeys(seen.walls + item.walls)))
+    return tuple(by_robot.values())
 
 
 def _escapes(first: npt.NDArray[np.bool_], others: npt.NDArray[np.bool_], x: FloatArray,
@@ -244,33 +379,67 @@ def _ahead(x: FloatArray, theta: FloatArray, offset_m: float) -> FloatArray:
     return x + offset_m * np.column_stack((np.cos(theta), np.sin(theta)))
 
 
+def _circles(x: FloatArray, theta: FloatArray, r: FloatArray, geometry: CarGeometry
+             ) -> tuple[IntArray, FloatArray, FloatArray, FloatArray]:
+    """Return each body circle's car, centre, radius and sideways swing per metre driven."""
+    count = len(r)
+    if not geometry.circles:
+        return (np.arange(count), _ahead(x, theta, geometry.offset_m), r,
+                np.full(count, geometry.lateral_ratio))
+    per_car = len(geometry.circles)
+    owner = np.repeat(np.arange(count), per_car)
+    ahead = np.tile([a for a, _ in geometry.circles], count)
+    heading = np.column_stack((np.cos(theta), np.sin(theta)))[owner]
+    return (owner, x[owner] + ahead[:, None] * heading,
+            np.tile([c for _, c in geometry.circles], count),
+            geometry.lateral_ratio * np.abs(ahead) / geometry.offset_m)
+
+
+def _circle_clearance(x: FloatArray, r: FloatArray, owner: IntArray) -> float:
+    """Return the smallest clearance between circles of two different cars (inf if none)."""
+    if len(r) < 2:
+        return math.inf
+    first, second = _pairs(len(r))
+    other = owner[first] != owner[second]
+    if not other.any():
+        return math.inf
+    first, second = first[other], second[other]
+    distance = np.hypot(*(x[first] - x[second]).T)
+    return float((distance - r[first] - r[second]).min())
+
+
 def _car_constraints(x: FloatArray, r: FloatArray, direction: FloatArray, limit: FloatArray,
                      mask: npt.NDArray[np.bool_], moving: FloatArray,
-                     settings: SafetySettings, lateral: float = 0.0
+                     settings: SafetySettings, lateral: FloatArray, owner: IntArray,
+                     count: int, margins: FloatArray
                      ) -> tuple[FloatArray, FloatArray, list[tuple[str, int, int]]]:
     """Build A s <= b over the cars' speeds for the pair and wall barriers; label the rows.
 
-    A car's circle moves at ``s (direction + k normal)``, ``|k| <= lateral``: each row
-    takes the worst ``k``. Rows that cannot bind at any speeds within [0, limit] are left
-    out; rows have unit norm.
+    The rows are over body circles (``owner``: each circle's car, whose speed ``s`` moves
+    it, one of ``count``), the arrays per circle. A circle moves at ``s (direction + k
+    normal)``, ``|k| <= lateral``: each row takes the worst ``k``. Circles of one car are
+    never a pair. Rows that cannot bind at any speeds within [0, limit] are left out; rows
+    have unit norm; labels name the cars.
     """
     normal = np.column_stack((-direction[:, 1], direction[:, 0]))
-    count = len(r)
+    circles = len(r)
     row_blocks: list[FloatArray] = []
     bound_blocks: list[FloatArray] = []
     labels: list[tuple[str, int, int]] = []
-    if count >= 2:
-        first, second = _pairs(count)
+    if circles >= 2:
+        first, second = _pairs(circles)
+        apart = owner[first] != owner[second]
+        first, second = first[apart], second[apart]
         d = x[first] - x[second]
         distance_sq = np.einsum('ij,ij->i', d, d)
-        safe = r[first] + r[second] + settings.margin_m
+        safe = r[first] + r[second] + 0.5 * (margins[first] + margins[second])
         # -2 d.(v_i - v_j) <= alpha(h); inside the bound, at least not closing in. A robot
         # that is not commanded moves at its measured velocity: a known term, to the right.
         bound = np.maximum(settings.alpha(distance_sq - safe ** 2), 0.0)
         ci = 2.0 * (-np.einsum('ij,ij->i', d, direction[first])
-                    + lateral * np.abs(np.einsum('ij,ij->i', d, normal[first])))
+                    + lateral[first] * np.abs(np.einsum('ij,ij->i', d, normal[first])))
         cj = 2.0 * (np.einsum('ij,ij->i', d, direction[second])
-                    + lateral * np.abs(np.einsum('ij,ij->i', d, normal[second])))
+                    + lateral[second] * np.abs(np.einsum('ij,ij->i', d, normal[second])))
         bound = (bound + np.where(mask[first], 0.0, 2.0 * np.einsum('ij,ij->i', d, moving[first]))
                  - np.where(mask[second], 0.0, 2.0 * np.einsum('ij,ij->i', d, moving[second])))
         ci = np.where(mask[first], ci, 0.0)
@@ -281,22 +450,22 @@ def _car_constraints(x: FloatArray, r: FloatArray, direction: FloatArray, limit:
             norm = np.maximum(np.hypot(ci[keep], cj[keep]), 1e-12)
             rows = np.zeros((keep.size, count))
             line = np.arange(keep.size)
-            rows[line, first[keep]] = ci[keep] / norm
-            rows[line, second[keep]] += cj[keep] / norm
+            rows[line, owner[first[keep]]] = ci[keep] / norm
+            rows[line, owner[second[keep]]] += cj[keep] / norm
             row_blocks.append(rows)
             bound_blocks.append(bound[keep] / norm)
-            labels += [('pair', a, b)
-                       for a, b in zip(first[keep].tolist(), second[keep].tolist())]
+            labels += [('pair', a, b) for a, b in
+                       zip(owner[first[keep]].tolist(), owner[second[keep]].tolist())]
     for name, axis, h, sign in _wall_barriers(x, r, settings):
         bound = np.maximum(settings.alpha(h), 0.0)
         coefficient = sign * direction[:, axis] + lateral * np.abs(normal[:, axis])
         robots = np.flatnonzero(mask & (coefficient * limit > bound))
         if robots.size:
             rows = np.zeros((robots.size, count))
-            rows[np.arange(robots.size), robots] = 1.0
+            rows[np.arange(robots.size), owner[robots]] = 1.0
             row_blocks.append(rows)
             bound_blocks.append(bound[robots] / coefficient[robots])
-            labels += [(name, a, -1) for a in robots.tolist()]
+            labels += [(name, a, -1) for a in owner[robots].tolist()]
     if not row_blocks:
         return np.zeros((0, count)), np.zeros(0), []
     return np.vstack(row_blocks), np.concatenate(bound_blocks), labels

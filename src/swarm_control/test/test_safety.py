@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from swarm_control.errors import ControlError, SafetyError
 from swarm_control.safety import body_radius, filter_velocities, ROBOT_RADII_M, SafetySettings
-from swarm_control.safety_cars import CARS, certify_car_speeds
+from swarm_control.safety_cars import (CarGeometry, CARS, certify_car_speeds,
+                                       RIGHT_OF_WAY_MARGIN_M)
 
 DT = 0.02
 SETTINGS = SafetySettings(margin_m=0.02, gamma=5.0, max_speed_mps=0.3,
@@ -373,19 +374,89 @@ def test_the_others_yield_to_a_car_with_right_of_way_and_brake_it_only_if_they_c
     assert escaping.velocities[1].tolist() == [-0.2, 0.0]
     assert escaping.velocities[0].tolist() == pytest.approx([-0.2, 0.0])
     assert not escaping.yield_failed and not moving.yield_failed
-    # Car 2 stands right behind car 0 (its way out): the leader is braked after all.
-    blocked = ([0, 1, 2], [[1.0, 1.5], [1.15, 1.5], [0.87, 1.5]], [math.pi] * 3,
-               [CAR_RADIUS] * 3)
-    held = certify_car_speeds(*blocked, [[0.0, 0.0], [-0.2, 0.0], [0.0, 0.0]], SETTINGS,
+    # Car 2 stands right behind car 0 (its way out): car 0 goes first too, car 2 drives out
+    # of its way in turn, and the leader keeps its speed.
+    train = ([0, 1, 2], [[1.0, 1.5], [1.15, 1.5], [0.87, 1.5]], [math.pi] * 3,
+             [CAR_RADIUS] * 3)
+    chained = certify_car_speeds(*train, [[0.0, 0.0], [-0.2, 0.0], [0.0, 0.0]], SETTINGS,
+                                 reverse=True, geometry=geometry,
+                                 right_of_way=[False, True, False])
+    np.testing.assert_allclose(chained.velocities, [[-0.2, 0.0]] * 3, atol=1e-9)
+    assert not chained.yield_failed
+    # With the west wall behind car 2, the three brake together: the leader is braked.
+    walled = ([0, 1, 2], [[0.25, 1.5], [0.40, 1.5], [0.12, 1.5]], [math.pi] * 3,
+              [CAR_RADIUS] * 3)
+    held = certify_car_speeds(*walled, [[0.0, 0.0], [-0.2, 0.0], [0.0, 0.0]], SETTINGS,
                               reverse=True, geometry=geometry, right_of_way=[False, True, False])
-    assert held.velocities[0].tolist() == [0.0, 0.0]
-    assert 0.0 <= -held.velocities[1, 0] < 0.2
-    assert [item.robot_id for item in held.interventions] == [1]
-    assert held.yield_failed
+    assert 0.0 <= -held.velocities[1, 0] < 0.1
+    assert -held.velocities[0, 0] < 0.01 and -held.velocities[2, 0] < 0.01
+    assert 'wall' in {kind for item in held.interventions for kind in item.kinds}
     # Without right of way the two share the braking (both are filtered at once).
     shared = certify_car_speeds(*args, [[-0.05, 0.0], [-0.2, 0.0]], SETTINGS,
                                 reverse=True, geometry=geometry)
     assert -shared.velocities[1, 0] < 0.2
+
+
+def test_a_leader_the_others_cannot_yield_to_is_braked_only_for_an_imminent_contact():
+    # The leader (car 1) drives west at car 0, which cannot get out of the way (cars do not
+    # reverse here). The leader keeps its speed until the others' margin is long passed,
+    # and stops RIGHT_OF_WAY_MARGIN_M short of car 0, never touching it.
+    settings = SafetySettings(margin_m=0.04, gamma=3.0, max_speed_mps=0.3,
+                              arena_min=(0.0, 0.0), arena_max=(3.0, 3.0))
+    x = np.array([[1.0, 1.5], [1.5, 1.5], [0.87, 1.5]])
+    theta = [math.pi] * 3
+    front, rear = CARS['microcar'].circles
+    closest = math.inf
+    speed_at_margin = None
+    for _ in range(400):
+        result = certify_car_speeds([0, 1, 2], x, theta, [CAR_RADIUS] * 3,
+                                    [[0.0, 0.0], [-0.1, 0.0], [0.0, 0.0]], settings,
+                                    geometry=CARS['microcar'],
+                                    right_of_way=[False, True, False])
+        assert result.velocities[[0, 2]].tolist() == [[0.0, 0.0]] * 2
+        x = x + DT * result.velocities
+        # The leader's front body circle to car 0's rear one (both face west).
+        gap = (x[1, 0] - front[0]) - (x[0, 0] - rear[0]) - front[1] - rear[1]
+        closest = min(closest, gap)
+        if speed_at_margin is None and gap <= settings.margin_m:
+            speed_at_margin = -result.velocities[1, 0]
+    assert speed_at_margin is not None and speed_at_margin > 0.02
+    assert RIGHT_OF_WAY_MARGIN_M - 1e-3 <= closest < RIGHT_OF_WAY_MARGIN_M + 2e-3
+
+
+def test_a_car_is_held_by_its_two_half_circles_not_the_circle_round_it():
+    # Car 1 (facing north) drives at car 0's side (car 0 faces east): it stops with its nose
+    # about the margin plus the circles' 21 mm from car 0's side, where one circle round
+    # each car would stop it 57 mm away.
+    x = np.array([[1.0, 1.5], [1.0375, 1.2]])
+    theta = [0.0, math.pi / 2]
+    for _ in range(300):
+        result = certify_car_speeds([0, 1], x, theta, [CAR_RADIUS] * 2,
+                                    [[0.0, 0.0], [0.0, 0.1]], SETTINGS,
+                                    geometry=CARS['microcar'])
+        x = x + DT * result.velocities
+    nose = x[1, 1] + 0.0375 + 0.0508
+    side = x[0, 1] - 0.0254
+    assert SETTINGS.margin_m < side - nose < 0.045
+    single = CarGeometry(offset_m=CARS['microcar'].offset_m,
+                         lateral_ratio=CARS['microcar'].lateral_ratio)
+    held = certify_car_speeds([0, 1], x, theta, [CAR_RADIUS] * 2, [[0.0, 0.0], [0.0, 0.1]],
+                              SETTINGS, geometry=single)
+    assert held.velocities[1, 1] < 0.01
+    with pytest.raises(SafetyError, match='offset_m > 0'):
+        CarGeometry(circles=((0.0, 0.03),))
+
+
+def test_a_car_a_wall_holds_still_backs_off_to_turn():
+    # The car faces the east wall at its margin and is sent north-east: forward it may not
+    # go, and standing it never turns; it backs off south-west, its nose swinging north.
+    args = ([0], [[2.885, 1.5]], [0.0], [CAR_RADIUS], [[0.1, 0.1]], SETTINGS)
+    backing = certify_car_speeds(*args, reverse=True, geometry=CARS['microcar'])
+    np.testing.assert_allclose(backing.velocities, [[-0.1, -0.1]])
+    held = certify_car_speeds(*args, geometry=CARS['microcar'])
+    assert held.velocities.tolist() == [[0.0, 0.0]]
+    assert certify_car_speeds(*args, reverse=True, geometry=CARS['microcar'],
+                              back_off_walls=False).velocities.tolist() == [[0.0, 0.0]]
 
 
 def test_a_car_with_right_of_way_is_still_kept_off_the_walls():
