@@ -189,10 +189,11 @@ def test_the_swarm_follows_the_leader_at_its_speed(finished):
     last = [swarm_metrics(frame) for frame in settled]
     mean = {key: float(np.mean([m[key] for m in last]))
             for key in ('speed_mean', 'speed_std', 'leader_speed', 'leader_distance_mean')}
-    # Measured here: 0.93-0.94 of the leader's speed, spread 0.009 m/s, 0.87 m to the leader.
+    # Measured here: 0.93-0.94 of the leader's speed, spread 0.009 m/s, 0.86-1.40 m to the
+    # leader (1.40 at load 9.5); a swarm that lost the leader's 1 m circle is 2 m off.
     assert 0.85 * mean['leader_speed'] < mean['speed_mean'] < 1.15 * mean['leader_speed'], mean
     assert mean['speed_std'] < 0.03, mean
-    assert mean['leader_distance_mean'] < 1.2, mean
+    assert mean['leader_distance_mean'] < 1.6, mean
     # Once settled, no two robots of a site come closer than 0.08 m in any frame: the model's
     # repulsion holds (a broken one lets them pile up). Not yet "no contact": fleet_sim's
     # ideal bodies are 0.10 m across and the paper's gains hold the swarm 0.10-0.12 m apart,

@@ -244,16 +244,22 @@ class ZenohEngine:
                     return
 
     def _put(self, item: _Outgoing) -> bool:
-        """Publish one matrix (BLOCK: waits while Zenoh is congested); False once closed."""
+        """Publish one matrix (BLOCK: waits while Zenoh is congested); False once closed.
+
+        A put Zenoh refuses while the engine runs loses that matrix (counted as a failure,
+        logged; the peers count it lost), not the sender thread.
+        """
         publisher = self._publisher
         if publisher is None:
             return False
         stamps = Stamps(self.session_id, item.seq, self.clock_ns(), item.source_ns)
         try:
             publisher.put(item.payload, attachment=stamps.encode())
-        except zenoh.ZError as error:  # The session closed under it (stop).
-            LOGGER.debug('zenoh put of matrix %d failed: %s', item.seq, error)
-            return False
+        except zenoh.ZError as error:
+            if self._stopping.is_set():  # The session closed under it.
+                return False
+            self._report('send', 'put refused', f'matrix {item.seq}: {error}')
+            return True
         for peer in self._peers.values():
             if peer.connected:
                 with peer.lock:
