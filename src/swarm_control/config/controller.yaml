@@ -6,7 +6,10 @@
     site: ucla
     rate_hz: 20.0             # model steps and command messages per second (read-only)
     markers_rate_hz: 5.0      # swarm/markers per second (read-only)
-    stale_timeout_s: 0.5      # states older than this are left out
+    stale_timeout_s: 0.5      # local states older than this are left out
+    remote_stale_timeout_s: 2.0  # remote states (they carry the link's delay) older than this
+    extrapolate_states: true  # predict states to now
+    remote_prediction: model  # model (the swarm from the remote stamp), model_remote, linear
     length_scale_m: 0.05      # arena metres per model length unit
     time_scale_s: 0.25        # seconds per model time unit
     C0: 0.01                  # velocity alignment

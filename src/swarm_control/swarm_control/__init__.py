@@ -6,6 +6,7 @@ Pure modules (numpy, scipy, yaml, matplotlib; no rclpy, no messages):
 - ``units``: model units to arena metres and seconds (``ModelScale``);
 - ``paths``: the leader's paths (circle, figure-eight, waypoints, hold);
 - ``state_book``: the newest states of every site, merged by (site, id) (``StateBook``);
+- ``prediction``: delayed states predicted to now, by the model or along straight lines;
 - ``limits``: command limits: turn rate, speed, arena walls (``Limits``, ``TurnLimiter``);
 - ``safety``: the safety filter's core: barrier certificates between bodies and walls, the
   speed limit (``filter_velocities``, ``SafetySettings``, ``body_radius``);
@@ -39,20 +40,22 @@ from swarm_control.metrics import metrics_over_time, swarm_metrics, SwarmMetrics
 from swarm_control.model import MorseParams, SwarmState
 from swarm_control.paths import LeaderPath, make_path
 from swarm_control.plausibility import Plausibility
+from swarm_control.prediction import extrapolate_linear, predict_with_model, PREDICTIONS
 from swarm_control.safety import (body_radius, filter_velocities, Intervention,
                                   SafetyResult, SafetySettings)
 from swarm_control.safety_cars import CarGeometry, CARS, certify_car_speeds
 from swarm_control.scenario import load_scenario, LoopSettings, Run, Scenario
-from swarm_control.state_book import MergedSwarm, StateBook
+from swarm_control.state_book import LocalPast, MergedSwarm, StateBook
 from swarm_control.units import ModelScale
 
 __all__ = [
     'CarGeometry', 'CARS', 'Commands', 'ControlError', 'ControllerConfig', 'FigureError',
-    'ImplausibleStates', 'Intervention', 'LeaderPath', 'Limits', 'LoopSettings', 'MergedSwarm',
-    'MetricsError', 'ModelError', 'ModelScale', 'MorseParams', 'OutputError', 'PathError',
-    'Plausibility', 'Run', 'SafetyError', 'SafetyResult', 'SafetySettings', 'ScaleError',
-    'Scenario', 'ScenarioError', 'SettingsError', 'StateBook', 'SwarmMetrics', 'SwarmState',
-    'TurnLimiter', 'body_radius', 'certify_car_speeds', 'filter_velocities', 'follower_commands',
-    'followers', 'leader_velocity', 'limit_commands', 'load_scenario', 'make_path',
-    'metrics_over_time', 'run_closed_loop', 'swarm_metrics',
+    'ImplausibleStates', 'Intervention', 'LeaderPath', 'Limits', 'LocalPast', 'LoopSettings',
+    'MergedSwarm', 'MetricsError', 'ModelError', 'ModelScale', 'MorseParams', 'OutputError',
+    'PathError', 'Plausibility', 'PREDICTIONS', 'Run', 'SafetyError', 'SafetyResult',
+    'SafetySettings', 'ScaleError', 'Scenario', 'ScenarioError', 'SettingsError', 'StateBook',
+    'SwarmMetrics', 'SwarmState', 'TurnLimiter', 'body_radius', 'certify_car_speeds',
+    'extrapolate_linear', 'filter_velocities', 'follower_commands', 'followers',
+    'leader_velocity', 'limit_commands', 'load_scenario', 'make_path', 'metrics_over_time',
+    'predict_with_model', 'run_closed_loop', 'swarm_metrics',
 ]

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from swarm_control import model, paths, units
+from swarm_control import model, paths, prediction, units
 from swarm_control.errors import ModelError, SettingsError
 from swarm_control.limits import (limit_commands, Limits, MAX_CONTROL_POINT_M,
                                   TurnLimiter)
@@ -138,7 +138,8 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
                       cutoff: float | None = None, limiter: TurnLimiter | None = None,
                       now_s: float = 0.0, control_point_m: float = 0.0,
                       site_points: Mapping[str, float] | None = None,
-                      frame_maps: Mapping[str, FrameMap] | None = None) -> Commands:
+                      frame_maps: Mapping[str, FrameMap] | None = None,
+                      predict: str | None = None) -> Commands:
     """Step the model one control period from the measured states; command local followers.
 
     The leader (if known) is extrapolated at its measured velocity over the period; the model
@@ -174,6 +175,10 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
             m; 0: the robots track their centres' velocity.
         site_points: Control point distances of the sites whose robots differ, m.
         frame_maps: Each site's arena-to-swarm map; a site not listed (or None): identity.
+        predict: How rows older than now (``swarm.ages``: a merge that did not
+            extrapolate) are first predicted to now, one of ``prediction.PREDICTIONS``
+            (``model`` needs ``swarm.local_past``; without it, ``model_remote``), or None:
+            taken as they are.
 
     Returns:
         The commands of the local robots other than the leader (``model_velocities`` in
@@ -201,6 +206,11 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
     view = to_swarm_frame(swarm, arena_positions, arena_velocities, frame_maps)
     positions = scale.positions_to_model(view.positions)
     velocities = scale.velocities_to_model(view.velocities)
+    if predict is not None:
+        positions, velocities = _predicted(
+            swarm, positions, velocities, predict, params, scale, period_s, cutoff,
+            past=_local_past_view(swarm, offsets, frame_maps, scale, arena_positions,
+                                  arena_velocities) if predict == 'model' else None)
     motion: model.LeaderMotion | None = None
     if swarm.leader_index is not None:
         leader_position = positions[swarm.leader_index].copy()
@@ -224,6 +234,60 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
                          f'{ids[~finite].tolist()}')
     limiter.remember(ids, limited, now_s)
     return Commands(ids=ids, velocities=limited, model_velocities=desired)
+
+
+def _local_past_view(swarm: MergedSwarm, offsets: FloatArray,
+                     frame_maps: Mapping[str, FrameMap] | None, scale: units.ModelScale,
+                     arena_positions: FloatArray, arena_velocities: FloatArray
+                     ) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+    """Every row with the local ones at ``swarm.local_past`` (model units), and the ages."""
+    past = swarm.local_past
+    if past is None:
+        return None
+    local = np.flatnonzero(swarm.local)
+    positions = arena_positions.copy()
+    velocities = arena_velocities.copy()
+    positions[local] = past.positions
+    positions[local, 0] += offsets[local] * np.cos(past.theta)
+    positions[local, 1] += offsets[local] * np.sin(past.theta)
+    velocities[local] = past.velocities
+    ages = swarm.ages.copy()
+    ages[local] = past.ages
+    view = to_swarm_frame(swarm, positions, velocities, frame_maps)
+    return (scale.positions_to_model(view.positions), scale.velocities_to_model(view.velocities),
+            ages / scale.time_scale_s)
+
+
+def _predicted(swarm: MergedSwarm, positions: FloatArray, velocities: FloatArray,
+               predict: str, params: model.MorseParams, scale: units.ModelScale,
+               period_s: float, cutoff: float | None,
+               past: tuple[FloatArray, FloatArray, FloatArray] | None
+               ) -> tuple[FloatArray, FloatArray]:
+    """Return the rows (model units) predicted to now from their ``swarm.ages``."""
+    if predict not in prediction.PREDICTIONS:
+        raise SettingsError(f'predict must be one of {prediction.PREDICTIONS} or None, '
+                            f'got {predict!r}')
+    if len(swarm.ages) != len(positions):
+        raise SettingsError(f'predict needs the ages of the {len(positions)} rows, got '
+                            f'{len(swarm.ages)}')
+    ages = swarm.ages / scale.time_scale_s
+    linear = prediction.extrapolate_linear(positions, velocities, ages)
+    if predict == 'linear' or swarm.local.all():
+        return linear, velocities
+    step = scale.time_to_model(period_s)
+    remote = ~swarm.local
+    if past is None:
+        # model_remote, or model without a local matrix as old as the remote ones.
+        return prediction.predict_with_model(
+            positions, velocities, ages, remote, params, leader_index=swarm.leader_index,
+            max_step=step, cutoff=cutoff)
+    past_positions, past_velocities, past_ages = past
+    predicted_x, predicted_v = prediction.predict_with_model(
+        past_positions, past_velocities, past_ages, np.ones(len(positions), dtype=bool),
+        params, leader_index=swarm.leader_index, max_step=step, cutoff=cutoff)
+    # The local robots are known now: only the remote rows are taken from the prediction.
+    return (np.where(remote[:, None], predicted_x, linear),
+            np.where(remote[:, None], predicted_v, velocities))
 
 
 def leader_velocity(path: paths.LeaderPath, t_s: float, measured_position: FloatArray,
@@ -259,7 +323,8 @@ SETTING_NAMES: tuple[str, ...] = (
     *GAIN_NAMES, 'length_scale_m', 'time_scale_s', 'max_speed_mps', 'max_turn_rate_rps',
     'arena_min', 'arena_max', 'arena_margin_m', 'integrator', 'cutoff', 'stale_timeout_s',
     'extrapolate_states', 'max_robots', 'input_margin_m', 'max_input_speed_mps',
-    'clock_tolerance_s', 'control_point_m', 'site_control_points', 'site_frame_maps')
+    'clock_tolerance_s', 'control_point_m', 'site_control_points', 'site_frame_maps',
+    'remote_prediction', 'remote_stale_timeout_s')
 """The controller's live settings: the keys of ``ControllerConfig.from_values``."""
 
 _DEFAULT_PLAUSIBILITY = Plausibility()
@@ -271,7 +336,9 @@ OPTIONAL_SETTINGS: dict[str, Any] = {
     'clock_tolerance_s': _DEFAULT_PLAUSIBILITY.clock_tolerance_s,
     'control_point_m': 0.0,
     'site_control_points': (),
-    'site_frame_maps': ()}
+    'site_frame_maps': (),
+    'remote_prediction': 'model',
+    'remote_stale_timeout_s': 2.0}
 """The settings ``ControllerConfig.from_values`` may be given without, and their defaults."""
 
 
@@ -293,6 +360,9 @@ class ControllerConfig:
             (``follower_commands``); 0: their centres.
         site_points: Control point distances of the sites whose robots differ, m.
         frame_maps: Each site's arena-to-swarm map (a site not listed: identity).
+        prediction: With ``extrapolate``, how the remote robots are predicted to now
+            (``prediction.PREDICTIONS``; the local ones: along their velocities).
+        remote_stale_timeout_s: Remote states older than this are left out, s.
 
     """
 
@@ -307,6 +377,18 @@ class ControllerConfig:
     control_point_m: float = 0.0
     site_points: Mapping[str, float] = field(default_factory=dict)
     frame_maps: Mapping[str, FrameMap] = field(default_factory=dict)
+    prediction: str = 'model'
+    remote_stale_timeout_s: float = 2.0
+
+    @property
+    def merge_extrapolates(self) -> bool:
+        """Whether ``StateBook.merge`` extrapolates (else ``follower_commands`` predicts)."""
+        return self.extrapolate and self.prediction == 'linear'
+
+    @property
+    def predict(self) -> str | None:
+        """The ``predict`` argument of ``follower_commands``."""
+        return None if self.merge_extrapolates or not self.extrapolate else self.prediction
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> ControllerConfig:
@@ -366,12 +448,20 @@ class ControllerConfig:
             frame_maps = site_maps(values['site_frame_maps'])
         except FrameMapError as error:
             raise SettingsError(f'site_frame_maps: {error}') from None
+        remote_prediction = values['remote_prediction']
+        if remote_prediction not in prediction.PREDICTIONS:
+            raise SettingsError(f'remote_prediction must be one of {prediction.PREDICTIONS}, '
+                                f'got {remote_prediction!r}')
+        remote_timeout = float(values['remote_stale_timeout_s'])
+        if not (math.isfinite(remote_timeout) and remote_timeout > 0.0):
+            raise SettingsError(f'remote_stale_timeout_s must be > 0, got {remote_timeout}')
         return cls(params=params, scale=scale, limits=limits, integrator=integrator,
                    cutoff=cutoff if cutoff > 0.0 else None, stale_timeout_s=timeout,
                    extrapolate=extrapolate, plausibility=plausibility,
                    control_point_m=control_point,
                    site_points=parse_site_points(values['site_control_points']),
-                   frame_maps=frame_maps)
+                   frame_maps=frame_maps, prediction=str(remote_prediction),
+                   remote_stale_timeout_s=remote_timeout)
 
 
 def parse_site_points(entries: Sequence[str]) -> dict[str, float]:

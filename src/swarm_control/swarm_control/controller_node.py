@@ -23,7 +23,7 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from swarm_control import control, model, plausibility, units
+from swarm_control import control, model, plausibility, prediction, units
 from swarm_control.errors import ControlError, ImplausibleStates, SettingsError
 from swarm_control.limits import MAX_CONTROL_POINT_M, TurnLimiter
 from swarm_control.state_book import MergedSwarm, StateBook
@@ -79,6 +79,14 @@ PARAMETERS = (
     Param('extrapolate_states', True,
           'Predict every state to now at its measured velocity (x + v age), compensating '
           'tracker and link delay', live=True),
+    Param('remote_prediction', control.OPTIONAL_SETTINGS['remote_prediction'],
+          'With extrapolate_states, how remote robots are predicted to now: model (the '
+          "whole swarm integrated by the model from the remote states' stamp, the local "
+          'robots from their history), model_remote (only the remote robots integrated) '
+          'or linear (x + v age)', choices=prediction.PREDICTIONS, live=True),
+    Param('remote_stale_timeout_s', control.OPTIONAL_SETTINGS['remote_stale_timeout_s'],
+          'Remote states older than this (they carry the link delay) are left out, s',
+          low=0.01, high=60.0, live=True),
     Param('cutoff', 0.0, 'Morse interaction cutoff, model length units; 0 = all pairs',
           low=0.0, high=1e6, live=True),
     Param('max_robots', control.OPTIONAL_SETTINGS['max_robots'],
@@ -139,7 +147,7 @@ class ControllerNode(Node):
         self._config = control.ControllerConfig.from_values(
             {name: values[name] for name in control.SETTING_NAMES})
         self._period_s = 1.0 / values.rate_hz
-        self._book = StateBook(self._site)
+        self._book = StateBook(self._site, history_s=_history_s(self._config))
         self._limiter = TurnLimiter(sent_by_filter=values.filtered_commands)
         self._steps = 0
         self._skipped_steps = 0
@@ -200,6 +208,7 @@ class ControllerNode(Node):
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         if any(p.name in control.SETTING_NAMES for p in parameters):
             self._config = control.ControllerConfig.from_values(self._settings({}))
+            self._book.history_s = _history_s(self._config)
             self.get_logger().info(
                 'settings changed: ' + ', '.join(f'{p.name}={p.value}' for p in parameters))
 
@@ -269,7 +278,9 @@ class ControllerNode(Node):
         """
         if site in self._fed_sites:
             return
-        if (now_ns - states.stamp_ns) * 1e-9 > self._config.stale_timeout_s:
+        timeout = (self._config.stale_timeout_s if site == self._site
+                   else self._config.remote_stale_timeout_s)
+        if (now_ns - states.stamp_ns) * 1e-9 > timeout:
             return  # left out again by the merge: no reason to step now
         self._step_timer.reset()
         self._step()
@@ -293,8 +304,9 @@ class ControllerNode(Node):
         now_ns = self.get_clock().now().nanoseconds
         config = self._config
         swarm = self._book.merge(now_ns, config.stale_timeout_s,
-                                 extrapolate=config.extrapolate)
-        self._report_staleness(self._book.stale_ages, config.stale_timeout_s)
+                                 extrapolate=config.merge_extrapolates,
+                                 remote_stale_timeout_s=config.remote_stale_timeout_s)
+        self._report_staleness(self._book.stale_ages, config)
         self._last_swarm = swarm
         self._fed_sites = (set() if swarm is None
                            else set(self._book.known_sites) - set(self._book.stale_ages))
@@ -312,7 +324,8 @@ class ControllerNode(Node):
                 swarm, config.params, config.scale, self._period_s, config.limits,
                 method=config.integrator, cutoff=config.cutoff, limiter=self._limiter,
                 now_s=now_ns * 1e-9, control_point_m=config.control_point_m,
-                site_points=config.site_points, frame_maps=config.frame_maps)
+                site_points=config.site_points, frame_maps=config.frame_maps,
+                predict=config.predict)
             message = command_arrays.to_msg(command_arrays.SiteCommands(
                 site=self._site, stamp_ns=now_ns, frame_id=swarm.frame_id, ids=result.ids,
                 velocities=result.velocities))
@@ -341,8 +354,11 @@ class ControllerNode(Node):
         self._log_faults(self._faults.resolved(_MODEL_STEP))
         self._steps += 1
 
-    def _report_staleness(self, stale: dict[str, float], timeout_s: float) -> None:
+    def _report_staleness(self, stale: dict[str, float],
+                          config: control.ControllerConfig) -> None:
         for site in sorted(set(stale) - self._stale_reported):
+            timeout_s = (config.stale_timeout_s if site == self._site
+                         else config.remote_stale_timeout_s)
             self.get_logger().warning(
                 f'states of site {site} are {stale[site]:.2f} s old (> {timeout_s:g} s): '
                 'left out until fresh ones arrive')
@@ -420,6 +436,11 @@ class ControllerNode(Node):
             arrow.points = [Point(x=x, y=y), Point(x=x + vx, y=y + vy)]
             markers.append(arrow)
         self._markers_pub.publish(MarkerArray(markers=markers))
+
+
+def _history_s(config: control.ControllerConfig) -> float:
+    """How long the book keeps local matrices: as old as a remote one may be, and a period."""
+    return config.remote_stale_timeout_s + 0.5
 
 
 def _marker(kind: int, namespace: str, index: int, stamp: Any, frame_id: str,

@@ -1,5 +1,6 @@
 """The controller's pure core: one model step for the followers, settings, leader steering."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -19,7 +20,7 @@ SETTINGS = {'C0': 0.01, 'Cl': 0.005, 'Cr': 9.0, 'Ca': 5.0, 'lr': 2.0, 'la': 12.0
             'cutoff': 0.0, 'stale_timeout_s': 0.5, 'extrapolate_states': True,
             'max_robots': 100, 'input_margin_m': 1.0, 'max_input_speed_mps': 2.0,
             'clock_tolerance_s': 0.5, 'control_point_m': 0.0, 'site_control_points': [],
-            'site_frame_maps': []}
+            'site_frame_maps': [], 'remote_prediction': 'model', 'remote_stale_timeout_s': 2.0}
 
 
 def test_controller_config_from_values():
@@ -43,6 +44,8 @@ def test_controller_config_from_values():
     ({'site_control_points': ['uc=x']}, SettingsError, "entry 'uc=x'"),
     ({'site_frame_maps': ['uc=0,0,0,0']}, SettingsError, 'site_frame_maps: .*scale'),
     ({'site_frame_maps': ['uc=1,0,0']}, SettingsError, "site_frame_maps: .*'uc=1,0,0'"),
+    ({'remote_prediction': 'quadratic'}, SettingsError, 'remote_prediction must be one of'),
+    ({'remote_stale_timeout_s': 0.0}, SettingsError, 'remote_stale_timeout_s must be > 0'),
 ])
 def test_controller_config_rejects_bad_values(changes, error, match):
     with pytest.raises(error, match=match):
@@ -228,3 +231,53 @@ def test_controller_config_builds_the_plausibility_limits_on_the_arena():
     assert control.ControllerConfig.from_values(partial).plausibility.max_robots == 100
     with pytest.raises(SettingsError, match='max_robots must be an integer'):
         control.ControllerConfig.from_values({**SETTINGS, 'max_robots': 2.5})
+
+
+@pytest.mark.parametrize(('changes', 'merge_extrapolates', 'predict'), [
+    ({}, False, 'model'),
+    ({'remote_prediction': 'model_remote'}, False, 'model_remote'),
+    ({'remote_prediction': 'linear'}, True, None),
+    ({'extrapolate_states': False}, False, None),
+])
+def test_the_config_says_who_predicts(changes, merge_extrapolates, predict):
+    config = control.ControllerConfig.from_values({**SETTINGS, **changes})
+    assert config.merge_extrapolates is merge_extrapolates
+    assert config.predict == predict
+
+
+def delayed_book():
+    """Return a book of UCLA's robots at 20 Hz for 1 s and a UC matrix 0.5 s old."""
+    book = StateBook('ucla')
+    for step in range(21):
+        t = 10.0 + 0.05 * step
+        book.update_local(states('ucla', [0, 1], [[1.0 + 0.1 * t - 1.0, 1.0], [1.2, 1.2]],
+                                 [[0.1, 0.0], [0.0, 0.0]], stamp_s=t, leader_id=0))
+    book.update_remote(states('uc', [1, 2], [[1.5, 1.3], [1.3, 1.6]], [[-0.1, 0.0], [0.0, 0.0]],
+                              stamp_s=10.5))
+    return book
+
+
+def test_follower_commands_predict_remote_rows_as_asked():
+    scale = units.ModelScale(0.05, 0.25)
+    wide = Limits(max_speed_mps=10.0, max_turn_rate_rps=1000.0)
+    now = int(11.0 * SECOND)
+    book = delayed_book()
+    raw = book.merge(now, 0.5, remote_stale_timeout_s=2.0)
+    np.testing.assert_allclose(raw.ages, [0.0, 0.0, 0.5, 0.5], atol=1e-9)
+    assert raw.local_past is not None
+    extrapolated = book.merge(now, 0.5, extrapolate=True, remote_stale_timeout_s=2.0)
+
+    def commands(swarm, predict):
+        return control.follower_commands(swarm, model.MorseParams(), scale, 0.05, wide,
+                                         predict=predict).velocities
+
+    np.testing.assert_allclose(commands(raw, 'linear'), commands(extrapolated, None))
+    by_model = commands(raw, 'model')
+    assert not np.allclose(by_model, commands(raw, 'linear'))
+    assert not np.allclose(by_model, commands(raw, 'model_remote'))
+    # Without a local matrix as old as the remote one, the model predicts the remote rows alone.
+    without_history = dataclasses.replace(raw, local_past=None)
+    np.testing.assert_allclose(commands(without_history, 'model'),
+                               commands(raw, 'model_remote'))
+    with pytest.raises(SettingsError, match='predict must be one of'):
+        commands(raw, 'quadratic')

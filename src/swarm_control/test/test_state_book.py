@@ -89,3 +89,44 @@ def test_a_held_matrix_stamped_beyond_the_tolerance_never_blocks_later_ones():
     assert book.update_remote(states('uc', [0], [[1, 1]], stamp_s=3610.0))
     assert book.update_remote(states('uc', [0], [[2, 2]], stamp_s=10.0), now_ns=now)
     assert book.merge(now, 0.5).positions.tolist() == [[2.0, 2.0], [2.0, 2.0]]
+
+
+def test_remote_states_have_their_own_timeout():
+    book = StateBook('ucla')
+    book.update_local(states('ucla', [0], [[1, 1]], stamp_s=10.0))
+    book.update_remote(states('uc', [0], [[2, 2]], stamp_s=9.0))
+    assert book.merge(int(10.1 * SECOND), 0.5).sites == ('ucla',)
+    swarm = book.merge(int(10.1 * SECOND), 0.5, remote_stale_timeout_s=2.0)
+    assert swarm.sites == ('ucla', 'uc')
+    np.testing.assert_allclose(swarm.ages, [0.1, 1.1])
+    # The local states keep the local timeout.
+    assert book.merge(int(10.6 * SECOND), 0.5, remote_stale_timeout_s=2.0) is None
+
+
+def test_the_local_robots_as_they_were_at_the_oldest_remote_stamp():
+    book = StateBook('ucla', history_s=1.0)
+    for step in range(30):  # 20 Hz from t = 10 s: robot 0 moves along x, robot 1 appears
+        t = 10.0 + 0.05 * step
+        ids = [0] if t < 10.6 else [0, 1]
+        book.update_local(states('ucla', ids, [[t, 0.0], [5.0, 5.0]][:len(ids)],
+                                 [[1.0, 0.0], [0.0, 0.0]][:len(ids)], stamp_s=t))
+    book.update_remote(states('uc', [0], [[2, 2]], stamp_s=10.52))
+    book.update_remote(states('gt', [0], [[3, 3]], stamp_s=11.0))
+    now = int(11.45 * SECOND)
+    swarm = book.merge(now, 0.5, remote_stale_timeout_s=2.0)
+    past = swarm.local_past
+    # The newest local matrix at or before 10.52 s is 10.50 s's; robot 1 was not in it.
+    np.testing.assert_allclose(past.positions, [[10.5, 0.0], [5.0, 5.0]])
+    np.testing.assert_allclose(past.ages, [0.95, 0.0], atol=1e-9)
+    assert book.merge(now, 0.5, extrapolate=True).local_past is None
+    # The history is bounded: 1 s before the newest local stamp, the rest is gone.
+    assert book.local_at(int(10.40 * SECOND)) is None
+    assert book.local_at(int(10.46 * SECOND)).stamp_ns == int(10.45 * SECOND)
+
+
+def test_no_local_past_without_remote_sites_or_history_that_old():
+    book = StateBook('ucla')
+    book.update_local(states('ucla', [0], [[1, 1]], stamp_s=10.0))
+    assert book.merge(int(10.1 * SECOND), 0.5).local_past is None
+    book.update_remote(states('uc', [0], [[2, 2]], stamp_s=9.5))
+    assert book.merge(int(10.1 * SECOND), 0.5, remote_stale_timeout_s=2.0).local_past is None
