@@ -28,8 +28,12 @@ start:
 snapshots_s: [0.0, 5.0, 10.0, 20.0, 40.0, 60.0]
 closed_loop:
   delay_s: 0.124          # one-way link delay, s (the paper measured 0.124 s and 0.1154 s)
-  extrapolate: true       # controllers predict delayed states to now (x + v age)
+  extrapolate: true       # controllers predict delayed states to now
+  prediction: model       # how: model (the controller's default), model_remote or linear (x + v age)
   stale_timeout_s: 0.5
+  remote_stale_timeout_s: 2.0
+  loss: 0.0               # fraction of the matrices each link loses
+  loss_mode: drop         # drop (latest value) or retransmit (a TCP stream: late, holds the rest)
   max_speed_mps: 0.3      # controller limits, as config/controller.yaml
   max_turn_rate_rps: 3.0
   arena_min: [0.0, 0.0]

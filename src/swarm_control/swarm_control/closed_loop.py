@@ -4,7 +4,9 @@ Pure module. Where ``scenario.run`` integrates the model alone, this runs what t
 runs, with the same core code: every site has its own ``state_book.StateBook`` and calls
 ``control.follower_commands`` at ``rate_hz`` on its local states and on the other sites'
 states delayed by ``delay_s`` (the bridge's one-way transfer delay); the leader robot is
-steered by ``control.leader_velocity``. Robots are ``ideal`` (each moves at its last command
+steered by ``control.leader_velocity``. A link may lose matrices (``loss``): dropped, or
+retransmitted a round trip and a timeout later, holding the later ones (one TCP stream, as
+the bridge's). Robots are ``ideal`` (each moves at its last command
 for one period) or ``unicycle``: fleet_sim's unicycle robots, driven by the same physics
 (``swarm_msgs_py.kinematics``, as ``testbed_drivers.fleet.Fleet.step``) without its arena
 walls. It answers "does the controller, with its limits and scales and a link delay, still
@@ -14,6 +16,7 @@ reproduce the paper's behaviour?".
 from __future__ import annotations
 
 from collections import deque
+import dataclasses
 from dataclasses import dataclass
 import math
 
@@ -22,8 +25,9 @@ import numpy.typing as npt
 from swarm_control import control, scenario
 from swarm_control.errors import ScenarioError
 from swarm_control.limits import TurnLimiter
+from swarm_control.paths import LeaderPath
 from swarm_control.scenario import LoopSettings
-from swarm_control.state_book import StateBook
+from swarm_control.state_book import MergedSwarm, StateBook
 from swarm_msgs_py.angles import wrap_angle
 from swarm_msgs_py.errors import KinematicsError
 from swarm_msgs_py.kinematics import (approach, HeadingTracking, PointTracking, Pose,
@@ -98,6 +102,20 @@ def _snapshot(site: _Site, seq: int, stamp_ns: int, positions: FloatArray,
                       theta=wrap_angle(headings[site.rows]))
 
 
+def _leader_on_path(swarm: MergedSwarm, path: LeaderPath, t_s: float) -> MergedSwarm:
+    """Put the leader's row at its path's point now (``leader_known``: path and clock shared).
+
+    The path's clock is the loop's (both start at 0), as if every site knew when the leader
+    node started it.
+    """
+    row = swarm.leader_index
+    positions, velocities = swarm.positions.copy(), swarm.velocities.copy()
+    positions[row], velocities[row] = path.position(t_s), path.velocity(t_s)
+    ages = swarm.ages.copy()
+    ages[row] = 0.0
+    return dataclasses.replace(swarm, positions=positions, velocities=velocities, ages=ages)
+
+
 def run_closed_loop(spec: scenario.Scenario, settings: LoopSettings | None = None
                     ) -> scenario.Run:
     """Run ``spec`` through per-site controllers with delayed links; return the trajectories.
@@ -123,9 +141,17 @@ def run_closed_loop(spec: scenario.Scenario, settings: LoopSettings | None = Non
         sites.append(_Site(spec_site.name, rows, start.ids[rows], leader_id))
     unicycles = _Unicycles(settings, positions,
                            np.arctan2(velocities[:, 1], velocities[:, 0]))
-    books = {site.name: StateBook(site.name) for site in sites}
+    books = {site.name: StateBook(site.name, history_s=settings.remote_stale_timeout_s + 0.5)
+             for site in sites}
     limiters = {site.name: TurnLimiter() for site in sites}
-    in_flight: deque[tuple[int, list[SiteStates]]] = deque()
+    in_flight: deque[tuple[int, SiteStates]] = deque()
+    losses = np.random.default_rng(spec.seed)
+    retransmit_ticks = int(round((2.0 * settings.delay_s + settings.retransmit_floor_s)
+                                 / period))
+    # The tick each site's newest matrix arrives at (one ordered stream per link).
+    last_arrival: dict[str, int] = {}
+    merge_extrapolates = settings.extrapolate and settings.prediction == 'linear'
+    predict = settings.prediction if settings.extrapolate and not merge_extrapolates else None
     steps = int(round(spec.duration_s * spec.rate_hz))
     trajectory_x = np.empty((steps + 1, *positions.shape))
     trajectory_v = np.empty((steps + 1, *positions.shape))
@@ -136,25 +162,40 @@ def run_closed_loop(spec: scenario.Scenario, settings: LoopSettings | None = Non
                     np.arctan2(velocities[:, 1], velocities[:, 0]))
         snapshots = [_snapshot(site, k, now_ns, positions, velocities, headings)
                      for site in sites]
-        in_flight.append((k + delay_ticks, snapshots))
+        for snapshot in snapshots:
+            arrival = k + delay_ticks
+            if settings.loss > 0.0 and losses.random() < settings.loss:
+                if settings.loss_mode == 'drop':
+                    continue
+                arrival += retransmit_ticks
+            if settings.loss_mode == 'retransmit':
+                arrival = max(arrival, last_arrival.get(snapshot.site, 0))
+                last_arrival[snapshot.site] = arrival
+            in_flight.append((arrival, snapshot))
+        in_flight = deque(sorted(in_flight, key=lambda item: item[0]))
         for site, snapshot in zip(sites, snapshots):
             books[site.name].update_local(snapshot)
         while in_flight and in_flight[0][0] <= k:
-            for snapshot in in_flight.popleft()[1]:
-                for name, book in books.items():
-                    if name != snapshot.site:
-                        book.update_remote(snapshot)
+            snapshot = in_flight.popleft()[1]
+            for name, book in books.items():
+                if name != snapshot.site:
+                    book.update_remote(snapshot)
         commands = velocities.copy()
         for site in sites:
-            swarm = books[site.name].merge(now_ns, settings.stale_timeout_s,
-                                           extrapolate=settings.extrapolate)
+            swarm = books[site.name].merge(
+                now_ns, settings.stale_timeout_s, extrapolate=merge_extrapolates,
+                remote_stale_timeout_s=settings.remote_stale_timeout_s)
             if swarm is None:
                 continue
+            if (settings.leader_known and swarm.leader_index is not None
+                    and spec.leader_path is not None):
+                swarm = _leader_on_path(swarm, spec.leader_path, k * period)
             result = control.follower_commands(
                 swarm, spec.params, spec.scale, period, settings.limits,
                 method=spec.integrator, cutoff=spec.cutoff, limiter=limiters[site.name],
                 now_s=k * period, control_point_m=(settings.robot_control_point_m
-                                                   if settings.robot == 'unicycle' else 0.0))
+                                                   if settings.robot == 'unicycle' else 0.0),
+                predict=predict)
             for robot_id, velocity in zip(result.ids, result.velocities):
                 commands[site.rows[int(np.flatnonzero(site.ids == robot_id)[0])]] = velocity
         if start.leader_index is not None and spec.leader_path is not None:

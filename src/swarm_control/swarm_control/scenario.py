@@ -19,6 +19,7 @@ import numpy.typing as npt
 from swarm_control import model, paths, units
 from swarm_control.errors import ModelError, PathError, ScaleError, ScenarioError, SettingsError
 from swarm_control.limits import Limits, MAX_CONTROL_POINT_M
+from swarm_control.prediction import PREDICTIONS
 from swarm_msgs_py.yaml_file import read_yaml
 
 FloatArray = npt.NDArray[np.float64]
@@ -59,6 +60,17 @@ class LoopSettings:
         robot_control_point_m: If > 0, the unicycles track the point this far ahead of
             their centres (``PointTracking``, reversing allowed; the heading gain is then
             unused) and the controllers take them there (``control_point_m``).
+        prediction: How the controllers predict remote states to now (with
+            ``extrapolate``), one of ``prediction.PREDICTIONS`` (the controller's
+            ``remote_prediction``).
+        remote_stale_timeout_s: The controllers' staleness timeout of remote states, s.
+        loss: Fraction of the state matrices each link loses (seeded by the scenario's seed).
+        loss_mode: ``drop``: a lost matrix never arrives (a latest-value link); ``retransmit``:
+            it arrives ``2 delay_s + retransmit_floor_s`` late and holds every later matrix
+            behind it (one TCP stream).
+        retransmit_floor_s: The retransmission timeout's floor beyond the round trip, s.
+        leader_known: The controllers know the leader's path and the shared clock: they take
+            the leader at its path's point now instead of its delayed state.
 
     """
 
@@ -73,6 +85,12 @@ class LoopSettings:
     robot_max_turn_rate_rps: float = 3.0
     robot_max_accel_mps2: float = 1.0
     robot_control_point_m: float = 0.0
+    prediction: str = 'model'
+    remote_stale_timeout_s: float = 2.0
+    loss: float = 0.0
+    loss_mode: str = 'drop'
+    retransmit_floor_s: float = 0.2
+    leader_known: bool = False
 
 
 @dataclass(frozen=True)
@@ -221,7 +239,9 @@ def _loop_settings(data: Any) -> LoopSettings | None:
     known = {'delay_s', 'stale_timeout_s', 'extrapolate', 'leader_gain_per_s',
              'leader_max_speed_mps', 'max_speed_mps', 'max_turn_rate_rps', 'arena_min',
              'arena_max', 'arena_margin_m', 'robot', 'robot_heading_gain',
-             'robot_max_turn_rate_rps', 'robot_max_accel_mps2', 'robot_control_point_m'}
+             'robot_max_turn_rate_rps', 'robot_max_accel_mps2', 'robot_control_point_m',
+             'prediction', 'remote_stale_timeout_s', 'loss', 'loss_mode', 'retransmit_floor_s',
+             'leader_known'}
     unknown = set(data) - known
     if unknown:
         raise ScenarioError(f'closed_loop: unknown keys {sorted(unknown)}; known: {sorted(known)}')
@@ -245,7 +265,25 @@ def _loop_settings(data: Any) -> LoopSettings | None:
     if not 0.0 <= control_point <= MAX_CONTROL_POINT_M:
         raise ScenarioError(f'closed_loop: robot_control_point_m must be in '
                             f'[0, {MAX_CONTROL_POINT_M}] m, got {control_point}')
+    prediction = data.get('prediction', 'model')
+    if prediction not in PREDICTIONS:
+        raise ScenarioError(f'closed_loop: prediction must be one of {PREDICTIONS}, '
+                            f'got {prediction!r}')
+    loss = _number(data, 'loss', 0.0)
+    if not 0.0 <= loss < 1.0:
+        raise ScenarioError(f'closed_loop: loss must be in [0, 1), got {loss}')
+    loss_mode = data.get('loss_mode', 'drop')
+    if loss_mode not in ('drop', 'retransmit'):
+        raise ScenarioError(f"closed_loop: loss_mode must be 'drop' or 'retransmit', "
+                            f'got {loss_mode!r}')
+    floor = _number(data, 'retransmit_floor_s', 0.2)
+    if floor < 0.0:
+        raise ScenarioError(f'closed_loop: retransmit_floor_s must be >= 0, got {floor}')
     return LoopSettings(
+        prediction=prediction,
+        remote_stale_timeout_s=_number(data, 'remote_stale_timeout_s', 2.0, positive=True),
+        loss=loss, loss_mode=loss_mode, retransmit_floor_s=floor,
+        leader_known=bool(data.get('leader_known', False)),
         delay_s=delay, limits=limits,
         stale_timeout_s=_number(data, 'stale_timeout_s', 0.5, positive=True),
         extrapolate=bool(data.get('extrapolate', True)),

@@ -79,6 +79,10 @@ def test_without_extrapolation_the_delay_degrades_the_swarm(spec):
     ({'jitter_s': 0.1}, "unknown keys \\['jitter_s'\\]"),
     ({'max_speed_mps': 0.0}, 'max_speed_mps must be finite and > 0'),
     ({'robot_control_point_m': 0.6}, 'robot_control_point_m must be in'),
+    ({'prediction': 'quadratic'}, 'prediction must be one of'),
+    ({'loss': 1.0}, r'loss must be in \[0, 1\)'),
+    ({'loss_mode': 'resend'}, "loss_mode must be 'drop' or 'retransmit'"),
+    ({'remote_stale_timeout_s': 0.0}, 'remote_stale_timeout_s must be finite and > 0'),
 ])
 def test_bad_closed_loop_settings(edit, match):
     import yaml
@@ -86,6 +90,26 @@ def test_bad_closed_loop_settings(edit, match):
     data['closed_loop'].update(edit)
     with pytest.raises(ScenarioError, match=match):
         scenario.parse_scenario(data)
+
+
+def test_at_half_a_second_the_model_prediction_holds_the_swarm_together(spec):
+    # 0.5 s one way: straight-line prediction lets robots of the two sites run into each
+    # other (each sees the other where it would be had it not reacted); predicting the
+    # whole swarm by the model from the delayed states' snapshot keeps it as at 0 s.
+    short = dataclasses.replace(spec, duration_s=20.0)
+    figures = {}
+    for way in ('model', 'linear'):
+        run = closed_loop.run_closed_loop(short, dataclasses.replace(
+            spec.closed_loop, delay_s=0.5, prediction=way))
+        over_time = metrics.metrics_over_time(run.positions, run.velocities, run.leader_index)
+        late = run.times >= 12.0
+        figures[way] = (over_time['speed_std'][late].max(),
+                        (over_time['speed_mean'][late] / over_time['leader_speed'][late]).min(),
+                        over_time['closest_pair'][late].min())
+    print(f'0.5 s delay, (spread, speed ratio, closest pair): {figures}')
+    spread, ratio, closest = figures['model']
+    assert spread < 0.01 and ratio > 0.88 and closest > 0.08
+    assert figures['linear'][0] > 0.03 and figures['linear'][2] < 0.02
 
 
 def test_unicycles_that_turn_briskly_follow_like_ideal_robots(spec):
