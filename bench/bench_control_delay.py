@@ -40,6 +40,8 @@ CANDIDATES: dict[str, tuple[dict[str, object], dict[str, float]]] = {
     'model_remote+C0x3': ({'prediction': 'model_remote'}, {'C0': 0.03}),
     'model': ({'prediction': 'model'}, {}),
     'model+path': ({'prediction': 'model', 'leader_known': True}, {}),
+    # Not a delay remedy: the spacing the issue's 0.15 m asks for (the paper's Cr is 9).
+    'model+Cr20': ({'prediction': 'model'}, {'Cr': 20.0}),
 }
 
 
@@ -60,6 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--conditions', default='0:0,0.25:0.05,0.5:0,0.5:0.05,0.6:0.1',
                         help='delay_s:loss pairs, comma-separated')
     parser.add_argument('--candidates', default=','.join(CANDIDATES))
+    parser.add_argument('--jitter', type=float, default=0.0,
+                        help='jitter as a fraction of the delay (the sweep uses 0.1)')
     args = parser.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(',')]
     conditions = [tuple(float(v) for v in c.split(':')) for c in args.conditions.split(',')]
@@ -67,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     spec = dataclasses.replace(spec, duration_s=args.duration)
     print(f'closed loop, experiment 2 (10 + 10 followers, leader 0.2 m/s on a 1 m circle), '
           f'{args.duration:g} s runs, settled over the last {args.duration / 2:g} s, seeds '
-          f'{seeds}, load {open("/proc/loadavg").read().split()[0]}')
+          f'{seeds}, jitter {args.jitter:g} x delay, load {open("/proc/loadavg").read().split()[0]}')
     print(f'{"candidate":18s} {"delay s":>7s} {"loss":>5s} {"spread m/s":>17s} '
           f'{"speed ratio":>15s} {"closest m":>9s}')
     started = time.monotonic()
@@ -80,7 +84,8 @@ def main(argv: list[str] | None = None) -> int:
                                                params=spec.params.replace(**gains))
                 assert run_spec.closed_loop is not None
                 loop = dataclasses.replace(run_spec.closed_loop, delay_s=delay, loss=loss,
-                                           loss_mode='retransmit', **ROBOTS, **loop_changes)
+                                           loss_mode='retransmit', jitter_s=args.jitter * delay,
+                                           **ROBOTS, **loop_changes)
                 figures.append(settled(closed_loop.run_closed_loop(run_spec, loop),
                                        args.duration / 2))
             table = np.array(figures)

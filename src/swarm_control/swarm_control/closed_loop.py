@@ -164,6 +164,9 @@ def run_closed_loop(spec: scenario.Scenario, settings: LoopSettings | None = Non
                      for site in sites]
         for snapshot in snapshots:
             arrival = k + delay_ticks
+            if settings.jitter_s > 0.0:
+                arrival += int(round(losses.uniform(-settings.jitter_s, settings.jitter_s)
+                                     / period))
             if settings.loss > 0.0 and losses.random() < settings.loss:
                 if settings.loss_mode == 'drop':
                     continue

@@ -209,6 +209,7 @@ def follower_commands(swarm: MergedSwarm, params: model.MorseParams, scale: unit
     if predict is not None:
         positions, velocities = _predicted(
             swarm, positions, velocities, predict, params, scale, period_s, cutoff,
+            float(scale.velocities_to_model(np.array(limits.max_speed_mps))),
             past=_local_past_view(swarm, offsets, frame_maps, scale, arena_positions,
                                   arena_velocities) if predict == 'model' else None)
     motion: model.LeaderMotion | None = None
@@ -250,7 +251,10 @@ def _local_past_view(swarm: MergedSwarm, offsets: FloatArray,
     positions[local] = past.positions
     positions[local, 0] += offsets[local] * np.cos(past.theta)
     positions[local, 1] += offsets[local] * np.sin(past.theta)
-    velocities[local] = past.velocities
+    # A robot tracking its control point: the point's velocity is not the centre's measured
+    # one; its present command (the limiter's) stands in for the earlier one.
+    centres = local[offsets[local] <= 0.0]
+    velocities[centres] = past.velocities[offsets[local] <= 0.0]
     ages = swarm.ages.copy()
     ages[local] = past.ages
     view = to_swarm_frame(swarm, positions, velocities, frame_maps)
@@ -260,7 +264,7 @@ def _local_past_view(swarm: MergedSwarm, offsets: FloatArray,
 
 def _predicted(swarm: MergedSwarm, positions: FloatArray, velocities: FloatArray,
                predict: str, params: model.MorseParams, scale: units.ModelScale,
-               period_s: float, cutoff: float | None,
+               period_s: float, cutoff: float | None, max_speed: float,
                past: tuple[FloatArray, FloatArray, FloatArray] | None
                ) -> tuple[FloatArray, FloatArray]:
     """Return the rows (model units) predicted to now from their ``swarm.ages``."""
@@ -280,11 +284,12 @@ def _predicted(swarm: MergedSwarm, positions: FloatArray, velocities: FloatArray
         # model_remote, or model without a local matrix as old as the remote ones.
         return prediction.predict_with_model(
             positions, velocities, ages, remote, params, leader_index=swarm.leader_index,
-            max_step=step, cutoff=cutoff)
+            max_step=step, cutoff=cutoff, max_speed=max_speed)
     past_positions, past_velocities, past_ages = past
     predicted_x, predicted_v = prediction.predict_with_model(
         past_positions, past_velocities, past_ages, np.ones(len(positions), dtype=bool),
-        params, leader_index=swarm.leader_index, max_step=step, cutoff=cutoff)
+        params, leader_index=swarm.leader_index, max_step=step, cutoff=cutoff,
+        max_speed=max_speed)
     # The local robots are known now: only the remote rows are taken from the prediction.
     return (np.where(remote[:, None], predicted_x, linear),
             np.where(remote[:, None], predicted_v, velocities))

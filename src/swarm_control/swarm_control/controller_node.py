@@ -5,7 +5,8 @@ step itself is ``control``'s.)
 
 Subscribes to ``states`` (this site's robots) and ``remote/states`` (other sites' robots as the
 bridge republishes them), merges them by (site, id), leaves out matrices older than
-``stale_timeout_s``, steps the paper's model at ``rate_hz`` (and at once when a fresh matrix of
+``stale_timeout_s`` (remote ones: ``remote_stale_timeout_s``), predicts the delayed ones to
+now (``prediction``), steps the paper's model at ``rate_hz`` (and at once when a fresh matrix of
 a site the last step left out arrives) and publishes ``commands`` for this site's followers
 only (never the leader). Publishes ``controller/status`` at 1 Hz and
 ``swarm/markers`` at ``markers_rate_hz``. The math lives in the pure modules ``state_book``
@@ -60,7 +61,7 @@ PARAMETERS = (
     Param('time_scale_s', units.DEFAULT_TIME_SCALE_S, 'Seconds per model time unit',
           low=1e-3, high=100.0, live=True),
     Param('stale_timeout_s', 0.5,
-          'States older than this (header stamp vs node clock) are left out, s',
+          'Local states older than this (header stamp vs node clock) are left out, s',
           low=0.01, high=60.0, live=True),
     Param('max_speed_mps', 0.3, 'Largest commanded speed, m/s', low=0.001, high=10.0,
           live=True),
@@ -439,7 +440,7 @@ class ControllerNode(Node):
 
 
 def _history_s(config: control.ControllerConfig) -> float:
-    """How long the book keeps local matrices: as old as a remote one may be, and a period."""
+    """Return how long the book keeps local matrices: the oldest usable remote age, + 0.5 s."""
     return config.remote_stale_timeout_s + 0.5
 
 

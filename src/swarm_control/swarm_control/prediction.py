@@ -51,7 +51,8 @@ def extrapolate_linear(positions: FloatArray, velocities: FloatArray,
 def predict_with_model(positions: FloatArray, velocities: FloatArray, ages: FloatArray,
                        integrated: BoolArray, params: model.MorseParams, *,
                        leader_index: int | None, max_step: float,
-                       cutoff: float | None = None) -> tuple[FloatArray, FloatArray]:
+                       cutoff: float | None = None,
+                       max_speed: float = math.inf) -> tuple[FloatArray, FloatArray]:
     """Predict every row to now; the ``integrated`` rows by the model, the others linearly.
 
     Args:
@@ -64,6 +65,8 @@ def predict_with_model(positions: FloatArray, velocities: FloatArray, ages: Floa
             None: no leader term.
         max_step: Longest integration step, model time (> 0; the control period).
         cutoff: Morse cutoff passed to ``model.accelerations``.
+        max_speed: The integrated robots' speed limit, model units (their controllers'
+            command limit: a robot gathering with the others is held to it).
 
     Returns:
         Positions and velocities at now, (N, 2) each: the integrated rows as the model
@@ -84,6 +87,8 @@ def predict_with_model(positions: FloatArray, velocities: FloatArray, ages: Floa
         raise ModelError('ages must be finite and >= 0')
     if not (math.isfinite(max_step) and max_step > 0.0):
         raise ModelError(f'max_step must be finite and > 0, got {max_step}')
+    if not max_speed > 0.0:
+        raise ModelError(f'max_speed must be > 0, got {max_speed}')
     moving = integrated & (ages > _NEGLIGIBLE_AGE)
     if leader_index is not None:
         moving[leader_index] = False
@@ -107,6 +112,8 @@ def predict_with_model(positions: FloatArray, velocities: FloatArray, ages: Floa
                                            leader, params, cutoff)
         # Semi-implicit Euler over one control period at most: the model's own stable step.
         v[active] += h * acceleration[active]
+        speeds = np.hypot(v[active, 0], v[active, 1])
+        v[active] *= np.minimum(1.0, max_speed / np.maximum(speeds, 1e-300))[:, None]
         x[active] += h * v[active]
         t += h
     return (np.where(moving[:, None], x, linear),

@@ -64,6 +64,8 @@ class LoopSettings:
             ``extrapolate``), one of ``prediction.PREDICTIONS`` (the controller's
             ``remote_prediction``).
         remote_stale_timeout_s: The controllers' staleness timeout of remote states, s.
+        jitter_s: Each matrix's delay varies uniformly by up to this, +- s (seeded by the
+            scenario's seed).
         loss: Fraction of the state matrices each link loses (seeded by the scenario's seed).
         loss_mode: ``drop``: a lost matrix never arrives (a latest-value link); ``retransmit``:
             it arrives ``2 delay_s + retransmit_floor_s`` late and holds every later matrix
@@ -87,6 +89,7 @@ class LoopSettings:
     robot_control_point_m: float = 0.0
     prediction: str = 'model'
     remote_stale_timeout_s: float = 2.0
+    jitter_s: float = 0.0
     loss: float = 0.0
     loss_mode: str = 'drop'
     retransmit_floor_s: float = 0.2
@@ -240,8 +243,8 @@ def _loop_settings(data: Any) -> LoopSettings | None:
              'leader_max_speed_mps', 'max_speed_mps', 'max_turn_rate_rps', 'arena_min',
              'arena_max', 'arena_margin_m', 'robot', 'robot_heading_gain',
              'robot_max_turn_rate_rps', 'robot_max_accel_mps2', 'robot_control_point_m',
-             'prediction', 'remote_stale_timeout_s', 'loss', 'loss_mode', 'retransmit_floor_s',
-             'leader_known'}
+             'prediction', 'remote_stale_timeout_s', 'jitter_s', 'loss', 'loss_mode',
+             'retransmit_floor_s', 'leader_known'}
     unknown = set(data) - known
     if unknown:
         raise ScenarioError(f'closed_loop: unknown keys {sorted(unknown)}; known: {sorted(known)}')
@@ -276,13 +279,16 @@ def _loop_settings(data: Any) -> LoopSettings | None:
     if loss_mode not in ('drop', 'retransmit'):
         raise ScenarioError(f"closed_loop: loss_mode must be 'drop' or 'retransmit', "
                             f'got {loss_mode!r}')
+    jitter = _number(data, 'jitter_s', 0.0)
+    if not 0.0 <= jitter <= delay:
+        raise ScenarioError(f'closed_loop: jitter_s must be in [0, delay_s], got {jitter}')
     floor = _number(data, 'retransmit_floor_s', 0.2)
     if floor < 0.0:
         raise ScenarioError(f'closed_loop: retransmit_floor_s must be >= 0, got {floor}')
     return LoopSettings(
         prediction=prediction,
         remote_stale_timeout_s=_number(data, 'remote_stale_timeout_s', 2.0, positive=True),
-        loss=loss, loss_mode=loss_mode, retransmit_floor_s=floor,
+        jitter_s=jitter, loss=loss, loss_mode=loss_mode, retransmit_floor_s=floor,
         leader_known=bool(data.get('leader_known', False)),
         delay_s=delay, limits=limits,
         stale_timeout_s=_number(data, 'stale_timeout_s', 0.5, positive=True),

@@ -78,10 +78,27 @@ def test_rows_start_at_their_own_stamps():
     assert 0.0 > shift[0] > -0.5 * 0.4 ** 2 * 5.0  # under the largest Morse pull over 0.4
 
 
+def test_integrated_robots_keep_to_the_speed_limit():
+    # Two robots far from each other's repulsion, pulled together: without a limit they
+    # would exceed it within the age.
+    positions = np.array([[0.0, 0.0], [30.0, 0.0]])
+    velocities = np.array([[1.4, 0.0], [-1.4, 0.0]])
+    params = PARAMS.replace(Ca=50.0, beta=0.0)  # no friction to slow them
+    _, free = prediction.predict_with_model(
+        positions, velocities, np.full(2, 2.0), np.ones(2, dtype=bool), params,
+        leader_index=None, max_step=0.2)
+    _, held = prediction.predict_with_model(
+        positions, velocities, np.full(2, 2.0), np.ones(2, dtype=bool), params,
+        leader_index=None, max_step=0.2, max_speed=1.5)
+    assert np.hypot(*free.T).max() > 1.6
+    np.testing.assert_allclose(np.hypot(*held.T), 1.5)
+
+
 @pytest.mark.parametrize(('change', 'match'), [
     ({'ages': np.array([0.1, -0.1])}, 'ages must be finite and >= 0'),
     ({'ages': np.array([0.1])}, 'ages and integrated must be'),
     ({'max_step': 0.0}, 'max_step must be finite and > 0'),
+    ({'max_speed': 0.0}, 'max_speed must be > 0'),
     ({'positions': np.zeros((2, 3))}, 'positions and velocities must be'),
 ])
 def test_bad_inputs_are_refused_by_name(change, match):
