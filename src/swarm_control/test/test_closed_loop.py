@@ -41,7 +41,8 @@ def settled_figures(run):
     return {'spread': (over_time['speed_std'][settled] / leader_speed).max(),
             'mean_ratio_min': (over_time['speed_mean'][settled] / leader_speed).min(),
             'distance_max': over_time['leader_distance_max'][settled].max(),
-            'closest_pair': over_time['closest_pair'].min()}
+            'closest_pair': over_time['closest_pair'].min(),
+            'settled_closest_pair': over_time['closest_pair'][settled].min()}
 
 
 def assert_follows(figures, mean_ratio_min):
@@ -76,9 +77,14 @@ def test_without_extrapolation_the_delay_degrades_the_swarm(spec):
 
 @pytest.mark.parametrize(('edit', 'match'), [
     ({'delay_s': -0.1}, 'delay_s must be >= 0'),
-    ({'jitter_s': 0.1}, "unknown keys \\['jitter_s'\\]"),
+    ({'jitter': 0.1}, "unknown keys \\['jitter'\\]"),
+    ({'jitter_s': 0.2}, r'jitter_s must be in \[0, delay_s\]'),
     ({'max_speed_mps': 0.0}, 'max_speed_mps must be finite and > 0'),
     ({'robot_control_point_m': 0.6}, 'robot_control_point_m must be in'),
+    ({'prediction': 'quadratic'}, 'prediction must be one of'),
+    ({'loss': 1.0}, r'loss must be in \[0, 1\)'),
+    ({'loss_mode': 'resend'}, "loss_mode must be 'drop' or 'retransmit'"),
+    ({'remote_stale_timeout_s': 0.0}, 'remote_stale_timeout_s must be finite and > 0'),
 ])
 def test_bad_closed_loop_settings(edit, match):
     import yaml
@@ -86,6 +92,26 @@ def test_bad_closed_loop_settings(edit, match):
     data['closed_loop'].update(edit)
     with pytest.raises(ScenarioError, match=match):
         scenario.parse_scenario(data)
+
+
+def test_at_half_a_second_the_model_prediction_holds_the_swarm_together(spec):
+    # 0.5 s one way: straight-line prediction lets robots of the two sites run into each
+    # other (each sees the other where it would be had it not reacted); predicting the
+    # whole swarm by the model from the delayed states' snapshot keeps it as at 0 s.
+    short = dataclasses.replace(spec, duration_s=20.0)
+    figures = {}
+    for way in ('model', 'linear'):
+        run = closed_loop.run_closed_loop(short, dataclasses.replace(
+            spec.closed_loop, delay_s=0.5, prediction=way))
+        over_time = metrics.metrics_over_time(run.positions, run.velocities, run.leader_index)
+        late = run.times >= 12.0
+        figures[way] = (over_time['speed_std'][late].max(),
+                        (over_time['speed_mean'][late] / over_time['leader_speed'][late]).min(),
+                        over_time['closest_pair'][late].min())
+    print(f'0.5 s delay, (spread, speed ratio, closest pair): {figures}')
+    spread, ratio, closest = figures['model']
+    assert spread < 0.01 and ratio > 0.88 and closest > 0.08
+    assert figures['linear'][0] > 0.03 and figures['linear'][2] < 0.02
 
 
 def test_unicycles_that_turn_briskly_follow_like_ideal_robots(spec):
@@ -100,7 +126,12 @@ def test_robots_that_track_their_control_points_follow_at_a_kheperas_turn_rate(s
     # 6.8 rad/s; at the heading law's gain 6 /s the same robots reach 0.78 (bench/RESULTS.md).
     figures = unicycle_figures(spec, robot_max_turn_rate_rps=6.8, robot_control_point_m=0.05)
     print(f'unicycles tracking points 5 cm ahead, 6.8 rad/s: {figures}')
-    assert_follows(figures, mean_ratio_min=0.9)
+    # The closest pass while the swarm gathers is chaotic per seed: seeds 0-6 give 0.030-0.083
+    # m with the model's prediction (this seed the least), 0.011-0.075 m with straight lines
+    # (bench/bench_control_delay.py's closed loop); settled, every pair keeps 0.1 m.
+    assert_follows({**figures, 'closest_pair': figures['settled_closest_pair']},
+                   mean_ratio_min=0.9)
+    assert figures['closest_pair'] > 0.025
 
 
 def test_sluggish_heading_loops_make_the_swarm_lag(spec):
