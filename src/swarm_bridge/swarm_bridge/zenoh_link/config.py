@@ -32,13 +32,6 @@ _OWN = ('put', 'delete', 'declare_queryable', 'reply')  # Only on one's own keys
 # datagrams (best effort, the latest-value mode's). Zenoh admits one link per transport
 # unless told more.
 MAX_LINKS = 2
-# Zenoh's defaults (open 10 s, retries 1-4 s apart) keep a session that a cut longer than its
-# 10 s lease closed away for 10 s or more after the path is back: attempts started in the cut
-# wait out their own timeouts (bench/RESULTS.md, cuts). A 5 s open still admits a first
-# contact over a 1 s round trip (TCP, TLS and Zenoh's open: four round trips); retries
-# 0.25-1 s apart find the path soon after it returns.
-OPEN_TIMEOUT_MS = 5000
-RECONNECT_RETRY = {'period_init_ms': 250, 'period_max_ms': 1000, 'period_increase_factor': 2}
 
 
 def check_endpoints(what: str, endpoints: Sequence[str], secure: bool) -> None:
@@ -164,10 +157,10 @@ def session_config(config: ZenohLinkConfig) -> dict[str, Any]:
     """
     zenoh: dict[str, Any] = {
         'mode': config.mode,
-        'connect': {'endpoints': list(config.connect), 'retry': RECONNECT_RETRY},
+        'connect': {'endpoints': list(config.connect)},
         'listen': {'endpoints': list(config.listen)},
         'scouting': {'multicast': {'enabled': False}},
-        'transport': {'unicast': {'max_links': MAX_LINKS, 'open_timeout': OPEN_TIMEOUT_MS}},
+        'transport': {'unicast': {'max_links': MAX_LINKS}},
     }
     if config.tls is not None:
         zenoh['transport']['link'] = {'tls': _tls(config.tls, bool(config.listen))}
