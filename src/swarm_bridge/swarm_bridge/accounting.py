@@ -198,6 +198,11 @@ class DropOldestQueue(Generic[T]):
             self._items.append(item)
             return dropped
 
+    def pop(self) -> T | None:
+        """Remove and return the oldest item, or None if empty."""
+        with self._lock:
+            return self._items.popleft() if self._items else None
+
     def drain(self) -> list[T]:
         """Remove and return every queued item, oldest first."""
         with self._lock:

@@ -285,14 +285,19 @@ def _loop_settings(data: Any) -> LoopSettings | None:
     floor = _number(data, 'retransmit_floor_s', 0.2)
     if floor < 0.0:
         raise ScenarioError(f'closed_loop: retransmit_floor_s must be >= 0, got {floor}')
+    flags = {name: data.get(name, default)
+             for name, default in (('leader_known', False), ('extrapolate', True))}
+    for name, value in flags.items():
+        if not isinstance(value, bool):  # YAML's 'false' in quotes is a string, and truthy.
+            raise ScenarioError(f'closed_loop: {name} must be true or false, got {value!r}')
     return LoopSettings(
         prediction=prediction,
         remote_stale_timeout_s=_number(data, 'remote_stale_timeout_s', 2.0, positive=True),
         jitter_s=jitter, loss=loss, loss_mode=loss_mode, retransmit_floor_s=floor,
-        leader_known=bool(data.get('leader_known', False)),
+        leader_known=flags['leader_known'],
         delay_s=delay, limits=limits,
         stale_timeout_s=_number(data, 'stale_timeout_s', 0.5, positive=True),
-        extrapolate=bool(data.get('extrapolate', True)),
+        extrapolate=flags['extrapolate'],
         leader_gain_per_s=_number(data, 'leader_gain_per_s', 1.0),
         leader_max_speed_mps=_number(data, 'leader_max_speed_mps', 0.3, positive=True),
         robot=robot,

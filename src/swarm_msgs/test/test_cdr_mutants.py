@@ -132,7 +132,7 @@ def test_final_padding_of_three_bytes_is_allowed():
     for n in (0, 3):
         data = cdr.serialize(_states(n))
         trailing = len(data) - _needed_ends('ucla', 'arena', n)[-1][0]
-        allowed = 3 + (20 if n == 0 else 0)
+        allowed = 3 + (20 if n == 0 else 0)  # + 4 per empty float64 sequence (cdr's doc).
         assert cdr.layout(data + bytes(allowed - trailing)).count == n
 
 

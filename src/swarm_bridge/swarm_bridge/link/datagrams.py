@@ -196,7 +196,7 @@ class DatagramPath:
         of its kind (from an address the dialler has left) is delivered but moves nothing.
         """
         opener = self.opener
-        if opener is None:  # Routed only once registered: cannot happen.
+        if opener is None:  # Routed between register and the opener's assignment.
             raise DatagramRefused(UNKNOWN_CONNECTION, 'no key yet')
         if self.dialled and address != self.address:
             raise DatagramRefused(UNKNOWN_ADDRESS, f'expected {self.address}')

@@ -193,9 +193,10 @@ class ZenohEngine:
         """
         self._stopping.set()
         self._wake_sender.set()
+        deadline = time.monotonic() + timeout_s  # One bound for both threads.
         for thread in (self._housekeeper, self._sender):
             if thread is not None:
-                thread.join(timeout_s)
+                thread.join(max(0.0, deadline - time.monotonic()))
                 if thread.is_alive():
                     LOGGER.error('%s still running after %.1f s', thread.name, timeout_s)
         session, self._session = self._session, None
@@ -239,7 +240,9 @@ class ZenohEngine:
             self._wake_sender.wait()
             self._wake_sender.clear()
             stopping = self._stopping.is_set()  # Then one last round: what is queued now.
-            for item in self._outgoing.drain():
+            # One at a time: while a put waits on a congested session the rest stay in the
+            # bounded queue, where a newer matrix still pushes out the oldest.
+            while (item := self._outgoing.pop()) is not None:
                 if not self._put(item):
                     return
 
