@@ -158,6 +158,7 @@ class ControllerNode(Node):
             {name: values[name] for name in control.SETTING_NAMES})
         self._period_s = 1.0 / values.rate_hz
         self._book = StateBook(self._site, history_s=_history_s(self._config))
+        self._merged_sites: set[str] = set()  # Sites seen on remote/states.
         self._limiter = TurnLimiter(sent_by_filter=values.filtered_commands)
         self._steps = 0
         self._skipped_steps = 0
@@ -280,6 +281,13 @@ class ControllerNode(Node):
         now_ns = self.get_clock().now().nanoseconds
         topic = 'remote/states' if peer is None else f'remote/{peer}/states'
         states = self._convert(msg, topic, now_ns, expected_site=peer)
+        if states is not None and peer is None and states.site not in self._merged_sites:
+            self._merged_sites.add(states.site)
+            if len(self._merged_sites) == 2:  # Said once: the second site is the problem.
+                self.get_logger().warning(
+                    f'remote/states carries sites {sorted(self._merged_sites)} and '
+                    "peer_sites is empty: with a history of one, a site's newest matrix can "
+                    "be replaced by another's before it is read; list them in peer_sites")
         if states is not None and self._book.update_remote(
                 states, now_ns=now_ns, clock_tolerance_ns=self._clock_tolerance_ns()):
             self._step_if_left_out(states.site, states, now_ns)

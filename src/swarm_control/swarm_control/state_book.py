@@ -201,15 +201,22 @@ class StateBook:
             theta=np.concatenate([s.theta for s in fresh]), local=local,
             leader_index=leader_index, frame_id=self._local.frame_id,
             stale=dict(self.stale_ages), ages=np.concatenate(ages),
-            local_past=None if extrapolate else self._local_past(fresh, now_ns))
+            local_past=None if extrapolate else self._local_past(
+                fresh, now_ns, int(stale_timeout_s * 1e9)))
 
-    def _local_past(self, fresh: list[SiteStates], now_ns: int) -> LocalPast | None:
-        """Return the local rows at the oldest fresh remote stamp (one missing then: now)."""
+    def _local_past(self, fresh: list[SiteStates], now_ns: int,
+                    max_gap_ns: int) -> LocalPast | None:
+        """Return the local rows at the oldest fresh remote stamp (one missing then: now).
+
+        None if the newest local matrix at that stamp is more than ``max_gap_ns`` older than
+        it (a gap in the local states: no snapshot of that time to predict from).
+        """
         local = fresh[0]
         if len(fresh) == 1:
             return None
-        past = self.local_at(min(states.stamp_ns for states in fresh[1:]))
-        if past is None:
+        oldest = min(states.stamp_ns for states in fresh[1:])
+        past = self.local_at(oldest)
+        if past is None or oldest - past.stamp_ns > max_gap_ns:
             return None
         rows = {int(robot_id): row for row, robot_id in enumerate(past.ids)}
         positions = local.positions.reshape(-1, 2).copy()

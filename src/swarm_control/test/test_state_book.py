@@ -130,3 +130,16 @@ def test_no_local_past_without_remote_sites_or_history_that_old():
     assert book.merge(int(10.1 * SECOND), 0.5).local_past is None
     book.update_remote(states('uc', [0], [[2, 2]], stamp_s=9.5))
     assert book.merge(int(10.1 * SECOND), 0.5, remote_stale_timeout_s=2.0).local_past is None
+
+
+def test_no_local_past_from_before_a_gap_in_the_local_states():
+    # The local states stopped from 8.0 to 10.0 s: the newest at the remote stamp (9.5 s) is
+    # 1.5 s older than it, more than the stale timeout: no snapshot of 9.5 s to predict from.
+    book = StateBook('ucla')
+    book.update_local(states('ucla', [0], [[1, 1]], stamp_s=8.0))
+    book.update_local(states('ucla', [0], [[1.2, 1]], stamp_s=10.0))
+    book.update_remote(states('uc', [0], [[2, 2]], stamp_s=9.5))
+    assert book.merge(int(10.1 * SECOND), 0.5, remote_stale_timeout_s=2.0).local_past is None
+    book.update_local(states('ucla', [0], [[1.25, 1]], stamp_s=10.05))
+    book.update_remote(states('uc', [0], [[2, 2]], stamp_s=10.02))
+    assert book.merge(int(10.1 * SECOND), 0.5, remote_stale_timeout_s=2.0).local_past is not None
