@@ -18,7 +18,7 @@ import shlex
 from swarm_experiments import hardware
 from swarm_experiments.errors import PlanError
 from swarm_experiments.installation import Installation
-from swarm_experiments.sites import check_site, robot_ids, SiteConfig
+from swarm_experiments.sites import check_site, robot_ids, ROUTER_CERT_NAME, SiteConfig
 from swarm_experiments.supervisor import ProcessSpec
 from swarm_experiments.testbeds import (ALLOW_REVERSE, SAFETY_BODIES, SAFETY_TUNING,
                                         start_poses, SWARM_AREAS, TRACKING_POINT_M)
@@ -358,7 +358,8 @@ class _SiteBuilder:
             # One CA for this site and its peers; sites on other hosts need these same files.
             # Through a router: every site of the run and the router, in the same order at
             # every site (the certificates are made once).
-            names = ['ucla', 'uc', *sorted({site.name, *site.peer_names}), 'router'] if zenoh \
+            names = ['ucla', 'uc', *sorted({site.name, *site.peer_names}), ROUTER_CERT_NAME] \
+                if zenoh \
                 else ['ucla', 'uc', site.name, *site.peer_names]
             self.plain('once', 'make_certs', 'swarm_bridge', 'make_certs', '--out', str(certs),
                        *dict.fromkeys(names))
@@ -403,8 +404,8 @@ def router_step(sites: Sequence[SiteConfig], run_dir: pathlib.Path,
     certs = certs or run_dir / 'certs'
     installation = installation or Installation.from_env()
     argv = (*installation.command('swarm_bridge', 'router'), '--listen', endpoints.pop(),
-            '--ca', str(certs / 'ca.pem'), '--cert', str(certs / 'router.pem'),
-            '--key', str(certs / 'router.key'), '--sites', *names)
+            '--ca', str(certs / 'ca.pem'), '--cert', str(certs / f'{ROUTER_CERT_NAME}.pem'),
+            '--key', str(certs / f'{ROUTER_CERT_NAME}.key'), '--sites', *names)
     return Step('node', 'router', argv, {'ROS_LOG_DIR': str(run_dir / 'logs' / 'ros')})
 
 

@@ -192,6 +192,9 @@ def check_site(site: SiteConfig) -> None:
     if not _SITE_NAME.match(site.name):
         raise PlanError(f'bad site name {site.name!r}: lower case letters, digits and _')
     where = f'site {site.name}'
+    if site.transport == 'zenoh' and site.name == ROUTER_CERT_NAME:
+        raise PlanError(f'{where}: on zenoh, {ROUTER_CERT_NAME!r} names the router (its '
+                        'certificate), not a site')
     if not 0 <= site.domain <= 232:
         raise PlanError(f'{where}: domain must be 0..232 (got {site.domain})')
     if site.role not in ROLES:
@@ -344,6 +347,10 @@ def experiment_sites(experiment: str, domain_base: int, port: int,
     return [uc, ucla]
 
 
+ROUTER_CERT_NAME = 'router'
+"""The common name of the router's certificate (made with the sites')."""
+
+
 def router_sites(names: Sequence[str], domain_base: int, router: str,
                  robots: int = 10) -> list[SiteConfig]:
     """Return the sites of a run of ``names`` through one Zenoh router at ``router``.
@@ -357,6 +364,8 @@ def router_sites(names: Sequence[str], domain_base: int, router: str,
         raise PlanError(f'--sites needs two sites or more (got {", ".join(names) or "none"})')
     if len(set(names)) != len(names):
         raise PlanError(f'--sites lists a site twice: {", ".join(names)}')
+    if ROUTER_CERT_NAME in names:  # Its certificate is the router's.
+        raise PlanError(f'--sites: {ROUTER_CERT_NAME!r} names the router, not a site')
     if not 1 <= robots <= 99:
         raise PlanError(f'robots per site must be 1..99 (got {robots})')
     last = domain_base + len(names)

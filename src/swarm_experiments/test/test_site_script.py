@@ -317,6 +317,8 @@ def test_sites_through_a_router_refuse_bad_requests():
         router_sites(['ucla'], 40, 'tls/127.0.0.1:7447')
     with pytest.raises(PlanError, match='lists a site twice'):
         router_sites(['ucla', 'uc', 'ucla'], 40, 'tls/127.0.0.1:7447')
+    with pytest.raises(PlanError, match="'router' names the router, not a site"):
+        router_sites(['ucla', 'router'], 40, 'tls/127.0.0.1:7447')
     with pytest.raises(PlanError, match='not all inside 0..232'):
         router_sites(['ucla', 'uc', 'eth'], 230, 'tls/127.0.0.1:7447')
     with pytest.raises(PlanError, match='transport zenoh through one endpoint'):
