@@ -284,6 +284,73 @@ def swarm_timeline(view: SiteRecord, period_s: float = 0.1,
     return frames
 
 
+def same_time_timeline(records: dict[str, SiteRecord], period_s: float = 0.1,
+                       stale_after_s: float = STALE_AFTER_S,
+                       frame_maps: dict[str, FrameMap] | None = None) -> list[SwarmFrame]:
+    """Frames every ``period_s`` of the swarm as it was: each site's own states by stamp.
+
+    ``swarm_timeline`` shows what one site saw, peers as received (behind by the link's
+    delay); here every site contributes its own ``states`` stamped at or before each instant
+    (within ``stale_after_s``), so the robots of every site are where they were at that
+    instant. Times count from the latest first stamp; frames end at the earliest last one.
+    Sites without states are left out. ``frame_maps`` as for ``swarm_timeline``.
+    """
+    maps = frame_maps or {}
+    streams = {site: [(states.stamp_ns, in_swarm_frame(states, maps.get(site)))
+                      for states in sorted((states for _, states in record.states),
+                                           key=lambda states: states.stamp_ns)]
+               for site, record in records.items() if record.states}
+    if not streams:
+        return []
+    start_ns = max(stream[0][0] for stream in streams.values())
+    end_ns = min(stream[-1][0] for stream in streams.values())
+    order = sorted(streams)
+    cursors = dict.fromkeys(order, 0)
+    frames = []
+    stale_ns = int(stale_after_s * 1e9)
+    for now_ns in range(start_ns, end_ns + 1, int(period_s * 1e9)):
+        current = []
+        for site in order:
+            stream = streams[site]
+            while cursors[site] + 1 < len(stream) and stream[cursors[site] + 1][0] <= now_ns:
+                cursors[site] += 1
+            stamp_ns, states = stream[cursors[site]]
+            if stamp_ns <= now_ns and now_ns - stamp_ns <= stale_ns:
+                current.append(states)
+        frames.append(merge_frame((now_ns - start_ns) / 1e9, current))
+    return frames
+
+
+def same_time_spacing(run: Run, window_s: float = 20.0) -> dict[str, Any]:
+    """Return the closest robots over the last ``window_s`` s of ``same_time_timeline``, m.
+
+    ``closest_pair_min_m`` over every pair (the swarm frame: robots of different sites are
+    model neighbours, not bodies on one floor), ``closest_same_site_min_m`` over pairs of one
+    site, and ``closest_pair_mean_m`` (the mean over the frames of each frame's closest
+    pair); ``window_s``, ``frames``. Empty without frames of two robots or more.
+    """
+    frames = [frame for frame in same_time_timeline(run.sites, frame_maps=run.frame_maps)
+              if len(frame.sites) > 1]
+    if not frames:
+        return {}
+    end = frames[-1].time_s
+    closest, same_site = [], []
+    for frame in frames:
+        if frame.time_s < end - window_s:
+            continue
+        gaps = np.hypot(*(frame.positions[:, None] - frame.positions[None, :]).transpose(2, 0, 1))
+        np.fill_diagonal(gaps, np.inf)
+        closest.append(float(gaps.min()))
+        sites = np.asarray(frame.sites)
+        same = gaps[sites[:, None] == sites[None, :]]
+        if np.isfinite(same).any():
+            same_site.append(float(same[np.isfinite(same)].min()))
+    return {'window_s': window_s, 'frames': len(closest),
+            'closest_pair_min_m': finite_or_none(min(closest)),
+            'closest_pair_mean_m': finite_or_none(float(np.mean(closest))),
+            'closest_same_site_min_m': finite_or_none(min(same_site)) if same_site else None}
+
+
 @dataclass
 class Run:
     """A run folder read back.
@@ -516,7 +583,10 @@ def summarize(run: Run, settle_s: float = 5.0) -> dict[str, Any]:
     lost (sequence gaps) and duplicated, and ``sent`` as the peer's bridge last reported it
     (None when the peer's bag holds no link statistics). ``final``: the swarm metrics of the
     last frame; ``settled``: their mean over the last ``settle_s`` seconds (both in the swarm
-    frame: swarm metres); ``frame_maps``: the maps used, ``site: text``.
+    frame: swarm metres, as the viewing site saw the swarm: peers as received, behind by the
+    link's delay); ``same_time``: the closest robots over the last 20 s with every site where
+    it was at each instant (``same_time_spacing``); ``frame_maps``: the maps used,
+    ``site: text``.
     """
     delay: dict[str, Any] = {}
     for link in run.links:
@@ -556,6 +626,7 @@ def summarize(run: Run, settle_s: float = 5.0) -> dict[str, Any]:
         'final': final,
         'settled': settled,
         'following': following(run),
+        'same_time': same_time_spacing(run, TARGET_WINDOW_S),
         'sense_to_act': {site: latency for site, record in run.sites.items()
                          if (latency := sense_to_act(record))},
         'frame_maps': {site: frame_map.text() for site, frame_map in run.frame_maps.items()},

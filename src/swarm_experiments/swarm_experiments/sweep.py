@@ -78,6 +78,8 @@ def sweep_point(delay_ms: float, loss_percent: float, jitter_ms: float,
     point['settled'] = dict(settled)
     point['speed_ratio'] = speed_ratio(settled)
     point['contacts'] = None if summary is None else contacts(summary)
+    # The closest robots with every site where it was (the settled figures see peers late).
+    point['same_time'] = None if summary is None else summary.get('same_time')
     if summary is not None:
         point['delay'] = summary.get('delay', {})
     return point

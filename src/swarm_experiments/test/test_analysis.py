@@ -8,8 +8,8 @@ from bagtools import (command_array, link_stats, path_msg, state_matrix, write_b
 import numpy as np
 import pytest
 from swarm_experiments.analysis import (arena_clearance, body_clearance, following,
-                                        load_link_log, load_run, read_site_bag, sense_to_act,
-                                        SiteRecord)
+                                        load_link_log, load_run, read_site_bag,
+                                        same_time_timeline, sense_to_act, SiteRecord)
 from swarm_experiments.analyze import analyze, main
 from swarm_experiments.errors import AnalysisError
 from swarm_experiments.frames import merge_frame, swarm_metrics, trajectories
@@ -164,6 +164,27 @@ def test_a_site_whose_link_is_down_leaves_the_frames(run_dir):
     assert counts[2.0] == counts[3.0] == 5  # the last UC matrix arrived at 2.01 s
     assert counts[3.1] == counts[5.0] == 3
     assert {len(f.sites) for f in frames if f.time_s > 3.05} == {3}
+
+
+def test_same_time_frames_put_every_site_where_it_was_not_where_it_was_seen():
+    # UCLA's robot at x = t, UC's at x = t + 0.5 (both at 1 m/s): always 0.5 m apart. UC's
+    # view of UCLA comes 0.3 s late (0.3 m behind), but the same-time frames take each site's
+    # own states by stamp: 0.5 m at every instant, and UC's last matrix ends them.
+    def at(site, robot, k, offset):
+        stamp = int(k * 1e8)
+        return (stamp + int(0.3e9), SiteStates.from_columns(
+            site=site, seq=k, stamp_ns=stamp, frame_id='arena', ids=[robot],
+            x=[k * 0.1 + offset], y=[1.0], vx=[1.0], vy=[0.0], theta=[0.0],
+            leader_id=NO_LEADER))
+    records = {'ucla': SiteRecord('ucla', states=[at('ucla', 1, k, 0.0) for k in range(40)]),
+               'uc': SiteRecord('uc', states=[at('uc', 101, k, 0.5) for k in range(5, 30)])}
+    frames = same_time_timeline(records)
+    assert len(frames) == 25
+    assert frames[0].time_s == 0.0 and frames[-1].time_s == pytest.approx(2.4)
+    for frame in frames:
+        assert frame.sites == ('uc', 'ucla')
+        assert frame.positions[0, 0] - frame.positions[1, 0] == pytest.approx(0.5)
+    assert same_time_timeline({'uc': SiteRecord('uc')}) == []
 
 
 def test_body_clearance_counts_each_touch_of_a_pair_once():
