@@ -2,6 +2,7 @@
 
 Run from the repository root with the environment sourced (mutmut from requirements/dev.txt):
     nice -n 10 python bench/bench_mutation.py [--only model accounting ...] [--resume]
+                                              [--functions '*x__solve*' ...]
 
 Each target is one pure module with the test files that exercise it, so a run is bounded:
 mutmut copies the package into ``<work>/<target>/mutants``, mutates that module (or only the
@@ -21,6 +22,7 @@ import argparse
 import ast
 from collections import Counter
 import configparser
+import dataclasses
 from dataclasses import dataclass
 import difflib
 import fnmatch
@@ -217,6 +219,9 @@ def main() -> None:
                         help='copy the tests again and rerun only the earlier survivors')
     parser.add_argument('--report-only', action='store_true',
                         help='print the scores of an earlier run without running mutmut')
+    parser.add_argument('--functions', nargs='*', default=None,
+                        help="mutmut name globs (e.g. '*x__solve*') in place of each chosen "
+                        "target's own: only those functions' mutants")
     parser.add_argument('--max-children', type=int, default=None,
                         help='parallel mutants (default: the number of CPUs)')
     arguments = parser.parse_args()
@@ -228,6 +233,8 @@ def main() -> None:
     by_package: dict[str, Counter[str]] = {}
     order = arguments.only or [t.name for t in TARGETS]
     chosen = sorted((t for t in TARGETS if t.name in names), key=lambda t: order.index(t.name))
+    if arguments.functions:
+        chosen = [dataclasses.replace(t, functions=tuple(arguments.functions)) for t in chosen]
     for target in chosen:
         scratch = arguments.work / target.name
         wall_s = 0.0
