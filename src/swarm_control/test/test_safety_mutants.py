@@ -42,13 +42,16 @@ def test_two_robots_each_cut_back_and_both_reported_capped():
     assert active == labels and capped == {0, 1}
 
 
-def test_a_robot_left_alone_is_neither_moved_nor_capped():
-    # Robot 1 is in no constraint: it keeps its command and is not reported capped.
-    rows = np.array([[0.0, -1.0, 0.0, 0.0]])
+def test_a_robot_whose_row_is_slack_is_neither_moved_nor_capped_nor_active():
+    # Robot 1's only row (vy <= 1 m/s) holds already: it keeps its command, and neither its
+    # row nor its speed is reported.
+    rows = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
     start = np.array([[V_MAX, 0.0], [0.1, 0.0]])
-    velocities, active, capped = safety._solve(rows, np.array([-0.2]), [('wall', 0, -1)],
-                                               start, np.array([True, True]), V_MAX)
-    np.testing.assert_allclose(velocities[1], [0.1, 0.0])
+    velocities, active, capped = safety._solve(
+        rows, np.array([-0.2, 1.0]), [('wall', 0, -1), ('wall', 1, -1)], start,
+        np.array([True, True]), V_MAX)
+    np.testing.assert_allclose(velocities[1], [0.1, 0.0], atol=1e-12)
+    assert active == [('wall', 0, -1)]
     assert capped == {0}
 
 
