@@ -88,8 +88,8 @@ class RawSubscriptionThread:
 
     def _run(self) -> None:
         subscription, wake = self.subscription, self._wake
-        wait_set = _rclpy.WaitSet(1, 1, 0, 0, 0, 0, self._context.handle)
         try:
+            wait_set = _rclpy.WaitSet(1, 1, 0, 0, 0, 0, self._context.handle)
             with subscription.handle, wake.handle:
                 while not self._stopping:
                     wait_set.clear_entities()
@@ -100,9 +100,10 @@ class RawSubscriptionThread:
                             subscription.msg_type, True)) is not None:
                         self._callback(*taken)
         except BaseException as error:  # Handed to the executor, which raises it.
-            if not self._stopping:
-                self._failure = error
-                self._report.trigger()
+            if self._stopping or not self._context.ok():
+                return  # Stopped, or the process shuts down (a Ctrl-C): nothing to report.
+            self._failure = error
+            self._report.trigger()
 
     def _raise_failure(self) -> None:
         if self._failure is not None:

@@ -40,6 +40,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from swarm_msgs_py.errors import ParameterError, SwarmnetError
@@ -229,7 +230,9 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> None
         node_factory: The node class (or a callable that builds the node).
         args: Command-line arguments for ``rclpy.init`` (None: ``sys.argv``).
 
-    A start-up error is logged on one line and ends the process with status 1.
+    A start-up error is logged on one line and ends the process with status 1. A Ctrl-C
+    while the node is being built ends it as one while it runs: rclpy's handler shuts the
+    context down, and the constructor's next rcl call fails for that alone.
     """
     program = os.path.basename(sys.argv[0]) or 'node'
     sys.unraisablehook = quiet_half_built_tasks
@@ -244,6 +247,10 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> None
         except (SwarmnetError, ParameterException) as error:
             rclpy.logging.get_logger(program).fatal(f'cannot start: {error}')
             raise SystemExit(1) from None
+        except _rclpy.RCLError:
+            if rclpy.ok():
+                raise
+            return  # A Ctrl-C while starting: its shutdown left the constructor no context.
         try:
             _spin(node, executor)
         finally:

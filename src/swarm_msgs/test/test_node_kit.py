@@ -1,4 +1,5 @@
 import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -74,7 +75,10 @@ def test_a_malformed_table_is_refused(param):
 
 PROGRAM = textwrap.dedent("""
     import sys
+
+    import rclpy
     from rclpy.node import Node
+    from std_msgs.msg import Bool
     from swarm_msgs_py.errors import SwarmnetError
     from swarm_msgs_py.node_kit import declare, Param, run
 
@@ -88,7 +92,15 @@ PROGRAM = textwrap.dedent("""
             super().__init__('broken')
             raise SwarmnetError('the camera /dev/video7 is missing')
 
-    run({'failing': Failing, 'broken': Broken}[sys.argv[1]])
+    class Interrupted(Node):
+        def __init__(self):
+            super().__init__('interrupted')
+            # What a Ctrl-C does while the node is being built: rclpy's signal handler shuts
+            # the context down at once, before Python's KeyboardInterrupt can be raised.
+            rclpy.shutdown()
+            self.create_subscription(Bool, 'after', lambda _: None, 1)
+
+    run({'failing': Failing, 'broken': Broken, 'interrupted': Interrupted}[sys.argv[1]])
 """)
 
 
@@ -106,6 +118,18 @@ def test_run_turns_a_start_up_error_into_one_log_line_and_status_1(ros_domain, t
     assert result.returncode == 1, result.stderr
     assert message in result.stderr
     assert 'cannot start' in result.stderr
+    assert 'Traceback' not in result.stderr
+
+
+def test_run_ends_a_node_interrupted_while_being_built_as_one_interrupted_running(
+        ros_domain, tmp_path):
+    script = tmp_path / 'node_program.py'
+    script.write_text(PROGRAM)
+    result = subprocess.run(
+        [sys.executable, str(script), 'interrupted'], capture_output=True, text=True,
+        timeout=60,
+        env={**os.environ, 'ROS_DOMAIN_ID': str(ros_domain), 'ROS_LOG_DIR': str(tmp_path)})
+    assert result.returncode in (0, 130, -signal.SIGINT), result.stderr
     assert 'Traceback' not in result.stderr
 
 
