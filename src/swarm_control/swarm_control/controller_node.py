@@ -302,9 +302,7 @@ class ControllerNode(Node):
         """
         if site in self._fed_sites:
             return
-        timeout = (self._config.stale_timeout_s if site == self._site
-                   else self._config.remote_stale_timeout_s)
-        if (now_ns - states.stamp_ns) * 1e-9 > timeout:
+        if (now_ns - states.stamp_ns) * 1e-9 > self._stale_timeout_s(site):
             return  # left out again by the merge: no reason to step now
         self._step_timer.reset()
         self._step()
@@ -330,7 +328,7 @@ class ControllerNode(Node):
         swarm = self._book.merge(now_ns, config.stale_timeout_s,
                                  extrapolate=config.merge_extrapolates,
                                  remote_stale_timeout_s=config.remote_stale_timeout_s)
-        self._report_staleness(self._book.stale_ages, config)
+        self._report_staleness(self._book.stale_ages)
         self._last_swarm = swarm
         self._fed_sites = (set() if swarm is None
                            else set(self._book.known_sites) - set(self._book.stale_ages))
@@ -378,14 +376,16 @@ class ControllerNode(Node):
         self._log_faults(self._faults.resolved(_MODEL_STEP))
         self._steps += 1
 
-    def _report_staleness(self, stale: dict[str, float],
-                          config: control.ControllerConfig) -> None:
+    def _stale_timeout_s(self, site: str) -> float:
+        """Return the age past which ``site``'s states are left out (local or remote), s."""
+        config = self._config
+        return config.stale_timeout_s if site == self._site else config.remote_stale_timeout_s
+
+    def _report_staleness(self, stale: dict[str, float]) -> None:
         for site in sorted(set(stale) - self._stale_reported):
-            timeout_s = (config.stale_timeout_s if site == self._site
-                         else config.remote_stale_timeout_s)
             self.get_logger().warning(
-                f'states of site {site} are {stale[site]:.2f} s old (> {timeout_s:g} s): '
-                'left out until fresh ones arrive')
+                f'states of site {site} are {stale[site]:.2f} s old '
+                f'(> {self._stale_timeout_s(site):g} s): left out until fresh ones arrive')
         for site in sorted(self._stale_reported - set(stale)):
             self.get_logger().info(f'states of site {site} are fresh again')
         self._stale_reported = set(stale)
