@@ -20,6 +20,7 @@ controllers model them; a site without one is taken as it is (identity).
 
 from __future__ import annotations
 
+from collections import Counter
 import dataclasses
 from dataclasses import dataclass, field
 import pathlib
@@ -28,10 +29,12 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from swarm_control.metrics import closest_pair_distance
 from swarm_experiments.bag import is_bag_dir, read_messages, topic_counts
 from swarm_experiments.errors import AnalysisError, BagError
-from swarm_experiments.frames import (finite_or_none, FloatArray, merge_frame, swarm_metrics,
-                                      SwarmFrame)
+from swarm_experiments.frames import (closest_within_sites, finite_or_none, FloatArray,
+                                      merge_frame, swarm_metrics, SwarmFrame)
+from swarm_experiments.sites import SITE_NAME
 from swarm_msgs_py.errors import LinkLogError
 from swarm_msgs_py.frame_map import FrameMap
 from swarm_msgs_py.link_log import parse_link_log_name, read_link_log
@@ -133,7 +136,7 @@ class SiteRecord:
 
 
 # A site's topic of one peer's matrices, relative to /<site>/ (the bridge's remote/<peer>/states).
-PEER_STATES = re.compile(r'remote/[a-z][a-z0-9_]*/states')
+PEER_STATES = re.compile(rf'remote/{SITE_NAME.pattern.strip("^$")}/states')
 LINK_STATS_FIELDS = ('connected', 'sent', 'received', 'lost', 'duplicates', 'reordered',
                      'dropped_overflow', 'connects', 'delay_mean', 'delay_p50', 'delay_p95',
                      'delay_max', 'rtt', 'clock_offset')
@@ -284,6 +287,10 @@ def swarm_timeline(view: SiteRecord, period_s: float = 0.1,
     return frames
 
 
+TARGET_WINDOW_S = 20.0
+"""The window of issue 12's following targets: the last 20 s of the run."""
+
+
 def same_time_timeline(records: dict[str, SiteRecord], period_s: float = 0.1,
                        stale_after_s: float = STALE_AFTER_S,
                        frame_maps: dict[str, FrameMap] | None = None) -> list[SwarmFrame]:
@@ -321,30 +328,23 @@ def same_time_timeline(records: dict[str, SiteRecord], period_s: float = 0.1,
     return frames
 
 
-def same_time_spacing(run: Run, window_s: float = 20.0) -> dict[str, Any]:
+def same_time_spacing(run: Run, window_s: float = TARGET_WINDOW_S) -> dict[str, Any]:
     """Return the closest robots over the last ``window_s`` s of ``same_time_timeline``, m.
 
     ``closest_pair_min_m`` over every pair (the swarm frame: robots of different sites are
     model neighbours, not bodies on one floor), ``closest_same_site_min_m`` over pairs of one
-    site, and ``closest_pair_mean_m`` (the mean over the frames of each frame's closest
-    pair); ``window_s``, ``frames``. Empty without frames of two robots or more.
+    site (``closest_within_sites``), and ``closest_pair_mean_m`` (the mean over the frames of
+    each frame's closest pair); ``window_s``, ``frames``. Empty without frames of two robots
+    or more.
     """
     frames = [frame for frame in same_time_timeline(run.sites, frame_maps=run.frame_maps)
               if len(frame.sites) > 1]
     if not frames:
         return {}
     end = frames[-1].time_s
-    closest, same_site = [], []
-    for frame in frames:
-        if frame.time_s < end - window_s:
-            continue
-        gaps = np.hypot(*(frame.positions[:, None] - frame.positions[None, :]).transpose(2, 0, 1))
-        np.fill_diagonal(gaps, np.inf)
-        closest.append(float(gaps.min()))
-        sites = np.asarray(frame.sites)
-        same = gaps[sites[:, None] == sites[None, :]]
-        if np.isfinite(same).any():
-            same_site.append(float(same[np.isfinite(same)].min()))
+    window = [frame for frame in frames if frame.time_s >= end - window_s]
+    closest = [closest_pair_distance(frame.positions) for frame in window]
+    same_site = [gap for frame in window if (gap := closest_within_sites(frame)) is not None]
     return {'window_s': window_s, 'frames': len(closest),
             'closest_pair_min_m': finite_or_none(min(closest)),
             'closest_pair_mean_m': finite_or_none(float(np.mean(closest))),
@@ -486,14 +486,7 @@ def arena_clearance(record: SiteRecord, arena_m: tuple[float, float],
 
 
 def _count_by_site(matrices: list[tuple[int, SiteStates]]) -> dict[str, int]:
-    counts: dict[str, int] = {}
-    for _, states in matrices:
-        counts[states.site] = counts.get(states.site, 0) + 1
-    return dict(sorted(counts.items()))
-
-
-TARGET_WINDOW_S = 20.0
-"""The window of issue 12's following targets: the last 20 s of the run."""
+    return dict(sorted(Counter(states.site for _, states in matrices).items()))
 
 
 def following(run: Run, window_s: float = TARGET_WINDOW_S) -> dict[str, Any]:

@@ -83,6 +83,22 @@ def swarm_metrics(frame: SwarmFrame) -> dict[str, float | None]:
     return result
 
 
+def closest_within_sites(frame: SwarmFrame) -> float | None:
+    """Return the closest two robots of one site in ``frame``, centre to centre, m.
+
+    Robots of different sites share the swarm frame but not a floor: only a pair of one
+    site can touch. None when no site has two robots in the frame.
+    """
+    sites = np.asarray(frame.sites)
+    closest = math.inf
+    for site in set(frame.sites):
+        points = frame.positions[sites == site]
+        if len(points) > 1:
+            gaps = np.hypot(*(points[:, None] - points[None, :]).transpose(2, 0, 1))
+            closest = min(closest, float(gaps[~np.eye(len(points), dtype=bool)].min()))
+    return None if closest == math.inf else closest
+
+
 @dataclass(frozen=True)
 class Trajectories:
     """The swarm as fixed rows over time, for the figures.

@@ -30,7 +30,7 @@ ROLES = ('server', 'client', 'none')
 # clients of one router (the runner starts it for sites it runs).
 TRANSPORTS = ('tls', 'zenoh')
 DEFAULT_LISTEN = '127.0.0.1:47470'
-_SITE_NAME = re.compile(r'^[a-z][a-z0-9_]*$')
+SITE_NAME = re.compile(r'^[a-z][a-z0-9_]*$')
 # The SiteConfig fields that name a site's real hardware (the runner's per-site options).
 HARDWARE_FIELDS = ('radio', 'player_hosts', 'cameras', 'tracker_arena', 'calibration')
 
@@ -189,7 +189,7 @@ def robot_ids(spec: str) -> list[int]:
 
 def check_site(site: SiteConfig) -> None:
     """Raise PlanError naming the first setting of ``site`` that cannot be planned."""
-    if not _SITE_NAME.match(site.name):
+    if not SITE_NAME.match(site.name):
         raise PlanError(f'bad site name {site.name!r}: lower case letters, digits and _')
     where = f'site {site.name}'
     if site.transport == 'zenoh' and site.name == ROUTER_CERT_NAME:
@@ -224,7 +224,7 @@ def check_site(site: SiteConfig) -> None:
         raise PlanError(f'{where}: listen must be HOST:PORT (got {site.listen!r})')
     for entry in site.peer_testbeds:
         peer, sep, testbed = entry.partition('=')
-        if not sep or not _SITE_NAME.match(peer) or testbed not in TESTBEDS:
+        if not sep or not SITE_NAME.match(peer) or testbed not in TESTBEDS:
             raise PlanError(f'{where}: peer testbed {entry!r} must be site=testbed, testbed '
                             f'one of {", ".join(TESTBEDS)}')
     if site.swarm_area and site.swarm_area not in SWARM_AREAS:

@@ -18,7 +18,7 @@ from rclpy.node import Node
 from swarm_experiments.analysis import load_run
 from swarm_experiments.bag import read_messages
 from swarm_experiments.bringup import run_once_steps, start_nodes
-from swarm_experiments.frames import swarm_metrics, trajectories
+from swarm_experiments.frames import closest_within_sites, swarm_metrics, trajectories
 from swarm_experiments.plan import site_plan
 from swarm_experiments.sites import experiment_sites, free_tcp_port
 from swarm_experiments.supervisor import Supervisor
@@ -159,22 +159,6 @@ def test_the_swarm_gathers_and_heads_for_the_leader(finished):
     assert path is not None and len(path) > 10
 
 
-def closest_within_a_site(frame):
-    """Return the closest two robots of one site in ``frame``, centre to centre, m.
-
-    Robots of different sites share the swarm frame but not a floor: only a pair of one
-    site can touch.
-    """
-    sites = np.array(frame.sites)
-    closest = math.inf
-    for site in set(frame.sites):
-        points = frame.positions[sites == site]
-        if len(points) > 1:
-            gaps = np.hypot(*(points[:, None] - points[None, :]).transpose(2, 0, 1))
-            closest = min(closest, float(gaps[~np.eye(len(points), dtype=bool)].min()))
-    return closest
-
-
 def test_the_swarm_follows_the_leader_at_its_speed(finished):
     """The paper's claim, live: speeds converge to a common magnitude near the leader's."""
     run = load_run(finished['run_dir'])
@@ -198,7 +182,7 @@ def test_the_swarm_follows_the_leader_at_its_speed(finished):
     # repulsion holds (a broken one lets them pile up). Not yet "no contact": fleet_sim's
     # ideal bodies are 0.10 m across and the paper's gains hold the swarm 0.10-0.12 m apart,
     # so bodies touch now and then (closest 0.097-0.114 m in three runs; bench/RESULTS.md).
-    closest = min(closest_within_a_site(frame) for frame in settled)
+    closest = min(closest_within_sites(frame) for frame in settled)
     assert closest > 0.08, f'closest pair {closest:.3f} m'
     # No robot ever goes faster than the controllers' and the leader's 0.3 m/s limit, but for
     # what a turn adds to fleet_sim's velocity (0.313 m/s at most in three runs here).
